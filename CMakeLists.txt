@@ -1,0 +1,56 @@
+cmake_minimum_required(VERSION 3.25)
+project(hasel_shoulder VERSION 0.1.0 LANGUAGES CXX)
+
+# Release by default: the realtime-factor and tick figures in docs/PERFORMANCE.md are Release figures.
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+
+option(HASEL_STRICT "Treat warnings as errors (CI turns this on)" OFF)
+option(HASEL_BUILD_TESTS "Build the tests" ON)
+option(HASEL_BUILD_BENCH "Build the Google Benchmark targets" ON)
+set(HASEL_SANITIZE "" CACHE STRING "Sanitizers: '', 'address,undefined' or 'thread'")
+
+# Warnings go on every project target through this interface library, never directory-wide.
+add_library(hasel_warnings INTERFACE)
+target_compile_options(hasel_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshadow -Wconversion
+  -Wno-sign-conversion -Wnon-virtual-dtor -Wold-style-cast -Woverloaded-virtual)
+if(HASEL_STRICT)
+  target_compile_options(hasel_warnings INTERFACE -Werror)
+endif()
+if(HASEL_SANITIZE)
+  target_compile_options(hasel_warnings INTERFACE -fsanitize=${HASEL_SANITIZE} -fno-omit-frame-pointer)
+  target_link_options(hasel_warnings INTERFACE -fsanitize=${HASEL_SANITIZE})
+endif()
+add_library(hasel::warnings ALIAS hasel_warnings)
+
+find_package(Eigen3 3.4 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3.10 REQUIRED)
+find_package(yaml-cpp REQUIRED)
+find_package(spdlog REQUIRED)
+find_package(CLI11 CONFIG QUIET)
+find_package(Threads REQUIRED)
+
+add_subdirectory(common)
+add_subdirectory(drivers)
+add_subdirectory(estimation)
+add_subdirectory(control)
+add_subdirectory(safety)
+add_subdirectory(service/rig)
+add_subdirectory(experiments)
+
+if(HASEL_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  add_subdirectory(tests)
+endif()
+if(HASEL_BUILD_BENCH)
+  find_package(benchmark REQUIRED)
+  add_subdirectory(bench)
+endif()

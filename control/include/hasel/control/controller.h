@@ -1,0 +1,71 @@
+#pragma once
+// Controllers map the reference and the feedback (both already in tendon space through T) to one
+// HV request per muscle, in kV. Requests go to the safety supervisor, never to an amplifier.
+#include <memory>
+#include <string>
+#include <string_view>
+
+#include "hasel/common/channels.h"
+#include "hasel/control/inverse_model.h"
+#include "hasel/control/pid.h"
+
+namespace hasel::control {
+
+struct ControlInput {
+  double t_s = 0.0;
+  PerChannel q_ref_mm{};        ///< T(x_r)
+  PerChannel q_ref_ahead_mm{};  ///< T(x_r(t + lookahead)), for feedforward through the actuator lag
+  PerChannel q_fb_mm{};         ///< T(x_e) or T(x_mocap)
+  bool feedback_valid = true;
+};
+
+class Controller {
+ public:
+  virtual ~Controller() = default;
+  virtual void reset() = 0;
+  /// One tick. Allocation-free, never throws.
+  virtual void update(const ControlInput& in, PerChannel& request_kV) = 0;
+  virtual std::string_view name() const = 0;
+  /// How far ahead the controller wants the reference (0 for none).
+  virtual double lookahead_s() const { return 0.0; }
+};
+
+/// The paper's controller: one PaperPid per muscle, output in amplifier input volts, converted to kV
+/// through each channel's amplifier gain for the supervisor.
+class PaperController final : public Controller {
+ public:
+  PaperController(const PaperGainSet& gains, const PerChannel& amp_gain_V_per_V, const PerChannel& limit_kV,
+                  double output_lowpass_alpha);
+  void reset() override;
+  void update(const ControlInput& in, PerChannel& request_kV) override;
+  std::string_view name() const override { return "paper"; }
+
+ private:
+  std::array<PaperPid, kNumChannels> pid_;
+  PerChannel gain_kV_per_V_{};
+};
+
+struct FfPiGains {
+  double kp_kV_per_mm = 1.0;    ///< proportional on the tendon-space error
+  double ki_kV_per_mm_s = 4.0;  ///< integral, per second (not per tick)
+  double lookahead_s = 0.04;    ///< feedforward lead over the hydraulic lag and the loop delay
+};
+
+/// Ours: feedforward from the identified inverse actuator model, plus PI in tendon space.
+class FfPiController final : public Controller {
+ public:
+  FfPiController(const ActuatorInverseModel& model, const FfPiGains& g, const PerChannel& limit_kV, double tick_s);
+  void reset() override;
+  void update(const ControlInput& in, PerChannel& request_kV) override;
+  std::string_view name() const override { return "ff-pi"; }
+  double lookahead_s() const override { return g_.lookahead_s; }
+
+ private:
+  ActuatorInverseModel model_;
+  FfPiGains g_;
+  PerChannel limit_kV_{};
+  double tick_s_;
+  PerChannel integ_kV_{};
+};
+
+}  // namespace hasel::control

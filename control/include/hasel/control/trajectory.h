@@ -1,0 +1,89 @@
+#pragma once
+// Reference trajectories on the sphere of radius l_m ([P] "Task Space Control"). Shapes are drawn in
+// the tangent plane at the rest pose (u along +x, v along +y, mm) and projected centrally onto the
+// sphere, so every reference point lies on it exactly.
+#include <Eigen/Core>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "hasel/common/rotation.h"
+
+namespace hasel::control {
+
+struct TrajectoryPoint {
+  Eigen::Vector3d p_mm = Eigen::Vector3d::Zero();
+  Eigen::Vector3d v_mm_per_s = Eigen::Vector3d::Zero();
+  double phi_rad = 0.0, theta_rad = 0.0;
+};
+
+class Trajectory {
+ public:
+  virtual ~Trajectory() = default;
+  virtual double duration_s() const = 0;
+  /// Reference at time t (clamped to [0, duration]). Allocation-free.
+  virtual TrajectoryPoint sample(double t_s) const = 0;
+  virtual std::string name() const = 0;
+};
+
+/// The fixed sizes of the evaluation trajectories. The paper does not give them; these use a good
+/// part of the +-40 deg workspace and stay fixed so results stay comparable (docs/EXPERIMENTS.md).
+struct LemniscateSpec {
+  double period_s = 25.0;         ///< [P] T = 25 s
+  double half_width_mm = 35.0;    ///< along u (x): +-35 mm, ~ +-19 deg of theta at l_m = 100 mm
+  double half_height_mm = 15.0;   ///< along v (y): +-15 mm, ~ +-8.6 deg of phi
+};
+struct StarSpec {
+  double period_s = 40.0;         ///< [P] T = 40 s
+  double outer_radius_mm = 30.0;  ///< five tips at 30 mm (~17 deg)
+  double inner_radius_mm = 12.0;  ///< five inner corners at 12 mm
+  int points = 5;
+};
+struct CircleSpec {
+  double period_s = 10.0;
+  double radius_mm = 20.0;
+  double center_u_mm = 0.0, center_v_mm = 0.0;
+};
+
+std::unique_ptr<Trajectory> make_lemniscate(double l_m_mm, const LemniscateSpec& s = {});
+std::unique_ptr<Trajectory> make_star(double l_m_mm, const StarSpec& s = {});
+std::unique_ptr<Trajectory> make_circle(double l_m_mm, const CircleSpec& s);
+std::unique_ptr<Trajectory> make_hold(double l_m_mm, double phi_rad, double theta_rad, double duration_s);
+/// Minimum-jerk move in joint space from one pose to another.
+std::unique_ptr<Trajectory> make_goto(double l_m_mm, EulerAngles from, EulerAngles to, double duration_s);
+
+struct Waypoint {
+  double t_s = 0.0;
+  double phi_rad = 0.0, theta_rad = 0.0;
+};
+/// Timed joint-space waypoints, interpolated by a C1 cubic Hermite (Catmull-Rom tangents, zero
+/// velocity at both ends). Throws InvalidArgument for fewer than 2 points, non-finite values or time
+/// that is not strictly increasing.
+std::unique_ptr<Trajectory> make_waypoints(double l_m_mm, const std::vector<Waypoint>& points);
+
+/// A trajectory that first moves smoothly from `from` to the start of `main` over `lead_in_s`, holds
+/// there for `settle_s`, then runs `main` `repeats` times back to back (a closed shape repeats
+/// seamlessly). sample() times are those of the whole; measured_start_s() is where the last
+/// repetition begins: the steady-state period that results are measured on.
+class Sequenced final : public Trajectory {
+ public:
+  Sequenced(double l_m_mm, EulerAngles from, std::unique_ptr<Trajectory> main, double lead_in_s, double settle_s,
+            int repeats = 1);
+  double duration_s() const override;
+  TrajectoryPoint sample(double t_s) const override;
+  std::string name() const override { return main_->name(); }
+  double main_start_s() const { return lead_in_s_ + settle_s_; }
+  double measured_start_s() const { return main_start_s() + (repeats_ - 1) * main_->duration_s(); }
+  const Trajectory& main() const { return *main_; }
+
+ private:
+  std::unique_ptr<Trajectory> lead_in_;
+  std::unique_ptr<Trajectory> main_;
+  double lead_in_s_, settle_s_;
+  int repeats_;
+};
+
+/// Point on the sphere from tangent-plane coordinates at the rest pose.
+Eigen::Vector3d project_to_sphere(double u_mm, double v_mm, double l_m_mm);
+
+}  // namespace hasel::control

@@ -1,0 +1,281 @@
+#include "hasel/control/trajectory.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+
+#include "hasel/common/error.h"
+
+namespace hasel::control {
+
+namespace {
+constexpr double kTwoPi = 2.0 * std::numbers::pi;
+constexpr double kMaxConeRad = 45.0 * std::numbers::pi / 180.0;  // workspace cone half-angle
+
+TrajectoryPoint from_angles(double phi, double theta, double phi_rate, double theta_rate, double l_m) {
+  TrajectoryPoint p;
+  p.phi_rad = phi;
+  p.theta_rad = theta;
+  p.p_mm = tip_position_mm(rotation_from_euler(phi, theta), l_m);
+  // d/dt of (-l s_theta c_phi, l s_phi, -l c_theta c_phi)
+  const double sp = std::sin(phi), cp = std::cos(phi), st = std::sin(theta), ct = std::cos(theta);
+  p.v_mm_per_s = l_m * Eigen::Vector3d(-ct * cp * theta_rate + st * sp * phi_rate, cp * phi_rate,
+                                       st * cp * theta_rate + ct * sp * phi_rate);
+  return p;
+}
+
+// A shape in the tangent plane: (u, v) and its time derivative.
+class PlanarShape : public Trajectory {
+ public:
+  PlanarShape(double l_m, double period) : l_m_(l_m), period_(period) {}
+  double duration_s() const override { return period_; }
+  TrajectoryPoint sample(double t) const override {
+    t = std::clamp(t, 0.0, period_);
+    double u, v, du, dv;
+    uv(t, u, v, du, dv);
+    TrajectoryPoint p;
+    const Eigen::Vector3d a(u, v, -l_m_);
+    const double n = a.norm();
+    p.p_mm = l_m_ * a / n;
+    const Eigen::Vector3d da(du, dv, 0.0);
+    p.v_mm_per_s = l_m_ * (da / n - a * (a.dot(da)) / (n * n * n));
+    const EulerAngles e = euler_from_tip(p.p_mm);
+    p.phi_rad = e.phi_rad;
+    p.theta_rad = e.theta_rad;
+    return p;
+  }
+
+ protected:
+  virtual void uv(double t, double& u, double& v, double& du, double& dv) const = 0;
+  double l_m_, period_;
+};
+
+class Lemniscate final : public PlanarShape {
+ public:
+  Lemniscate(double l_m, const LemniscateSpec& s) : PlanarShape(l_m, s.period_s), s_(s) {}
+  std::string name() const override { return "lemniscate"; }
+
+ private:
+  // Lemniscate of Gerono: u = a sin(wt), v = b sin(2wt). Starts at the rest pose.
+  void uv(double t, double& u, double& v, double& du, double& dv) const override {
+    const double w = kTwoPi / s_.period_s;
+    u = s_.half_width_mm * std::sin(w * t);
+    v = s_.half_height_mm * std::sin(2.0 * w * t);
+    du = s_.half_width_mm * w * std::cos(w * t);
+    dv = s_.half_height_mm * 2.0 * w * std::cos(2.0 * w * t);
+  }
+  LemniscateSpec s_;
+};
+
+class Star final : public PlanarShape {
+ public:
+  Star(double l_m, const StarSpec& s) : PlanarShape(l_m, s.period_s), s_(s) {
+    const int n = 2 * s.points;
+    for (int k = 0; k <= n; ++k) {
+      const double ang = std::numbers::pi / 2.0 + kTwoPi * k / n;
+      const double r = (k % 2 == 0) ? s.outer_radius_mm : s.inner_radius_mm;
+      vu_.push_back(r * std::cos(ang));
+      vv_.push_back(r * std::sin(ang));
+    }
+    cum_.push_back(0.0);
+    for (int k = 0; k < n; ++k) cum_.push_back(cum_.back() + std::hypot(vu_[k + 1] - vu_[k], vv_[k + 1] - vv_[k]));
+  }
+  std::string name() const override { return "star"; }
+
+ private:
+  // Constant speed along the outline, starting at the top tip.
+  void uv(double t, double& u, double& v, double& du, double& dv) const override {
+    const double total = cum_.back();
+    const double speed = total / s_.period_s;
+    const double s = std::clamp(t * speed, 0.0, total);
+    std::size_t k = std::upper_bound(cum_.begin(), cum_.end(), s) - cum_.begin();
+    k = std::clamp<std::size_t>(k, 1, cum_.size() - 1) - 1;
+    const double seg = cum_[k + 1] - cum_[k];
+    const double f = (s - cum_[k]) / seg;
+    u = vu_[k] + f * (vu_[k + 1] - vu_[k]);
+    v = vv_[k] + f * (vv_[k + 1] - vv_[k]);
+    du = (vu_[k + 1] - vu_[k]) / seg * speed;
+    dv = (vv_[k + 1] - vv_[k]) / seg * speed;
+  }
+  StarSpec s_;
+  std::vector<double> vu_, vv_, cum_;
+};
+
+class Circle final : public PlanarShape {
+ public:
+  Circle(double l_m, const CircleSpec& s) : PlanarShape(l_m, s.period_s), s_(s) {}
+  std::string name() const override { return "circle"; }
+
+ private:
+  void uv(double t, double& u, double& v, double& du, double& dv) const override {
+    const double w = kTwoPi / s_.period_s;
+    u = s_.center_u_mm + s_.radius_mm * std::cos(w * t);
+    v = s_.center_v_mm + s_.radius_mm * std::sin(w * t);
+    du = -s_.radius_mm * w * std::sin(w * t);
+    dv = s_.radius_mm * w * std::cos(w * t);
+  }
+  CircleSpec s_;
+};
+
+class Hold final : public Trajectory {
+ public:
+  Hold(double l_m, double phi, double theta, double d) : p_(from_angles(phi, theta, 0, 0, l_m)), d_(d) {}
+  double duration_s() const override { return d_; }
+  TrajectoryPoint sample(double) const override { return p_; }
+  std::string name() const override { return "hold"; }
+
+ private:
+  TrajectoryPoint p_;
+  double d_;
+};
+
+class MinJerk final : public Trajectory {
+ public:
+  MinJerk(double l_m, EulerAngles a, EulerAngles b, double d) : l_m_(l_m), a_(a), b_(b), d_(d) {}
+  double duration_s() const override { return d_; }
+  TrajectoryPoint sample(double t) const override {
+    const double s = std::clamp(t / d_, 0.0, 1.0);
+    const double h = s * s * s * (10.0 - 15.0 * s + 6.0 * s * s);
+    const double dh = 30.0 * s * s * (1.0 - s) * (1.0 - s) / d_;
+    return from_angles(a_.phi_rad + h * (b_.phi_rad - a_.phi_rad), a_.theta_rad + h * (b_.theta_rad - a_.theta_rad),
+                       dh * (b_.phi_rad - a_.phi_rad), dh * (b_.theta_rad - a_.theta_rad), l_m_);
+  }
+  std::string name() const override { return "goto"; }
+
+ private:
+  double l_m_;
+  EulerAngles a_, b_;
+  double d_;
+};
+
+class Waypoints final : public Trajectory {
+ public:
+  Waypoints(double l_m, std::vector<Waypoint> w) : l_m_(l_m), w_(std::move(w)) {
+    const std::size_t n = w_.size();
+    mp_.assign(n, 0.0);
+    mt_.assign(n, 0.0);
+    for (std::size_t i = 1; i + 1 < n; ++i) {
+      const double dt = w_[i + 1].t_s - w_[i - 1].t_s;
+      mp_[i] = (w_[i + 1].phi_rad - w_[i - 1].phi_rad) / dt;
+      mt_[i] = (w_[i + 1].theta_rad - w_[i - 1].theta_rad) / dt;
+    }
+  }
+  double duration_s() const override { return w_.back().t_s - w_.front().t_s; }
+  TrajectoryPoint sample(double t) const override {
+    const double tt = std::clamp(t + w_.front().t_s, w_.front().t_s, w_.back().t_s);
+    std::size_t k = 0;
+    while (k + 2 < w_.size() && tt > w_[k + 1].t_s) ++k;
+    const double h = w_[k + 1].t_s - w_[k].t_s, s = (tt - w_[k].t_s) / h;
+    const double h00 = 2 * s * s * s - 3 * s * s + 1, h10 = s * s * s - 2 * s * s + s, h01 = -2 * s * s * s + 3 * s * s,
+                 h11 = s * s * s - s * s;
+    const double d00 = (6 * s * s - 6 * s) / h, d10 = (3 * s * s - 4 * s + 1), d01 = (-6 * s * s + 6 * s) / h,
+                 d11 = (3 * s * s - 2 * s);
+    auto interp = [&](double y0, double y1, double m0, double m1, double& y, double& dy) {
+      y = h00 * y0 + h10 * h * m0 + h01 * y1 + h11 * h * m1;
+      dy = d00 * y0 + d10 * m0 + d01 * y1 + d11 * m1;
+    };
+    double phi, dphi, theta, dtheta;
+    interp(w_[k].phi_rad, w_[k + 1].phi_rad, mp_[k], mp_[k + 1], phi, dphi);
+    interp(w_[k].theta_rad, w_[k + 1].theta_rad, mt_[k], mt_[k + 1], theta, dtheta);
+    return from_angles(phi, theta, dphi, dtheta, l_m_);
+  }
+  std::string name() const override { return "waypoints"; }
+
+ private:
+  double l_m_;
+  std::vector<Waypoint> w_;
+  std::vector<double> mp_, mt_;
+};
+
+void check_l_m(double l_m) { require(std::isfinite(l_m) && l_m > 0.0, "l_m_mm", l_m, "must be positive"); }
+void check_period(const char* field, double p) {
+  require(std::isfinite(p) && p > 0.0 && p < 3600.0, field, p, "must be in (0, 3600) s");
+}
+void check_cone(const char* field, double r_mm, double l_m) {
+  require(std::isfinite(r_mm) && r_mm >= 0.0, field, r_mm, "must be finite and >= 0");
+  require(std::atan(r_mm / l_m) <= kMaxConeRad, field, r_mm, "leaves the 45 deg workspace cone");
+}
+void check_angle(const std::string& field, double a) {
+  require(std::isfinite(a) && std::abs(a) <= kMaxConeRad, field, a, "must be finite and within +-45 deg (rad)");
+}
+}  // namespace
+
+Eigen::Vector3d project_to_sphere(double u, double v, double l_m) {
+  const Eigen::Vector3d a(u, v, -l_m);
+  return l_m * a / a.norm();
+}
+
+std::unique_ptr<Trajectory> make_lemniscate(double l_m, const LemniscateSpec& s) {
+  check_l_m(l_m);
+  check_period("lemniscate.period_s", s.period_s);
+  check_cone("lemniscate.half_width_mm", s.half_width_mm, l_m);
+  check_cone("lemniscate.half_height_mm", s.half_height_mm, l_m);
+  return std::make_unique<Lemniscate>(l_m, s);
+}
+std::unique_ptr<Trajectory> make_star(double l_m, const StarSpec& s) {
+  check_l_m(l_m);
+  check_period("star.period_s", s.period_s);
+  check_cone("star.outer_radius_mm", s.outer_radius_mm, l_m);
+  require(s.inner_radius_mm > 0 && s.inner_radius_mm < s.outer_radius_mm, "star.inner_radius_mm", s.inner_radius_mm,
+          "must be in (0, outer_radius_mm)");
+  require(s.points >= 3 && s.points <= 12, "star.points", s.points, "must be 3..12");
+  return std::make_unique<Star>(l_m, s);
+}
+std::unique_ptr<Trajectory> make_circle(double l_m, const CircleSpec& s) {
+  check_l_m(l_m);
+  check_period("circle.period_s", s.period_s);
+  check_cone("circle.radius_mm", s.radius_mm + std::hypot(s.center_u_mm, s.center_v_mm), l_m);
+  return std::make_unique<Circle>(l_m, s);
+}
+std::unique_ptr<Trajectory> make_hold(double l_m, double phi, double theta, double d) {
+  check_l_m(l_m);
+  check_angle("hold.phi_rad", phi);
+  check_angle("hold.theta_rad", theta);
+  check_period("hold.duration_s", d);
+  return std::make_unique<Hold>(l_m, phi, theta, d);
+}
+std::unique_ptr<Trajectory> make_goto(double l_m, EulerAngles a, EulerAngles b, double d) {
+  check_l_m(l_m);
+  check_angle("goto.from.phi_rad", a.phi_rad);
+  check_angle("goto.from.theta_rad", a.theta_rad);
+  check_angle("goto.phi_rad", b.phi_rad);
+  check_angle("goto.theta_rad", b.theta_rad);
+  check_period("goto.duration_s", d);
+  return std::make_unique<MinJerk>(l_m, a, b, d);
+}
+std::unique_ptr<Trajectory> make_waypoints(double l_m, const std::vector<Waypoint>& w) {
+  check_l_m(l_m);
+  require(w.size() >= 2, "waypoints.size", w.size(), "need at least 2 points");
+  require(w.size() <= 100000, "waypoints.size", w.size(), "too many points (max 100000)");
+  for (std::size_t i = 0; i < w.size(); ++i) {
+    const std::string f = "waypoints[" + std::to_string(i) + "]";
+    require(std::isfinite(w[i].t_s), f + ".t_s", w[i].t_s, "must be finite");
+    check_angle(f + ".phi_rad", w[i].phi_rad);
+    check_angle(f + ".theta_rad", w[i].theta_rad);
+    if (i > 0) require(w[i].t_s > w[i - 1].t_s, f + ".t_s", w[i].t_s, "time must be strictly increasing");
+  }
+  return std::make_unique<Waypoints>(l_m, w);
+}
+
+Sequenced::Sequenced(double l_m, EulerAngles from, std::unique_ptr<Trajectory> main, double lead_in_s, double settle_s,
+                     int repeats)
+    : main_(std::move(main)), lead_in_s_(lead_in_s), settle_s_(settle_s), repeats_(repeats) {
+  require(repeats >= 1 && repeats <= 100, "repeats", repeats, "must be 1..100");
+  const auto start = main_->sample(0.0);
+  lead_in_ = make_goto(l_m, from, {start.phi_rad, start.theta_rad}, std::max(lead_in_s, 1e-3));
+}
+double Sequenced::duration_s() const { return main_start_s() + repeats_ * main_->duration_s(); }
+TrajectoryPoint Sequenced::sample(double t) const {
+  if (t < lead_in_s_) return lead_in_->sample(t);
+  if (t < main_start_s()) {
+    auto p = main_->sample(0.0);
+    p.v_mm_per_s.setZero();
+    return p;
+  }
+  const double period = main_->duration_s();
+  const double tm = t - main_start_s();
+  const int k = std::min(repeats_ - 1, static_cast<int>(tm / period));
+  return main_->sample(tm - k * period);
+}
+
+}  // namespace hasel::control

@@ -1,0 +1,56 @@
+#pragma once
+// Sensing DAQ interface: 4 analog-in channels at 200 kHz read in blocks (paper, "Experimental Setup":
+// two NI myDAQ at 200 kHz). Real hardware and drivers/sim implement the same interface.
+#include <chrono>
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "hasel/common/channels.h"
+
+namespace hasel::drivers {
+
+/// The excitation that drives the four sensing circuits (paper Fig. 2B: 10 Vpp, 2 kHz, amplified 2x).
+/// The signal is generated on the rig, so the DAQ reports its phase at the block's first sample;
+/// a lock-in front end demodulates against it.
+struct ExcitationReference {
+  double frequency_Hz = 0.0;
+  double amplitude_V = 0.0;         ///< peak amplitude at the sensing circuit's input
+  double phase_at_first_rad = 0.0;  ///< phase of sin() at the block's first sample
+};
+
+/// One block of samples. Memory is allocated once (at configure time) and reused every tick.
+struct SensingBlock {
+  std::uint64_t first_sample = 0;          ///< DAQ sample counter of the block's first sample
+  std::chrono::nanoseconds timestamp{0};   ///< DAQ time of the first sample
+  double sample_rate_Hz = 0.0;
+  double volts_per_code = 0.0;             ///< ADC step: volts = code * volts_per_code
+  std::size_t num_samples = 0;             ///< samples per channel in this block
+  std::vector<std::int16_t> codes;         ///< interleaved [sample][channel], size >= num_samples*4
+  ExcitationReference excitation;
+
+  double volts(std::size_t sample, std::size_t channel) const {
+    return static_cast<double>(codes[sample * kNumChannels + channel]) * volts_per_code;
+  }
+};
+
+enum class DaqStatus { kOk, kTimeout, kError };
+
+/// Analog-in of the four sensing channels.
+class SensingDaq {
+ public:
+  virtual ~SensingDaq() = default;
+  virtual double sample_rate_Hz() const = 0;
+  /// Samples per channel in one block (sample rate / control rate).
+  virtual std::size_t block_size() const = 0;
+  /// Reads the next block into `out` (already sized by `allocate`). Never allocates.
+  virtual DaqStatus read_block(SensingBlock& out) = 0;
+  /// Sizes a block for this DAQ; called once at configure time.
+  void allocate(SensingBlock& out) const {
+    out.codes.assign(block_size() * kNumChannels, 0);
+    out.num_samples = block_size();
+    out.sample_rate_Hz = sample_rate_Hz();
+  }
+};
+
+}  // namespace hasel::drivers

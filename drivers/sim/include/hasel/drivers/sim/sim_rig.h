@@ -1,0 +1,116 @@
+#pragma once
+// The simulated rig: a deterministic, seeded physical model of the paper's shoulder behind the same
+// DAQ, amplifier and motion-capture interfaces as the real hardware (ros2_control's
+// mock_components habit). Virtual time: each DAQ block read advances the plant by one block.
+#include <Eigen/Core>
+#include <array>
+#include <chrono>
+#include <memory>
+#include <utility>
+#include <vector>
+
+#include "hasel/common/rng.h"
+#include "hasel/drivers/amplifier.h"
+#include "hasel/drivers/motion_capture.h"
+#include "hasel/drivers/sensing_daq.h"
+#include "hasel/drivers/sim/hasel_actuator.h"
+#include "hasel/drivers/sim/sim_params.h"
+
+namespace hasel::drivers::sim {
+
+/// What really happened on the simulated rig. For recording and evaluation only: no controller or
+/// estimator reads it (they get the DAQ and mocap like on the real rig).
+struct PlantTruth {
+  double phi_rad = 0.0, theta_rad = 0.0;
+  double phi_rate_rad_per_s = 0.0, theta_rate_rad_per_s = 0.0;
+  Eigen::Matrix3d R_RL = Eigen::Matrix3d::Identity();  ///< link in rig frame
+  Eigen::Vector3d p_tip_mm{0.0, 0.0, -100.0};
+  PerChannel hv_kV{};            ///< amplifier outputs at the HASELs
+  PerChannel hasel_q_mm{};       ///< each HASEL's own contraction
+  PerChannel tendon_q_mm{};      ///< contraction each HASEL would need for its tendon to be taut
+  PerChannel tension_N{};
+  PerChannel sensing_amplitude_V{};  ///< noise-free V_H amplitude at the DAQ input
+};
+
+class SimRig {
+ public:
+  explicit SimRig(const SimRigParams& params);
+  ~SimRig();
+  SimRig(const SimRig&) = delete;
+  SimRig& operator=(const SimRig&) = delete;
+
+  SensingDaq& daq();
+  AmplifierOutputs& amplifiers();
+  MotionCapture& mocap();
+
+  const PlantTruth& truth() const { return truth_; }
+  const SimRigParams& params() const { return p_; }
+  std::chrono::nanoseconds now() const { return now_; }
+  std::uint64_t sample_counter() const { return sample_counter_; }
+
+  /// Places the link at a pose at rest (tests and experiment set-up only).
+  void set_pose(double phi_rad, double theta_rad);
+
+ private:
+  friend class SimDaq;
+  friend class SimAmplifiers;
+  friend class SimMocap;
+
+  void advance_block(SensingBlock& out);
+  void step_plant(double dt_s);
+  void update_sensing_phasors();
+  void synthesize(SensingBlock& out, std::size_t first, std::size_t count, const float* a0,
+                  const float* b0);
+  void capture_mocap_frames();
+
+  SimRigParams p_;
+  std::array<HaselActuator, kNumChannels> hasel_;
+  Rng rng_;
+  Rng noise_rng_;
+  Rng mocap_rng_;
+
+  // Joint state.
+  double phi_ = 0.0, theta_ = 0.0, phi_rate_ = 0.0, theta_rate_ = 0.0;
+  std::array<Eigen::Vector3d, kNumChannels> attach_L_mm_{};  ///< attachment points, link frame
+  std::array<Eigen::Vector3d, kNumChannels> eyelet_mm_{};    ///< routing eyelets, rig frame
+  std::array<double, kNumChannels> tendon_free_mm_{};        ///< rest length + slack
+  double mass_kg_ = 0.0, com_m_ = 0.0, inertia_perp_ = 0.0;
+
+  // Amplifiers.
+  PerChannel cmd_input_V_{};
+  PerChannel hv_kV_{};
+  PerChannel hv_prev_block_kV_{};
+  std::array<AmplifierInfo, kNumChannels> amp_info_{};
+  std::array<bool, kNumChannels> amp_fault_{};
+
+  // Sensing.
+  std::array<double, kNumChannels> area_scale_{}, gap_scale_{}, R_scale_{};
+  std::array<float, kNumChannels> mains_a_{}, mains_b_{};
+  alignas(16) std::array<float, kNumChannels> phasor_a_{}, phasor_b_{};  ///< sin / cos parts, V
+  double excitation_drift_ = 0.0;
+  float table_normal();
+  std::shared_ptr<const std::vector<float>> noise_table_;  ///< pre-drawn N(0,1), interleaved by channel
+  std::size_t noise_frames_ = 0;     ///< table length in 4-channel frames (power of two)
+  std::size_t noise_offset_ = 0;
+  std::vector<float> ref_sin_, ref_cos_, mains_sin_, mains_cos_;
+  std::vector<std::pair<float, float>> exc_period_, mains_period_;  ///< sin, cos over one period
+  double volts_per_code_ = 0.0;
+
+  // Mocap.
+  struct PendingFrame { MocapFrame frame; std::chrono::nanoseconds deliver_at; };
+  std::vector<PendingFrame> mocap_pending_;
+  MocapFrame mocap_latest_;
+  bool mocap_has_frame_ = false;
+  std::uint32_t mocap_frame_number_ = 0;
+  std::chrono::nanoseconds next_mocap_capture_{0};
+
+  std::chrono::nanoseconds now_{0};
+  std::uint64_t sample_counter_ = 0;
+  PlantTruth truth_;
+
+  std::unique_ptr<SensingDaq> daq_;
+  std::unique_ptr<AmplifierOutputs> amps_;
+  std::unique_ptr<MotionCapture> mocap_;
+};
+
+}  // namespace hasel::drivers::sim

@@ -1,0 +1,84 @@
+#pragma once
+// Sensing front ends: one DAQ block in, one amplitude per channel out, once per control tick.
+#include <array>
+#include <memory>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "hasel/common/channels.h"
+#include "hasel/drivers/sensing_daq.h"
+
+namespace hasel::estimation {
+
+class SensingFrontEnd {
+ public:
+  virtual ~SensingFrontEnd() = default;
+  /// Turns one block into one value per channel (volts, RMS-equivalent). Never allocates.
+  virtual void process(const drivers::SensingBlock& block, PerChannel& out_V) = 0;
+  virtual void reset() = 0;
+  /// Low-frequency group delay from the signal to the output, s.
+  virtual double group_delay_s() const = 0;
+  virtual std::string_view name() const = 0;
+};
+
+struct PaperFrontEndConfig {
+  double bandpass_center_Hz = 2000.0;  ///< [P] band-pass around the 2 kHz excitation
+  double bandpass_q = 2.0;             ///< our choice: 1 kHz wide, passes the carrier's sidebands
+  std::size_t moving_average_window = 20;  ///< [P] "Experimental Setup": window of 20
+};
+
+/// The paper's processing: band-pass, RMS per control tick, moving average of window 20.
+class PaperFrontEnd final : public SensingFrontEnd {
+ public:
+  PaperFrontEnd(const PaperFrontEndConfig& cfg, double sample_rate_Hz, double tick_s);
+  void process(const drivers::SensingBlock& block, PerChannel& out_V) override;
+  void reset() override;
+  double group_delay_s() const override;
+  std::string_view name() const override { return "paper"; }
+
+ private:
+  PaperFrontEndConfig cfg_;
+  double tick_s_;
+  float b0_, b2_, a1_, a2_;  // biquad, b1 = 0
+  alignas(16) std::array<float, kNumChannels> z1_{}, z2_{};
+  std::vector<PerChannel> history_;
+  std::size_t head_ = 0, filled_ = 0;
+};
+
+struct LockInConfig {
+  double lowpass_tau_s = 0.005;  ///< first-order low-pass across ticks after the per-block boxcar
+};
+
+/// Synchronous I/Q demodulation against the DAQ's excitation reference. The per-block integral
+/// over whole carrier periods nulls DC and the carrier's harmonics; a one-pole low-pass across ticks
+/// follows. Group delay: half a block plus tau (7.5 ms at 200 Hz, tau = 5 ms), against the paper
+/// chain's 50 ms.
+class LockInFrontEnd final : public SensingFrontEnd {
+ public:
+  LockInFrontEnd(const LockInConfig& cfg, double sample_rate_Hz, double tick_s, std::size_t block_size);
+  void process(const drivers::SensingBlock& block, PerChannel& out_V) override;
+  void reset() override;
+  double group_delay_s() const override { return 0.5 * tick_s_ + cfg_.lowpass_tau_s; }
+  std::string_view name() const override { return "lock-in"; }
+  /// The last block's carrier phase per channel relative to the excitation, rad.
+  const PerChannel& phase_rad() const { return phase_rad_; }
+
+ private:
+  void build_reference(const drivers::ExcitationReference& ref, double sample_rate_Hz, std::size_t n);
+  LockInConfig cfg_;
+  double tick_s_;
+  double alpha_;
+  std::vector<float> ref_sin_, ref_cos_;
+  double cached_phase_ = -1.0, cached_freq_ = -1.0;
+  std::size_t cached_n_ = 0;
+  PerChannel state_{};
+  PerChannel phase_rad_{};
+  bool primed_ = false;
+};
+
+/// "paper" or "lock-in"; throws InvalidArgument naming `field` for anything else.
+std::unique_ptr<SensingFrontEnd> make_front_end(const std::string& name, double sample_rate_Hz, double tick_s,
+                                                std::size_t block_size, const std::string& field = "front_end");
+
+}  // namespace hasel::estimation

@@ -1,0 +1,87 @@
+#pragma once
+// The paper's estimator ([P] "Mapping Self-Sensing Voltages to Displacement"): a third-order
+// polynomial regression (phi, theta) = f(V_phi1, V_phi2, V_theta1, V_theta2), all 35 monomials of
+// the four inputs, on normalized inputs, fitted by ridge-regularized least squares.
+#include <Eigen/Core>
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "hasel/common/channels.h"
+
+namespace hasel::estimation {
+
+inline constexpr std::size_t kNumMonomials = 35;  // C(4 + 3, 3)
+using Exponents = std::array<int, kNumChannels>;
+
+/// The 35 exponent tuples in graded lexicographic order (degree 0, then 1, 2, 3).
+const std::array<Exponents, kNumMonomials>& monomial_order();
+
+/// One training sample: four sensing voltages and the mocap truth.
+struct Sample {
+  PerChannel voltage_V{};
+  double phi_rad = 0.0;
+  double theta_rad = 0.0;
+};
+
+struct FitOptions {
+  double ridge_lambda = 1e-6;   ///< relative to the mean diagonal of the normal matrix
+  double test_fraction = 0.2;   ///< [P] test size 0.2
+  double chunk_s = 1.0;         ///< split by contiguous chunks: neighbours in time are not independent
+  double sample_period_s = 0.005;
+  std::uint64_t seed = 1;
+};
+
+struct FitMetrics {
+  double train_rmse_phi_deg = 0, train_rmse_theta_deg = 0;
+  double test_rmse_phi_deg = 0, test_rmse_theta_deg = 0;
+  double r2_phi = 0, r2_theta = 0, r2 = 0;  ///< on the test split; r2 is the mean of the two
+  std::size_t train_samples = 0, test_samples = 0;
+};
+
+/// What the training data was, kept in the model file.
+struct Provenance {
+  std::string source;      ///< e.g. "shoulder-sim calibrate"
+  std::string front_end;   ///< "paper" or "lock-in"
+  std::string sequence;    ///< name of the excitation sequence
+  double duration_s = 0.0;
+  std::uint64_t seed = 0;
+  std::string software_version;
+};
+
+struct Prediction {
+  double phi_rad = 0.0;
+  double theta_rad = 0.0;
+  bool in_range = true;  ///< false when an input lies outside the training range (+5 %)
+};
+
+class PolynomialModel {
+ public:
+  /// Fits on `samples` with an 80/20 chunked split. Throws InvalidArgument on too few, non-finite
+  /// or degenerate samples, naming the problem.
+  static PolynomialModel fit(const std::vector<Sample>& samples, const FitOptions& opt, const Provenance& prov);
+
+  /// Allocation-free; safe in the tick. Non-finite inputs give NaN outputs and in_range = false.
+  /// Inputs beyond the training range (+5 %) are saturated to it and flagged with in_range = false.
+  Prediction predict(const PerChannel& voltage_V) const;
+
+  std::string to_json() const;
+  /// Throws IoError naming the key for malformed JSON.
+  static PolynomialModel from_json(const std::string& text);
+  void save(const std::string& path) const;
+  static PolynomialModel load(const std::string& path);
+
+  const FitMetrics& metrics() const { return metrics_; }
+  const Provenance& provenance() const { return provenance_; }
+  const PerChannel& input_min() const { return in_min_; }
+  const PerChannel& input_max() const { return in_max_; }
+
+ private:
+  PerChannel mean_{}, scale_{}, in_min_{}, in_max_{};
+  std::array<double, kNumMonomials> coef_phi_{}, coef_theta_{};
+  FitMetrics metrics_;
+  Provenance provenance_;
+};
+
+}  // namespace hasel::estimation

@@ -1,0 +1,81 @@
+#pragma once
+// The paper's experimental protocol on the simulated rig, in virtual time ([P] "Results and
+// Discussion"): Table I, the open-loop range test, calibration, then every trajectory x feedback x
+// controller combination.
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "hasel/control/controller.h"
+#include "hasel/control/inverse_model.h"
+#include "hasel/control/trajectory.h"
+#include "hasel/drivers/sim/sim_params.h"
+#include "hasel/estimation/polynomial_model.h"
+#include "hasel/rig/rig_loop.h"
+
+namespace hasel::experiments {
+
+struct ProtocolConfig {
+  drivers::sim::SimRigParams rig = drivers::sim::SimRigParams::paper_defaults();
+  safety::SupervisorConfig supervisor;
+  rig::RigLoopConfig loop;
+  control::FfPiGains ff_pi;
+  double paper_ss_control_lowpass_tau_s = 0.01;  ///< [P]: self-sensing needed a control low-pass
+  double lead_in_s = 3.0;                        ///< smooth move to the trajectory's start
+  double settle_s = 2.0;                         ///< hold there before the first period
+  int repeats = 4;                               ///< periods run; the last is measured (3 warm-up: see EXPERIMENTS.md)
+  std::string out_dir;                           ///< "" = write no run files
+  std::string software_version = "0.1.0";
+};
+
+/// Defaults shared by shoulder-sim and the tests.
+ProtocolConfig default_protocol_config(std::uint64_t seed);
+
+struct Table1Result {
+  std::string actuator;
+  double load_g = 0, strain = 0, displacement_mm = 0, paper_displacement_mm = 0, error_pct = 0;
+};
+std::vector<Table1Result> run_table1(const ProtocolConfig& cfg);
+
+struct OpenLoopResult {
+  double phi_peak_to_peak_deg = 0, theta_peak_to_peak_deg = 0;
+  double simulated_s = 0;
+};
+OpenLoopResult run_open_loop(const ProtocolConfig& cfg);
+
+struct CalibrationResult {
+  estimation::PolynomialModel paper_model;   ///< on the paper front end's features
+  estimation::PolynomialModel lockin_model;  ///< on the lock-in front end's features
+  control::ActuatorInverseModel inverse;
+  std::vector<estimation::Sample> paper_training;  ///< A + B, to refit with the paper's mocap logs
+  double simulated_s = 0;
+};
+
+/// The paper's recipe for its own model ([P] "Experiment Design"): the open-loop and mocap-feedback
+/// calibration data plus the logs of its mocap-feedback runs of the evaluation trajectories.
+void refit_paper_model(CalibrationResult& cal, const std::vector<estimation::Sample>& mocap_run_logs,
+                       const ProtocolConfig& cfg);
+CalibrationResult run_calibration(const ProtocolConfig& cfg);
+
+enum class ControllerKind { kPaper, kFfPi };
+std::string to_string(ControllerKind k);
+std::string to_string(rig::Feedback f);
+
+struct TrackResult {
+  std::string trajectory, feedback, controller;
+  double rmse_mm = 0;            ///< task space, reference vs true tip, over the measured period
+  double estimate_rmse_mm = 0;   ///< self-sensing estimate vs true tip (whatever the feedback)
+  double max_error_mm = 0;
+  double paper_rmse_mm = -1;     ///< the paper's figure for this combination, where it has one
+  double simulated_s = 0;
+  std::string csv_path;
+};
+/// Runs one combination. With `log`, appends (paper front-end features, mocap angles) of every tick.
+TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, const std::string& trajectory,
+                      rig::Feedback feedback, ControllerKind controller, std::uint64_t run_stream,
+                      std::vector<estimation::Sample>* log = nullptr);
+
+std::unique_ptr<control::Trajectory> make_evaluation_trajectory(const std::string& name, double l_m_mm);
+
+}  // namespace hasel::experiments

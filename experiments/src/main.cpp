@@ -1,0 +1,208 @@
+// shoulder-sim: the paper's experiment on the simulated rig, in virtual time.
+//   shoulder-sim table1 | open-loop | calibrate | track --trajectory T --feedback F --controller C | paper
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <iostream>
+#include <nlohmann/json.hpp>
+
+#include "hasel/common/error.h"
+#include "hasel/experiments/protocol.h"
+
+using hasel::experiments::ControllerKind;
+using hasel::rig::Feedback;
+namespace ex = hasel::experiments;
+
+namespace {
+
+struct Options {
+  std::uint64_t seed = 1;
+  bool json = false;
+  bool no_timing = false;
+  bool no_plots = false;
+  std::string out = "runs";
+  std::string trajectory = "lemniscate", feedback = "self-sensing", controller = "ff-pi";
+};
+
+nlohmann::ordered_json table1_json(const std::vector<ex::Table1Result>& t) {
+  auto a = nlohmann::ordered_json::array();
+  for (const auto& r : t)
+    a.push_back({{"actuator", r.actuator}, {"load_g", r.load_g}, {"strain", r.strain},
+                 {"displacement_mm", r.displacement_mm}, {"paper_displacement_mm", r.paper_displacement_mm},
+                 {"error_pct", r.error_pct}});
+  return a;
+}
+
+nlohmann::ordered_json model_json(const hasel::estimation::PolynomialModel& m) {
+  const auto& mt = m.metrics();
+  return {{"front_end", m.provenance().front_end},
+          {"test_rmse_deg", {{"phi", mt.test_rmse_phi_deg}, {"theta", mt.test_rmse_theta_deg}}},
+          {"train_rmse_deg", {{"phi", mt.train_rmse_phi_deg}, {"theta", mt.train_rmse_theta_deg}}},
+          {"r2", mt.r2},
+          {"train_samples", mt.train_samples},
+          {"test_samples", mt.test_samples}};
+}
+
+nlohmann::ordered_json track_json(const ex::TrackResult& r) {
+  nlohmann::ordered_json j = {{"trajectory", r.trajectory}, {"feedback", r.feedback}, {"controller", r.controller},
+                              {"rmse_mm", r.rmse_mm}, {"estimate_rmse_mm", r.estimate_rmse_mm},
+                              {"max_error_mm", r.max_error_mm}};
+  if (r.paper_rmse_mm > 0) j["paper_rmse_mm"] = r.paper_rmse_mm;
+  if (!r.csv_path.empty()) j["csv"] = r.csv_path;
+  return j;
+}
+
+Feedback parse_feedback(const std::string& s) {
+  if (s == "mocap") return Feedback::kMocap;
+  if (s == "self-sensing") return Feedback::kSelfSensing;
+  throw hasel::InvalidArgument(hasel::field_message("--feedback", s, "expected 'mocap' or 'self-sensing'"));
+}
+ControllerKind parse_controller(const std::string& s) {
+  if (s == "paper") return ControllerKind::kPaper;
+  if (s == "ff-pi") return ControllerKind::kFfPi;
+  throw hasel::InvalidArgument(hasel::field_message("--controller", s, "expected 'paper' or 'ff-pi'"));
+}
+
+void plot(const std::string& csv) {
+  const std::string png = csv.substr(0, csv.size() - 4) + ".png";
+  const std::string cmd = "/usr/bin/python3 '" HASEL_SOURCE_DIR "/experiments/plot_run.py' '" + csv + "' '" + png +
+                          "' > /dev/null 2>&1";
+  if (std::system(cmd.c_str()) != 0) std::cerr << "warning: could not plot " << csv << " (matplotlib missing?)\n";
+}
+
+void print_table1(const std::vector<ex::Table1Result>& t) {
+  std::printf("Table I (5 kV step)   load   sim mm   paper mm   error\n");
+  for (const auto& r : t)
+    std::printf("  %-10s        %4.0f g  %7.3f  %8.2f   %+5.2f %%\n", r.actuator.c_str(), r.load_g, r.displacement_mm,
+                r.paper_displacement_mm, r.error_pct);
+}
+
+int run(const std::string& cmd, const Options& o) {
+  auto cfg = ex::default_protocol_config(o.seed);
+  cfg.out_dir = (cmd == "track" || cmd == "paper") ? o.out : "";
+  nlohmann::ordered_json j;
+  j["seed"] = o.seed;
+  double sim_s = 0.0;
+  const auto t0 = std::chrono::steady_clock::now();
+  std::vector<ex::TrackResult> tracks;
+
+  if (cmd == "table1" || cmd == "paper") {
+    const auto t = ex::run_table1(cfg);
+    j["table1"] = table1_json(t);
+    if (!o.json) print_table1(t);
+  }
+  if (cmd == "open-loop" || cmd == "paper") {
+    const auto r = ex::run_open_loop(cfg);
+    sim_s += r.simulated_s;
+    j["open_loop_range_deg"] = {{"phi", r.phi_peak_to_peak_deg}, {"theta", r.theta_peak_to_peak_deg}};
+    if (!o.json) std::printf("Open-loop range (5.5 kV, 3 Hz): phi %.1f deg, theta %.1f deg peak to peak\n",
+                             r.phi_peak_to_peak_deg, r.theta_peak_to_peak_deg);
+  }
+  if (cmd == "calibrate" || cmd == "track" || cmd == "paper") {
+    auto cal = ex::run_calibration(cfg);
+    sim_s += cal.simulated_s;
+    j["estimator"] = model_json(cal.lockin_model);
+    if (!o.json)
+      std::printf("Estimator (calibration only, chunked 80/20 split): lock-in test RMSE phi %.3f theta %.3f deg, "
+                  "R2 %.5f\n",
+                  cal.lockin_model.metrics().test_rmse_phi_deg, cal.lockin_model.metrics().test_rmse_theta_deg,
+                  cal.lockin_model.metrics().r2);
+    if (!o.out.empty() && cmd == "calibrate") {
+      std::filesystem::create_directories(o.out);
+      cal.lockin_model.save(o.out + "/estimator-lock-in.json");
+      cal.paper_model.save(o.out + "/estimator-paper.json");
+    }
+    std::vector<std::tuple<std::string, Feedback, ControllerKind>> combos;
+    if (cmd == "track") combos.emplace_back(o.trajectory, parse_feedback(o.feedback), parse_controller(o.controller));
+    if (cmd == "paper")
+      for (auto c : {ControllerKind::kPaper, ControllerKind::kFfPi})
+        for (auto f : {Feedback::kMocap, Feedback::kSelfSensing})
+          for (const char* t : {"lemniscate", "star"}) combos.emplace_back(t, f, c);
+    // The paper fitted its model on its mocap-feedback logs before the self-sensing runs
+    // ([P] "Experiment Design"); reproduce that for the paper's controller.
+    const bool need_paper_logs = std::any_of(combos.begin(), combos.end(), [](const auto& c) {
+      return std::get<2>(c) == ControllerKind::kPaper && std::get<1>(c) == Feedback::kSelfSensing;
+    });
+    std::uint64_t stream = 300;
+    auto arr = nlohmann::ordered_json::array();
+    if (need_paper_logs) {
+      std::vector<hasel::estimation::Sample> logs;
+      for (const char* t : {"lemniscate", "star"}) {
+        const bool listed = std::find(combos.begin(), combos.end(),
+                                      std::make_tuple(std::string(t), Feedback::kMocap, ControllerKind::kPaper)) != combos.end();
+        auto c2 = cfg;
+        if (!listed) c2.out_dir.clear();
+        tracks.push_back(ex::run_track(c2, cal, t, Feedback::kMocap, ControllerKind::kPaper, stream++, &logs));
+        sim_s += tracks.back().simulated_s;
+        if (listed) arr.push_back(track_json(tracks.back())); else tracks.pop_back();
+      }
+      ex::refit_paper_model(cal, logs, cfg);
+      combos.erase(std::remove_if(combos.begin(), combos.end(), [](const auto& c) {
+                     return std::get<2>(c) == ControllerKind::kPaper && std::get<1>(c) == Feedback::kMocap;
+                   }), combos.end());
+    }
+    j["estimator_paper"] = model_json(cal.paper_model);
+    for (const auto& [t, f, c] : combos) {
+      tracks.push_back(ex::run_track(cfg, cal, t, f, c, stream++));
+      sim_s += tracks.back().simulated_s;
+      arr.push_back(track_json(tracks.back()));
+    }
+    if (!arr.empty()) j["tracking"] = arr;
+  }
+  const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (!o.no_timing) {
+    j["simulated_s"] = sim_s;
+    j["wall_s"] = wall_s;
+    j["realtime_factor"] = wall_s > 0 ? sim_s / wall_s : 0.0;
+  }
+  if (o.json) {
+    std::cout << j.dump(2) << '\n';
+  } else {
+    if (!tracks.empty()) {
+      std::printf("\nTracking RMSE, task space (mm)       ours     paper\n");
+      for (const auto& r : tracks) {
+        std::printf("  %-10s %-12s %-6s %8.3f", r.trajectory.c_str(), r.feedback.c_str(), r.controller.c_str(), r.rmse_mm);
+        if (r.paper_rmse_mm > 0) std::printf("  %8.3f", r.paper_rmse_mm);
+        std::printf("\n");
+      }
+    }
+    if (!o.no_timing)
+      std::printf("\nSimulated %.1f s in %.2f s wall: realtime factor %.0f\n", sim_s, wall_s, sim_s / wall_s);
+  }
+  if (!o.no_plots)
+    for (const auto& r : tracks)
+      if (!r.csv_path.empty()) plot(r.csv_path);
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"shoulder-sim: the paper's experiment on the simulated rig, in virtual time"};
+  app.require_subcommand(1, 1);
+  app.fallthrough();
+  Options o;
+  app.add_option("--seed", o.seed, "seed of the simulated rig and its noise");
+  app.add_flag("--json", o.json, "print one JSON object instead of tables");
+  app.add_flag("--no-timing", o.no_timing, "leave out wall-clock figures (the JSON is then byte-identical per seed)");
+  app.add_flag("--no-plots", o.no_plots, "do not render PNG figures");
+  app.add_option("--out", o.out, "directory for run files (CSV, PNG, estimator JSON)");
+  app.add_subcommand("table1", "Table I on the simulated single-HASEL test rig");
+  app.add_subcommand("open-loop", "open-loop range test: 5.5 kV, 3 Hz, antiphase pair");
+  app.add_subcommand("calibrate", "record the calibration sequence and fit the estimators");
+  auto* track = app.add_subcommand("track", "calibrate, then track one trajectory");
+  track->add_option("--trajectory", o.trajectory, "lemniscate | star");
+  track->add_option("--feedback", o.feedback, "mocap | self-sensing");
+  track->add_option("--controller", o.controller, "paper | ff-pi");
+  app.add_subcommand("paper", "the whole protocol");
+  CLI11_PARSE(app, argc, argv);
+  try {
+    return run(app.get_subcommands().front()->get_name(), o);
+  } catch (const hasel::Error& e) {
+    std::cerr << "shoulder-sim: " << e.what() << '\n';
+    return 2;
+  }
+}

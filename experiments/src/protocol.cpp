@@ -1,0 +1,372 @@
+#include "hasel/experiments/protocol.h"
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <iomanip>
+#include <numbers>
+#include <sstream>
+
+#include "hasel/common/error.h"
+#include "hasel/common/rng.h"
+#include "hasel/control/kinematics.h"
+#include "hasel/drivers/sim/sim_rig.h"
+#include "hasel/drivers/sim/single_hasel_rig.h"
+
+namespace hasel::experiments {
+
+namespace {
+constexpr double kRadToDeg = 180.0 / std::numbers::pi;
+constexpr double kDegToRad = std::numbers::pi / 180.0;
+
+/// Drives the rig from a voltage program (kV per channel over time): the open-loop experiments.
+class OpenLoopController final : public control::Controller {
+ public:
+  explicit OpenLoopController(std::function<PerChannel(double)> program) : program_(std::move(program)) {}
+  void reset() override {}
+  void update(const control::ControlInput& in, PerChannel& request_kV) override { request_kV = program_(in.t_s); }
+  std::string_view name() const override { return "open-loop"; }
+
+ private:
+  std::function<PerChannel(double)> program_;
+};
+
+/// One simulated rig with its supervisor and loop, freshly at rest and disarmed.
+struct Stack {
+  Stack(const ProtocolConfig& cfg, std::uint64_t run_stream)
+      : params(with_stream(cfg.rig, run_stream)),
+        rig(params),
+        supervisor(rig.amplifiers(), cfg.supervisor),
+        loop(rig.daq(), rig.mocap(), supervisor, cfg.loop),
+        paper_fe(estimation::PaperFrontEndConfig{}, params.sensing.sample_rate_Hz, cfg.loop.tick_s),
+        lockin_fe(estimation::LockInConfig{}, params.sensing.sample_rate_Hz, cfg.loop.tick_s,
+                  rig.daq().block_size()) {}
+  static drivers::sim::SimRigParams with_stream(drivers::sim::SimRigParams p, std::uint64_t s) {
+    p.run_stream = s;
+    return p;
+  }
+  drivers::sim::SimRigParams params;
+  drivers::sim::SimRig rig;
+  safety::Supervisor supervisor;
+  rig::RigLoop loop;
+  estimation::PaperFrontEnd paper_fe;
+  estimation::LockInFrontEnd lockin_fe;
+};
+
+PerChannel amp_gains(const ProtocolConfig& cfg) {
+  PerChannel g{};
+  for (std::size_t i = 0; i < kNumChannels; ++i) g[i] = cfg.rig.amplifier[i].gain_V_per_V;
+  return g;
+}
+PerChannel limits(const ProtocolConfig& cfg) {
+  PerChannel l{};
+  for (std::size_t i = 0; i < kNumChannels; ++i) l[i] = cfg.supervisor.output.channel[i].limit_kV;
+  return l;
+}
+
+std::size_t ticks_for(double seconds, double tick_s) { return static_cast<std::size_t>(std::llround(seconds / tick_s)); }
+
+/// Random joint-space waypoints over the workspace disk: a calibration path that is neither the
+/// lemniscate nor the star.
+std::vector<control::Waypoint> random_waypoints(std::uint64_t seed, int count, double spacing_s, double radius_deg) {
+  Rng rng(seed);
+  std::vector<control::Waypoint> w;
+  w.push_back({0.0, 0.0, 0.0});
+  for (int i = 1; i <= count; ++i) {
+    const double r = radius_deg * std::sqrt(rng.uniform()), a = 2.0 * std::numbers::pi * rng.uniform();
+    w.push_back({i * spacing_s, r * std::sin(a) * kDegToRad, r * std::cos(a) * kDegToRad});
+  }
+  w.push_back({(count + 1) * spacing_s, 0.0, 0.0});
+  return w;
+}
+
+/// An Archimedean spiral out to `radius_mm` and back.
+std::vector<control::Waypoint> spiral(double l_m, double duration_s, double radius_mm, double turn_s, double sign) {
+  std::vector<control::Waypoint> w;
+  const double dt = 0.1;
+  for (double t = 0.0; t <= duration_s + 1e-9; t += dt) {
+    const double r = radius_mm * std::sin(std::numbers::pi * t / duration_s);
+    const double a = sign * 2.0 * std::numbers::pi * t / turn_s;
+    const auto e = euler_from_tip(control::project_to_sphere(r * std::cos(a), r * std::sin(a), l_m));
+    w.push_back({t, e.phi_rad, e.theta_rad});
+  }
+  return w;
+}
+
+double paper_rmse(const std::string& traj, rig::Feedback fb, ControllerKind c) {
+  if (c != ControllerKind::kPaper) return -1.0;
+  // [P] "Task Space Control".
+  if (traj == "lemniscate") return fb == rig::Feedback::kMocap ? 2.869 : 4.245;
+  if (traj == "star") return fb == rig::Feedback::kMocap ? 2.798 : 3.407;
+  return -1.0;
+}
+
+control::PaperRun paper_run(const std::string& traj, rig::Feedback fb) {
+  const bool ss = fb == rig::Feedback::kSelfSensing;
+  if (traj == "star") return ss ? control::PaperRun::kStarSelfSensing : control::PaperRun::kStarMocap;
+  return ss ? control::PaperRun::kLemniscateSelfSensing : control::PaperRun::kLemniscateMocap;
+}
+
+void write_csv_header(std::ostream& os) {
+  os << "t_s,measured,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,true_x_mm,true_y_mm,true_z_mm";
+  for (const char* g : {"qr", "qe", "qtrue"})
+    for (auto n : kChannelNames) os << ',' << g << '_' << n << "_mm";
+  for (auto n : kChannelNames) os << ",cmd_" << n << "_kV";
+  for (auto n : kChannelNames) os << ",sense_" << n << "_V";
+  os << '\n';
+}
+}  // namespace
+
+std::string to_string(ControllerKind k) { return k == ControllerKind::kPaper ? "paper" : "ff-pi"; }
+std::string to_string(rig::Feedback f) { return f == rig::Feedback::kMocap ? "mocap" : "self-sensing"; }
+
+ProtocolConfig default_protocol_config(std::uint64_t seed) {
+  ProtocolConfig c;
+  c.rig = drivers::sim::SimRigParams::paper_defaults(seed);
+  c.loop.tick_s = 1.0 / c.rig.control_rate_Hz;
+  c.loop.l_m_mm = c.rig.joint.l_m_mm;
+  c.supervisor.output.tick_s = c.loop.tick_s;
+  for (auto& ch : c.supervisor.output.channel) ch = {safety::kHardCeiling_kV, 100.0};
+  return c;
+}
+
+std::unique_ptr<control::Trajectory> make_evaluation_trajectory(const std::string& name, double l_m) {
+  if (name == "lemniscate") return control::make_lemniscate(l_m);
+  if (name == "star") return control::make_star(l_m);
+  throw InvalidArgument(field_message("trajectory", name, "unknown (expected 'lemniscate' or 'star')"));
+}
+
+std::vector<Table1Result> run_table1(const ProtocolConfig& cfg) {
+  std::vector<Table1Result> out;
+  for (std::size_t i = 0; i < kNumChannels; ++i) {
+    const auto& row = drivers::sim::kTableI[i];
+    for (int k = 0; k < 2; ++k) {
+      const double load = k == 0 ? drivers::sim::kTableILightLoad_kg : drivers::sim::kTableIHeavyLoad_kg;
+      const double paper = k == 0 ? row.displacement_14g_mm : row.displacement_34g_mm;
+      const auto r = drivers::sim::run_hanging_load_step(cfg.rig.hasel[i], cfg.rig.amplifier[i],
+                                                         drivers::sim::kTableIVoltage_kV, load);
+      out.push_back({row.actuator, load * 1e3, r.strain, r.displacement_mm, paper,
+                     100.0 * (r.displacement_mm - paper) / paper});
+    }
+  }
+  return out;
+}
+
+OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
+  // [P] "Ball Joint Design": 5.5 kV, 3 Hz sinusoid on a pair with half a period phase shift.
+  OpenLoopResult res;
+  const double f_Hz = 3.0, V = safety::kHardCeiling_kV, duration_s = 4.0, measure_from_s = 2.0;
+  for (int pair = 0; pair < 2; ++pair) {
+    Stack s(cfg, 100 + static_cast<std::uint64_t>(pair));
+    OpenLoopController ol([pair, f_Hz, V](double t) {
+      PerChannel v{};
+      const double x = std::sin(2.0 * std::numbers::pi * f_Hz * t);
+      v[2 * pair] = 0.5 * V * (1.0 + x);
+      v[2 * pair + 1] = 0.5 * V * (1.0 - x);
+      return v;
+    });
+    const auto hold = control::make_hold(cfg.loop.l_m_mm, 0, 0, duration_s);
+    s.loop.set_trajectory(hold.get());
+    s.loop.set_controller(&ol);
+    s.supervisor.arm();
+    s.supervisor.start_running();
+    double lo = 1e9, hi = -1e9;
+    rig::TickRecord rec;
+    for (std::size_t k = 0; k < ticks_for(duration_s, cfg.loop.tick_s); ++k) {
+      s.loop.tick(rec);
+      if (rec.t_s >= measure_from_s && rec.mocap_valid) {
+        const double a = pair == 0 ? rec.phi_mocap_rad : rec.theta_mocap_rad;
+        lo = std::min(lo, a);
+        hi = std::max(hi, a);
+      }
+    }
+    (pair == 0 ? res.phi_peak_to_peak_deg : res.theta_peak_to_peak_deg) = (hi - lo) * kRadToDeg;
+    res.simulated_s += duration_s;
+  }
+  return res;
+}
+
+CalibrationResult run_calibration(const ProtocolConfig& cfg) {
+  CalibrationResult res;
+  const double tick = cfg.loop.tick_s, l_m = cfg.loop.l_m_mm;
+  std::vector<estimation::Sample> paper_samples, lockin_samples;
+  std::vector<control::InverseSample> inverse_ab, inverse_c;
+  auto record = [&](const rig::TickRecord& r, std::vector<control::InverseSample>* inv) {
+    if (!r.mocap_valid) return;
+    paper_samples.push_back({r.sensing_V, r.phi_mocap_rad, r.theta_mocap_rad});
+    lockin_samples.push_back({r.sensing_aux_V, r.phi_mocap_rad, r.theta_mocap_rad});
+    if (inv) inv->push_back({r.q_mocap_mm, r.commanded_kV});
+  };
+  auto run = [&](Stack& s, const control::Trajectory& traj, control::Controller& c,
+                 std::vector<control::InverseSample>* inv) {
+    s.loop.set_front_end(&s.paper_fe);
+    s.loop.set_aux_front_end(&s.lockin_fe);
+    s.loop.set_feedback(rig::Feedback::kMocap);
+    s.loop.set_trajectory(&traj);
+    s.loop.set_controller(&c);
+    s.supervisor.arm();
+    s.supervisor.start_running();
+    rig::TickRecord rec;
+    const std::size_t n = ticks_for(traj.duration_s(), tick);
+    for (std::size_t k = 0; k < n; ++k) {
+      s.loop.tick(rec);
+      if (static_cast<double>(k) * tick >= 0.2) record(rec, inv);  // skip the front ends' fill (MA of 20 ticks)
+    }
+    res.simulated_s += static_cast<double>(n) * tick;
+  };
+
+  // A: open loop, each muscle on its own slow raised cosine to 5 kV: co-contraction, single pulls,
+  // and everything between ([P]: the paper trained on open-loop 5 kV sinusoids).
+  {
+    Stack s(cfg, 200);
+    const std::array<double, 4> f_Hz = {0.100, 0.137, 0.117, 0.153};
+    OpenLoopController ol([f_Hz](double t) {
+      PerChannel v{};
+      for (std::size_t i = 0; i < kNumChannels; ++i) v[i] = 5.0 * 0.5 * (1.0 - std::cos(2.0 * std::numbers::pi * f_Hz[i] * t));
+      return v;
+    });
+    const auto hold = control::make_hold(l_m, 0, 0, 40.0);
+    run(s, *hold, ol, nullptr);
+  }
+  // B: closed loop on mocap with the paper's PID along a spiral ([P]: "logs of mocap-feedback runs").
+  {
+    Stack s(cfg, 201);
+    control::PaperController pid(control::table_ii_gains(control::PaperRun::kLemniscateMocap), amp_gains(cfg),
+                                 limits(cfg), 1.0);
+    const auto traj = control::make_waypoints(l_m, spiral(l_m, 40.0, 38.0, 6.0, 1.0));
+    run(s, *traj, pid, &inverse_ab);
+  }
+  const std::size_t paper_count = paper_samples.size();
+  // Inverse actuator model from B; then C and D: ff-pi on mocap over random waypoints and a spiral
+  // the other way round, refitting the inverse model after C. These cover the workspace in the
+  // regime our controller runs in (co-contracted, every tendon taut).
+  res.inverse = control::ActuatorInverseModel::fit(inverse_ab);
+  {
+    Stack s(cfg, 202);
+    control::FfPiController ff(res.inverse, cfg.ff_pi, limits(cfg), tick);
+    const auto traj = control::make_waypoints(l_m, random_waypoints(cfg.rig.seed * 7919 + 3, 24, 2.0, 24.0));
+    run(s, *traj, ff, &inverse_c);
+  }
+  inverse_c.insert(inverse_c.end(), inverse_ab.begin(), inverse_ab.end());
+  res.inverse = control::ActuatorInverseModel::fit(inverse_c);
+  {
+    Stack s(cfg, 203);
+    control::FfPiController ff(res.inverse, cfg.ff_pi, limits(cfg), tick);
+    auto w = spiral(l_m, 30.0, 36.0, 5.0, -1.0);
+    const auto hops = random_waypoints(cfg.rig.seed * 104729 + 5, 16, 1.25, 26.0);
+    for (const auto& h : hops) w.push_back({w.back().t_s + 0.1 + h.t_s - (h.t_s > 0 ? hops[0].t_s : 0), h.phi_rad, h.theta_rad});
+    const auto traj = control::make_waypoints(l_m, w);
+    run(s, *traj, ff, nullptr);
+  }
+  paper_samples.resize(paper_count);  // the paper's model: A and B only
+  res.paper_training = paper_samples;
+  lockin_samples.erase(lockin_samples.begin(), lockin_samples.begin() + static_cast<long>(paper_count));  // ours: C, D
+
+  estimation::FitOptions opt;
+  opt.sample_period_s = tick;
+  opt.seed = cfg.rig.seed;
+  estimation::Provenance prov{"shoulder-sim calibrate", "paper", "paper model: A open-loop raised cosines 40 s + B PID spiral 40 s; "
+                              "lock-in model: C ff-pi random waypoints 50 s + D ff-pi spiral and hops 50 s", res.simulated_s, cfg.rig.seed, cfg.software_version};
+  res.paper_model = estimation::PolynomialModel::fit(paper_samples, opt, prov);
+  prov.front_end = "lock-in";
+  res.lockin_model = estimation::PolynomialModel::fit(lockin_samples, opt, prov);
+  return res;
+}
+
+void refit_paper_model(CalibrationResult& cal, const std::vector<estimation::Sample>& logs, const ProtocolConfig& cfg) {
+  std::vector<estimation::Sample> all = cal.paper_training;
+  all.insert(all.end(), logs.begin(), logs.end());
+  estimation::FitOptions opt;
+  opt.sample_period_s = cfg.loop.tick_s;
+  opt.seed = cfg.rig.seed;
+  auto prov = cal.paper_model.provenance();
+  prov.sequence += "; + the paper controller's mocap-feedback logs of the lemniscate and the star";
+  cal.paper_model = estimation::PolynomialModel::fit(all, opt, prov);
+}
+
+TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, const std::string& traj_name,
+                      rig::Feedback feedback, ControllerKind kind, std::uint64_t run_stream,
+                      std::vector<estimation::Sample>* log) {
+  Stack s(cfg, run_stream);
+  const double tick = cfg.loop.tick_s, l_m = cfg.loop.l_m_mm;
+  const bool paper = kind == ControllerKind::kPaper;
+  const bool ss = feedback == rig::Feedback::kSelfSensing;
+  estimation::SensingFrontEnd* fe = paper ? static_cast<estimation::SensingFrontEnd*>(&s.paper_fe) : &s.lockin_fe;
+  const estimation::PolynomialModel& model = paper ? cal.paper_model : cal.lockin_model;
+
+  std::unique_ptr<control::Controller> controller;
+  if (paper) {
+    const double alpha = ss ? 1.0 - std::exp(-tick / cfg.paper_ss_control_lowpass_tau_s) : 1.0;
+    controller = std::make_unique<control::PaperController>(control::table_ii_gains(paper_run(traj_name, feedback)),
+                                                            amp_gains(cfg), limits(cfg), alpha);
+  } else {
+    controller = std::make_unique<control::FfPiController>(cal.inverse, cfg.ff_pi, limits(cfg), tick);
+  }
+  control::Sequenced traj(l_m, {0.0, 0.0}, make_evaluation_trajectory(traj_name, l_m), cfg.lead_in_s, cfg.settle_s,
+                          cfg.repeats);
+
+  s.loop.set_front_end(fe);
+  s.loop.set_estimator(&model);
+  s.loop.set_controller(controller.get());
+  s.loop.set_feedback(feedback);
+  s.loop.set_trajectory(&traj);
+  s.supervisor.arm();
+  s.supervisor.start_running();
+
+  TrackResult res;
+  res.trajectory = traj_name;
+  res.feedback = to_string(feedback);
+  res.controller = to_string(kind);
+  res.paper_rmse_mm = paper_rmse(traj_name, feedback, kind);
+
+  std::ostringstream csv;
+  csv << std::setprecision(6);
+  const bool write = !cfg.out_dir.empty();
+  if (write) write_csv_header(csv);
+  double se = 0, se_est = 0;
+  std::size_t n_meas = 0;
+  rig::TickRecord rec;
+  const std::size_t n = ticks_for(traj.duration_s(), tick);
+  for (std::size_t k = 0; k < n; ++k) {
+    s.loop.tick(rec);
+    if (log != nullptr && rec.mocap_valid && static_cast<double>(k) * tick >= 1.0)
+      log->push_back({rec.sensing_V, rec.phi_mocap_rad, rec.theta_mocap_rad});
+    const auto& truth = s.rig.truth();
+    const bool measured = rec.t_s >= traj.measured_start_s();
+    if (measured) {
+      const double e = (rec.p_ref_mm - truth.p_tip_mm).norm();
+      se += e * e;
+      res.max_error_mm = std::max(res.max_error_mm, e);
+      const double ee = (rec.p_est_mm - truth.p_tip_mm).norm();
+      se_est += std::isfinite(ee) ? ee * ee : 0.0;
+      ++n_meas;
+    }
+    if (write) {
+      const auto q_true = control::tendon_map(truth.p_tip_mm, cfg.loop.tendon_map);
+      const auto& q_fb = ss ? rec.q_est_mm : rec.q_mocap_mm;
+      csv << rec.t_s - traj.measured_start_s() << ',' << (measured ? 1 : 0);
+      for (const Eigen::Vector3d* v : std::array<const Eigen::Vector3d*, 3>{&rec.p_ref_mm, &rec.p_est_mm, &truth.p_tip_mm})
+        csv << ',' << (*v)(0) << ',' << (*v)(1) << ',' << (*v)(2);
+      for (const PerChannel* q : std::array<const PerChannel*, 3>{&rec.q_ref_mm, &q_fb, &q_true})
+        for (double x : *q) csv << ',' << x;
+      for (double x : rec.commanded_kV) csv << ',' << x;
+      for (double x : rec.sensing_V) csv << ',' << x;
+      csv << '\n';
+    }
+  }
+  s.supervisor.stop();
+  res.rmse_mm = std::sqrt(se / static_cast<double>(std::max<std::size_t>(1, n_meas)));
+  res.estimate_rmse_mm = std::sqrt(se_est / static_cast<double>(std::max<std::size_t>(1, n_meas)));
+  res.simulated_s = static_cast<double>(n) * tick;
+  if (write) {
+    std::filesystem::create_directories(cfg.out_dir);
+    res.csv_path = cfg.out_dir + "/" + traj_name + "-" + res.feedback + "-" + res.controller + ".csv";
+    std::ofstream f(res.csv_path);
+    if (!f) throw IoError("cannot write run file '" + res.csv_path + "'");
+    f << csv.str();
+  }
+  return res;
+}
+
+}  // namespace hasel::experiments

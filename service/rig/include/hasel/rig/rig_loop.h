@@ -1,0 +1,82 @@
+#pragma once
+// One control tick: sense -> estimate -> control -> supervisor -> amplifiers ([P] Fig. 6B). The same
+// code runs on the experiment runner's virtual clock and in shoulderd's real-time thread. Nothing in
+// tick() blocks, allocates, logs or throws.
+#include <Eigen/Core>
+#include <chrono>
+#include <cstdint>
+
+#include "hasel/control/controller.h"
+#include "hasel/control/kinematics.h"
+#include "hasel/control/trajectory.h"
+#include "hasel/drivers/motion_capture.h"
+#include "hasel/drivers/sensing_daq.h"
+#include "hasel/estimation/estimator.h"
+#include "hasel/estimation/front_end.h"
+#include "hasel/safety/supervisor.h"
+
+namespace hasel::rig {
+
+enum class Feedback : std::uint8_t { kMocap, kSelfSensing };
+
+struct RigLoopConfig {
+  double tick_s = 0.005;               ///< [P] 200 Hz
+  double l_m_mm = 100.0;
+  control::TendonMapParams tendon_map;
+  double mocap_stale_s = 0.1;          ///< a frame older than this is not feedback
+};
+
+/// Everything one tick saw and did. Plain data, copied out of the loop.
+struct TickRecord {
+  std::uint64_t tick = 0;
+  double t_s = 0.0;                    ///< time since the trajectory started
+  Eigen::Vector3d p_ref_mm = Eigen::Vector3d::Zero();
+  Eigen::Vector3d p_est_mm = Eigen::Vector3d::Zero();
+  Eigen::Vector3d p_mocap_mm = Eigen::Vector3d::Zero();
+  double phi_est_rad = 0, theta_est_rad = 0, phi_mocap_rad = 0, theta_mocap_rad = 0;
+  PerChannel q_ref_mm{}, q_est_mm{}, q_mocap_mm{};
+  PerChannel request_kV{}, commanded_kV{};
+  PerChannel sensing_V{};              ///< the active front end's output
+  PerChannel sensing_aux_V{};          ///< the auxiliary front end's output (calibration)
+  bool estimate_valid = false, estimate_in_range = false, mocap_valid = false;
+  safety::SupervisorState state = safety::SupervisorState::kDisarmed;
+  drivers::DaqStatus daq = drivers::DaqStatus::kOk;
+};
+
+class RigLoop {
+ public:
+  RigLoop(drivers::SensingDaq& daq, drivers::MotionCapture& mocap, safety::Supervisor& supervisor,
+          const RigLoopConfig& cfg);
+
+  void set_front_end(estimation::SensingFrontEnd* fe) { front_end_ = fe; }
+  void set_aux_front_end(estimation::SensingFrontEnd* fe) { aux_front_end_ = fe; }
+  void set_estimator(const estimation::PolynomialModel* model) { model_ = model; }
+  void set_controller(control::Controller* c) { controller_ = c; }
+  /// Restarts trajectory time at 0.
+  void set_trajectory(const control::Trajectory* t) { trajectory_ = t; traj_tick_ = 0; }
+  void set_feedback(Feedback f) { feedback_ = f; }
+  Feedback feedback() const { return feedback_; }
+
+  /// Runs one tick and fills `out`. Returns false when the DAQ failed (outputs then go through the
+  /// supervisor with a zero request).
+  bool tick(TickRecord& out);
+
+  const RigLoopConfig& config() const { return cfg_; }
+
+ private:
+  drivers::SensingDaq& daq_;
+  drivers::MotionCapture& mocap_;
+  safety::Supervisor& supervisor_;
+  RigLoopConfig cfg_;
+  estimation::SensingFrontEnd* front_end_ = nullptr;
+  estimation::SensingFrontEnd* aux_front_end_ = nullptr;
+  const estimation::PolynomialModel* model_ = nullptr;
+  control::Controller* controller_ = nullptr;
+  const control::Trajectory* trajectory_ = nullptr;
+  Feedback feedback_ = Feedback::kMocap;
+  drivers::SensingBlock block_;
+  drivers::MocapFrame frame_;
+  std::uint64_t tick_ = 0, traj_tick_ = 0;
+};
+
+}  // namespace hasel::rig
