@@ -113,13 +113,25 @@ PolynomialModel PolynomialModel::fit(const std::vector<Sample>& samples, const F
 
   PolynomialModel m;
   m.provenance_ = prov;
+  m.transform_ = opt.transform;
+  m.excitation_rms_V_ = opt.excitation_rms_V;
+  require(opt.transform == InputTransform::kNone || opt.excitation_rms_V > 0.0, "excitation_rms_V",
+          opt.excitation_rms_V, "must be positive for the inverse-rc transform");
+  std::vector<PerChannel> tr(train.size());
+  for (std::size_t i = 0; i < train.size(); ++i) {
+    // The range check and the clamp act on the raw voltages; the transform follows.
+    tr[i] = m.transformed(train[i]->voltage_V);
+  }
   for (std::size_t c = 0; c < kNumChannels; ++c) {
-    double sum = 0, sum2 = 0, lo = std::numeric_limits<double>::infinity(), hi = -lo;
+    double lo = std::numeric_limits<double>::infinity(), hi = -lo;
     for (const auto* s : train) {
-      sum += s->voltage_V[c];
-      sum2 += s->voltage_V[c] * s->voltage_V[c];
       lo = std::min(lo, s->voltage_V[c]);
       hi = std::max(hi, s->voltage_V[c]);
+    }
+    double sum = 0, sum2 = 0;
+    for (const auto& t : tr) {
+      sum += t[c];
+      sum2 += t[c] * t[c];
     }
     const double n = static_cast<double>(train.size());
     const double mean = sum / n, var = std::max(0.0, sum2 / n - mean * mean);
@@ -136,7 +148,7 @@ PolynomialModel PolynomialModel::fit(const std::vector<Sample>& samples, const F
   std::array<double, kNumMonomials> row{};
   for (std::size_t i = 0; i < train.size(); ++i) {
     PerChannel z{};
-    for (std::size_t c = 0; c < kNumChannels; ++c) z[c] = (train[i]->voltage_V[c] - m.mean_[c]) / m.scale_[c];
+    for (std::size_t c = 0; c < kNumChannels; ++c) z[c] = (tr[i][c] - m.mean_[c]) / m.scale_[c];
     monomials(z, row);
     for (std::size_t k = 0; k < kNumMonomials; ++k) A(static_cast<Eigen::Index>(i), static_cast<Eigen::Index>(k)) = row[k];
     Y(static_cast<Eigen::Index>(i), 0) = train[i]->phi_rad;
@@ -180,7 +192,7 @@ PolynomialModel PolynomialModel::fit(const std::vector<Sample>& samples, const F
 
 Prediction PolynomialModel::predict(const PerChannel& v) const {
   Prediction p;
-  PerChannel z{};
+  PerChannel clamped{};
   for (std::size_t c = 0; c < kNumChannels; ++c) {
     if (!std::isfinite(v[c])) {
       p.phi_rad = p.theta_rad = std::numeric_limits<double>::quiet_NaN();
@@ -192,8 +204,11 @@ Prediction PolynomialModel::predict(const PerChannel& v) const {
     if (v[c] < lo || v[c] > hi) p.in_range = false;
     // A cubic diverges fast outside its data; saturating the input keeps the estimate bounded while
     // in_range reports the extrapolation (the supervisor's estimator watchdog acts on it).
-    z[c] = (std::clamp(v[c], lo, hi) - mean_[c]) / scale_[c];
+    clamped[c] = std::clamp(v[c], lo, hi);
   }
+  const PerChannel t = transformed(clamped);
+  PerChannel z{};
+  for (std::size_t c = 0; c < kNumChannels; ++c) z[c] = (t[c] - mean_[c]) / scale_[c];
   std::array<double, kNumMonomials> m{};
   monomials(z, m);
   for (std::size_t k = 0; k < kNumMonomials; ++k) {
@@ -201,6 +216,17 @@ Prediction PolynomialModel::predict(const PerChannel& v) const {
     p.theta_rad += coef_theta_[k] * m[k];
   }
   return p;
+}
+
+PerChannel PolynomialModel::transformed(const PerChannel& v) const {
+  if (transform_ == InputTransform::kNone) return v;
+  PerChannel u{};
+  for (std::size_t c = 0; c < kNumChannels; ++c) {
+    // |V_H| < V_AC always for a real capacitor; keep the root real for noisy samples near either end.
+    const double r = std::clamp(v[c] / excitation_rms_V_, 1e-3, 0.999);
+    u[c] = 1.0 / std::sqrt(1.0 / (r * r) - 1.0);
+  }
+  return u;
 }
 
 std::string PolynomialModel::to_json() const {
@@ -212,6 +238,8 @@ std::string PolynomialModel::to_json() const {
   nlohmann::ordered_json order = nlohmann::ordered_json::array();
   for (const auto& e : monomial_order()) order.push_back(e);
   j["monomials"] = order;
+  j["input_transform"] = {{"kind", transform_ == InputTransform::kNone ? "none" : "inverse-rc"},
+                          {"excitation_rms_V", excitation_rms_V_}};
   j["normalization"] = {{"mean", mean_}, {"std", scale_}};
   j["input_range"] = {{"min", in_min_}, {"max", in_max_}};
   j["coefficients"] = {{"phi_rad", coef_phi_}, {"theta_rad", coef_theta_}};
@@ -245,6 +273,20 @@ PolynomialModel PolynomialModel::from_json(const std::string& text) {
       throw IoError("model JSON: 'monomials[" + std::to_string(k) + "]' does not match the graded lexicographic order");
   }
   PolynomialModel m;
+  if (j.contains("input_transform")) {
+    const auto& t = j["input_transform"];
+    const auto kind = get<std::string>(t, "kind", "input_transform.");
+    if (kind == "none") {
+      m.transform_ = InputTransform::kNone;
+    } else if (kind == "inverse-rc") {
+      m.transform_ = InputTransform::kInverseRc;
+      m.excitation_rms_V_ = get<double>(t, "excitation_rms_V", "input_transform.");
+      if (!(m.excitation_rms_V_ > 0.0) || !std::isfinite(m.excitation_rms_V_))
+        throw IoError("model JSON: 'input_transform.excitation_rms_V' must be positive");
+    } else {
+      throw IoError("model JSON: 'input_transform.kind' is '" + kind + "', expected 'none' or 'inverse-rc'");
+    }
+  }
   const auto& norm = j.contains("normalization") ? j["normalization"] : throw IoError("model JSON: missing key 'normalization'");
   m.mean_ = get_finite_array<kNumChannels>(norm, "mean", "normalization.");
   m.scale_ = get_finite_array<kNumChannels>(norm, "std", "normalization.");

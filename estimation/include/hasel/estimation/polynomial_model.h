@@ -25,7 +25,15 @@ struct Sample {
   double theta_rad = 0.0;
 };
 
+/// Optional physics-based transform of each input before normalization. kInverseRc inverts the
+/// paper's eq. 1, |V_H| = V_AC / sqrt(1 + (w R C_H)^2), to u = 1 / (w R C_H)
+/// = 1 / sqrt((V_AC / |V_H|)^2 - 1): proportional to the sensing electrodes' separation for a
+/// parallel-plate C_H, so nearly linear in displacement where |V_H| itself saturates.
+enum class InputTransform { kNone, kInverseRc };
+
 struct FitOptions {
+  InputTransform transform = InputTransform::kNone;
+  double excitation_rms_V = 7.0710678;  ///< V_AC at the sensing circuit, RMS (kInverseRc only)
   double ridge_lambda = 1e-6;   ///< relative to the mean diagonal of the normal matrix
   double test_fraction = 0.2;   ///< [P] test size 0.2
   double chunk_s = 1.0;         ///< split by contiguous chunks: neighbours in time are not independent
@@ -78,6 +86,9 @@ class PolynomialModel {
   const PerChannel& input_max() const { return in_max_; }
 
  private:
+  PerChannel transformed(const PerChannel& v) const;
+  InputTransform transform_ = InputTransform::kNone;
+  double excitation_rms_V_ = 0.0;
   PerChannel mean_{}, scale_{}, in_min_{}, in_max_{};
   std::array<double, kNumMonomials> coef_phi_{}, coef_theta_{};
   FitMetrics metrics_;
