@@ -1,1 +1,22 @@
+include(GoogleTest)
 
+function(hasel_test name label)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE GTest::gtest_main GTest::gmock hasel::warnings ${HASEL_TEST_LIBS})
+  gtest_discover_tests(${name} PROPERTIES LABELS ${label} DISCOVERY_TIMEOUT 30)
+endfunction()
+
+set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim nlohmann_json::nlohmann_json)
+hasel_test(unit_tests unit
+  unit/kinematics_test.cpp
+  unit/trajectory_test.cpp
+  unit/polynomial_model_test.cpp
+  unit/front_end_test.cpp
+  unit/pid_test.cpp
+  unit/output_stage_test.cpp
+  unit/sim_rig_test.cpp)
+
+# The paper's protocol end to end, and the same seed giving byte-identical JSON.
+add_test(NAME experiments.paper_acceptance
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/experiments/check_paper.py $<TARGET_FILE:shoulder-sim>)
+set_tests_properties(experiments.paper_acceptance PROPERTIES LABELS experiments TIMEOUT 300)

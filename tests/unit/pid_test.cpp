@@ -1,0 +1,90 @@
+#include <gtest/gtest.h>
+
+#include "hasel/common/error.h"
+#include "hasel/control/controller.h"
+#include "hasel/control/pid.h"
+
+namespace {
+using namespace hasel::control;
+
+TEST(PaperPid, StepResponseIsThePerTickFormula) {
+  PaperPid pid({0.5, 0.01, 2.0}, 5.5);
+  // Tick 0: no derivative yet; the integrator includes this tick's error.
+  EXPECT_NEAR(pid.update(1.0), 0.5 * 1.0 + 0.01 * 1.0, 1e-12);
+  // Tick 1, same error: P + 2 ticks of I, derivative 0.
+  EXPECT_NEAR(pid.update(1.0), 0.5 + 0.02, 1e-12);
+  // Tick 2, error 1.5: derivative 2.0 * 0.5.
+  EXPECT_NEAR(pid.update(1.5), 0.5 * 1.5 + 0.02 + 0.015 + 2.0 * 0.5, 1e-12);
+}
+
+TEST(PaperPid, NeverCommandsANegativeVoltage) {
+  PaperPid pid({1.0, 0.01, 0.0}, 5.5);
+  for (int k = 0; k < 100; ++k) EXPECT_GE(pid.update(-3.0), 0.0);
+}
+
+TEST(PaperPid, AntiWindupStopsTheIntegratorAtTheLimit) {
+  PaperPid pid({0.1, 0.05, 0.0}, 2.0);
+  for (int k = 0; k < 10000; ++k) EXPECT_LE(pid.update(10.0), 2.0);
+  // Without anti-windup the integrator would hold ~5000 V and take ages to unwind.
+  EXPECT_LE(pid.integrator(), 2.0);
+  const double after = pid.update(-10.0);
+  EXPECT_LT(after, 2.0);  // the first negative error already pulls the output off the limit
+}
+
+TEST(PaperPid, OutputLowPassSmoothsASteP) {
+  PaperPid pid({1.0, 0.0, 0.0}, 5.5, 0.5);
+  EXPECT_NEAR(pid.update(1.0), 0.5, 1e-12);
+  EXPECT_NEAR(pid.update(1.0), 0.75, 1e-12);
+}
+
+TEST(PaperPid, NonFiniteErrorHoldsTheOutput) {
+  PaperPid pid({1.0, 0.01, 0.0}, 5.5);
+  const double u = pid.update(1.0);
+  EXPECT_DOUBLE_EQ(pid.update(std::nan("")), u);
+}
+
+TEST(TableII, GainsAreTheTableVerbatim) {
+  const auto g = table_ii_gains(PaperRun::kLemniscateMocap).gains;
+  EXPECT_DOUBLE_EQ(g[0].kp_V_per_mm, 0.4);
+  EXPECT_DOUBLE_EQ(g[1].ki_V_per_mm_tick, 3e-3);
+  EXPECT_DOUBLE_EQ(g[3].kd_V_tick_per_mm, 1.0);
+  const auto s = table_ii_gains(PaperRun::kStarSelfSensing).gains;
+  EXPECT_DOUBLE_EQ(s[2].kp_V_per_mm, 0.8);
+  EXPECT_DOUBLE_EQ(s[0].ki_V_per_mm_tick, 1e-3);
+  EXPECT_DOUBLE_EQ(s[1].kd_V_tick_per_mm, 0.0);
+}
+
+TEST(PaperController, ConvertsAmplifierInputVoltsToKilovoltsPerChannel) {
+  PaperGainSet g;
+  for (auto& x : g.gains) x = {1.0, 0.0, 0.0};
+  PaperController c(g, {2000, 1000, 1000, 1000}, {5.5, 5.5, 5.5, 5.5}, 1.0);
+  ControlInput in;
+  in.q_ref_mm = {4, 4, 4, 4};
+  in.q_fb_mm = {3, 3, 3, 3};
+  hasel::PerChannel kV{};
+  c.update(in, kV);
+  EXPECT_DOUBLE_EQ(kV[0], 2.0);  // 1 V at 2000 V/V
+  EXPECT_DOUBLE_EQ(kV[1], 1.0);
+}
+
+TEST(FfPiController, RefusesToRunWithoutAnInverseModel) {
+  EXPECT_THROW(FfPiController(ActuatorInverseModel{}, {}, {5.5, 5.5, 5.5, 5.5}, 0.005), hasel::InvalidArgument);
+}
+
+TEST(InverseModel, IsMonotoneAndTapersBelowTheData) {
+  std::vector<InverseSample> s;
+  for (int i = 0; i < 400; ++i) {
+    const double q = 3.5 + 0.01 * i;  // 3.5 .. 7.5 mm
+    InverseSample x;
+    x.q_mm = {q, q, q, q};
+    x.hv_kV = {0.5 * q, 0.5 * q, 0.5 * q, 0.5 * q};
+    s.push_back(x);
+  }
+  const auto m = ActuatorInverseModel::fit(s);
+  EXPECT_NEAR(m.voltage_kV(0, 5.0), 2.5, 0.1);
+  for (double q = 0; q < 9; q += 0.05) EXPECT_LE(m.voltage_kV(1, q), m.voltage_kV(1, q + 0.05) + 1e-12);
+  EXPECT_DOUBLE_EQ(m.voltage_kV(2, 0.0), 0.0);
+  EXPECT_THROW(ActuatorInverseModel::fit({}), hasel::InvalidArgument);
+}
+
+}  // namespace

@@ -1,0 +1,107 @@
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "hasel/common/error.h"
+#include "hasel/drivers/sim/sim_rig.h"
+#include "hasel/drivers/sim/single_hasel_rig.h"
+#include "hasel/experiments/protocol.h"
+#include "hasel/safety/output_stage.h"
+
+namespace {
+using namespace hasel;
+using namespace hasel::drivers::sim;
+
+TEST(TableI, FitReproducesAllEightDisplacementsWithin3Percent) {
+  const auto rows = experiments::run_table1(experiments::default_protocol_config(1));
+  ASSERT_EQ(rows.size(), 8u);
+  for (const auto& r : rows) EXPECT_LT(std::abs(r.error_pct), 3.0) << r.actuator << " " << r.load_g;
+}
+
+TEST(TableI, FitGivesTheStraightLineOfRigFacts) {
+  HaselParams p;
+  fit_to_table_i(p, kTableI[0]);
+  EXPECT_NEAR(p.q_free_5kV_mm, 9.0, 0.1);   // rig-facts: q_free ~ 9.0 mm
+  EXPECT_GT(p.F_block_5kV_N, 2.0);           // rig-facts: F_block ~ 2.0-2.3 N
+  EXPECT_LT(p.F_block_5kV_N, 2.3);
+  EXPECT_THROW(run_hanging_load_step(p, {}, 5.0, -1.0), InvalidArgument);
+}
+
+TEST(OpenLoopRange, ExceedsEightyDegreesOnEachAxis) {
+  const auto r = experiments::run_open_loop(experiments::default_protocol_config(1));
+  EXPECT_GT(r.phi_peak_to_peak_deg, 80.0);
+  EXPECT_GT(r.theta_peak_to_peak_deg, 80.0);
+}
+
+struct Rig {
+  explicit Rig(std::uint64_t stream = 0) : rig([&] { auto p = SimRigParams::paper_defaults(7); p.run_stream = stream; return p; }()),
+        out(rig.amplifiers(), [] { safety::OutputConfig c; for (auto& ch : c.channel) ch = {5.5, 1000.0}; return c; }()) {
+    rig.daq().allocate(block);
+  }
+  SimRig rig;
+  safety::OutputStage out;
+  drivers::SensingBlock block;
+};
+
+TEST(SimRig, SameSeedGivesIdenticalSamples) {
+  Rig a, b;
+  for (int k = 0; k < 20; ++k) {
+    a.out.apply({3, 0, 1, 0}, true);
+    b.out.apply({3, 0, 1, 0}, true);
+    a.rig.daq().read_block(a.block);
+    b.rig.daq().read_block(b.block);
+    ASSERT_EQ(a.block.codes, b.block.codes);
+  }
+  Rig c(1);  // same rig, another run: other noise
+  c.out.apply({3, 0, 1, 0}, true);
+  c.rig.daq().read_block(c.block);
+  a.rig.set_pose(0, 0);
+  EXPECT_NE(c.block.codes, a.block.codes);
+}
+
+TEST(SimRig, BlocksCarryCounterTimestampAndTheExcitationPhase) {
+  Rig r;
+  r.rig.daq().read_block(r.block);
+  r.rig.daq().read_block(r.block);
+  EXPECT_EQ(r.block.first_sample, 1000u);
+  EXPECT_EQ(r.block.timestamp, std::chrono::milliseconds(5));
+  EXPECT_EQ(r.block.num_samples, 1000u);
+  EXPECT_DOUBLE_EQ(r.block.excitation.frequency_Hz, 2000.0);
+  EXPECT_DOUBLE_EQ(r.block.excitation.amplitude_V, 10.0);  // 10 Vpp amplified 2x
+}
+
+TEST(SimRig, SensingVoltageRisesWithDisplacement) {
+  // [P] Fig. 2A: zipping separates the electrodes, C_H falls and V_H rises.
+  Rig r;
+  const double rest = r.rig.truth().sensing_amplitude_V[0];
+  for (int k = 0; k < 400; ++k) { r.out.apply({4.0, 0, 0, 0}, true); r.rig.daq().read_block(r.block); }
+  EXPECT_GT(r.rig.truth().hasel_q_mm[0], 5.0);
+  EXPECT_GT(r.rig.truth().sensing_amplitude_V[0], rest + 2.0);
+  EXPECT_LT(r.rig.truth().sensing_amplitude_V[0], 10.0);  // never beyond the excitation
+  EXPECT_GT(r.rig.truth().phi_rad, 0.2);                  // H_phi1 rolls phi positive
+}
+
+TEST(SimRig, MocapArrivesAt150HzWithLatencyAndDropsSome) {
+  Rig r;
+  drivers::MocapFrame f;
+  std::uint32_t last = 0, frames = 0, gaps = 0;
+  for (int k = 0; k < 2000; ++k) {  // 10 s
+    r.rig.daq().read_block(r.block);
+    if (r.rig.mocap().latest(f) && f.frame_number != last) {
+      if (last != 0 && f.frame_number != last + 1 && f.frame_number != last + 2) ++gaps;
+      last = f.frame_number;
+      ++frames;
+      EXPECT_LE(f.timestamp, r.rig.now() - std::chrono::milliseconds(4));
+    }
+  }
+  EXPECT_NEAR(static_cast<double>(last), 1500.0, 2.0);  // 150 Hz for 10 s
+  EXPECT_GT(frames, 700u);  // at 200 Hz ticks some frames are superseded before a tick reads them
+}
+
+TEST(SimRig, RejectsASampleRateThatIsNotAWholeMultiple) {
+  auto p = SimRigParams::paper_defaults(1);
+  p.sensing.sample_rate_Hz = 199999.0;
+  EXPECT_THROW(SimRig{p}, InvalidArgument);
+}
+
+}  // namespace
