@@ -19,6 +19,8 @@ namespace ex = hasel::experiments;
 namespace {
 
 struct Options {
+  std::string config = HASEL_SOURCE_DIR "/config/sim-rig.yaml";
+  bool seed_given = false;
   std::uint64_t seed = 1;
   bool json = false;
   bool no_timing = false;
@@ -81,10 +83,12 @@ void print_table1(const std::vector<ex::Table1Result>& t) {
 }
 
 int run(const std::string& cmd, const Options& o) {
-  auto cfg = ex::default_protocol_config(o.seed);
+  const auto rc = hasel::rig::load_rig_config(o.config);
+  const std::uint64_t seed = o.seed_given ? o.seed : rc.sim_seed;
+  auto cfg = ex::protocol_config_from(rc, seed);
   cfg.out_dir = (cmd == "track" || cmd == "paper") ? o.out : "";
   nlohmann::ordered_json j;
-  j["seed"] = o.seed;
+  j["seed"] = seed;
   double sim_s = 0.0;
   const auto t0 = std::chrono::steady_clock::now();
   std::vector<ex::TrackResult> tracks;
@@ -185,7 +189,8 @@ int main(int argc, char** argv) {
   app.require_subcommand(1, 1);
   app.fallthrough();
   Options o;
-  app.add_option("--seed", o.seed, "seed of the simulated rig and its noise");
+  app.add_option("--config", o.config, "rig configuration (YAML)")->check(CLI::ExistingFile);
+  auto* seed_opt = app.add_option("--seed", o.seed, "seed of the simulated rig and its noise (overrides sim.seed)");
   app.add_flag("--json", o.json, "print one JSON object instead of tables");
   app.add_flag("--no-timing", o.no_timing, "leave out wall-clock figures (the JSON is then byte-identical per seed)");
   app.add_flag("--no-plots", o.no_plots, "do not render PNG figures");
@@ -199,6 +204,7 @@ int main(int argc, char** argv) {
   track->add_option("--controller", o.controller, "paper | ff-pi");
   app.add_subcommand("paper", "the whole protocol");
   CLI11_PARSE(app, argc, argv);
+  o.seed_given = seed_opt->count() > 0;
   try {
     return run(app.get_subcommands().front()->get_name(), o);
   } catch (const hasel::Error& e) {

@@ -131,6 +131,23 @@ ProtocolConfig default_protocol_config(std::uint64_t seed) {
   return c;
 }
 
+ProtocolConfig protocol_config_from(const rig::RigConfig& rc, std::uint64_t seed) {
+  ProtocolConfig c = default_protocol_config(seed);
+  c.rig.joint.l_m_mm = rc.l_m_mm;
+  c.rig.joint.r_t_mm = rc.tendon_map.r_t_mm;
+  c.rig.control_rate_Hz = rc.control_rate_Hz;
+  c.loop.tick_s = 1.0 / rc.control_rate_Hz;
+  c.loop.l_m_mm = rc.l_m_mm;
+  c.loop.tendon_map = rc.tendon_map;
+  c.supervisor.output.tick_s = c.loop.tick_s;
+  c.supervisor.discharge_rate_kV_per_s = rc.discharge_rate_kV_per_s;
+  for (std::size_t i = 0; i < kNumChannels; ++i)
+    c.supervisor.output.channel[i] = {rc.channels[i].limit_kV, rc.channels[i].slew_kV_per_s};
+  c.ff_pi = rc.ff_pi;
+  c.paper_ss_control_lowpass_tau_s = rc.paper_self_sensing_control_lowpass_tau_s;
+  return c;
+}
+
 std::unique_ptr<control::Trajectory> make_evaluation_trajectory(const std::string& name, double l_m) {
   if (name == "lemniscate") return control::make_lemniscate(l_m);
   if (name == "star") return control::make_star(l_m);

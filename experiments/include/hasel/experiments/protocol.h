@@ -12,6 +12,7 @@
 #include "hasel/control/trajectory.h"
 #include "hasel/drivers/sim/sim_params.h"
 #include "hasel/estimation/polynomial_model.h"
+#include "hasel/rig/rig_config.h"
 #include "hasel/rig/rig_loop.h"
 
 namespace hasel::experiments {
@@ -31,6 +32,9 @@ struct ProtocolConfig {
 
 /// Defaults shared by shoulder-sim and the tests.
 ProtocolConfig default_protocol_config(std::uint64_t seed);
+/// The defaults with a rig configuration file's values applied (the plant's arm length follows
+/// rig.l_m_mm: the simulated rig models the arm the config describes).
+ProtocolConfig protocol_config_from(const rig::RigConfig& rc, std::uint64_t seed);
 
 struct Table1Result {
   std::string actuator;

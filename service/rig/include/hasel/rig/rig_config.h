@@ -1,0 +1,35 @@
+#pragma once
+// The rig configuration file (config/sim-rig.yaml is the default). Validated when loaded: every
+// error names the key, the value and the reason, and an unknown key is an error (a typo must not
+// silently fall back to a default around high voltage).
+#include <array>
+#include <cstdint>
+#include <string>
+
+#include "hasel/common/channels.h"
+#include "hasel/control/controller.h"
+#include "hasel/control/kinematics.h"
+
+namespace hasel::rig {
+
+struct ChannelConfig {
+  double limit_kV = 5.5;
+  double slew_kV_per_s = 100.0;
+};
+
+struct RigConfig {
+  double l_m_mm = 100.0;
+  double control_rate_Hz = 200.0;
+  control::TendonMapParams tendon_map;
+  double discharge_rate_kV_per_s = 20.0;
+  std::array<ChannelConfig, kNumChannels> channels{};
+  control::FfPiGains ff_pi;
+  double paper_self_sensing_control_lowpass_tau_s = 0.01;
+  std::uint64_t sim_seed = 1;
+};
+
+/// Throws InvalidArgument naming the key; IoError when the file cannot be read or parsed.
+RigConfig load_rig_config(const std::string& path);
+RigConfig parse_rig_config(const std::string& yaml_text, const std::string& source = "<string>");
+
+}  // namespace hasel::rig
