@@ -271,8 +271,9 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     Stack s(cfg, 203);
     control::FfPiController ff(res.inverse, cfg.ff_pi, limits(cfg), tick);
     auto w = spiral(l_m, 40.0, 46.0, 5.0, -1.0);
-    const auto hops = random_waypoints(cfg.rig.seed * 104729 + 5, 24, 1.25, 28.0);
-    for (const auto& h : hops) w.push_back({w.back().t_s + 0.1 + h.t_s - (h.t_s > 0 ? hops[0].t_s : 0), h.phi_rad, h.theta_rad});
+    const auto hops = random_waypoints(cfg.rig.seed * 104729 + 5, 80, 4.0, 28.0);
+    const double spiral_end_s = w.back().t_s;
+    for (const auto& h : hops) w.push_back({spiral_end_s + 0.5 + h.t_s, h.phi_rad, h.theta_rad});
     const auto traj = control::make_waypoints(l_m, w);
     run(s, *traj, ff, nullptr);
   }
@@ -284,7 +285,7 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   opt.sample_period_s = tick;
   opt.seed = cfg.rig.seed;
   estimation::Provenance prov{"shoulder-sim calibrate", "paper", "paper model: A open-loop raised cosines 40 s + B PID spiral 40 s; "
-                              "lock-in model: C ff-pi random waypoints 62 s + D ff-pi spiral and hops 71 s", res.simulated_s, cfg.rig.seed, cfg.software_version};
+                              "lock-in model: C ff-pi random waypoints 62 s + D ff-pi spiral 40 s and 40 random hops 4 s apart 164 s", res.simulated_s, cfg.rig.seed, cfg.software_version};
   res.paper_model = estimation::PolynomialModel::fit(paper_samples, opt, prov);
   prov.front_end = "lock-in";
   // Ours inverts eq. 1 before the polynomial; V_AC is the rig's excitation, as RMS.

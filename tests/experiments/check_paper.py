@@ -57,9 +57,7 @@ def main(binary):
     check(os_l <= 2.0, f"ours, lemniscate, self-sensing: {os_l:.3f} mm (<= 2.0)")
     check(os_s <= 1.7, f"ours, star, self-sensing: {os_s:.3f} mm (<= 1.7)")
     check(os_l / om_l <= 1.15, f"ours, lemniscate: self-sensing / mocap = {os_l / om_l:.3f} (<= 1.15)")
-    # Issue 2 asks <= 1.15 on the star as well; we measure ~1.18 (docs/EXPERIMENTS.md). This bound
-    # guards against regressions until that target is met; it is not the target.
-    check(os_s / om_s <= 1.30, f"ours, star: self-sensing / mocap = {os_s / om_s:.3f} (regression bound 1.30; target 1.15)")
+    check(os_s / om_s <= 1.15, f"ours, star: self-sensing / mocap = {os_s / om_s:.3f} (<= 1.15)")
     print(f"{len(failures) == 0 and 'all' or 'some'} checks: {len(failures)} failed")
     return 1 if failures else 0
 

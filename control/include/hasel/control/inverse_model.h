@@ -22,10 +22,12 @@ class ActuatorInverseModel {
 
   /// Fits a monotone table per muscle from samples where that muscle was pulling
   /// (hv > min_active_kV). Below the lowest observed q the voltage tapers linearly to 0 over
-  /// taper_mm, so an antagonist is kept near taut instead of dropping to 0 V at once.
+  /// taper_mm. The long default taper is a co-contraction floor: an antagonist stays near taut
+  /// instead of going slack, and a slack HASEL's sensing pouch reports its own free contraction,
+  /// not the pose, which is what made self-sensing ambiguous at the lobe ends (docs/EXPERIMENTS.md).
   /// Throws InvalidArgument when a muscle has too few active samples.
   static ActuatorInverseModel fit(const std::vector<InverseSample>& samples, double min_active_kV = 0.3,
-                                  double taper_mm = 1.5);
+                                  double taper_mm = 8.0);
 
   /// Voltage for displacement q on channel ch, kV (>= 0). Allocation-free.
   double voltage_kV(std::size_t ch, double q_mm) const;
