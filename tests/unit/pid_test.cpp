@@ -80,10 +80,14 @@ TEST(InverseModel, IsMonotoneAndTapersBelowTheData) {
     x.hv_kV = {0.5 * q, 0.5 * q, 0.5 * q, 0.5 * q};
     s.push_back(x);
   }
-  const auto m = ActuatorInverseModel::fit(s);
+  const auto m = ActuatorInverseModel::fit(s, 0.3, 1.5);
   EXPECT_NEAR(m.voltage_kV(0, 5.0), 2.5, 0.1);
   for (double q = 0; q < 9; q += 0.05) EXPECT_LE(m.voltage_kV(1, q), m.voltage_kV(1, q + 0.05) + 1e-12);
-  EXPECT_DOUBLE_EQ(m.voltage_kV(2, 0.0), 0.0);
+  EXPECT_DOUBLE_EQ(m.voltage_kV(2, 0.0), 0.0);  // a 1.5 mm taper reaches 0 V 1.5 mm below the data
+  // The default long taper is a co-contraction floor: 3.5 mm below the data the antagonist still
+  // gets more than half its take-up voltage.
+  const auto floor = ActuatorInverseModel::fit(s);
+  EXPECT_GT(floor.voltage_kV(2, 0.0), 0.5 * floor.voltage_kV(2, 3.5));
   EXPECT_THROW(ActuatorInverseModel::fit({}), hasel::InvalidArgument);
 }
 
