@@ -20,7 +20,7 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   configure_build build-asan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DHASEL_SANITIZE=address,undefined -DHASEL_BUILD_BENCH=OFF
   UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 ctest --test-dir build-asan -L 'safety|unit' --output-on-failure -j "$JOBS"
   configure_build build-tsan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DHASEL_SANITIZE=thread -DHASEL_BUILD_BENCH=OFF
-  ctest --test-dir build-tsan -L safety --output-on-failure -j "$JOBS"
+  ctest --test-dir build-tsan -L 'safety|unit' --output-on-failure -j "$JOBS"
   exit 0
 fi
 

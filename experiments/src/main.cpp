@@ -166,7 +166,7 @@ int run(const std::string& cmd, const Options& o) {
     std::cout << j.dump(2) << '\n';
   } else {
     if (!tracks.empty()) {
-      std::printf("\nTracking RMSE, task space (mm)       ours     paper\n");
+      std::printf("\nTracking RMSE, task space (mm)   simulated  paper reported\n");
       for (const auto& r : tracks) {
         std::printf("  %-10s %-12s %-6s %8.3f", r.trajectory.c_str(), r.feedback.c_str(), r.controller.c_str(), r.rmse_mm);
         if (r.paper_rmse_mm > 0) std::printf("  %8.3f", r.paper_rmse_mm);
