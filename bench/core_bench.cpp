@@ -2,6 +2,8 @@
 // Numbers go to docs/PERFORMANCE.md with the command that produced them.
 #include <benchmark/benchmark.h>
 
+#include <type_traits>
+
 #include "hasel/common/rng.h"
 #include "hasel/drivers/sim/sim_rig.h"
 #include "hasel/experiments/protocol.h"
@@ -18,9 +20,13 @@ struct Fixture {
   drivers::SensingBlock block;
 };
 
-void BM_PaperFrontEnd(benchmark::State& st) {
+template <typename FrontEnd>
+void BM_FrontEnd(benchmark::State& st) {
   Fixture f;
-  estimation::PaperFrontEnd fe({}, 200000.0, 0.005);
+  FrontEnd fe = [&] {
+    if constexpr (std::is_same_v<FrontEnd, estimation::PaperFrontEnd>) return FrontEnd({}, 200000.0, 0.005);
+    else return FrontEnd({}, 200000.0, 0.005, f.block.num_samples);
+  }();
   PerChannel out{};
   for (auto _ : st) {
     fe.process(f.block, out);
@@ -29,20 +35,8 @@ void BM_PaperFrontEnd(benchmark::State& st) {
   st.SetItemsProcessed(st.iterations() * static_cast<std::int64_t>(f.block.num_samples * kNumChannels));
   st.SetLabel("items = samples (x4 channels)");
 }
-BENCHMARK(BM_PaperFrontEnd);
-
-void BM_LockInFrontEnd(benchmark::State& st) {
-  Fixture f;
-  estimation::LockInFrontEnd fe({}, 200000.0, 0.005, f.block.num_samples);
-  PerChannel out{};
-  for (auto _ : st) {
-    fe.process(f.block, out);
-    benchmark::DoNotOptimize(out);
-  }
-  st.SetItemsProcessed(st.iterations() * static_cast<std::int64_t>(f.block.num_samples * kNumChannels));
-  st.SetLabel("items = samples (x4 channels)");
-}
-BENCHMARK(BM_LockInFrontEnd);
+BENCHMARK(BM_FrontEnd<estimation::PaperFrontEnd>)->Name("BM_PaperFrontEnd");
+BENCHMARK(BM_FrontEnd<estimation::LockInFrontEnd>)->Name("BM_LockInFrontEnd");
 
 // One DAQ block of the simulated rig: 10 plant substeps plus 1000 x 4 synthesized samples.
 void BM_SimRigBlock(benchmark::State& st) {
