@@ -36,6 +36,7 @@ find_package(yaml-cpp REQUIRED)
 find_package(spdlog REQUIRED)
 find_package(CLI11 CONFIG QUIET)
 find_package(Threads REQUIRED)
+find_package(Boost 1.74 REQUIRED)
 
 add_subdirectory(common)
 add_subdirectory(drivers)

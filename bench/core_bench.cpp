@@ -96,7 +96,7 @@ void BM_FullTick(benchmark::State& st) {
   ReplayDaq replay(f.block);
   drivers::SensingDaq& daq = kWithPlant ? f.rig.daq() : static_cast<drivers::SensingDaq&>(replay);
   safety::Supervisor sup(f.rig.amplifiers(), cfg.supervisor);
-  rig::RigLoop loop(daq, f.rig.mocap(), sup, cfg.loop);
+  rig::RigLoop loop(daq, f.rig.mocap(), f.rig.amplifiers(), sup, cfg.loop);
   estimation::LockInFrontEnd fe({}, 200000.0, cfg.loop.tick_s, daq.block_size());
   control::FfPiController ctl(cal.inverse, cfg.ff_pi, {5.5, 5.5, 5.5, 5.5}, cfg.loop.tick_s);
   const auto traj = control::make_lemniscate(cfg.loop.l_m_mm, {3000.0, 35.0, 15.0});  // slow: stays in the trained range
@@ -105,9 +105,10 @@ void BM_FullTick(benchmark::State& st) {
   loop.set_controller(&ctl);
   loop.set_feedback(rig::Feedback::kSelfSensing);
   loop.set_trajectory(traj.get());
-  sup.arm();
-  sup.start_running();
+  sup.arm(true, true);
   rig::TickRecord rec;
+  while (sup.state() == safety::SupervisorState::kArming) loop.tick(rec);
+  sup.start_running();
   for (auto _ : st) {
     loop.tick(rec);
     benchmark::DoNotOptimize(rec);

@@ -1,6 +1,7 @@
 #include "hasel/estimation/front_end.h"
 
 #include <cmath>
+#include <limits>
 #include <numbers>
 #if defined(__SSE2__)
 #include <emmintrin.h>
@@ -77,6 +78,8 @@ void PaperFrontEnd::process(const drivers::SensingBlock& block, PerChannel& out_
     z2_[c] = z2[c];
     rms[c] = std::sqrt(static_cast<double>(acc[c]) / static_cast<double>(block.num_samples));
   }
+  for (std::size_t c = 0; c < kNumChannels; ++c)
+    if (!block.channel_ok[c]) rms[c] = std::numeric_limits<double>::quiet_NaN();
   history_[head_] = rms;
   head_ = (head_ + 1) % history_.size();
   if (filled_ < history_.size()) ++filled_;
@@ -148,6 +151,10 @@ void LockInFrontEnd::process(const drivers::SensingBlock& block, PerChannel& out
     const double i = I[ch] * scale, q = Q[ch] * scale;
     const double amplitude_rms = std::sqrt(i * i + q * q) / std::numbers::sqrt2;
     phase_rad_[ch] = std::atan2(q, i);
+    if (!block.channel_ok[ch]) {
+      out_V[ch] = std::numeric_limits<double>::quiet_NaN();  // the filter state is kept for recovery
+      continue;
+    }
     state_[ch] = primed_ ? state_[ch] + alpha_ * (amplitude_rms - state_[ch]) : amplitude_rms;
     out_V[ch] = state_[ch];
   }

@@ -54,6 +54,7 @@ nlohmann::ordered_json track_json(const ex::TrackResult& r) {
                               {"max_error_mm", r.max_error_mm}};
   if (r.paper_rmse_mm > 0) j["paper_rmse_mm"] = r.paper_rmse_mm;
   if (!r.csv_path.empty()) j["csv"] = r.csv_path;
+  j["fault"] = r.fault;
   return j;
 }
 

@@ -38,7 +38,7 @@ struct Stack {
       : params(with_stream(cfg.rig, run_stream)),
         rig(params),
         supervisor(rig.amplifiers(), cfg.supervisor),
-        loop(rig.daq(), rig.mocap(), supervisor, cfg.loop),
+        loop(rig.daq(), rig.mocap(), rig.amplifiers(), supervisor, cfg.loop),
         paper_fe(estimation::PaperFrontEndConfig{}, params.sensing.sample_rate_Hz, cfg.loop.tick_s),
         lockin_fe(estimation::LockInConfig{}, params.sensing.sample_rate_Hz, cfg.loop.tick_s,
                   rig.daq().block_size()) {}
@@ -52,6 +52,17 @@ struct Stack {
   rig::RigLoop loop;
   estimation::PaperFrontEnd paper_fe;
   estimation::LockInFrontEnd lockin_fe;
+
+  /// Arms and runs the self test (Arming) with no trajectory, then starts running. Throws when the
+  /// supervisor refuses: an experiment must not run disarmed without saying so.
+  void arm_and_start(bool needs_estimator, bool estimator_loaded) {
+    const auto r = supervisor.arm(needs_estimator, estimator_loaded);
+    if (!r.ok) throw Error("arm: " + r.message);
+    rig::TickRecord rec;
+    for (int k = 0; k < 100 && supervisor.state() == safety::SupervisorState::kArming; ++k) loop.tick(rec);
+    const auto s = supervisor.start_running();
+    if (!s.ok) throw Error("start: " + s.message + " (latched: " + std::string(safety::to_string(supervisor.latched().code)) + ")");
+  }
 };
 
 PerChannel amp_gains(const ProtocolConfig& cfg) {
@@ -184,10 +195,10 @@ OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
       return v;
     });
     const auto hold = control::make_hold(cfg.loop.l_m_mm, 0, 0, duration_s);
+    s.loop.set_front_end(&s.lockin_fe);
+    s.arm_and_start(false, false);
     s.loop.set_trajectory(hold.get());
     s.loop.set_controller(&ol);
-    s.supervisor.arm();
-    s.supervisor.start_running();
     double lo = 1e9, hi = -1e9;
     rig::TickRecord rec;
     for (std::size_t k = 0; k < ticks_for(duration_s, cfg.loop.tick_s); ++k) {
@@ -220,10 +231,9 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     s.loop.set_front_end(&s.paper_fe);
     s.loop.set_aux_front_end(&s.lockin_fe);
     s.loop.set_feedback(rig::Feedback::kMocap);
+    s.arm_and_start(false, false);
     s.loop.set_trajectory(&traj);
     s.loop.set_controller(&c);
-    s.supervisor.arm();
-    s.supervisor.start_running();
     rig::TickRecord rec;
     const std::size_t n = ticks_for(traj.duration_s(), tick);
     for (std::size_t k = 0; k < n; ++k) {
@@ -330,11 +340,10 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
 
   s.loop.set_front_end(fe);
   s.loop.set_estimator(&model);
-  s.loop.set_controller(controller.get());
   s.loop.set_feedback(feedback);
+  s.arm_and_start(ss, true);
+  s.loop.set_controller(controller.get());
   s.loop.set_trajectory(&traj);
-  s.supervisor.arm();
-  s.supervisor.start_running();
 
   TrackResult res;
   res.trajectory = traj_name;
@@ -377,6 +386,8 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
       csv << '\n';
     }
   }
+  res.fault = std::string(safety::to_string(s.supervisor.latched().code));
+  res.fault_t_s = s.supervisor.latched().t_s;
   s.supervisor.stop();
   res.rmse_mm = std::sqrt(se / static_cast<double>(std::max<std::size_t>(1, n_meas)));
   res.estimate_rmse_mm = std::sqrt(se_est / static_cast<double>(std::max<std::size_t>(1, n_meas)));

@@ -1,74 +1,377 @@
 #include "hasel/safety/supervisor.h"
 
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+
 #include "hasel/common/error.h"
 
 namespace hasel::safety {
 
+namespace {
+constexpr std::size_t idx(FaultCode c) { return static_cast<std::size_t>(c); }
+constexpr int kNoChannel = static_cast<int>(kNumChannels);  // counter slot for rig-wide checks
+}  // namespace
+
 std::string_view to_string(SupervisorState s) {
   switch (s) {
     case SupervisorState::kDisarmed: return "disarmed";
+    case SupervisorState::kArming: return "arming";
     case SupervisorState::kArmed: return "armed";
     case SupervisorState::kRunning: return "running";
     case SupervisorState::kStopping: return "stopping";
     case SupervisorState::kFault: return "fault";
+    case SupervisorState::kEStopped: return "estopped";
   }
   return "unknown";
 }
 
-Supervisor::Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& cfg) : cfg_(cfg), out_(amps, cfg.output) {
-  require(cfg.discharge_rate_kV_per_s > 0.0, "discharge_rate_kV_per_s", cfg.discharge_rate_kV_per_s, "must be positive");
+Supervisor::Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& cfg, Watchdog* watchdog)
+    : cfg_(cfg),
+      out_(amps, cfg.output),
+      watchdog_(watchdog),
+      latched_(std::make_unique<FaultRecord>()),
+      ring_(std::make_unique<std::array<BlackBoxEntry, kBlackBoxTicks>>()),
+      pool_(std::make_unique<std::array<FaultRecord, kPool>>()) {
+  require(cfg.discharge_rate_kV_per_s > 0.0 && std::isfinite(cfg.discharge_rate_kV_per_s), "discharge_rate_kV_per_s",
+          cfg.discharge_rate_kV_per_s, "must be positive");
+  const auto& t = cfg.thresholds;
+  require(t.deadline_misses_to_fault >= 1, "thresholds.deadline_misses_to_fault", t.deadline_misses_to_fault, "must be >= 1");
+  require(t.daq_failures_to_fault >= 1, "thresholds.daq_failures_to_fault", t.daq_failures_to_fault, "must be >= 1");
+  require(t.sensing_persist_ticks >= 1, "thresholds.sensing_persist_ticks", t.sensing_persist_ticks, "must be >= 1");
+  require(t.sensing_open_fraction > 0.5 && t.sensing_open_fraction < 1.0, "thresholds.sensing_open_fraction",
+          t.sensing_open_fraction, "must be in (0.5, 1)");
+  require(t.mocap_lost_s > 0.0, "thresholds.mocap_lost_s", t.mocap_lost_s, "must be positive");
+  require(t.arming_ticks >= 1, "thresholds.arming_ticks", t.arming_ticks, "must be >= 1");
+  // On process start: Disarmed and 0 V, whatever the hardware held before (OutputStage wrote 0).
+  amps.release_emergency();
 }
 
-bool Supervisor::arm() {
-  if (state_ != SupervisorState::kDisarmed) return false;
-  state_ = SupervisorState::kArmed;
-  return true;
+void Supervisor::emit(const SafetyEvent& e) { events_q_.push(e); }  // full queue: the oldest survive
+
+void Supervisor::transition(SupervisorState to, std::uint64_t tick, const char* why) {
+  if (to == state_) return;
+  SafetyEvent e;
+  e.kind = SafetyEvent::Kind::kState;
+  e.tick = tick;
+  e.from = state_;
+  e.to = to;
+  std::strncpy(e.text.data(), why, e.text.size() - 1);
+  state_ = to;
+  emit(e);
 }
-bool Supervisor::start_running() {
-  if (state_ != SupervisorState::kArmed) return false;
-  state_ = SupervisorState::kRunning;
-  return true;
+
+CommandResult Supervisor::arm(bool needs_estimator, bool estimator_loaded) {
+  if (state_ == SupervisorState::kFault || state_ == SupervisorState::kEStopped)
+    return {false, std::string("refused: a fault is latched (") + std::string(to_string(latched_->code)) +
+                       "); reset it first"};
+  if (state_ != SupervisorState::kDisarmed)
+    return {false, std::string("refused: arming needs state disarmed, not ") + std::string(to_string(state_))};
+  if (needs_estimator && !estimator_loaded)
+    return {false, "refused: self-sensing feedback is selected and no estimator is loaded"};
+  arming_good_ticks_ = 0;
+  transition(SupervisorState::kArming, tick_, "arm requested");
+  return {true, ""};
 }
+
+CommandResult Supervisor::start_running() {
+  if (state_ != SupervisorState::kArmed)
+    return {false, std::string("refused: running needs state armed, not ") + std::string(to_string(state_))};
+  transition(SupervisorState::kRunning, tick_, "trajectory started");
+  return {true, ""};
+}
+
+void Supervisor::finish_running() {
+  if (state_ == SupervisorState::kRunning) transition(SupervisorState::kArmed, tick_, "trajectory finished");
+}
+
 void Supervisor::stop() {
-  if (state_ == SupervisorState::kArmed || state_ == SupervisorState::kRunning) state_ = SupervisorState::kStopping;
+  if (state_ == SupervisorState::kArming) transition(SupervisorState::kDisarmed, tick_, "stop during arming");
+  if (state_ == SupervisorState::kArmed || state_ == SupervisorState::kRunning)
+    transition(SupervisorState::kStopping, tick_, "stop requested");
 }
+
 void Supervisor::disarm() {
-  if (state_ == SupervisorState::kFault) return;
-  state_ = SupervisorState::kDisarmed;
+  if (state_ == SupervisorState::kFault || state_ == SupervisorState::kEStopped) return;
+  transition(SupervisorState::kDisarmed, tick_, "disarm requested");
   out_.apply(PerChannel{}, false);
 }
-bool Supervisor::reset_fault() {
-  if (state_ != SupervisorState::kFault) return false;
-  state_ = SupervisorState::kDisarmed;
-  return true;
+
+void Supervisor::estop() noexcept {
+  out_.amplifiers().emergency_zero();  // thread-safe in every driver
+  estop_requested_.store(true, std::memory_order_release);
 }
 
-OutputReport Supervisor::tick(const PerChannel& request_kV) {
+void Supervisor::deadman_expired() noexcept { deadman_requested_.store(true, std::memory_order_release); }
+
+CommandResult Supervisor::reset(const std::string& reason) {
+  if (state_ != SupervisorState::kFault && state_ != SupervisorState::kEStopped)
+    return {false, std::string("refused: nothing to reset (state ") + std::string(to_string(state_)) + ")"};
+  if (reason.empty()) return {false, "refused: a reset needs a reason"};
+  const FaultCode code = state_ == SupervisorState::kEStopped ? FaultCode::kEStop : latched_->code;
+  if (code == FaultCode::kWatchdog && watchdog_ != nullptr) {
+    watchdog_->rearm();  // the cause was a frozen loop; this call proves it runs again
+  } else if (code != FaultCode::kEStop && code != FaultCode::kDeadman && active_.test(idx(code))) {
+    return {false, std::string("refused: the cause is still present (") + std::string(to_string(code)) + ")"};
+  }
+  if (watchdog_ != nullptr && watchdog_->tripped()) return {false, "refused: the watchdog is still tripped"};
+  out_.amplifiers().release_emergency();
+  *latched_ = FaultRecord{};
+  for (auto& c : counters_) c.fill(0);
+  SafetyEvent e;
+  e.kind = SafetyEvent::Kind::kReset;
+  e.tick = tick_;
+  e.from = state_;
+  e.to = SupervisorState::kDisarmed;
+  std::strncpy(e.text.data(), reason.c_str(), e.text.size() - 1);
+  emit(e);
+  state_ = SupervisorState::kDisarmed;
+  return {true, ""};
+}
+
+CommandResult Supervisor::set_limits(std::size_t ch, const ChannelLimits& l) {
+  if (ch >= kNumChannels) return {false, "channel " + std::to_string(ch) + ": no such channel"};
+  if (state_ != SupervisorState::kDisarmed)
+    return {false, std::string("refused: limits change only while disarmed (state ") + std::string(to_string(state_)) + ")"};
+  const std::string key = "channels." + std::string(kChannelNames[ch]);
+  if (!(std::isfinite(l.limit_kV) && l.limit_kV >= 0.0 && l.limit_kV <= kHardCeiling_kV))
+    return {false, field_message(key + ".limit_kV", l.limit_kV, "must be in [0, 5.5] kV (the compiled-in ceiling)")};
+  if (!(std::isfinite(l.slew_kV_per_s) && l.slew_kV_per_s > 0.0))
+    return {false, field_message(key + ".slew_kV_per_s", l.slew_kV_per_s, "must be positive")};
+  SafetyEvent e;
+  e.kind = SafetyEvent::Kind::kLimits;
+  e.tick = tick_;
+  e.channel = static_cast<int>(ch);
+  e.old_value = out_.config().channel[ch].limit_kV;
+  e.new_value = l.limit_kV;
+  std::snprintf(e.text.data(), e.text.size(), "slew %.3g -> %.3g kV/s", out_.config().channel[ch].slew_kV_per_s,
+                l.slew_kV_per_s);
+  out_.set_limits(ch, l);
+  emit(e);
+  return {true, ""};
+}
+
+bool Supervisor::persistent(std::size_t code, int channel, bool condition, int ticks_needed) {
+  int& c = counters_[code][static_cast<std::size_t>(channel < 0 ? kNoChannel : channel)];
+  c = condition ? c + 1 : 0;
+  if (condition) active_.set(code);
+  return c >= ticks_needed;
+}
+
+void Supervisor::latch(FaultCode code, int channel, double value, double threshold, const TickInputs& in) {
+  active_.set(idx(code));
+  if (state_ == SupervisorState::kFault || state_ == SupervisorState::kEStopped) return;  // first cause wins
+  FaultRecord& r = *latched_;
+  r.code = code;
+  r.channel = channel;
+  r.value = value;
+  r.threshold = threshold;
+  r.state = static_cast<std::uint8_t>(state_);
+  r.tick = in.tick;
+  r.t_s = in.t_s;
+  // Snapshot the black box, oldest first, into a pooled record for the fault log.
+  FaultRecord& p = (*pool_)[pool_next_];
+  pool_next_ = (pool_next_ + 1) % kPool;
+  const std::size_t start = (ring_head_ + kBlackBoxTicks - ring_len_) % kBlackBoxTicks;
+  for (std::size_t i = 0; i < ring_len_; ++i) p.black_box[i] = (*ring_)[(start + i) % kBlackBoxTicks];
+  p.black_box_len = ring_len_;
+  p.code = r.code;
+  p.channel = r.channel;
+  p.value = r.value;
+  p.threshold = r.threshold;
+  p.state = r.state;
+  p.tick = r.tick;
+  p.t_s = r.t_s;
+  faults_q_.push(static_cast<std::uint8_t>(&p - pool_->data()));
+  transition(code == FaultCode::kEStop ? SupervisorState::kEStopped : SupervisorState::kFault, in.tick,
+             to_string(code).data());
+}
+
+void Supervisor::record_black_box(const PerChannel& request_kV, const TickInputs& in) {
+  BlackBoxEntry& e = (*ring_)[ring_head_];
+  e.tick = in.tick;
+  e.t_s = in.t_s;
+  e.request_kV = request_kV;
+  e.commanded_kV = out_.commanded_kV();
+  e.sensing_V = in.sensing_V;
+  e.phi_est_rad = in.phi_est_rad;
+  e.theta_est_rad = in.theta_est_rad;
+  e.phi_mocap_rad = in.phi_mocap_rad;
+  e.theta_mocap_rad = in.theta_mocap_rad;
+  e.mocap_valid = in.mocap_valid;
+  e.estimate_in_range = in.estimate_in_range;
+  e.state = static_cast<std::uint8_t>(state_);
+  ring_head_ = (ring_head_ + 1) % kBlackBoxTicks;
+  ring_len_ = std::min(ring_len_ + 1, kBlackBoxTicks);
+}
+
+void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) {
+  const auto& t = cfg_.thresholds;
+  const bool hv = hv_allowed();
+  const auto per_s = [&](double s) { return std::max(1, static_cast<int>(std::ceil(s / in.tick_s - 1e-9))); };
+
+  // The independent watchdog already zeroed the outputs; make it a latched fault.
+  if (watchdog_ != nullptr && watchdog_->tripped()) {
+    active_.set(idx(FaultCode::kWatchdog));
+    latch(FaultCode::kWatchdog, -1, std::chrono::duration<double>(watchdog_->trip_age()).count(), t.watchdog_stale_s, in);
+  }
+  // Loop deadline: one miss holds; N in a row fault.
+  if (persistent(idx(FaultCode::kLoopDeadline), -1, in.deadline_missed, t.deadline_misses_to_fault))
+    latch(FaultCode::kLoopDeadline, -1, counters_[idx(FaultCode::kLoopDeadline)][kNoChannel], t.deadline_misses_to_fault, in);
+  // DAQ.
+  if (persistent(idx(FaultCode::kDaqError), -1, in.daq == drivers::DaqStatus::kError, t.daq_failures_to_fault))
+    latch(FaultCode::kDaqError, -1, t.daq_failures_to_fault, t.daq_failures_to_fault, in);
+  if (persistent(idx(FaultCode::kDaqTimeout), -1, in.daq == drivers::DaqStatus::kTimeout, t.daq_failures_to_fault))
+    latch(FaultCode::kDaqTimeout, -1, t.daq_failures_to_fault, t.daq_failures_to_fault, in);
+  const bool daq_ok = in.daq == drivers::DaqStatus::kOk;
+  if (daq_ok) {
+    const bool size_bad = in.num_samples != in.expected_samples;
+    if (size_bad) active_.set(idx(FaultCode::kDaqBlockSize));
+    if (size_bad) latch(FaultCode::kDaqBlockSize, -1, static_cast<double>(in.num_samples), static_cast<double>(in.expected_samples), in);
+    const bool stale = have_last_sample_ && in.first_sample == last_first_sample_;
+    if (persistent(idx(FaultCode::kDaqStaleCounter), -1, stale, t.daq_stale_ticks))
+      latch(FaultCode::kDaqStaleCounter, -1, static_cast<double>(in.first_sample), static_cast<double>(last_first_sample_), in);
+    last_first_sample_ = in.first_sample;
+    have_last_sample_ = true;
+
+    // Sensing plausibility, per channel.
+    int shorted = 0;
+    for (std::size_t c = 0; c < kNumChannels; ++c) {
+      const int ch = static_cast<int>(c);
+      const double v = in.sensing_V[c];
+      if (persistent(idx(FaultCode::kSensingNonFinite), ch, !std::isfinite(v), 1))
+        latch(FaultCode::kSensingNonFinite, ch, v, 0.0, in);
+      if (!std::isfinite(v)) continue;
+      const double open_V = std::min(t.sensing_rail_V, t.sensing_open_fraction * in.excitation_rms_V);
+      if (persistent(idx(FaultCode::kSensingOpen), ch, v > open_V, t.sensing_persist_ticks))
+        latch(FaultCode::kSensingOpen, ch, v, open_V, in);
+      if (v < t.sensing_short_V) ++shorted;
+      if (persistent(idx(FaultCode::kSensingStuck), ch, in.sensing_stuck[c], t.sensing_persist_ticks))
+        latch(FaultCode::kSensingStuck, ch, v, 0.0, in);
+    }
+    // One channel near 0: its electrodes are shorted. All of them: the excitation is gone.
+    const bool lost = shorted == static_cast<int>(kNumChannels);
+    if (persistent(idx(FaultCode::kSensingLost), -1, lost, t.sensing_persist_ticks))
+      latch(FaultCode::kSensingLost, -1, in.sensing_V[0], t.sensing_short_V, in);
+    for (std::size_t c = 0; c < kNumChannels && !lost; ++c) {
+      const double v = in.sensing_V[c];
+      if (persistent(idx(FaultCode::kSensingShort), static_cast<int>(c), std::isfinite(v) && v < t.sensing_short_V,
+                     t.sensing_persist_ticks))
+        latch(FaultCode::kSensingShort, static_cast<int>(c), v, t.sensing_short_V, in);
+    }
+    // Sensing vs model: the HV commanded should show in the channel's own sensing signal. The
+    // command is lagged by the actuator's response (50 ms) before the comparison.
+    const double a = 1.0 - std::exp(-in.tick_s / 0.05);
+    for (std::size_t c = 0; c < kNumChannels; ++c) {
+      lagged_cmd_kV_[c] += a * (out_.commanded_kV()[c] - lagged_cmd_kV_[c]);
+      double expect = 0.0;
+      const bool checkable = expectation_ != nullptr && hv && lagged_cmd_kV_[c] >= t.sensing_model_min_kV &&
+                             std::isfinite(in.sensing_V[c]) && expectation_->expected_V(c, lagged_cmd_kV_[c], expect);
+      const double residual = checkable ? std::abs(in.sensing_V[c] - expect) : 0.0;
+      if (persistent(idx(FaultCode::kSensingModel), static_cast<int>(c), checkable && residual > t.sensing_model_tolerance_V,
+                     per_s(t.sensing_model_persist_s)))
+        latch(FaultCode::kSensingModel, static_cast<int>(c), residual, t.sensing_model_tolerance_V, in);
+    }
+  }
+  // Feedback sources, only when in use and HV is on.
+  if (persistent(idx(FaultCode::kMocapLost), -1, hv && in.mocap_in_use && in.mocap_age_s > t.mocap_lost_s, 1))
+    latch(FaultCode::kMocapLost, -1, in.mocap_age_s, t.mocap_lost_s, in);
+  if (persistent(idx(FaultCode::kEstimatorRange), -1, hv && in.estimator_in_use && !in.estimate_in_range,
+                 per_s(t.estimator_range_persist_s)))
+    latch(FaultCode::kEstimatorRange, -1, 0.0, t.estimator_range_persist_s, in);
+  if (persistent(idx(FaultCode::kTrackingError), -1,
+                 state_ == SupervisorState::kRunning && in.tracking_active && in.tracking_error_mm > t.tracking_error_mm,
+                 per_s(t.tracking_persist_s)))
+    latch(FaultCode::kTrackingError, -1, in.tracking_error_mm, t.tracking_error_mm, in);
+  for (std::size_t c = 0; c < kNumChannels; ++c)
+    if (persistent(idx(FaultCode::kAmplifierFault), static_cast<int>(c), in.amplifier_fault[c], 1))
+      latch(FaultCode::kAmplifierFault, static_cast<int>(c), 1.0, 0.0, in);
+  if (persistent(idx(FaultCode::kInterlockOpen), -1, hv && !in.interlock_closed, 1))
+    latch(FaultCode::kInterlockOpen, -1, 0.0, 0.0, in);
+  // The request itself: evaluated in every state, so a reset is refused while the controller
+  // keeps producing non-finite values.
+  for (double r : request_kV)
+    if (!std::isfinite(r)) active_.set(idx(FaultCode::kNonFiniteRequest));
+}
+
+OutputReport Supervisor::tick(const PerChannel& request_kV, const TickInputs& in) {
+  tick_ = in.tick;
+  active_.reset();
+  if (estop_requested_.exchange(false, std::memory_order_acq_rel)) {
+    if (state_ == SupervisorState::kFault) {  // an e-stop overrides a latched fault
+      transition(SupervisorState::kEStopped, in.tick, "estop");
+      latched_->code = FaultCode::kEStop;
+    } else {
+      latch(FaultCode::kEStop, -1, 0.0, 0.0, in);
+    }
+  }
+  if (deadman_requested_.exchange(false, std::memory_order_acq_rel) &&
+      (hv_allowed() || state_ == SupervisorState::kArming))
+    latch(FaultCode::kDeadman, -1, 0.0, 0.0, in);
+  run_checks(request_kV, in);
+
+  // Arming: preconditions over consecutive good ticks, 0 V meanwhile.
+  if (state_ == SupervisorState::kArming) {
+    const bool sensing_ok = !active_.test(idx(FaultCode::kSensingNonFinite)) && !active_.test(idx(FaultCode::kSensingOpen)) &&
+                            !active_.test(idx(FaultCode::kSensingShort)) && !active_.test(idx(FaultCode::kSensingLost)) &&
+                            !active_.test(idx(FaultCode::kSensingStuck)) && in.daq == drivers::DaqStatus::kOk;
+    if (!in.interlock_closed) {
+      transition(SupervisorState::kDisarmed, in.tick, "arming failed: interlock open");
+      SafetyEvent e;
+      e.kind = SafetyEvent::Kind::kRefused;
+      e.tick = in.tick;
+      std::strncpy(e.text.data(), "arm: interlock open", e.text.size() - 1);
+      emit(e);
+    } else if (sensing_ok && ++arming_good_ticks_ >= cfg_.thresholds.arming_ticks) {
+      transition(SupervisorState::kArmed, in.tick, "self test passed");
+    } else if (!sensing_ok) {
+      arming_good_ticks_ = 0;
+    }
+  }
+
   OutputReport rep;
   switch (state_) {
     case SupervisorState::kArmed:
     case SupervisorState::kRunning:
       rep = out_.apply(request_kV, true);
       if (rep.any_fault()) {
-        state_ = SupervisorState::kFault;
-        rep = out_.ramp_down(cfg_.discharge_rate_kV_per_s);
+        for (std::size_t c = 0; c < kNumChannels; ++c) {
+          if (rep.non_finite[c]) latch(FaultCode::kNonFiniteRequest, static_cast<int>(c), request_kV[c], 0.0, in);
+          if (rep.out_of_range[c]) latch(FaultCode::kOutputRange, static_cast<int>(c), request_kV[c], 0.0, in);
+        }
+        if (rep.driver_error) latch(FaultCode::kDriverWrite, -1, 0.0, 0.0, in);
+        // Act on it in this very tick.
+        rep = out_.apply(PerChannel{}, false);
       }
       break;
     case SupervisorState::kStopping: {
       rep = out_.ramp_down(cfg_.discharge_rate_kV_per_s);
-      bool zero = true;
-      for (double v : out_.commanded_kV()) zero = zero && v == 0.0;
-      if (zero) state_ = SupervisorState::kDisarmed;
+      if (std::all_of(out_.commanded_kV().begin(), out_.commanded_kV().end(), [](double v) { return v == 0.0; }))
+        transition(SupervisorState::kDisarmed, in.tick, "ramp-down complete");
       break;
     }
     case SupervisorState::kFault:
-      rep = out_.ramp_down(cfg_.discharge_rate_kV_per_s);
+      rep = response_of(latched_->code) == FaultResponse::kImmediate ? out_.apply(PerChannel{}, false)
+                                                                      : out_.ramp_down(cfg_.discharge_rate_kV_per_s);
       break;
+    case SupervisorState::kEStopped:
     case SupervisorState::kDisarmed:
+    case SupervisorState::kArming:
       rep = out_.apply(PerChannel{}, false);
       break;
   }
+  record_black_box(request_kV, in);
   return rep;
 }
+
+bool Supervisor::pop_fault(FaultRecord& out) {
+  std::uint8_t i = 0;
+  if (!faults_q_.pop(i)) return false;
+  out = (*pool_)[i];
+  return true;
+}
+
+bool Supervisor::pop_event(SafetyEvent& out) { return events_q_.pop(out); }
 
 }  // namespace hasel::safety

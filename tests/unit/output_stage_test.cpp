@@ -25,7 +25,10 @@ class RecordingAmps final : public drivers::AmplifierOutputs {
     return !fail;
   }
   drivers::AmplifierStatus status(Channel) const override { return {}; }
-  void emergency_zero() noexcept override {}
+  void emergency_zero() noexcept override { emergency = true; }
+  void release_emergency() noexcept override { emergency = false; }
+  bool emergency_active() const noexcept override { return emergency; }
+  bool emergency = false;
   std::vector<PerChannel> writes;
   bool fail = false;
 
@@ -112,48 +115,79 @@ TEST(OutputStage, RefusesALimitAboveTheCompiledCeiling) {
   EXPECT_THROW(OutputStage(amps, bad), InvalidArgument);
 }
 
-TEST(Supervisor, StartsDisarmedAndOnlyPassesRequestsWhenArmed) {
+// Healthy inputs: what a working rig reports every tick.
+safety::TickInputs healthy(std::uint64_t tick) {
+  safety::TickInputs in;
+  in.tick = tick;
+  in.t_s = 0.005 * static_cast<double>(tick);
+  in.first_sample = 1000 * tick;
+  in.num_samples = in.expected_samples = 1000;
+  in.sensing_V = {3.0, 3.0, 3.0, 3.0};
+  return in;
+}
+
+struct Sup {
+  Sup() : sup(amps, [] { safety::SupervisorConfig c; c.output = config(5.0, 1e6); c.discharge_rate_kV_per_s = 20.0; return c; }()) {}
+  safety::OutputReport tick(const PerChannel& r) { return sup.tick(r, healthy(t++)); }
+  void arm() {
+    ASSERT_TRUE(sup.arm(false, false).ok);
+    while (sup.state() == safety::SupervisorState::kArming) tick({0, 0, 0, 0});
+    ASSERT_EQ(sup.state(), safety::SupervisorState::kArmed);
+  }
   RecordingAmps amps;
-  safety::SupervisorConfig cfg;
-  cfg.output = config(5.0, 1e6);
-  safety::Supervisor sup(amps, cfg);
-  EXPECT_EQ(sup.state(), safety::SupervisorState::kDisarmed);
-  sup.tick({3, 3, 3, 3});
-  for (double v : sup.commanded_kV()) EXPECT_EQ(v, 0.0);
-  ASSERT_TRUE(sup.arm());
-  sup.tick({3, 3, 3, 3});
-  EXPECT_DOUBLE_EQ(sup.commanded_kV()[1], 3.0);
+  safety::Supervisor sup;
+  std::uint64_t t = 0;
+};
+
+TEST(Supervisor, StartsDisarmedAndOnlyPassesRequestsWhenArmed) {
+  Sup s;
+  EXPECT_EQ(s.sup.state(), safety::SupervisorState::kDisarmed);
+  s.tick({3, 3, 3, 3});
+  for (double v : s.sup.commanded_kV()) EXPECT_EQ(v, 0.0);
+  s.arm();
+  s.tick({3, 3, 3, 3});
+  EXPECT_DOUBLE_EQ(s.sup.commanded_kV()[1], 3.0);
+}
+
+TEST(Supervisor, ArmingHoldsZeroUntilTheSelfTestPasses) {
+  Sup s;
+  ASSERT_TRUE(s.sup.arm(false, false).ok);
+  for (int k = 0; k < 9; ++k) {
+    s.tick({3, 3, 3, 3});
+    EXPECT_EQ(s.sup.state(), safety::SupervisorState::kArming);
+    for (double v : s.sup.commanded_kV()) EXPECT_EQ(v, 0.0);
+  }
+  s.tick({3, 3, 3, 3});
+  EXPECT_EQ(s.sup.state(), safety::SupervisorState::kArmed);
+  EXPECT_FALSE(Sup().sup.arm(true, false).ok);  // self-sensing without an estimator
 }
 
 TEST(Supervisor, ANonFiniteRequestLatchesAFaultUntilReset) {
-  RecordingAmps amps;
-  safety::SupervisorConfig cfg;
-  cfg.output = config(5.0, 1e6);
-  safety::Supervisor sup(amps, cfg);
-  sup.arm();
-  sup.tick({1, 1, 1, 1});
-  sup.tick({1, std::nan(""), 1, 1});
-  EXPECT_EQ(sup.state(), safety::SupervisorState::kFault);
-  EXPECT_FALSE(sup.arm());
-  for (int k = 0; k < 100; ++k) sup.tick({1, 1, 1, 1});
-  for (double v : sup.commanded_kV()) EXPECT_EQ(v, 0.0);  // ramped down at the discharge rate
-  EXPECT_EQ(sup.state(), safety::SupervisorState::kFault);
-  EXPECT_TRUE(sup.reset_fault());
-  EXPECT_TRUE(sup.arm());
+  Sup s;
+  s.arm();
+  s.tick({1, 1, 1, 1});
+  s.tick({1, std::nan(""), 1, 1});
+  EXPECT_EQ(s.sup.state(), safety::SupervisorState::kFault);
+  EXPECT_EQ(s.sup.latched().code, safety::FaultCode::kNonFiniteRequest);
+  EXPECT_EQ(s.sup.latched().channel, 1);
+  for (double v : s.sup.commanded_kV()) EXPECT_EQ(v, 0.0);  // immediate response: 0 in the same tick
+  EXPECT_FALSE(s.sup.arm(false, false).ok);
+  EXPECT_FALSE(s.sup.reset("").ok);          // a reset needs a reason
+  EXPECT_FALSE(s.sup.reset("test").ok);      // the cause is still there: the last request was NaN
+  s.tick({1, 1, 1, 1});
+  EXPECT_EQ(s.sup.state(), safety::SupervisorState::kFault);  // finite again, but still latched
+  EXPECT_TRUE(s.sup.reset("test").ok);
+  EXPECT_TRUE(s.sup.arm(false, false).ok);
 }
 
 TEST(Supervisor, StopRampsToZeroThenDisarms) {
-  RecordingAmps amps;
-  safety::SupervisorConfig cfg;
-  cfg.output = config(5.0, 1e6);
-  cfg.discharge_rate_kV_per_s = 20.0;
-  safety::Supervisor sup(amps, cfg);
-  sup.arm();
-  sup.tick({2, 2, 2, 2});
-  sup.stop();
+  Sup s;
+  s.arm();
+  s.tick({2, 2, 2, 2});
+  s.sup.stop();
   int ticks = 0;
-  while (sup.state() == safety::SupervisorState::kStopping && ticks < 1000) { sup.tick({2, 2, 2, 2}); ++ticks; }
-  EXPECT_EQ(sup.state(), safety::SupervisorState::kDisarmed);
+  while (s.sup.state() == safety::SupervisorState::kStopping && ticks < 1000) { s.tick({2, 2, 2, 2}); ++ticks; }
+  EXPECT_EQ(s.sup.state(), safety::SupervisorState::kDisarmed);
   EXPECT_EQ(ticks, 20);  // 2 kV at 0.1 kV per tick
 }
 

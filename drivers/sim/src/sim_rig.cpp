@@ -6,6 +6,7 @@
 #include <map>
 #include <mutex>
 #include <numbers>
+#include <thread>
 #if defined(__SSE2__)
 #include <emmintrin.h>
 #endif
@@ -52,8 +53,7 @@ class SimDaq final : public SensingDaq {
   }
   DaqStatus read_block(SensingBlock& out) override {
     if (out.codes.size() < block_size() * kNumChannels) return DaqStatus::kError;
-    rig_.advance_block(out);
-    return DaqStatus::kOk;
+    return rig_.advance_block(out);
   }
 
  private:
@@ -72,7 +72,11 @@ class SimAmplifiers final : public AmplifierOutputs {
     const auto i = static_cast<std::size_t>(ch);
     return {rig_.amp_fault_[i], rig_.hv_kV_[i]};
   }
-  void emergency_zero() noexcept override { rig_.cmd_input_V_.fill(0.0); }
+  // The enable line: an atomic the plant reads every substep, so it works from the watchdog's
+  // thread while the loop thread is frozen.
+  void emergency_zero() noexcept override { rig_.forced_zero_.store(true, std::memory_order_release); }
+  void release_emergency() noexcept override { rig_.forced_zero_.store(false, std::memory_order_release); }
+  bool emergency_active() const noexcept override { return rig_.forced_zero_.load(std::memory_order_acquire); }
 
  private:
   SimRig& rig_;
@@ -177,13 +181,17 @@ void SimRig::set_pose(double phi_rad, double theta_rad) {
 void SimRig::step_plant(double dt) {
   const auto& j = p_.joint;
   // 1. Amplifiers: input volts -> kV through gain, own ceiling, first-order bandwidth, slew.
+  const bool forced_zero = forced_zero_.load(std::memory_order_acquire);
   for (std::size_t i = 0; i < kNumChannels; ++i) {
     const auto& a = p_.amplifier[i];
     const double in_V = std::clamp(cmd_input_V_[i], -a.input_range_V, a.input_range_V);
-    const double target = std::clamp(in_V * a.gain_V_per_V * 1e-3, -a.ceiling_kV, a.ceiling_kV);
+    double target = std::clamp(in_V * a.gain_V_per_V * 1e-3, -a.ceiling_kV, a.ceiling_kV);
+    if (forced_zero || amp_fault_[i]) target = 0.0;  // enable line dropped / amplifier tripped
     double dv = (target - hv_kV_[i]) * (1.0 - std::exp(-kTwoPi * a.bandwidth_Hz * dt));
     const double max_dv = a.slew_kV_per_s * dt;
     hv_kV_[i] += std::clamp(dv, -max_dv, max_dv);
+    // A dielectric breakdown shorts the HASEL's electrodes: its HV collapses into the arc.
+    if (fault_active(InjectedFault::kBreakdown, static_cast<int>(i))) hv_kV_[i] = 0.0;
     // A HASEL zips under either polarity (force ~ V^2).
     hasel_[i].step(std::abs(hv_kV_[i]), dt);
   }
@@ -257,9 +265,10 @@ void SimRig::update_sensing_phasors() {
                                            h.gap_per_zip_um * hasel_[i].zip_fraction());
     const double C = h.C_parasitic_pF * 1e-12 +
                      kEps0_F_per_m * h.eps_r * area_scale_[i] * h.electrode_area_mm2 * 1e-6 / (gap_um * 1e-6);
-    const double x = w * h.R_series_ohm * R_scale_[i] * C;
+    double x = w * h.R_series_ohm * R_scale_[i] * C;
+    if (fault_active(InjectedFault::kOpenCircuit, static_cast<int>(i))) x = 0.0;  // no capacitor: V_H = V_AC
     const double re = 1.0 / (1.0 + x * x), im = -x / (1.0 + x * x);
-    const double g = V_ac * s.ina_gain;
+    const double g = fault_active(InjectedFault::kShort, static_cast<int>(i)) ? 0.0 : V_ac * s.ina_gain;
     truth_.sensing_amplitude_V[i] = g * std::sqrt(re * re + im * im);
     // Narrow-band noise near the carrier (HV amplifier ripple grows with the output) and the
     // coupling of this block's HV change into the electrodes ringing in the band-pass.
@@ -321,9 +330,10 @@ void SimRig::synthesize(SensingBlock& out, std::size_t first, std::size_t count,
 #endif
 }
 
-void SimRig::advance_block(SensingBlock& out) {
+DaqStatus SimRig::advance_block(SensingBlock& out) {
   const auto& s = p_.sensing;
   const std::size_t n = ref_sin_.size();
+  update_injected_faults();
   out.first_sample = sample_counter_;
   out.timestamp = now_;
   out.sample_rate_Hz = s.sample_rate_Hz;
@@ -361,16 +371,76 @@ void SimRig::advance_block(SensingBlock& out) {
     now_ += std::chrono::nanoseconds(static_cast<std::int64_t>(std::llround(dt * 1e9)));
     capture_mocap_frames();
   }
+  // Faults seen in the data path.
+  for (std::size_t c = 0; c < kNumChannels; ++c) {
+    out.channel_ok[c] = !fault_active(InjectedFault::kNaN, static_cast<int>(c));
+    if (fault_active(InjectedFault::kStuck, static_cast<int>(c))) {
+      auto& frozen = stuck_codes_[c];
+      if (frozen.empty()) {
+        frozen.resize(n);
+        for (std::size_t k = 0; k < n; ++k) frozen[k] = out.codes[k * kNumChannels + c];
+      }
+      for (std::size_t k = 0; k < n; ++k) out.codes[k * kNumChannels + c] = frozen[k];
+    } else {
+      stuck_codes_[c].clear();
+    }
+  }
+  if (fault_active(InjectedFault::kStaleCounter)) {
+    out.first_sample = stale_first_sample_;
+  } else {
+    stale_first_sample_ = sample_counter_;
+  }
   sample_counter_ += n;
+  return fault_active(InjectedFault::kDaqTimeout) ? DaqStatus::kTimeout : DaqStatus::kOk;
+}
+
+void SimRig::set_fault_script(const FaultScript& script) {
+  script_ = script;
+  script_fired_.assign(script.events.size(), false);
+  active_.reserve(script.events.size() + 4);
+}
+
+void SimRig::clear_faults() {
+  active_.clear();
+  amp_fault_.fill(false);
+}
+
+bool SimRig::fault_active(InjectedFault f, int channel) const {
+  for (const auto& a : active_)
+    if (a.kind == f && (channel < 0 || a.channel == channel)) return true;
+  return false;
+}
+
+void SimRig::update_injected_faults() {
+  const std::uint64_t this_tick = tick();
+  for (std::size_t i = 0; i < script_.events.size(); ++i) {
+    if (script_fired_[i]) continue;
+    const auto& e = script_.events[i];
+    const bool due = e.at_tick ? this_tick >= *e.at_tick
+                               : now_ >= std::chrono::nanoseconds(static_cast<std::int64_t>(e.at_s * 1e9));
+    if (!due) continue;
+    script_fired_[i] = true;
+    if (e.kind == InjectedFault::kLoopStall) {
+      // Freeze the calling thread in real time, as a hung driver call would.
+      std::this_thread::sleep_for(std::chrono::microseconds(static_cast<std::int64_t>(e.stall_ms * 1e3)));
+      continue;
+    }
+    const auto until = e.duration_s > 0.0 ? now_ + std::chrono::nanoseconds(static_cast<std::int64_t>(e.duration_s * 1e9))
+                                          : std::chrono::nanoseconds::max();
+    if (active_.size() < active_.capacity()) active_.push_back({e.kind, e.channel, until});
+  }
+  std::erase_if(active_, [this](const ActiveFault& a) { return now_ >= a.until; });
+  for (std::size_t c = 0; c < kNumChannels; ++c) amp_fault_[c] = fault_active(InjectedFault::kAmplifierFault, static_cast<int>(c));
 }
 
 void SimRig::capture_mocap_frames() {
   const auto& m = p_.mocap;
   const auto period = std::chrono::nanoseconds(static_cast<std::int64_t>(std::llround(1e9 / m.rate_Hz)));
   const auto latency = std::chrono::nanoseconds(static_cast<std::int64_t>(std::llround(m.latency_s * 1e9)));
+  const bool lost = fault_active(InjectedFault::kMocapLoss);
   while (now_ >= next_mocap_capture_) {
     ++mocap_frame_number_;
-    if (mocap_rng_.uniform() >= m.drop_probability) {
+    if (mocap_rng_.uniform() >= m.drop_probability && !lost) {
       PendingFrame f;
       const Eigen::Vector3d dr(m.rotation_noise_rad * mocap_rng_.normal(), m.rotation_noise_rad * mocap_rng_.normal(),
                                m.rotation_noise_rad * mocap_rng_.normal());

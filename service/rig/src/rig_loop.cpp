@@ -1,20 +1,37 @@
 #include "hasel/rig/rig_loop.h"
 
+#include <algorithm>
 #include <cmath>
+#include <numbers>
 
 namespace hasel::rig {
 
-RigLoop::RigLoop(drivers::SensingDaq& daq, drivers::MotionCapture& mocap, safety::Supervisor& supervisor,
-                 const RigLoopConfig& cfg)
-    : daq_(daq), mocap_(mocap), supervisor_(supervisor), cfg_(cfg) {
-  daq_.allocate(block_);  // the only allocation: at configure time
+RigLoop::RigLoop(drivers::SensingDaq& daq, drivers::MotionCapture& mocap, drivers::AmplifierOutputs& amps,
+                 safety::Supervisor& supervisor, const RigLoopConfig& cfg)
+    : daq_(daq), mocap_(mocap), amps_(amps), supervisor_(supervisor), cfg_(cfg) {
+  daq_.allocate(block_);  // the only allocations: at configure time
+  previous_codes_.assign(block_.codes.size(), 0);
 }
 
 bool RigLoop::tick(TickRecord& out) {
+  if (watchdog_ != nullptr) watchdog_->heartbeat();
   out.tick = tick_++;
   // 1. Sense.
   out.daq = daq_.read_block(block_);
   const bool daq_ok = out.daq == drivers::DaqStatus::kOk;
+  auto& in = inputs_;
+  in.sensing_stuck.fill(false);
+  if (daq_ok) {
+    // A live analog input never repeats a whole block bit for bit: noise alone prevents it.
+    for (std::size_t c = 0; c < kNumChannels && have_previous_; ++c) {
+      bool same = true;
+      for (std::size_t k = 0; k < block_.num_samples && same; ++k)
+        same = block_.codes[k * kNumChannels + c] == previous_codes_[k * kNumChannels + c];
+      in.sensing_stuck[c] = same;
+    }
+    std::copy(block_.codes.begin(), block_.codes.end(), previous_codes_.begin());
+    have_previous_ = true;
+  }
   if (daq_ok && front_end_ != nullptr) front_end_->process(block_, out.sensing_V);
   if (daq_ok && aux_front_end_ != nullptr) aux_front_end_->process(block_, out.sensing_aux_V);
 
@@ -30,9 +47,11 @@ bool RigLoop::tick(TickRecord& out) {
     if (e.valid) out.q_est_mm = control::tendon_map(e.p_tip_mm, cfg_.tendon_map);
   }
   out.mocap_valid = false;
+  const auto block_end = block_.timestamp + std::chrono::nanoseconds(static_cast<std::int64_t>(
+                                                 1e9 * static_cast<double>(block_.num_samples) / block_.sample_rate_Hz));
+  double age_s = 1e9;
   if (mocap_.latest(frame_) && frame_.valid) {
-    const double age_s = std::chrono::duration<double>(block_.timestamp - frame_.timestamp).count() +
-                         static_cast<double>(block_.num_samples) / block_.sample_rate_Hz;
+    age_s = std::chrono::duration<double>(block_end - frame_.timestamp).count();
     if (age_s <= cfg_.mocap_stale_s) {
       out.mocap_valid = true;
       const auto e = euler_from_rotation(frame_.R_RB);
@@ -44,8 +63,9 @@ bool RigLoop::tick(TickRecord& out) {
     }
   }
 
-  // 3. Reference and control, in tendon space through T.
-  out.request_kV.fill(0.0);
+  // 3. Reference and control, in tendon space through T. A tick without a DAQ block holds the
+  // last request: one lost block is survivable, and the supervisor counts the failures.
+  out.request_kV = daq_ok ? PerChannel{} : last_request_kV_;
   out.t_s = static_cast<double>(traj_tick_) * cfg_.tick_s;
   if (trajectory_ != nullptr) {
     const auto ref = trajectory_->sample(out.t_s);
@@ -53,23 +73,50 @@ bool RigLoop::tick(TickRecord& out) {
     out.q_ref_mm = control::tendon_map(ref.p_mm, cfg_.tendon_map);
     ++traj_tick_;
     if (controller_ != nullptr && daq_ok) {
-      control::ControlInput in;
-      in.t_s = out.t_s;
-      in.q_ref_mm = out.q_ref_mm;
+      control::ControlInput ci;
+      ci.t_s = out.t_s;
+      ci.q_ref_mm = out.q_ref_mm;
       const double la = controller_->lookahead_s();
-      in.q_ref_ahead_mm = la > 0.0 ? control::tendon_map(trajectory_->sample(out.t_s + la).p_mm, cfg_.tendon_map)
+      ci.q_ref_ahead_mm = la > 0.0 ? control::tendon_map(trajectory_->sample(out.t_s + la).p_mm, cfg_.tendon_map)
                                    : out.q_ref_mm;
       const bool ss = feedback_ == Feedback::kSelfSensing;
       // Never close the loop on an extrapolated estimate: outside its training range a polynomial
       // is not a measurement. The controller then holds its integrators and runs on feedforward.
-      in.feedback_valid = ss ? out.estimate_valid && out.estimate_in_range : out.mocap_valid;
-      in.q_fb_mm = ss ? out.q_est_mm : out.q_mocap_mm;
-      controller_->update(in, out.request_kV);
+      ci.feedback_valid = ss ? out.estimate_valid && out.estimate_in_range : out.mocap_valid;
+      ci.q_fb_mm = ss ? out.q_est_mm : out.q_mocap_mm;
+      controller_->update(ci, out.request_kV);
     }
   }
+  if (daq_ok) last_request_kV_ = out.request_kV;
 
   // 4. The supervisor owns the only path to the amplifiers.
-  supervisor_.tick(out.request_kV);
+  const bool ss = feedback_ == Feedback::kSelfSensing;
+  in.tick = out.tick;
+  in.t_s = out.t_s;
+  in.tick_s = cfg_.tick_s;
+  in.daq = out.daq;
+  in.first_sample = block_.first_sample;
+  in.num_samples = block_.num_samples;
+  in.expected_samples = daq_.block_size();
+  in.sensing_V = out.sensing_V;
+  in.excitation_rms_V = block_.excitation.amplitude_V / std::numbers::sqrt2;
+  in.estimator_in_use = ss && controller_ != nullptr;
+  in.estimate_in_range = out.estimate_valid && out.estimate_in_range;
+  in.phi_est_rad = out.phi_est_rad;
+  in.theta_est_rad = out.theta_est_rad;
+  in.mocap_in_use = !ss && controller_ != nullptr;
+  in.mocap_valid = out.mocap_valid;
+  in.mocap_age_s = age_s;
+  in.phi_mocap_rad = out.phi_mocap_rad;
+  in.theta_mocap_rad = out.theta_mocap_rad;
+  in.tracking_active = trajectory_ != nullptr && controller_ != nullptr;
+  in.tracking_error_mm = ss ? (out.estimate_valid ? (out.p_ref_mm - out.p_est_mm).norm() : 0.0)
+                            : (out.mocap_valid ? (out.p_ref_mm - out.p_mocap_mm).norm() : 0.0);
+  for (std::size_t c = 0; c < kNumChannels; ++c) in.amplifier_fault[c] = amps_.status(static_cast<Channel>(c)).fault;
+  in.interlock_closed = interlock_closed_;
+  in.deadline_missed = deadline_missed_;
+  deadline_missed_ = false;
+  supervisor_.tick(out.request_kV, in);
   out.commanded_kV = supervisor_.commanded_kV();
   out.state = supervisor_.state();
   return daq_ok;

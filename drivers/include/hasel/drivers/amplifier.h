@@ -50,9 +50,13 @@ class AmplifierOutputs {
   /// Writes one command (amplifier input volts). Returns false on a driver error. Never blocks.
   virtual bool write(const AmplifierCommand& cmd) = 0;
   virtual AmplifierStatus status(Channel ch) const = 0;
-  /// Forces every output to 0 V. Safe to call from another thread while the loop is frozen
-  /// (the independent watchdog's path).
+  /// Forces every output to 0 V and keeps it there, whatever write() asks, until
+  /// release_emergency(). Safe to call from any thread while the loop is frozen (the independent
+  /// watchdog's path): on hardware it drops the amplifiers' enable line.
   virtual void emergency_zero() noexcept = 0;
+  /// Lifts an emergency_zero(). Only the supervisor calls it, on an explicit reset.
+  virtual void release_emergency() noexcept = 0;
+  virtual bool emergency_active() const noexcept = 0;
 };
 
 }  // namespace hasel::drivers

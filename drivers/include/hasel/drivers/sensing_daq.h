@@ -1,6 +1,7 @@
 #pragma once
 // Sensing DAQ interface: 4 analog-in channels at 200 kHz read in blocks (paper, "Experimental Setup":
 // two NI myDAQ at 200 kHz). Real hardware and drivers/sim implement the same interface.
+#include <array>
 #include <chrono>
 #include <cstddef>
 #include <cstdint>
@@ -28,6 +29,8 @@ struct SensingBlock {
   std::size_t num_samples = 0;             ///< samples per channel in this block
   std::vector<std::int16_t> codes;         ///< interleaved [sample][channel], size >= num_samples*4
   ExcitationReference excitation;
+  /// false when the hardware reports a channel's samples as invalid (NaN, over-range, open input).
+  std::array<bool, kNumChannels> channel_ok{true, true, true, true};
 
   double volts(std::size_t sample, std::size_t channel) const {
     return static_cast<double>(codes[sample * kNumChannels + channel]) * volts_per_code;

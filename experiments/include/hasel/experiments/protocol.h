@@ -74,6 +74,8 @@ struct TrackResult {
   double paper_rmse_mm = -1;     ///< the paper's figure for this combination, where it has one
   double simulated_s = 0;
   std::string csv_path;
+  std::string fault = "none";   ///< the supervisor's latched fault at the end, if any
+  double fault_t_s = 0;
 };
 /// Runs one combination. With `log`, appends (paper front-end features, mocap angles) of every tick.
 TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, const std::string& trajectory,

@@ -49,6 +49,9 @@ class OutputStage {
   /// Ramps toward 0 at `rate_kV_per_s` (a controlled discharge), or at once when rate <= 0.
   OutputReport ramp_down(double rate_kV_per_s);
 
+  /// Replaces one channel's limits (the supervisor validates and logs; only while disarmed).
+  void set_limits(std::size_t channel, const ChannelLimits& l) { cfg_.channel[channel] = l; }
+  drivers::AmplifierOutputs& amplifiers() { return amps_; }
   const PerChannel& commanded_kV() const { return commanded_kV_; }
   const PerChannel& commanded_input_V() const { return input_V_; }
   const OutputConfig& config() const { return cfg_; }

@@ -1,45 +1,167 @@
 #pragma once
-// The supervisor owns the OutputStage, so it owns the only path to the amplifiers. This is the core
-// lifecycle (Disarmed -> Armed -> Running -> Stopping -> Disarmed, and a latched Fault); issue 3
-// adds the watchdogs, interlocks and the fault log around it.
+// The supervisor owns the OutputStage, so it owns the only path to the amplifiers. It runs the
+// lifecycle, every watchdog and plausibility check, latches faults until an explicit reset, and
+// keeps a black box of the last 2 s of ticks. Nothing in tick() blocks, allocates, logs or
+// throws: fault records and events leave through lock-free single-producer queues.
+#include <array>
+#include <atomic>
+#include <bitset>
+#include <boost/lockfree/spsc_queue.hpp>
 #include <cstdint>
+#include <memory>
+#include <string>
 #include <string_view>
 
+#include "hasel/drivers/sensing_daq.h"
+#include "hasel/safety/fault.h"
 #include "hasel/safety/output_stage.h"
+#include "hasel/safety/sensing_expectation.h"
+#include "hasel/safety/watchdog.h"
 
 namespace hasel::safety {
 
-enum class SupervisorState : std::uint8_t { kDisarmed, kArmed, kRunning, kStopping, kFault };
+enum class SupervisorState : std::uint8_t { kDisarmed, kArming, kArmed, kRunning, kStopping, kFault, kEStopped };
 std::string_view to_string(SupervisorState s);
+
+/// Each check's threshold. docs/SAFETY.md gives the response and the test of each.
+struct SafetyThresholds {
+  int deadline_misses_to_fault = 3;       ///< one missed tick: hold and count; N in a row: fault
+  double watchdog_stale_s = 0.020;        ///< heartbeat age that trips the independent watchdog
+  int daq_failures_to_fault = 2;          ///< consecutive read errors or timeouts (one: hold)
+  int daq_stale_ticks = 2;                ///< ticks the sample counter may stand still
+  double sensing_open_fraction = 0.95;    ///< V_H above this fraction of V_AC (rms): open
+  double sensing_rail_V = 9.5;            ///< or above this: railed
+  double sensing_short_V = 0.3;           ///< V_H below this: short (all channels: signal lost)
+  int sensing_persist_ticks = 4;          ///< open/short/stuck must persist this long (20 ms)
+  double sensing_model_tolerance_V = 1.5; ///< |V_H - expected(command)| beyond this ...
+  double sensing_model_persist_s = 0.2;   ///< ... for this long: breakdown or torn pouch
+  double sensing_model_min_kV = 1.0;      ///< the check runs above this (lagged) command
+  double mocap_lost_s = 0.100;            ///< no valid frame for this long with mocap feedback
+  double estimator_range_persist_s = 0.5; ///< estimator inputs out of range this long
+  double tracking_error_mm = 40.0;        ///< tracking error above this (a runaway, not a slow controller) ...
+  double tracking_persist_s = 2.0;        ///< ... for this long
+  int arming_ticks = 10;                  ///< Arming: consecutive good ticks before Armed
+};
 
 struct SupervisorConfig {
   OutputConfig output;
-  double discharge_rate_kV_per_s = 20.0;  ///< Stopping ramps to 0 at this rate
+  double discharge_rate_kV_per_s = 20.0;  ///< Stopping and ramped faults go to 0 at this rate
+  SafetyThresholds thresholds;
+};
+
+/// What the loop saw this tick, for the checks and the black box. Plain data.
+struct TickInputs {
+  std::uint64_t tick = 0;
+  double t_s = 0.0;
+  double tick_s = 0.005;
+  drivers::DaqStatus daq = drivers::DaqStatus::kOk;
+  std::uint64_t first_sample = 0;
+  std::size_t num_samples = 0, expected_samples = 0;
+  PerChannel sensing_V{};
+  std::array<bool, kNumChannels> sensing_stuck{};  ///< bit-identical to the previous block
+  double excitation_rms_V = 7.0710678;
+  bool estimator_in_use = false, estimate_in_range = true;
+  double phi_est_rad = 0, theta_est_rad = 0;
+  bool mocap_in_use = false, mocap_valid = false;
+  double mocap_age_s = 0.0;
+  double phi_mocap_rad = 0, theta_mocap_rad = 0;
+  bool tracking_active = false;
+  double tracking_error_mm = 0.0;
+  std::array<bool, kNumChannels> amplifier_fault{};
+  bool interlock_closed = true;
+  bool deadline_missed = false;
+};
+
+/// A state change, a limit change, a reset or a refused command, for the safety log.
+struct SafetyEvent {
+  enum class Kind : std::uint8_t { kState, kLimits, kReset, kRefused } kind = Kind::kState;
+  std::uint64_t tick = 0;
+  SupervisorState from = SupervisorState::kDisarmed, to = SupervisorState::kDisarmed;
+  int channel = -1;
+  double old_value = 0, new_value = 0;
+  std::array<char, 96> text{};  ///< reason, NUL-terminated, truncated
+};
+
+struct CommandResult {
+  bool ok = false;
+  std::string message;  ///< why not, naming what failed
 };
 
 class Supervisor {
  public:
-  /// Starts Disarmed with 0 V written to every channel.
-  Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& cfg);
+  /// Starts Disarmed with 0 V written to every channel. The watchdog, if given, is started by the
+  /// caller; the supervisor turns its trip into a latched fault and rearms it on reset.
+  Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& cfg, Watchdog* watchdog = nullptr);
 
-  bool arm();            ///< Disarmed -> Armed; false in any other state
-  bool start_running();  ///< Armed -> Running
-  void stop();           ///< Armed/Running -> Stopping (ramp to 0, then Disarmed)
-  void disarm();         ///< any but Fault -> Disarmed, 0 V at once
-  bool reset_fault();    ///< Fault -> Disarmed
+  CommandResult arm(bool needs_estimator, bool estimator_loaded);  ///< Disarmed -> Arming
+  CommandResult start_running();                                   ///< Armed -> Running
+  void finish_running();                                           ///< Running -> Armed (trajectory done)
+  void stop();                                                     ///< Arming/Armed/Running -> Stopping
+  void disarm();                                                   ///< to Disarmed, 0 V at once (not from a latch)
+  /// Any state -> EStopped. Callable from any thread and never blocks: it drops the amplifiers'
+  /// enable line at once (the driver's emergency path) and the next tick latches EStopped and
+  /// commands 0 V. Never refused.
+  void estop() noexcept;
+  /// The operator dead-man (lease heartbeat) expired: a controlled ramp-down, latched at the next
+  /// tick. Callable from any thread.
+  void deadman_expired() noexcept;
+  /// Fault/EStopped -> Disarmed, with a reason, only once the cause has cleared.
+  CommandResult reset(const std::string& reason);
+  /// Lowers (or restores up to the ceiling) a channel's limits. Only while Disarmed; logged.
+  CommandResult set_limits(std::size_t channel, const ChannelLimits& limits);
+  /// Loads the sensing-vs-model expectation used by the breakdown check.
+  void set_sensing_expectation(const SensingExpectation* e) { expectation_ = e; }
 
-  /// One tick: passes the request through the pipeline in Armed/Running, ramps in Stopping, holds
-  /// 0 V otherwise. A non-finite request or an out-of-range write latches Fault.
-  OutputReport tick(const PerChannel& request_kV);
+  /// One tick: checks, state machine, the output pipeline. Allocation-free, never throws.
+  OutputReport tick(const PerChannel& request_kV, const TickInputs& in);
 
   SupervisorState state() const { return state_; }
+  bool hv_allowed() const { return state_ == SupervisorState::kArmed || state_ == SupervisorState::kRunning; }
   const PerChannel& commanded_kV() const { return out_.commanded_kV(); }
   const OutputStage& output() const { return out_; }
+  /// The latched fault (code kNone when none).
+  const FaultRecord& latched() const { return *latched_; }
+  /// Conditions true on the last tick.
+  const std::bitset<kNumFaultCodes>& active_conditions() const { return active_; }
+  const SupervisorConfig& config() const { return cfg_; }
+
+  /// Consumer side (a non-real-time thread): fault records and events, oldest first.
+  bool pop_fault(FaultRecord& out);
+  bool pop_event(SafetyEvent& out);
 
  private:
+  void latch(FaultCode code, int channel, double value, double threshold, const TickInputs& in);
+  void transition(SupervisorState to, std::uint64_t tick, const char* why);
+  void emit(const SafetyEvent& e);
+  void run_checks(const PerChannel& request_kV, const TickInputs& in);
+  void record_black_box(const PerChannel& request_kV, const TickInputs& in);
+  bool persistent(std::size_t code, int channel, bool condition, int ticks_needed);
+
+  std::atomic<bool> estop_requested_{false};
+  std::atomic<bool> deadman_requested_{false};
+
   SupervisorConfig cfg_;
   OutputStage out_;
+  Watchdog* watchdog_;
+  const SensingExpectation* expectation_ = nullptr;
   SupervisorState state_ = SupervisorState::kDisarmed;
+  std::unique_ptr<FaultRecord> latched_;
+  std::bitset<kNumFaultCodes> active_;
+  std::array<std::array<int, kNumChannels + 1>, kNumFaultCodes> counters_{};
+  int arming_good_ticks_ = 0;
+  bool have_last_sample_ = false;
+  std::uint64_t last_first_sample_ = 0;
+  PerChannel lagged_cmd_kV_{};
+  std::uint64_t tick_ = 0;
+  // Black box ring, preallocated.
+  std::unique_ptr<std::array<BlackBoxEntry, kBlackBoxTicks>> ring_;
+  std::size_t ring_head_ = 0, ring_len_ = 0;
+  // Outbound queues and the fault-record pool they hand out.
+  static constexpr std::size_t kPool = 8;
+  std::unique_ptr<std::array<FaultRecord, kPool>> pool_;
+  std::size_t pool_next_ = 0;
+  boost::lockfree::spsc_queue<std::uint8_t, boost::lockfree::capacity<kPool>> faults_q_;
+  boost::lockfree::spsc_queue<SafetyEvent, boost::lockfree::capacity<256>> events_q_;
 };
 
 }  // namespace hasel::safety

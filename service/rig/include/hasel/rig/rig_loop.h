@@ -14,6 +14,7 @@
 #include "hasel/estimation/estimator.h"
 #include "hasel/estimation/front_end.h"
 #include "hasel/safety/supervisor.h"
+#include "hasel/safety/watchdog.h"
 
 namespace hasel::rig {
 
@@ -45,8 +46,8 @@ struct TickRecord {
 
 class RigLoop {
  public:
-  RigLoop(drivers::SensingDaq& daq, drivers::MotionCapture& mocap, safety::Supervisor& supervisor,
-          const RigLoopConfig& cfg);
+  RigLoop(drivers::SensingDaq& daq, drivers::MotionCapture& mocap, drivers::AmplifierOutputs& amps,
+          safety::Supervisor& supervisor, const RigLoopConfig& cfg);
 
   void set_front_end(estimation::SensingFrontEnd* fe) { front_end_ = fe; }
   void set_aux_front_end(estimation::SensingFrontEnd* fe) { aux_front_end_ = fe; }
@@ -56,6 +57,12 @@ class RigLoop {
   void set_trajectory(const control::Trajectory* t) { trajectory_ = t; traj_tick_ = 0; }
   void set_feedback(Feedback f) { feedback_ = f; }
   Feedback feedback() const { return feedback_; }
+  /// The independent watchdog gets a heartbeat at the start of every tick.
+  void set_watchdog(safety::Watchdog* w) { watchdog_ = w; }
+  /// The real-time runner reports a missed deadline before the next tick.
+  void note_deadline_missed() { deadline_missed_ = true; }
+  void set_interlock_closed(bool closed) { interlock_closed_ = closed; }
+  const safety::TickInputs& last_inputs() const { return inputs_; }
 
   /// Runs one tick and fills `out`. Returns false when the DAQ failed (outputs then go through the
   /// supervisor with a zero request).
@@ -66,6 +73,14 @@ class RigLoop {
  private:
   drivers::SensingDaq& daq_;
   drivers::MotionCapture& mocap_;
+  drivers::AmplifierOutputs& amps_;
+  safety::Watchdog* watchdog_ = nullptr;
+  bool deadline_missed_ = false, interlock_closed_ = true;
+  safety::TickInputs inputs_;
+  std::vector<std::int16_t> previous_codes_;
+  bool have_previous_ = false;
+  PerChannel last_request_kV_{};
+  std::chrono::nanoseconds last_valid_frame_{-1};
   safety::Supervisor& supervisor_;
   RigLoopConfig cfg_;
   estimation::SensingFrontEnd* front_end_ = nullptr;

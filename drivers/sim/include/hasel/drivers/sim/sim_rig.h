@@ -4,6 +4,7 @@
 // mock_components habit). Virtual time: each DAQ block read advances the plant by one block.
 #include <Eigen/Core>
 #include <array>
+#include <atomic>
 #include <chrono>
 #include <memory>
 #include <utility>
@@ -13,6 +14,7 @@
 #include "hasel/drivers/amplifier.h"
 #include "hasel/drivers/motion_capture.h"
 #include "hasel/drivers/sensing_daq.h"
+#include "hasel/drivers/sim/fault_script.h"
 #include "hasel/drivers/sim/hasel_actuator.h"
 #include "hasel/drivers/sim/sim_params.h"
 
@@ -51,17 +53,26 @@ class SimRig {
   /// Places the link at a pose at rest (tests and experiment set-up only).
   void set_pose(double phi_rad, double theta_rad);
 
+  /// Fault injection: events fire at their tick (DAQ block index) or simulated time.
+  void set_fault_script(const FaultScript& script);
+  /// Ends every active injected fault: the cause is gone (a repaired cable, a new pouch).
+  void clear_faults();
+  /// Names of the faults active now (for reports).
+  bool fault_active(InjectedFault f, int channel = -1) const;
+  std::uint64_t tick() const { return sample_counter_ / ref_sin_.size(); }
+
  private:
   friend class SimDaq;
   friend class SimAmplifiers;
   friend class SimMocap;
 
-  void advance_block(SensingBlock& out);
+  DaqStatus advance_block(SensingBlock& out);
   void step_plant(double dt_s);
   void update_sensing_phasors();
   void synthesize(SensingBlock& out, std::size_t first, std::size_t count, const float* a0,
                   const float* b0);
   void capture_mocap_frames();
+  void update_injected_faults();
 
   SimRigParams p_;
   std::array<HaselActuator, kNumChannels> hasel_;
@@ -82,6 +93,15 @@ class SimRig {
   PerChannel hv_prev_block_kV_{};
   std::array<AmplifierInfo, kNumChannels> amp_info_{};
   std::array<bool, kNumChannels> amp_fault_{};
+  std::atomic<bool> forced_zero_{false};  ///< emergency path: written from any thread
+
+  // Injected faults.
+  FaultScript script_;
+  std::vector<bool> script_fired_;
+  struct ActiveFault { InjectedFault kind; int channel; std::chrono::nanoseconds until; };
+  std::vector<ActiveFault> active_;
+  std::array<std::vector<std::int16_t>, kNumChannels> stuck_codes_;
+  std::uint64_t stale_first_sample_ = 0;
 
   // Sensing.
   std::array<double, kNumChannels> area_scale_{}, gap_scale_{}, R_scale_{};
