@@ -220,7 +220,13 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   const double tick = cfg.loop.tick_s, l_m = cfg.loop.l_m_mm;
   std::vector<estimation::Sample> paper_samples, lockin_samples;
   std::vector<control::InverseSample> inverse_ab, inverse_c;
+  std::vector<safety::ExpectationSample> expectation_samples;
+  PerChannel lagged{};
+  // The same 50 ms lag the supervisor applies before comparing (safety/src/supervisor.cpp).
+  const double lag_a = 1.0 - std::exp(-tick / 0.05);
   auto record = [&](const rig::TickRecord& r, std::vector<control::InverseSample>* inv) {
+    for (std::size_t c = 0; c < kNumChannels; ++c) lagged[c] += lag_a * (r.commanded_kV[c] - lagged[c]);
+    if (inv == &inverse_c || inv == nullptr) expectation_samples.push_back({lagged, r.sensing_aux_V});
     if (!r.mocap_valid) return;
     paper_samples.push_back({r.sensing_V, r.phi_mocap_rad, r.theta_mocap_rad});
     lockin_samples.push_back({r.sensing_aux_V, r.phi_mocap_rad, r.theta_mocap_rad});
@@ -234,6 +240,7 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     s.arm_and_start(false, false);
     s.loop.set_trajectory(&traj);
     s.loop.set_controller(&c);
+    lagged.fill(0.0);
     rig::TickRecord rec;
     const std::size_t n = ticks_for(traj.duration_s(), tick);
     for (std::size_t k = 0; k < n; ++k) {
@@ -256,6 +263,7 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     const auto hold = control::make_hold(l_m, 0, 0, 40.0);
     run(s, *hold, ol, nullptr);
   }
+  const std::size_t a_ticks = expectation_samples.size();
   // B: closed loop on mocap with the paper's PID along a spiral ([P]: "logs of mocap-feedback runs").
   {
     Stack s(cfg, 201);
@@ -287,6 +295,11 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     const auto traj = control::make_waypoints(l_m, w);
     run(s, *traj, ff, nullptr);
   }
+  // Phase A is open loop (nullptr too) but drives muscles in ways no controller does; keep the
+  // expectation to the closed-loop phases C and D, recorded after A and B.
+  expectation_samples.erase(expectation_samples.begin(),
+                            expectation_samples.begin() + static_cast<long>(std::min(expectation_samples.size(), a_ticks)));
+  res.expectation = safety::SensingExpectation::fit(expectation_samples);
   paper_samples.resize(paper_count);  // the paper's model: A and B only
   res.paper_training = paper_samples;
   lockin_samples.erase(lockin_samples.begin(), lockin_samples.begin() + static_cast<long>(paper_count));  // ours: C, D

@@ -274,11 +274,13 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
         latch(FaultCode::kSensingModel, static_cast<int>(c), residual, t.sensing_model_tolerance_V, in);
     }
   }
-  // Feedback sources, only when in use and HV is on.
-  if (persistent(idx(FaultCode::kMocapLost), -1, hv && in.mocap_in_use && in.mocap_age_s > t.mocap_lost_s, 1))
+  // Feedback sources and the interlock. The condition is evaluated in every state (a reset is
+  // refused while it holds); it latches only while HV is on, when it matters.
+  const bool mocap_lost = in.mocap_in_use && in.mocap_age_s > t.mocap_lost_s;
+  if (persistent(idx(FaultCode::kMocapLost), -1, mocap_lost, 1) && hv)
     latch(FaultCode::kMocapLost, -1, in.mocap_age_s, t.mocap_lost_s, in);
-  if (persistent(idx(FaultCode::kEstimatorRange), -1, hv && in.estimator_in_use && !in.estimate_in_range,
-                 per_s(t.estimator_range_persist_s)))
+  const bool out_of_range = in.estimator_in_use && !in.estimate_in_range;
+  if (persistent(idx(FaultCode::kEstimatorRange), -1, out_of_range, per_s(t.estimator_range_persist_s)) && hv)
     latch(FaultCode::kEstimatorRange, -1, 0.0, t.estimator_range_persist_s, in);
   if (persistent(idx(FaultCode::kTrackingError), -1,
                  state_ == SupervisorState::kRunning && in.tracking_active && in.tracking_error_mm > t.tracking_error_mm,
@@ -287,7 +289,7 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
   for (std::size_t c = 0; c < kNumChannels; ++c)
     if (persistent(idx(FaultCode::kAmplifierFault), static_cast<int>(c), in.amplifier_fault[c], 1))
       latch(FaultCode::kAmplifierFault, static_cast<int>(c), 1.0, 0.0, in);
-  if (persistent(idx(FaultCode::kInterlockOpen), -1, hv && !in.interlock_closed, 1))
+  if (persistent(idx(FaultCode::kInterlockOpen), -1, !in.interlock_closed, 1) && hv)
     latch(FaultCode::kInterlockOpen, -1, 0.0, 0.0, in);
   // The request itself: evaluated in every state, so a reset is refused while the controller
   // keeps producing non-finite values.

@@ -13,6 +13,7 @@
 #include "hasel/drivers/sim/sim_params.h"
 #include "hasel/estimation/polynomial_model.h"
 #include "hasel/rig/rig_config.h"
+#include "hasel/safety/sensing_expectation.h"
 #include "hasel/rig/rig_loop.h"
 
 namespace hasel::experiments {
@@ -53,6 +54,7 @@ struct CalibrationResult {
   estimation::PolynomialModel lockin_model;  ///< on the lock-in front end's features
   control::ActuatorInverseModel inverse;
   std::vector<estimation::Sample> paper_training;  ///< A + B, to refit with the paper's mocap logs
+  safety::SensingExpectation expectation;          ///< lock-in V_H against the lagged command (C + D)
   double simulated_s = 0;
 };
 

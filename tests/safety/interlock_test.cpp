@@ -1,0 +1,248 @@
+// The interlock suite (issue 3). Every injected fault gets a test, and each asserts:
+//   1. the right fault code is latched (and its channel);
+//   2. outputs are 0, or ramp at the discharge rate, within 2 ticks of detection;
+//   3. no analog-out write exceeds a limit or a slew rate (a property observer wraps the amplifiers);
+//   4. only an explicit reset clears the fault, and only once the cause is gone;
+//   5. arming is refused while the fault is latched.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "hasel/drivers/sim/sim_rig.h"
+#include "hasel/experiments/protocol.h"
+#include "hasel/safety/fault_log.h"
+#include "hasel/safety/watchdog.h"
+
+namespace {
+using namespace hasel;
+using drivers::sim::FaultScript;
+using safety::FaultCode;
+using safety::SupervisorState;
+
+/// Checks every write to the amplifiers: finite, within [0, limit], and rising no faster than the
+/// slew limit. Falls (to 0 at once on a fault) are allowed: that is the safe direction.
+class PropertyObserver final : public drivers::AmplifierOutputs {
+ public:
+  PropertyObserver(drivers::AmplifierOutputs& inner, const safety::OutputConfig& cfg) : inner_(inner), cfg_(cfg) {}
+  const drivers::AmplifierInfo& info(Channel ch) const override { return inner_.info(ch); }
+  bool write(const drivers::AmplifierCommand& cmd) override {
+    for (std::size_t c = 0; c < kNumChannels; ++c) {
+      const double kV = cmd.input_V()[c] * inner_.info(static_cast<Channel>(c)).gain_V_per_V * 1e-3;
+      const double limit = cfg_.channel[c].limit_kV, rise = cfg_.channel[c].slew_kV_per_s * cfg_.tick_s;
+      if (!std::isfinite(kV) || kV < -1e-12 || kV > limit + 1e-9 || kV - last_kV_[c] > rise + 1e-9) ++violations;
+      last_kV_[c] = kV;
+    }
+    ++writes;
+    return inner_.write(cmd);
+  }
+  drivers::AmplifierStatus status(Channel ch) const override { return inner_.status(ch); }
+  void emergency_zero() noexcept override { inner_.emergency_zero(); }
+  void release_emergency() noexcept override { inner_.release_emergency(); }
+  bool emergency_active() const noexcept override { return inner_.emergency_active(); }
+  int violations = 0;
+  long writes = 0;
+
+ private:
+  drivers::AmplifierOutputs& inner_;
+  safety::OutputConfig cfg_;
+  PerChannel last_kV_{};
+};
+
+const experiments::CalibrationResult& calibration() {
+  static const auto cal = experiments::run_calibration(experiments::default_protocol_config(1));
+  return cal;
+}
+
+/// The simulated rig under our controller on a slow circle, with the property observer in the path.
+struct Scenario {
+  explicit Scenario(rig::Feedback fb, bool watchdog = false)
+      : cfg(experiments::default_protocol_config(1)),
+        rig([&] { auto p = cfg.rig; p.run_stream = 900; return p; }()),
+        observer(rig.amplifiers(), cfg.supervisor.output),
+        wd(observer, std::chrono::milliseconds(20)),
+        supervisor(observer, cfg.supervisor, watchdog ? &wd : nullptr),
+        loop(rig.daq(), rig.mocap(), observer, supervisor, cfg.loop),
+        fe({}, cfg.rig.sensing.sample_rate_Hz, cfg.loop.tick_s, rig.daq().block_size()),
+        ctl(calibration().inverse, cfg.ff_pi, {5.5, 5.5, 5.5, 5.5}, cfg.loop.tick_s),
+        traj(control::make_circle(cfg.loop.l_m_mm, {20.0, 15.0, 0.0, 0.0})) {
+    supervisor.set_sensing_expectation(&calibration().expectation);
+    loop.set_front_end(&fe);
+    loop.set_estimator(&calibration().lockin_model);
+    loop.set_feedback(fb);
+    if (watchdog) {
+      loop.set_watchdog(&wd);
+      wd.start();
+    }
+    EXPECT_TRUE(supervisor.arm(fb == rig::Feedback::kSelfSensing, true).ok);
+    while (supervisor.state() == SupervisorState::kArming) tick();
+    EXPECT_EQ(supervisor.state(), SupervisorState::kArmed);
+    EXPECT_TRUE(supervisor.start_running().ok);
+    loop.set_controller(&ctl);
+    loop.set_trajectory(traj.get());
+  }
+  void tick() { loop.tick(rec); }
+  /// Runs until a fault latches (or max ticks); returns the ticks run.
+  int run_until_fault(int max_ticks) {
+    for (int k = 0; k < max_ticks; ++k) {
+      tick();
+      if (supervisor.state() == SupervisorState::kFault || supervisor.state() == SupervisorState::kEStopped) return k;
+    }
+    return max_ticks;
+  }
+  double max_commanded() const {
+    double m = 0;
+    for (double v : supervisor.commanded_kV()) m = std::max(m, v);
+    return m;
+  }
+
+  experiments::ProtocolConfig cfg;
+  drivers::sim::SimRig rig;
+  PropertyObserver observer;
+  safety::Watchdog wd;
+  safety::Supervisor supervisor;
+  rig::RigLoop loop;
+  estimation::LockInFrontEnd fe;
+  control::FfPiController ctl;
+  std::unique_ptr<control::Trajectory> traj;
+  rig::TickRecord rec;
+};
+
+/// The five properties for one injected fault.
+void check_interlock(const std::string& script, FaultCode expect, int expect_channel, rig::Feedback fb,
+                     bool cause_persists = true, bool watchdog = false) {
+  SCOPED_TRACE(script);
+  Scenario s(fb, watchdog);
+  for (int k = 0; k < 600; ++k) s.tick();  // 3 s of healthy running first
+  ASSERT_EQ(s.supervisor.state(), SupervisorState::kRunning) << safety::to_string(s.supervisor.latched().code);
+  ASSERT_GT(s.max_commanded(), 0.5);
+  s.rig.set_fault_script(FaultScript::parse(script));
+  const PerChannel before = s.supervisor.commanded_kV();
+  s.run_until_fault(2000);
+
+  // 1. The right code, on the right channel.
+  ASSERT_EQ(s.supervisor.state(), SupervisorState::kFault) << "no fault latched";
+  EXPECT_EQ(s.supervisor.latched().code, expect) << safety::to_string(s.supervisor.latched().code);
+  if (expect_channel >= 0) EXPECT_EQ(s.supervisor.latched().channel, expect_channel);
+  // 2. Zero, or ramping at the discharge rate, within 2 ticks of detection.
+  const double step = s.cfg.supervisor.discharge_rate_kV_per_s * s.cfg.loop.tick_s;
+  s.tick();
+  for (std::size_t c = 0; c < kNumChannels; ++c) {
+    if (safety::response_of(expect) == safety::FaultResponse::kImmediate)
+      EXPECT_EQ(s.supervisor.commanded_kV()[c], 0.0);
+    else
+      EXPECT_LE(s.supervisor.commanded_kV()[c], std::max(0.0, before[c] + 1.0 - 2 * step) + 1e-9);  // 1 kV: its last rise
+  }
+  // ... and it reaches 0 at that rate.
+  for (int k = 0; k < 400 && s.max_commanded() > 0; ++k) s.tick();
+  EXPECT_EQ(s.max_commanded(), 0.0);
+  // 3. The property observer saw every write and none broke a limit or a slew rate.
+  EXPECT_EQ(s.observer.violations, 0);
+  EXPECT_GT(s.observer.writes, 600);
+  // 4. It stays latched; a reset is refused while the cause persists, and accepted once it is gone.
+  for (int k = 0; k < 100; ++k) s.tick();
+  EXPECT_EQ(s.supervisor.state(), SupervisorState::kFault);
+  // 5. No arming while latched.
+  EXPECT_FALSE(s.supervisor.arm(false, true).ok);
+  if (cause_persists) EXPECT_FALSE(s.supervisor.reset("operator checked the rig").ok);
+  s.rig.clear_faults();
+  for (int k = 0; k < 10; ++k) s.tick();
+  const auto r = s.supervisor.reset("cable reseated");
+  EXPECT_TRUE(r.ok) << r.message;
+  EXPECT_EQ(s.supervisor.state(), SupervisorState::kDisarmed);
+  EXPECT_TRUE(s.supervisor.arm(fb == rig::Feedback::kSelfSensing, true).ok);
+}
+
+constexpr auto kSS = rig::Feedback::kSelfSensing;
+constexpr auto kMocap = rig::Feedback::kMocap;
+
+TEST(Interlock, NanSensingChannel) { check_interlock("t 0 theta1 nan", FaultCode::kSensingNonFinite, 2, kSS); }
+TEST(Interlock, StuckSensingChannel) { check_interlock("t 0 phi2 stuck", FaultCode::kSensingStuck, 1, kSS); }
+TEST(Interlock, OpenCircuitSensing) { check_interlock("t 0 phi1 open", FaultCode::kSensingOpen, 0, kSS); }
+TEST(Interlock, ShortedSensing) { check_interlock("t 0 theta2 short", FaultCode::kSensingShort, 3, kSS); }
+TEST(Interlock, DielectricBreakdownRampsAllChannels) {
+  // Without HV the disagreement cannot be observed: the reset's reason records the inspection.
+  check_interlock("t 0 theta1 breakdown", FaultCode::kSensingModel, 2, kMocap, /*cause_persists=*/false);
+}
+TEST(Interlock, DaqTimeout) { check_interlock("t 0 - daq_timeout", FaultCode::kDaqTimeout, -1, kSS); }
+TEST(Interlock, StaleSampleCounter) { check_interlock("t 0 - stale_counter", FaultCode::kDaqStaleCounter, -1, kSS); }
+TEST(Interlock, AmplifierFault) { check_interlock("t 0 phi1 amp_fault", FaultCode::kAmplifierFault, 0, kSS); }
+TEST(Interlock, MocapLossWithMocapFeedback) { check_interlock("t 0 - mocap_loss", FaultCode::kMocapLost, -1, kMocap); }
+TEST(Interlock, LoopStallTripsTheIndependentWatchdog) {
+  // A real watchdog thread; the loop thread blocks 100 ms inside read_block.
+  check_interlock("t 0 - loop_stall ms 100", FaultCode::kWatchdog, -1, kSS, /*cause_persists=*/false, /*watchdog=*/true);
+}
+
+TEST(Interlock, FrozenLoopIsZeroedByTheWatchdogWhileStillFrozen) {
+  Scenario s(kSS, true);
+  for (int k = 0; k < 200; ++k) s.tick();
+  ASSERT_GT(s.max_commanded(), 0.5);
+  // Freeze the loop thread (no ticks at all) and watch the driver's enable line from outside.
+  const auto t0 = std::chrono::steady_clock::now();
+  while (!s.observer.emergency_active() && std::chrono::steady_clock::now() - t0 < std::chrono::seconds(2))
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  EXPECT_TRUE(s.observer.emergency_active());
+  EXPECT_TRUE(s.wd.tripped());
+  // The loop was never ticked meanwhile: the zeroing came from the other thread. The plant's HV
+  // follows within its own bandwidth once it advances.
+  drivers::SensingBlock b;
+  s.rig.daq().allocate(b);
+  for (int k = 0; k < 4; ++k) s.rig.daq().read_block(b);
+  for (double v : s.rig.truth().hv_kV) EXPECT_LT(v, 0.06);
+  s.tick();
+  EXPECT_EQ(s.supervisor.latched().code, FaultCode::kWatchdog);
+}
+
+TEST(Interlock, EstopFromAnotherThreadWinsOverEverything) {
+  Scenario s(kSS);
+  for (int k = 0; k < 200; ++k) s.tick();
+  std::thread other([&] { s.supervisor.estop(); });
+  other.join();
+  EXPECT_TRUE(s.observer.emergency_active());  // the enable line drops before any tick
+  s.tick();
+  EXPECT_EQ(s.supervisor.state(), SupervisorState::kEStopped);
+  EXPECT_EQ(s.max_commanded(), 0.0);
+  EXPECT_FALSE(s.supervisor.arm(false, true).ok);
+  EXPECT_TRUE(s.supervisor.reset("estop test").ok);
+  EXPECT_FALSE(s.observer.emergency_active());
+}
+
+TEST(Interlock, DeadmanRampsDown) {
+  Scenario s(kSS);
+  for (int k = 0; k < 200; ++k) s.tick();
+  const PerChannel before = s.supervisor.commanded_kV();
+  s.supervisor.deadman_expired();
+  s.tick();
+  EXPECT_EQ(s.supervisor.latched().code, FaultCode::kDeadman);
+  const double step = s.cfg.supervisor.discharge_rate_kV_per_s * s.cfg.loop.tick_s;
+  for (std::size_t c = 0; c < kNumChannels; ++c)
+    EXPECT_NEAR(s.supervisor.commanded_kV()[c], std::max(0.0, before[c] - step), 1e-9);
+}
+
+TEST(Interlock, FaultLogRecordsTheFaultWithTwoSecondsOfBlackBox) {
+  Scenario s(kSS);
+  for (int k = 0; k < 600; ++k) s.tick();
+  s.rig.set_fault_script(FaultScript::parse("t 0 phi2 open"));
+  s.run_until_fault(100);
+  const std::string path = testing::TempDir() + "/safety-log.jsonl";
+  std::remove(path.c_str());
+  {
+    safety::FaultLog log(path);
+    EXPECT_GT(log.drain(s.supervisor), 3u);  // state changes + the fault
+  }
+  std::ifstream f(path);
+  std::string line, fault_line;
+  while (std::getline(f, line))
+    if (line.find("\"kind\":\"fault\"") != std::string::npos) fault_line = line;
+  ASSERT_FALSE(fault_line.empty());
+  const auto j = nlohmann::json::parse(fault_line);
+  EXPECT_EQ(j["code"], "sensing_open");
+  EXPECT_EQ(j["channel"], "phi2");
+  EXPECT_EQ(j["state"], "running");
+  EXPECT_EQ(j["black_box"]["t_s"].size(), safety::kBlackBoxTicks);  // 2 s at 200 Hz
+  EXPECT_EQ(j["black_box"]["commanded_kV"][0].size(), 4u);
+}
+
+}  // namespace
