@@ -27,6 +27,7 @@ struct Options {
   bool no_plots = false;
   std::string out = "runs";
   std::string trajectory = "lemniscate", feedback = "self-sensing", controller = "ff-pi";
+  std::string script;
 };
 
 nlohmann::ordered_json table1_json(const std::vector<ex::Table1Result>& t) {
@@ -157,6 +158,32 @@ int run(const std::string& cmd, const Options& o) {
     }
     if (!arr.empty()) j["tracking"] = arr;
   }
+  if (cmd == "fault") {
+    const auto script = hasel::drivers::sim::FaultScript::load(o.script);
+    const auto cal = ex::run_calibration(cfg);
+    auto c2 = cfg;
+    c2.out_dir = o.out;
+    const auto r = ex::run_fault_script(c2, cal, script, parse_feedback(o.feedback));
+    j["fault"] = {{"script", o.script}, {"code", r.fault},
+                  {"channel", r.channel >= 0 ? nlohmann::ordered_json(std::string(hasel::kChannelNames[static_cast<std::size_t>(r.channel)]))
+                                             : nlohmann::ordered_json(nullptr)},
+                  {"response", r.response}, {"injected_s", r.injected_s}, {"detected_s", r.detected_s},
+                  {"detection_ticks", r.detection_ticks}, {"zero_commanded_ticks", r.zero_commanded_ticks},
+                  {"hv_below_60V_s", r.hv_below_60V_s}, {"watchdog_trip_ms", r.watchdog_trip_ms},
+                  {"safety_log", r.log_path}};
+    if (!o.json)
+      std::printf("%s: latched %s%s%s (%s) %d ticks after injection; 0 kV commanded %d ticks after detection; "
+                  "HV below 60 V %.3f s after detection%s\n",
+                  o.script.c_str(), r.fault.c_str(), r.channel >= 0 ? " on " : "",
+                  r.channel >= 0 ? std::string(hasel::kChannelNames[static_cast<std::size_t>(r.channel)]).c_str() : "",
+                  r.response.c_str(), r.detection_ticks, r.zero_commanded_ticks, r.hv_below_60V_s,
+                  r.watchdog_trip_ms >= 0 ? (", watchdog tripped at " + std::to_string(r.watchdog_trip_ms) + " ms").c_str() : "");
+    if (r.fault == "none") {
+      if (o.json) std::cout << j.dump(2) << '\n';
+      std::cerr << "shoulder-sim: the script caused no fault\n";
+      return 3;
+    }
+  }
   const double wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (!o.no_timing) {
     j["simulated_s"] = sim_s;
@@ -174,7 +201,7 @@ int run(const std::string& cmd, const Options& o) {
         std::printf("\n");
       }
     }
-    if (!o.no_timing)
+    if (!o.no_timing && sim_s > 0)
       std::printf("\nSimulated %.1f s in %.2f s wall: realtime factor %.0f\n", sim_s, wall_s, sim_s / wall_s);
   }
   if (!o.no_plots)
@@ -204,6 +231,9 @@ int main(int argc, char** argv) {
   track->add_option("--feedback", o.feedback, "mocap | self-sensing");
   track->add_option("--controller", o.controller, "paper | ff-pi");
   app.add_subcommand("paper", "the whole protocol");
+  auto* fault = app.add_subcommand("fault", "inject a fault script into a running rig and measure the response");
+  fault->add_option("--script", o.script, "fault script (see drivers/sim/fault_script.h)")->required()->check(CLI::ExistingFile);
+  fault->add_option("--feedback", o.feedback, "mocap | self-sensing");
   CLI11_PARSE(app, argc, argv);
   o.seed_given = seed_opt->count() > 0;
   try {

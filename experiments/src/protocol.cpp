@@ -6,6 +6,7 @@
 #include <functional>
 #include <iomanip>
 #include <numbers>
+#include <optional>
 #include <sstream>
 
 #include "hasel/common/error.h"
@@ -13,6 +14,8 @@
 #include "hasel/control/kinematics.h"
 #include "hasel/drivers/sim/sim_rig.h"
 #include "hasel/drivers/sim/single_hasel_rig.h"
+#include "hasel/safety/fault_log.h"
+#include "hasel/safety/watchdog.h"
 
 namespace hasel::experiments {
 
@@ -413,6 +416,75 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
     f << csv.str();
   }
   return res;
+}
+
+FaultRunResult run_fault_script(const ProtocolConfig& cfg, const CalibrationResult& cal,
+                                const drivers::sim::FaultScript& script, rig::Feedback feedback) {
+  auto params = cfg.rig;
+  params.run_stream = 700;
+  drivers::sim::SimRig rig(params);
+  safety::Watchdog wd(rig.amplifiers(), std::chrono::nanoseconds(static_cast<std::int64_t>(
+                                            cfg.supervisor.thresholds.watchdog_stale_s * 1e9)));
+  safety::Supervisor sup(rig.amplifiers(), cfg.supervisor, &wd);
+  sup.set_sensing_expectation(&cal.expectation);
+  rig::RigLoop loop(rig.daq(), rig.mocap(), rig.amplifiers(), sup, cfg.loop);
+  estimation::LockInFrontEnd fe({}, params.sensing.sample_rate_Hz, cfg.loop.tick_s, rig.daq().block_size());
+  control::FfPiController ctl(cal.inverse, cfg.ff_pi, limits(cfg), cfg.loop.tick_s);
+  const auto traj = control::make_circle(cfg.loop.l_m_mm, {20.0, 15.0, 0.0, 0.0});
+  loop.set_front_end(&fe);
+  loop.set_estimator(&cal.lockin_model);
+  loop.set_feedback(feedback);
+  loop.set_watchdog(&wd);
+  wd.start();
+  const auto a = sup.arm(feedback == rig::Feedback::kSelfSensing, true);
+  if (!a.ok) throw Error("arm: " + a.message);
+  rig::TickRecord rec;
+  while (sup.state() == safety::SupervisorState::kArming) loop.tick(rec);
+  sup.start_running();
+  loop.set_controller(&ctl);
+  loop.set_trajectory(traj.get());
+  rig.set_fault_script(script);
+
+  FaultRunResult r;
+  double first_event_s = 1e300;
+  for (const auto& e : script.events)
+    first_event_s = std::min(first_event_s, e.at_tick ? static_cast<double>(*e.at_tick) * cfg.loop.tick_s : e.at_s);
+  r.injected_s = first_event_s;
+  std::optional<std::uint64_t> latch_tick;
+  const double tick = cfg.loop.tick_s;
+  const std::size_t max_ticks = ticks_for(first_event_s + 10.0, tick);
+  for (std::size_t k = 0; k < max_ticks; ++k) {
+    loop.tick(rec);
+    const double now_s = std::chrono::duration<double>(rig.now()).count();
+    const bool latched = sup.state() == safety::SupervisorState::kFault || sup.state() == safety::SupervisorState::kEStopped;
+    if (latched && !latch_tick) {
+      latch_tick = rig.tick();
+      r.detected_s = now_s;
+      r.detection_ticks = static_cast<int>(std::llround((now_s - first_event_s) / tick));
+      r.fault = std::string(safety::to_string(sup.latched().code));
+      r.channel = sup.latched().channel;
+      r.response = safety::response_of(sup.latched().code) == safety::FaultResponse::kImmediate ? "immediate" : "ramp";
+      if (sup.latched().code == safety::FaultCode::kWatchdog)
+        r.watchdog_trip_ms = std::chrono::duration<double, std::milli>(wd.trip_age()).count();
+    }
+    if (latch_tick) {
+      double peak = 0, hv = 0;
+      for (double v : sup.commanded_kV()) peak = std::max(peak, v);
+      for (double v : rig.truth().hv_kV) hv = std::max(hv, std::abs(v));
+      r.peak_commanded_kV = std::max(r.peak_commanded_kV, peak);
+      if (r.zero_commanded_ticks < 0 && peak == 0.0) r.zero_commanded_ticks = static_cast<int>(rig.tick() - *latch_tick);
+      if (r.hv_below_60V_s < 0 && hv < 0.060) r.hv_below_60V_s = now_s - r.detected_s;
+      if (r.zero_commanded_ticks >= 0 && r.hv_below_60V_s >= 0 && now_s - r.detected_s > 1.0) break;
+    }
+  }
+  wd.stop();
+  if (!cfg.out_dir.empty()) {
+    std::filesystem::create_directories(cfg.out_dir);
+    r.log_path = cfg.out_dir + "/safety-log.jsonl";
+    safety::FaultLog log(r.log_path);
+    log.drain(sup);
+  }
+  return r;
 }
 
 }  // namespace hasel::experiments

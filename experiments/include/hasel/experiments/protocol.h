@@ -10,6 +10,7 @@
 #include "hasel/control/controller.h"
 #include "hasel/control/inverse_model.h"
 #include "hasel/control/trajectory.h"
+#include "hasel/drivers/sim/fault_script.h"
 #include "hasel/drivers/sim/sim_params.h"
 #include "hasel/estimation/polynomial_model.h"
 #include "hasel/rig/rig_config.h"
@@ -83,6 +84,23 @@ struct TrackResult {
 TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, const std::string& trajectory,
                       rig::Feedback feedback, ControllerKind controller, std::uint64_t run_stream,
                       std::vector<estimation::Sample>* log = nullptr);
+
+/// `shoulder-sim fault`: our controller tracks a slow circle; the script's faults fire at their
+/// times (simulated seconds since the rig started); the supervisor's response is measured.
+struct FaultRunResult {
+  std::string fault = "none";          ///< latched code
+  int channel = -1;
+  double injected_s = -1, detected_s = -1;  ///< first scripted event; the latch
+  int detection_ticks = -1;            ///< ticks from the first event to the latch
+  int zero_commanded_ticks = -1;       ///< ticks from the latch until every channel commands 0
+  double hv_below_60V_s = -1;          ///< from the latch until every HASEL is below 60 V
+  double watchdog_trip_ms = -1;        ///< heartbeat age at the trip (loop_stall)
+  double peak_commanded_kV = 0;        ///< after the latch (never above what it was)
+  std::string response;
+  std::string log_path;                ///< the safety log with the fault's black box
+};
+FaultRunResult run_fault_script(const ProtocolConfig& cfg, const CalibrationResult& cal,
+                                const drivers::sim::FaultScript& script, rig::Feedback feedback);
 
 std::unique_ptr<control::Trajectory> make_evaluation_trajectory(const std::string& name, double l_m_mm);
 
