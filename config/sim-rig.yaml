@@ -13,6 +13,23 @@ safety:
     phi2:   {limit_kV: 5.5, slew_kV_per_s: 100}
     theta1: {limit_kV: 5.5, slew_kV_per_s: 100}
     theta2: {limit_kV: 5.5, slew_kV_per_s: 100}
+  thresholds:                   # docs/SAFETY.md: every check, its response and its test
+    deadline_misses_to_fault: 3     # one missed tick: hold and count; 3 in a row: fault
+    watchdog_stale_s: 0.020         # independent watchdog: heartbeat age that zeroes the outputs
+    daq_failures_to_fault: 2        # read errors or timeouts in a row (one: hold the last request)
+    daq_stale_ticks: 2              # the sample counter may stand still this many ticks
+    sensing_open_fraction: 0.95     # V_H above this fraction of V_AC (rms): open circuit
+    sensing_rail_V: 9.5
+    sensing_short_V: 0.3            # below: short (all channels: excitation lost)
+    sensing_persist_ticks: 4
+    sensing_model_tolerance_V: 1.5  # sensing vs the command's expectation: breakdown / torn pouch
+    sensing_model_persist_s: 0.2
+    sensing_model_min_kV: 1.0
+    mocap_lost_s: 0.100             # no valid frame this long with mocap feedback
+    estimator_range_persist_s: 0.5
+    tracking_error_mm: 40.0         # a runaway, not a slow controller
+    tracking_persist_s: 2.0
+    arming_ticks: 10                # consecutive clean self-test ticks before Armed
 controller:
   ff_pi:                        # ours: inverse-model feedforward + PI in tendon space
     kp_kV_per_mm: 1.0

@@ -24,4 +24,4 @@ add_test(NAME experiments.paper_acceptance
 set_tests_properties(experiments.paper_acceptance PROPERTIES LABELS experiments TIMEOUT 300)
 
 set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim nlohmann_json::nlohmann_json)
-hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cpp)
+hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cpp safety/supervisor_checks_test.cpp)

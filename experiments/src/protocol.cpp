@@ -155,6 +155,7 @@ ProtocolConfig protocol_config_from(const rig::RigConfig& rc, std::uint64_t seed
   c.loop.tendon_map = rc.tendon_map;
   c.supervisor.output.tick_s = c.loop.tick_s;
   c.supervisor.discharge_rate_kV_per_s = rc.discharge_rate_kV_per_s;
+  c.supervisor.thresholds = rc.thresholds;
   for (std::size_t i = 0; i < kNumChannels; ++i)
     c.supervisor.output.channel[i] = {rc.channels[i].limit_kV, rc.channels[i].slew_kV_per_s};
   c.ff_pi = rc.ff_pi;

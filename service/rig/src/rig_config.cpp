@@ -58,7 +58,35 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     }
   }
   if (const auto s = root["safety"]) {
-    only_keys(s, "safety", {"discharge_rate_kV_per_s", "channels"});
+    only_keys(s, "safety", {"discharge_rate_kV_per_s", "channels", "thresholds"});
+    if (const auto t = s["thresholds"]) {
+      auto& th = c.thresholds;
+      const std::string p = "safety.thresholds";
+      only_keys(t, p, {"deadline_misses_to_fault", "watchdog_stale_s", "daq_failures_to_fault", "daq_stale_ticks",
+                       "sensing_open_fraction", "sensing_rail_V", "sensing_short_V", "sensing_persist_ticks",
+                       "sensing_model_tolerance_V", "sensing_model_persist_s", "sensing_model_min_kV", "mocap_lost_s",
+                       "estimator_range_persist_s", "tracking_error_mm", "tracking_persist_s", "arming_ticks"});
+      auto integer = [&](const char* k, int lo, int hi, int& v) {
+        v = static_cast<int>(number(t[k], p + "." + k, lo, hi, v));
+        require(std::floor(v) == v, p + "." + k, v, "must be a whole number");
+      };
+      integer("deadline_misses_to_fault", 1, 100, th.deadline_misses_to_fault);
+      th.watchdog_stale_s = number(t["watchdog_stale_s"], p + ".watchdog_stale_s", 0.002, 1.0, th.watchdog_stale_s);
+      integer("daq_failures_to_fault", 1, 100, th.daq_failures_to_fault);
+      integer("daq_stale_ticks", 1, 100, th.daq_stale_ticks);
+      th.sensing_open_fraction = number(t["sensing_open_fraction"], p + ".sensing_open_fraction", 0.51, 0.999, th.sensing_open_fraction);
+      th.sensing_rail_V = number(t["sensing_rail_V"], p + ".sensing_rail_V", 0.5, 10.0, th.sensing_rail_V);
+      th.sensing_short_V = number(t["sensing_short_V"], p + ".sensing_short_V", 0.0, 5.0, th.sensing_short_V);
+      integer("sensing_persist_ticks", 1, 1000, th.sensing_persist_ticks);
+      th.sensing_model_tolerance_V = number(t["sensing_model_tolerance_V"], p + ".sensing_model_tolerance_V", 0.05, 10.0, th.sensing_model_tolerance_V);
+      th.sensing_model_persist_s = number(t["sensing_model_persist_s"], p + ".sensing_model_persist_s", 0.005, 10.0, th.sensing_model_persist_s);
+      th.sensing_model_min_kV = number(t["sensing_model_min_kV"], p + ".sensing_model_min_kV", 0.0, 5.5, th.sensing_model_min_kV);
+      th.mocap_lost_s = number(t["mocap_lost_s"], p + ".mocap_lost_s", 0.005, 10.0, th.mocap_lost_s);
+      th.estimator_range_persist_s = number(t["estimator_range_persist_s"], p + ".estimator_range_persist_s", 0.005, 60.0, th.estimator_range_persist_s);
+      th.tracking_error_mm = number(t["tracking_error_mm"], p + ".tracking_error_mm", 0.1, 500.0, th.tracking_error_mm);
+      th.tracking_persist_s = number(t["tracking_persist_s"], p + ".tracking_persist_s", 0.005, 60.0, th.tracking_persist_s);
+      integer("arming_ticks", 1, 10000, th.arming_ticks);
+    }
     c.discharge_rate_kV_per_s = number(s["discharge_rate_kV_per_s"], "safety.discharge_rate_kV_per_s", 0.1, 1000.0,
                                        c.discharge_rate_kV_per_s);
     if (const auto ch = s["channels"]) {

@@ -9,6 +9,7 @@
 #include "hasel/common/channels.h"
 #include "hasel/control/controller.h"
 #include "hasel/control/kinematics.h"
+#include "hasel/safety/supervisor.h"
 
 namespace hasel::rig {
 
@@ -25,6 +26,7 @@ struct RigConfig {
   std::array<ChannelConfig, kNumChannels> channels{};
   control::FfPiGains ff_pi;
   double paper_self_sensing_control_lowpass_tau_s = 0.01;
+  safety::SafetyThresholds thresholds;
   std::uint64_t sim_seed = 1;
 };
 

@@ -1,0 +1,184 @@
+// Supervisor-level tests for the checks the simulated rig does not reach through a fault script:
+// loop deadline, DAQ error and block size, lost excitation, interlock, estimator range, tracking
+// error, and limit changes. Inputs are handed to the supervisor directly, tick by tick.
+#include <gtest/gtest.h>
+
+#include "hasel/safety/supervisor.h"
+
+namespace {
+using namespace hasel;
+using safety::FaultCode;
+using safety::SupervisorState;
+
+class FakeAmps final : public drivers::AmplifierOutputs {
+ public:
+  FakeAmps() { for (auto& i : info_) i = {"fake", 1000.0, 10.0, 100.0, 10.0}; }
+  const drivers::AmplifierInfo& info(Channel ch) const override { return info_[static_cast<std::size_t>(ch)]; }
+  bool write(const drivers::AmplifierCommand&) override { return true; }
+  drivers::AmplifierStatus status(Channel) const override { return {}; }
+  void emergency_zero() noexcept override {}
+  void release_emergency() noexcept override {}
+  bool emergency_active() const noexcept override { return false; }
+
+ private:
+  std::array<drivers::AmplifierInfo, kNumChannels> info_{};
+};
+
+struct Rig {
+  Rig() : sup(amps, [] { safety::SupervisorConfig c; for (auto& ch : c.output.channel) ch = {5.0, 1000.0}; return c; }()) {}
+  safety::TickInputs healthy() {
+    safety::TickInputs in;
+    in.tick = t;
+    in.t_s = 0.005 * static_cast<double>(t);
+    in.first_sample = 1000 * t;
+    in.num_samples = in.expected_samples = 1000;
+    in.sensing_V = {3, 3, 3, 3};
+    return in;
+  }
+  void tick(const safety::TickInputs& in) { sup.tick({2, 2, 2, 2}, in); ++t; }
+  void tick() { tick(healthy()); }
+  void run() {
+    ASSERT_TRUE(sup.arm(false, false).ok);
+    while (sup.state() == SupervisorState::kArming) tick();
+    ASSERT_TRUE(sup.start_running().ok);
+    tick();
+  }
+  FakeAmps amps;
+  safety::Supervisor sup;
+  std::uint64_t t = 0;
+};
+
+TEST(SupervisorChecks, OneMissedDeadlineHoldsThreeInARowFault) {
+  Rig r;
+  r.run();
+  for (int k = 0; k < 5; ++k) {  // isolated misses: hold
+    auto in = r.healthy();
+    in.deadline_missed = true;
+    r.tick(in);
+    r.tick();
+  }
+  EXPECT_EQ(r.sup.state(), SupervisorState::kRunning);
+  for (int k = 0; k < 3; ++k) {
+    auto in = r.healthy();
+    in.deadline_missed = true;
+    r.tick(in);
+  }
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kLoopDeadline);
+}
+
+TEST(SupervisorChecks, OneDaqErrorHoldsTwoFault) {
+  Rig r;
+  r.run();
+  auto in = r.healthy();
+  in.daq = drivers::DaqStatus::kError;
+  r.tick(in);
+  EXPECT_EQ(r.sup.state(), SupervisorState::kRunning);
+  in = r.healthy();
+  in.daq = drivers::DaqStatus::kError;
+  r.tick(in);
+  in = r.healthy();
+  in.daq = drivers::DaqStatus::kError;
+  r.tick(in);
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kDaqError);
+}
+
+TEST(SupervisorChecks, WrongBlockSizeFaults) {
+  Rig r;
+  r.run();
+  auto in = r.healthy();
+  in.num_samples = 999;
+  r.tick(in);
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kDaqBlockSize);
+  EXPECT_DOUBLE_EQ(r.sup.latched().value, 999.0);
+}
+
+TEST(SupervisorChecks, AllChannelsNearZeroIsLostExcitationNotAShort) {
+  Rig r;
+  r.run();
+  for (int k = 0; k < 5; ++k) {
+    auto in = r.healthy();
+    in.sensing_V = {0.01, 0.02, 0.0, 0.01};
+    r.tick(in);
+  }
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kSensingLost);
+}
+
+TEST(SupervisorChecks, InterlockOpenFailsArmingAndFaultsArmedHv) {
+  Rig r;
+  ASSERT_TRUE(r.sup.arm(false, false).ok);
+  auto in = r.healthy();
+  in.interlock_closed = false;
+  r.tick(in);
+  EXPECT_EQ(r.sup.state(), SupervisorState::kDisarmed);  // arming failed, nothing latched
+  r.run();
+  in = r.healthy();
+  in.interlock_closed = false;
+  r.tick(in);
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kInterlockOpen);
+  for (double v : r.sup.commanded_kV()) EXPECT_EQ(v, 0.0);  // immediate
+  EXPECT_FALSE(r.sup.reset("interlock test").ok);          // still open on the last tick
+  r.tick();
+  EXPECT_TRUE(r.sup.reset("interlock closed").ok);
+}
+
+TEST(SupervisorChecks, ArmingRestartsItsSelfTestOnABadSensingTick) {
+  Rig r;
+  ASSERT_TRUE(r.sup.arm(false, false).ok);
+  for (int k = 0; k < 8; ++k) r.tick();
+  auto in = r.healthy();
+  in.sensing_V[1] = 9.9;  // one railed sample: not yet a fault (needs 4), but not a clean test
+  r.tick(in);
+  for (int k = 0; k < 9; ++k) r.tick();
+  EXPECT_EQ(r.sup.state(), SupervisorState::kArming);
+  r.tick();
+  EXPECT_EQ(r.sup.state(), SupervisorState::kArmed);
+}
+
+TEST(SupervisorChecks, EstimatorOutOfRangeForHalfASecondFaults) {
+  Rig r;
+  r.run();
+  auto bad = [&] {
+    auto in = r.healthy();
+    in.estimator_in_use = true;
+    in.estimate_in_range = false;
+    return in;
+  };
+  for (int k = 0; k < 99; ++k) r.tick(bad());
+  EXPECT_EQ(r.sup.state(), SupervisorState::kRunning);
+  r.tick(bad());
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kEstimatorRange);
+}
+
+TEST(SupervisorChecks, TrackingErrorAboveTheBoundForTwoSecondsFaults) {
+  Rig r;
+  r.run();
+  auto off = [&] {
+    auto in = r.healthy();
+    in.tracking_active = true;
+    in.tracking_error_mm = 45.0;
+    return in;
+  };
+  for (int k = 0; k < 399; ++k) r.tick(off());
+  EXPECT_EQ(r.sup.state(), SupervisorState::kRunning);
+  r.tick(off());
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kTrackingError);
+  EXPECT_DOUBLE_EQ(r.sup.latched().value, 45.0);
+}
+
+TEST(SupervisorChecks, LimitsChangeOnlyWhileDisarmedAndNeverAboveTheCeiling) {
+  Rig r;
+  EXPECT_TRUE(r.sup.set_limits(2, {3.0, 50.0}).ok);
+  const auto above = r.sup.set_limits(2, {6.0, 50.0});
+  EXPECT_FALSE(above.ok);
+  EXPECT_NE(above.message.find("channels.theta1.limit_kV = 6"), std::string::npos) << above.message;
+  r.run();
+  EXPECT_FALSE(r.sup.set_limits(2, {2.0, 50.0}).ok);
+  r.tick();
+  EXPECT_LE(r.sup.commanded_kV()[2], 2.0 + 1e-12);  // 2 kV requested, 3 kV allowed
+  safety::SafetyEvent e;
+  bool logged = false;
+  while (r.sup.pop_event(e)) logged = logged || (e.kind == safety::SafetyEvent::Kind::kLimits && e.new_value == 3.0);
+  EXPECT_TRUE(logged);
+}
+
+}  // namespace
