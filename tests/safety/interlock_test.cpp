@@ -125,15 +125,18 @@ void check_interlock(const std::string& script, FaultCode expect, int expect_cha
   // 1. The right code, on the right channel.
   ASSERT_EQ(s.supervisor.state(), SupervisorState::kFault) << "no fault latched";
   EXPECT_EQ(s.supervisor.latched().code, expect) << safety::to_string(s.supervisor.latched().code);
-  if (expect_channel >= 0) EXPECT_EQ(s.supervisor.latched().channel, expect_channel);
+  if (expect_channel >= 0) {
+    EXPECT_EQ(s.supervisor.latched().channel, expect_channel);
+  }
   // 2. Zero, or ramping at the discharge rate, within 2 ticks of detection.
   const double step = s.cfg.supervisor.discharge_rate_kV_per_s * s.cfg.loop.tick_s;
   s.tick();
   for (std::size_t c = 0; c < kNumChannels; ++c) {
-    if (safety::response_of(expect) == safety::FaultResponse::kImmediate)
+    if (safety::response_of(expect) == safety::FaultResponse::kImmediate) {
       EXPECT_EQ(s.supervisor.commanded_kV()[c], 0.0);
-    else
+    } else {
       EXPECT_LE(s.supervisor.commanded_kV()[c], std::max(0.0, before[c] + 1.0 - 2 * step) + 1e-9);  // 1 kV: its last rise
+    }
   }
   // ... and it reaches 0 at that rate.
   for (int k = 0; k < 400 && s.max_commanded() > 0; ++k) s.tick();
@@ -146,7 +149,9 @@ void check_interlock(const std::string& script, FaultCode expect, int expect_cha
   EXPECT_EQ(s.supervisor.state(), SupervisorState::kFault);
   // 5. No arming while latched.
   EXPECT_FALSE(s.supervisor.arm(false, true).ok);
-  if (cause_persists) EXPECT_FALSE(s.supervisor.reset("operator checked the rig").ok);
+  if (cause_persists) {
+    EXPECT_FALSE(s.supervisor.reset("operator checked the rig").ok);
+  }
   s.rig.clear_faults();
   for (int k = 0; k < 10; ++k) s.tick();
   const auto r = s.supervisor.reset("cable reseated");

@@ -101,10 +101,12 @@ TEST(SupervisorProperty, InvariantsHoldForAMillionRandomTicks) {
       ASSERT_LE(cmd[c] - prev[c], rise + 1e-9) << "tick " << t << " channel " << c;
       // The amplifier input agrees with the commanded kV through the channel's gain.
       ASSERT_NEAR(amps.last[c] * amps.info(static_cast<Channel>(c)).gain_V_per_V * 1e-3, cmd[c], 1e-9);
-      if (st == SupervisorState::kDisarmed || st == SupervisorState::kArming || st == SupervisorState::kEStopped)
+      if (st == SupervisorState::kDisarmed || st == SupervisorState::kArming || st == SupervisorState::kEStopped) {
         ASSERT_EQ(cmd[c], 0.0) << "tick " << t << " state " << safety::to_string(st);
-      if (st == SupervisorState::kFault || st == SupervisorState::kStopping)
+      }
+      if (st == SupervisorState::kFault || st == SupervisorState::kStopping) {
         ASSERT_LE(cmd[c], prev[c] + 1e-12) << "tick " << t;  // only ever down
+      }
     }
     prev = cmd;
   }
