@@ -1,0 +1,77 @@
+#pragma once
+// Paces the tick on absolute deadlines (clock_nanosleep TIMER_ABSTIME on CLOCK_MONOTONIC, as
+// ros2_control's sleeping policy does), counts overruns, and keeps histograms of wake-up jitter and
+// tick compute time. It asks for SCHED_FIFO and mlockall; without the privilege it reports why and
+// carries on (libfranka's RealtimeConfig::kIgnore). The tick function is called on this thread
+// only; statistics are read through atomics while it runs.
+#include <array>
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <thread>
+#include <vector>
+
+namespace hasel::rig {
+
+/// Fixed-bin histogram of durations: 1 us bins to 10 ms, then one overflow bin. Written by one
+/// thread, read by others (relaxed atomics: a snapshot may be a tick behind, never torn per bin).
+class LatencyHistogram {
+ public:
+  static constexpr std::size_t kBins = 10000;  // 1 us each
+  void add(std::chrono::nanoseconds d) noexcept;
+  std::uint64_t count() const noexcept { return count_.load(std::memory_order_relaxed); }
+  std::chrono::nanoseconds max() const noexcept { return std::chrono::nanoseconds(max_ns_.load(std::memory_order_relaxed)); }
+  /// The p-quantile (0..1) at 1 us resolution; the overflow bin reports max().
+  std::chrono::nanoseconds quantile(double p) const;
+  void reset() noexcept;
+
+ private:
+  std::array<std::atomic<std::uint64_t>, kBins + 1> bins_{};
+  std::atomic<std::uint64_t> count_{0};
+  std::atomic<std::int64_t> max_ns_{0};
+};
+
+struct RealtimeConfig {
+  std::chrono::nanoseconds period{std::chrono::milliseconds(5)};  ///< [P] 200 Hz; up to 1 kHz
+  double time_scale = 1.0;   ///< > 1 runs a simulated rig faster than real time: the wall period is period / scale
+  bool request_fifo = true;  ///< ask for SCHED_FIFO
+  int fifo_priority = 80;
+  bool lock_memory = true;   ///< ask for mlockall(MCL_CURRENT | MCL_FUTURE)
+};
+
+class RealtimeRunner {
+ public:
+  /// `tick(missed)` runs once per period; `missed` says the previous tick overran its deadline.
+  RealtimeRunner(std::function<void(bool missed)> tick, const RealtimeConfig& cfg);
+  ~RealtimeRunner();
+  RealtimeRunner(const RealtimeRunner&) = delete;
+  RealtimeRunner& operator=(const RealtimeRunner&) = delete;
+
+  /// Starts the thread. Returns the privilege warnings (empty when SCHED_FIFO and mlockall took);
+  /// the caller logs them.
+  std::vector<std::string> start();
+  void stop();
+  bool running() const { return running_.load(); }
+
+  std::uint64_t ticks() const { return ticks_.load(std::memory_order_relaxed); }
+  std::uint64_t overruns() const { return overruns_.load(std::memory_order_relaxed); }
+  const LatencyHistogram& wake_jitter() const { return jitter_; }
+  const LatencyHistogram& compute_time() const { return compute_; }
+  std::chrono::nanoseconds wall_period() const { return wall_period_; }
+
+ private:
+  void run();
+  std::function<void(bool)> tick_;
+  RealtimeConfig cfg_;
+  std::chrono::nanoseconds wall_period_;
+  std::atomic<bool> running_{false};
+  std::atomic<std::uint64_t> ticks_{0}, overruns_{0};
+  LatencyHistogram jitter_, compute_;
+  std::thread thread_;
+  std::vector<std::string> warnings_;
+  std::atomic<bool> started_{false};
+};
+
+}  // namespace hasel::rig

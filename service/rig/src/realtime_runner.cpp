@@ -1,0 +1,117 @@
+#include "hasel/rig/realtime_runner.h"
+
+#include <pthread.h>
+#include <sched.h>
+#include <sys/mman.h>
+#include <time.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cmath>
+#include <cstring>
+
+#include "hasel/common/error.h"
+
+namespace hasel::rig {
+
+namespace {
+timespec to_timespec(std::int64_t ns) {
+  timespec t{};
+  t.tv_sec = static_cast<time_t>(ns / 1000000000);
+  t.tv_nsec = static_cast<long>(ns % 1000000000);
+  return t;
+}
+std::int64_t mono_ns() {
+  timespec t{};
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return static_cast<std::int64_t>(t.tv_sec) * 1000000000 + t.tv_nsec;
+}
+}  // namespace
+
+void LatencyHistogram::add(std::chrono::nanoseconds d) noexcept {
+  const std::int64_t ns = std::max<std::int64_t>(0, d.count());
+  const auto bin = std::min<std::uint64_t>(static_cast<std::uint64_t>(ns / 1000), kBins);
+  bins_[bin].fetch_add(1, std::memory_order_relaxed);
+  count_.fetch_add(1, std::memory_order_relaxed);
+  if (ns > max_ns_.load(std::memory_order_relaxed)) max_ns_.store(ns, std::memory_order_relaxed);
+}
+
+std::chrono::nanoseconds LatencyHistogram::quantile(double p) const {
+  const std::uint64_t n = count();
+  if (n == 0) return std::chrono::nanoseconds(0);
+  const auto target = static_cast<std::uint64_t>(std::ceil(std::clamp(p, 0.0, 1.0) * static_cast<double>(n)));
+  std::uint64_t seen = 0;
+  for (std::size_t b = 0; b < kBins; ++b) {
+    seen += bins_[b].load(std::memory_order_relaxed);
+    if (seen >= std::max<std::uint64_t>(target, 1)) return std::chrono::microseconds(static_cast<std::int64_t>(b + 1));
+  }
+  return max();
+}
+
+void LatencyHistogram::reset() noexcept {
+  for (auto& b : bins_) b.store(0, std::memory_order_relaxed);
+  count_.store(0);
+  max_ns_.store(0);
+}
+
+RealtimeRunner::RealtimeRunner(std::function<void(bool)> tick, const RealtimeConfig& cfg) : tick_(std::move(tick)), cfg_(cfg) {
+  require(cfg.period >= std::chrono::milliseconds(1) && cfg.period <= std::chrono::milliseconds(20), "loop.period",
+          cfg.period.count(), "must be 1..20 ms (50 Hz .. 1 kHz), ns given");
+  require(std::isfinite(cfg.time_scale) && cfg.time_scale >= 1.0 && cfg.time_scale <= 1000.0, "time_scale",
+          cfg.time_scale, "must be in [1, 1000]");
+  wall_period_ = std::chrono::nanoseconds(static_cast<std::int64_t>(static_cast<double>(cfg.period.count()) / cfg.time_scale));
+}
+
+RealtimeRunner::~RealtimeRunner() { stop(); }
+
+std::vector<std::string> RealtimeRunner::start() {
+  if (running_.exchange(true)) return {};
+  warnings_.clear();
+  started_ = false;
+  thread_ = std::thread([this] { run(); });
+  while (!started_.load(std::memory_order_acquire)) std::this_thread::yield();
+  return warnings_;
+}
+
+void RealtimeRunner::stop() {
+  if (!running_.exchange(false)) return;
+  if (thread_.joinable()) thread_.join();
+}
+
+void RealtimeRunner::run() {
+  // Privileges first, on this thread, before the first deadline.
+  if (cfg_.lock_memory && mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
+    warnings_.push_back(std::string("mlockall failed (") + std::strerror(errno) + "): pages may fault in the loop");
+  if (cfg_.request_fifo) {
+    sched_param sp{};
+    sp.sched_priority = cfg_.fifo_priority;
+    if (const int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp); rc != 0)
+      warnings_.push_back(std::string("SCHED_FIFO refused (") + std::strerror(rc) +
+                          "): running at normal priority; give the process CAP_SYS_NICE or an rtprio limit");
+  }
+  started_.store(true, std::memory_order_release);
+
+  const std::int64_t period = wall_period_.count();
+  std::int64_t next = mono_ns() + period;
+  bool missed = false;
+  while (running_.load(std::memory_order_acquire)) {
+    const timespec ts = to_timespec(next);
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr) == EINTR) {
+    }
+    const std::int64_t wake = mono_ns();
+    jitter_.add(std::chrono::nanoseconds(wake - next));
+    tick_(missed);
+    const std::int64_t done = mono_ns();
+    compute_.add(std::chrono::nanoseconds(done - wake));
+    ticks_.fetch_add(1, std::memory_order_relaxed);
+    next += period;
+    missed = done > next;  // this tick ran into the next one's deadline
+    if (missed) {
+      overruns_.fetch_add(1, std::memory_order_relaxed);
+      // Far behind (a stall): do not try to catch up with a burst of ticks; start afresh.
+      if (done > next + 4 * period) next = done + period;
+    }
+  }
+}
+
+}  // namespace hasel::rig

@@ -1,0 +1,177 @@
+#include <gtest/gtest.h>
+
+#include <thread>
+
+#include "hasel/common/error.h"
+#include "hasel/rig/realtime_runner.h"
+#include "hasel/rig/seqlock.h"
+#include "hasel/safety/supervisor.h"
+
+namespace {
+using namespace hasel;
+using namespace std::chrono_literals;
+
+rig::RealtimeConfig config(std::chrono::nanoseconds period) {
+  rig::RealtimeConfig c;
+  c.period = period;
+  c.request_fifo = false;  // tests run unprivileged; the warning path is tested separately
+  c.lock_memory = false;
+  return c;
+}
+
+TEST(RealtimeRunner, TicksUntilStoppedAndKeepsItsHistograms) {
+  std::atomic<int> n{0};
+  rig::RealtimeRunner r([&](bool) { ++n; }, config(1ms));
+  EXPECT_TRUE(r.start().empty());
+  while (n.load() < 50) std::this_thread::sleep_for(1ms);
+  r.stop();
+  const int after_stop = n.load();
+  std::this_thread::sleep_for(5ms);
+  EXPECT_EQ(n.load(), after_stop);  // no tick after stop()
+  EXPECT_EQ(r.ticks(), static_cast<std::uint64_t>(after_stop));
+  EXPECT_EQ(r.wake_jitter().count(), r.ticks());
+  EXPECT_EQ(r.compute_time().count(), r.ticks());
+  EXPECT_LE(r.wake_jitter().quantile(0.5), r.wake_jitter().quantile(0.99));
+}
+
+TEST(RealtimeRunner, ATickLongerThanItsPeriodIsReportedMissedToTheNextTick) {
+  std::vector<bool> missed;
+  std::mutex mu;
+  int k = 0;
+  rig::RealtimeRunner r(
+      [&](bool m) {
+        {
+          std::lock_guard<std::mutex> lock(mu);
+          missed.push_back(m);
+        }
+        if (k++ == 3) std::this_thread::sleep_for(3ms);  // 3 periods of 1 ms
+      },
+      config(1ms));
+  r.start();
+  while (r.ticks() < 10) std::this_thread::sleep_for(1ms);
+  r.stop();
+  std::lock_guard<std::mutex> lock(mu);
+  ASSERT_GE(missed.size(), 6u);
+  EXPECT_TRUE(missed[4]);  // the tick after the slow one is told
+  EXPECT_GE(r.overruns(), 1u);
+}
+
+TEST(RealtimeRunner, TimeScaleShortensTheWallPeriod) {
+  auto c = config(5ms);
+  c.time_scale = 10.0;
+  rig::RealtimeRunner r([](bool) {}, c);
+  EXPECT_EQ(r.wall_period(), 500us);
+}
+
+TEST(RealtimeRunner, RejectsPeriodsAndScalesOutOfRange) {
+  EXPECT_THROW(rig::RealtimeRunner([](bool) {}, config(100us)), InvalidArgument);
+  auto c = config(5ms);
+  c.time_scale = 0.5;
+  EXPECT_THROW(rig::RealtimeRunner([](bool) {}, c), InvalidArgument);
+}
+
+TEST(RealtimeRunner, WarnsAndCarriesOnWithoutRealtimePrivileges) {
+  auto c = config(1ms);
+  c.request_fifo = true;
+  c.fifo_priority = 99;
+  c.lock_memory = true;
+  std::atomic<int> n{0};
+  rig::RealtimeRunner r([&](bool) { ++n; }, c);
+  const auto warnings = r.start();  // as root both may succeed; unprivileged both warn
+  while (n.load() < 5) std::this_thread::sleep_for(1ms);
+  r.stop();
+  for (const auto& w : warnings) EXPECT_TRUE(w.find("mlockall") != std::string::npos || w.find("SCHED_FIFO") != std::string::npos) << w;
+}
+
+struct Payload {
+  std::uint64_t seq;
+  std::array<double, 40> values;
+};
+
+TEST(SeqlockSlot, ReadersNeverSeeATornValue) {
+  rig::SeqlockSlot<Payload> slot;
+  Payload p{};
+  EXPECT_FALSE(slot.read(p));
+  std::atomic<bool> done{false};
+  std::thread writer([&] {
+    Payload w{};
+    for (std::uint64_t i = 1; i <= 200000; ++i) {
+      w.seq = i;
+      w.values.fill(static_cast<double>(i));
+      slot.publish(w);
+    }
+    done = true;
+  });
+  std::atomic<long> torn{0}, reads{0};
+  auto reader = [&] {
+    std::uint64_t last = 0;
+    Payload r{};
+    while (!done.load()) {
+      std::uint64_t version = 0;
+      if (!slot.read(r, &version)) continue;
+      ++reads;
+      for (double v : r.values)
+        if (v != static_cast<double>(r.seq)) ++torn;
+      if (r.seq < last || version != r.seq) ++torn;
+      last = r.seq;
+    }
+  };
+  std::thread r1(reader), r2(reader);
+  writer.join();
+  r1.join();
+  r2.join();
+  EXPECT_EQ(torn.load(), 0);
+  EXPECT_GT(reads.load(), 0);
+  ASSERT_TRUE(slot.read(p));
+  EXPECT_EQ(p.seq, 200000u);
+}
+
+// End to end with the supervisor: slow ticks in a row latch loop_deadline; a single one does not.
+class NullAmps final : public drivers::AmplifierOutputs {
+ public:
+  NullAmps() { for (auto& i : info_) i = {"null", 1000.0, 10.0, 100.0, 10.0}; }
+  const drivers::AmplifierInfo& info(Channel ch) const override { return info_[static_cast<std::size_t>(ch)]; }
+  bool write(const drivers::AmplifierCommand&) override { return true; }
+  drivers::AmplifierStatus status(Channel) const override { return {}; }
+  void emergency_zero() noexcept override {}
+  void release_emergency() noexcept override {}
+  bool emergency_active() const noexcept override { return false; }
+
+ private:
+  std::array<drivers::AmplifierInfo, kNumChannels> info_{};
+};
+
+TEST(RealtimeRunner, ConsecutiveOverrunsLatchTheLoopDeadlineFault) {
+  NullAmps amps;
+  safety::SupervisorConfig sc;
+  sc.output.tick_s = 0.010;
+  safety::Supervisor sup(amps, sc);
+  std::uint64_t t = 0;
+  std::atomic<int> slow_from{-1};
+  rig::RealtimeRunner r(
+      [&](bool missed) {
+        safety::TickInputs in;
+        in.tick = t;
+        in.tick_s = 0.010;
+        in.first_sample = 1000 * t;
+        in.num_samples = in.expected_samples = 1000;
+        in.sensing_V = {3, 3, 3, 3};
+        in.deadline_missed = missed;
+        sup.tick({1, 1, 1, 1}, in);
+        if (t == 5) sup.arm(false, false);
+        if (t == 20) sup.start_running();
+        const int from = slow_from.load();
+        if (from >= 0 && static_cast<int>(t) >= from && static_cast<int>(t) < from + 4) std::this_thread::sleep_for(40ms);
+        ++t;
+      },
+      config(10ms));  // long enough that a loaded CI machine does not miss three in a row by itself
+  r.start();
+  while (r.ticks() < 25) std::this_thread::sleep_for(1ms);
+  EXPECT_EQ(sup.state(), safety::SupervisorState::kRunning);
+  slow_from = static_cast<int>(r.ticks()) + 2;
+  while (sup.state() == safety::SupervisorState::kRunning && r.ticks() < 60) std::this_thread::sleep_for(1ms);
+  r.stop();
+  EXPECT_EQ(sup.latched().code, safety::FaultCode::kLoopDeadline);
+}
+
+}  // namespace
