@@ -26,3 +26,10 @@ set_tests_properties(experiments.paper_acceptance PROPERTIES LABELS experiments 
 
 set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim nlohmann_json::nlohmann_json)
 hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cpp safety/supervisor_checks_test.cpp)
+
+# shoulderd end to end over gRPC on loopback (pytest, Debian's python3-grpcio).
+add_test(NAME integration.shoulderd
+  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration
+          --shoulderd $<TARGET_FILE:shoulderd>)
+set_tests_properties(integration.shoulderd PROPERTIES LABELS integration TIMEOUT 600
+  ENVIRONMENT "PYTHONPATH=${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")

@@ -152,9 +152,9 @@ CommandResult Supervisor::set_limits(std::size_t ch, const ChannelLimits& l) {
   return {true, ""};
 }
 
-bool Supervisor::persistent(std::size_t code, int channel, bool condition, int ticks_needed) {
+bool Supervisor::persistent(std::size_t code, int channel, bool condition, int ticks_needed, bool relevant) {
   int& c = counters_[code][static_cast<std::size_t>(channel < 0 ? kNoChannel : channel)];
-  c = condition ? c + 1 : 0;
+  c = condition && relevant ? c + 1 : 0;
   if (condition) active_.set(code);
   return c >= ticks_needed;
 }
@@ -217,7 +217,7 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
     latch(FaultCode::kWatchdog, -1, std::chrono::duration<double>(watchdog_->trip_age()).count(), t.watchdog_stale_s, in);
   }
   // Loop deadline: one miss holds; N in a row fault.
-  if (persistent(idx(FaultCode::kLoopDeadline), -1, in.deadline_missed, t.deadline_misses_to_fault))
+  if (persistent(idx(FaultCode::kLoopDeadline), -1, in.deadline_missed, t.deadline_misses_to_fault, hv))
     latch(FaultCode::kLoopDeadline, -1, counters_[idx(FaultCode::kLoopDeadline)][kNoChannel], t.deadline_misses_to_fault, in);
   // DAQ.
   if (persistent(idx(FaultCode::kDaqError), -1, in.daq == drivers::DaqStatus::kError, t.daq_failures_to_fault))
@@ -277,10 +277,10 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
   // Feedback sources and the interlock. The condition is evaluated in every state (a reset is
   // refused while it holds); it latches only while HV is on, when it matters.
   const bool mocap_lost = in.mocap_in_use && in.mocap_age_s > t.mocap_lost_s;
-  if (persistent(idx(FaultCode::kMocapLost), -1, mocap_lost, 1) && hv)
+  if (persistent(idx(FaultCode::kMocapLost), -1, mocap_lost, 1, hv))
     latch(FaultCode::kMocapLost, -1, in.mocap_age_s, t.mocap_lost_s, in);
   const bool out_of_range = in.estimator_in_use && !in.estimate_in_range;
-  if (persistent(idx(FaultCode::kEstimatorRange), -1, out_of_range, per_s(t.estimator_range_persist_s)) && hv)
+  if (persistent(idx(FaultCode::kEstimatorRange), -1, out_of_range, per_s(t.estimator_range_persist_s), hv))
     latch(FaultCode::kEstimatorRange, -1, 0.0, t.estimator_range_persist_s, in);
   if (persistent(idx(FaultCode::kTrackingError), -1,
                  state_ == SupervisorState::kRunning && in.tracking_active && in.tracking_error_mm > t.tracking_error_mm,
@@ -289,7 +289,7 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
   for (std::size_t c = 0; c < kNumChannels; ++c)
     if (persistent(idx(FaultCode::kAmplifierFault), static_cast<int>(c), in.amplifier_fault[c], 1))
       latch(FaultCode::kAmplifierFault, static_cast<int>(c), 1.0, 0.0, in);
-  if (persistent(idx(FaultCode::kInterlockOpen), -1, !in.interlock_closed, 1) && hv)
+  if (persistent(idx(FaultCode::kInterlockOpen), -1, !in.interlock_closed, 1, hv))
     latch(FaultCode::kInterlockOpen, -1, 0.0, 0.0, in);
   // The request itself: evaluated in every state, so a reset is refused while the controller
   // keeps producing non-finite values.

@@ -182,3 +182,26 @@ TEST(SupervisorChecks, LimitsChangeOnlyWhileDisarmedAndNeverAboveTheCeiling) {
 }
 
 }  // namespace
+
+namespace {
+TEST(SupervisorChecks, PersistenceCountsOnlyWhileTheCheckIsRelevant) {
+  // At rest and 0 V the estimate is out of range; that must not count toward a fault before HV is
+  // allowed, or arming would latch estimator_range on its first armed tick.
+  Rig r;
+  auto rest = [&] {
+    auto in = r.healthy();
+    in.estimator_in_use = true;
+    in.estimate_in_range = false;
+    return in;
+  };
+  for (int k = 0; k < 500; ++k) r.tick(rest());  // 2.5 s disarmed, out of range
+  ASSERT_TRUE(r.sup.arm(true, true).ok);
+  while (r.sup.state() == SupervisorState::kArming) r.tick(rest());
+  r.tick(rest());
+  EXPECT_EQ(r.sup.state(), SupervisorState::kArmed);  // the 0.5 s starts now
+  for (int k = 0; k < 98; ++k) r.tick(rest());
+  EXPECT_EQ(r.sup.state(), SupervisorState::kArmed);
+  r.tick(rest());
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kEstimatorRange);
+}
+}  // namespace

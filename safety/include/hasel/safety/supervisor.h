@@ -135,7 +135,9 @@ class Supervisor {
   void emit(const SafetyEvent& e);
   void run_checks(const PerChannel& request_kV, const TickInputs& in);
   void record_black_box(const PerChannel& request_kV, const TickInputs& in);
-  bool persistent(std::size_t code, int channel, bool condition, int ticks_needed);
+  /// Sets the condition's active bit whenever it holds (a reset is refused while it does), and
+  /// counts persistence only while the check is relevant (e.g. with HV on).
+  bool persistent(std::size_t code, int channel, bool condition, int ticks_needed, bool relevant = true);
 
   std::atomic<bool> estop_requested_{false};
   std::atomic<bool> deadman_requested_{false};

@@ -1,0 +1,189 @@
+"""shoulderd end to end over gRPC on loopback: leases, commands, status codes, e-stop, dead-man,
+streaming, tracking, shutdown. Behaviour is asserted; measured times are printed, not asserted."""
+import threading
+import time
+
+import grpc
+import pytest
+
+
+def channel(daemon):
+    return grpc.insecure_channel(daemon.target)
+
+
+def latest(stub, pb):
+    return next(iter(stub.StreamState(pb.StreamStateRequest())))
+
+
+def wait_state(stub, pb, states, timeout_s=10.0):
+    t0 = time.time()
+    while time.time() - t0 < timeout_s:
+        st = latest(stub, pb)
+        if st.state in states:
+            return st
+        time.sleep(0.01)
+    return st
+
+
+class Heartbeat:
+    def __init__(self, stub, pb, lease_id, period_s=0.05):
+        self.stop = False
+        self.t = threading.Thread(target=self.run, args=(stub, pb, lease_id, period_s), daemon=True)
+        self.t.start()
+
+    def run(self, stub, pb, lease_id, period_s):
+        while not self.stop:
+            stub.Heartbeat(pb.HeartbeatRequest(lease_id=lease_id))
+            time.sleep(period_s)
+
+
+def code_of(f):
+    try:
+        f()
+    except grpc.RpcError as e:
+        return e.code(), e.details()
+    return grpc.StatusCode.OK, ""
+
+
+def test_info_describes_the_rig(daemon, stubs):
+    pb, rpc = stubs
+    info = rpc.ShoulderStub(channel(daemon)).GetInfo(pb.GetInfoRequest())
+    assert info.api_version == "hasel.shoulder.v1"
+    assert [c.name for c in info.channels] == ["phi1", "phi2", "theta1", "theta2"]
+    assert info.channels[0].amplifier_gain_V_per_V == 2000.0
+    assert all(c.limit_kV <= 5.5 for c in info.channels)
+    assert info.loop_rate_Hz == 200.0 and info.estimator_loaded
+
+
+def test_starts_disarmed_at_zero_volts(daemon, stubs):
+    pb, rpc = stubs
+    st = latest(rpc.ShoulderStub(channel(daemon)), pb)
+    assert st.state == pb.SUPERVISOR_STATE_DISARMED
+    assert list(st.commanded_kV) == [0.0, 0.0, 0.0, 0.0]
+
+
+def test_one_lease_holder_and_status_codes(daemon, stubs):
+    pb, rpc = stubs
+    a, b = rpc.ShoulderStub(channel(daemon)), rpc.ShoulderStub(channel(daemon))
+    lease = a.AcquireLease(pb.AcquireLeaseRequest(client_name="a"))
+    hb = Heartbeat(a, pb, lease.lease_id)
+    try:
+        code, details = code_of(lambda: b.AcquireLease(pb.AcquireLeaseRequest(client_name="b")))
+        assert code == grpc.StatusCode.FAILED_PRECONDITION and "'a'" in details
+        code, details = code_of(lambda: b.Arm(pb.ArmRequest(lease_id="not-a-lease")))
+        assert code == grpc.StatusCode.PERMISSION_DENIED and "lease_id" in details
+        code, details = code_of(lambda: a.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, hold=pb.Hold(duration_s=1))))
+        assert code == grpc.StatusCode.FAILED_PRECONDITION and "armed" in details  # running while disarmed
+        # Bad input: INVALID_ARGUMENT naming the field; nothing changes.
+        code, details = code_of(lambda: a.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, circle=pb.Circle(period_s=-1, radius_mm=10))))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "circle.period_s" in details
+        code, details = code_of(lambda: a.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, hold=pb.Hold(phi_rad=float("nan"), duration_s=1))))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "hold.phi_rad" in details
+        code, details = code_of(lambda: a.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, lemniscate=pb.Lemniscate(half_width_mm=500))))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "workspace cone" in details
+        code, details = code_of(lambda: a.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id)))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "trajectory" in details
+        code, details = code_of(lambda: a.ResetFault(pb.ResetFaultRequest(lease_id=lease.lease_id)))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "reason" in details
+        code, details = code_of(lambda: next(iter(a.StreamState(pb.StreamStateRequest(rate_Hz=-5)))))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "rate_Hz" in details
+        assert latest(a, pb).state == pb.SUPERVISOR_STATE_DISARMED
+    finally:
+        hb.stop = True
+
+
+def test_estop_from_an_observer_while_another_client_holds_the_lease(daemon, stubs):
+    pb, rpc = stubs
+    holder, observer = rpc.ShoulderStub(channel(daemon)), rpc.ShoulderStub(channel(daemon))
+    lease = holder.AcquireLease(pb.AcquireLeaseRequest(client_name="holder"))
+    hb = Heartbeat(holder, pb, lease.lease_id)
+    try:
+        holder.Arm(pb.ArmRequest(lease_id=lease.lease_id))
+        st = wait_state(observer, pb, {pb.SUPERVISOR_STATE_ARMED})
+        assert st.state == pb.SUPERVISOR_STATE_ARMED
+        time.sleep(0.2)
+        assert max(latest(observer, pb).commanded_kV) > 0.5  # holding, co-contracted
+        r = observer.EStop(pb.EStopRequest(reason="test"))
+        assert r.state == pb.SUPERVISOR_STATE_ESTOPPED
+        st = wait_state(observer, pb, {pb.SUPERVISOR_STATE_ESTOPPED})
+        assert st.state == pb.SUPERVISOR_STATE_ESTOPPED and list(st.commanded_kV) == [0.0] * 4
+        code, _ = code_of(lambda: holder.Arm(pb.ArmRequest(lease_id=lease.lease_id)))
+        assert code == grpc.StatusCode.FAILED_PRECONDITION  # latched
+        holder.ResetFault(pb.ResetFaultRequest(lease_id=lease.lease_id, reason="e-stop test done"))
+        assert wait_state(observer, pb, {pb.SUPERVISOR_STATE_DISARMED}).state == pb.SUPERVISOR_STATE_DISARMED
+    finally:
+        hb.stop = True
+
+
+def test_lost_heartbeat_ramps_the_rig_down(daemon, stubs):
+    pb, rpc = stubs
+    s = rpc.ShoulderStub(channel(daemon))
+    lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name="gone"))
+    hb = Heartbeat(s, pb, lease.lease_id)
+    s.Arm(pb.ArmRequest(lease_id=lease.lease_id))
+    assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
+    time.sleep(0.2)
+    hb.stop = True  # the holder goes silent
+    t0 = time.time()
+    st = wait_state(s, pb, {pb.SUPERVISOR_STATE_FAULT})
+    print(f"dead-man fault {time.time() - t0:.3f} s after the last heartbeat window began")
+    assert st.latched_fault == "deadman"
+    st = wait_state(s, pb, set(), timeout_s=1.0)
+    assert max(st.commanded_kV) == 0.0  # ramped down
+    code, _ = code_of(lambda: s.Heartbeat(pb.HeartbeatRequest(lease_id=lease.lease_id)))
+    assert code == grpc.StatusCode.PERMISSION_DENIED  # the lease ended
+
+
+def test_lemniscate_over_the_service_tracks_like_shoulder_sim(daemon, stubs):
+    pb, rpc = stubs
+    s = rpc.ShoulderStub(channel(daemon))
+    lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name="track"))
+    hb = Heartbeat(s, pb, lease.lease_id)
+    try:
+        s.Arm(pb.ArmRequest(lease_id=lease.lease_id))
+        assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
+        r = s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, lemniscate=pb.Lemniscate()))
+        assert r.state == pb.SUPERVISOR_STATE_RUNNING
+        se, n, seqs, t_start = 0.0, 0, [], None
+        for st in s.StreamState(pb.StreamStateRequest(rate_Hz=500)):  # wall-clock rate; the rig runs 20x
+            seqs.append(st.sequence)
+            if st.state == pb.SUPERVISOR_STATE_RUNNING:
+                t_start = t_start or st.t_s
+                if st.t_s - t_start > 3.0 and st.mocap_valid:  # after the 2 s lead-in
+                    d = [st.reference.x_mm - st.mocap.x_mm, st.reference.y_mm - st.mocap.y_mm, st.reference.z_mm - st.mocap.z_mm]
+                    se += sum(x * x for x in d)
+                    n += 1
+            elif t_start is not None:
+                break
+        rmse = (se / n) ** 0.5
+        print(f"lemniscate over gRPC: RMSE vs mocap {rmse:.3f} mm over {n} samples")
+        assert n > 300
+        assert rmse < 1.0  # shoulder-sim: 0.38 mm
+        assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # in order, never repeated
+        assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED  # done: holds
+    finally:
+        hb.stop = True
+
+
+def test_sigterm_ramps_down_exits_zero_and_a_restart_comes_up_disarmed(request, tmp_path, stubs):
+    pb, rpc = stubs
+    from conftest import Daemon
+    d = Daemon(request.config.getoption("--shoulderd"), tmp_path / "runs")
+    s = rpc.ShoulderStub(channel(d))
+    lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name="sig"))
+    hb = Heartbeat(s, pb, lease.lease_id)
+    s.Arm(pb.ArmRequest(lease_id=lease.lease_id))
+    assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
+    stream = s.StreamState(pb.StreamStateRequest(rate_Hz=20))
+    next(stream)
+    hb.stop = True
+    assert d.stop() == 0
+    # Every stream ends with a status (OK at shutdown): the iteration finishes instead of hanging.
+    rest = list(stream)
+    assert len(rest) < 1000
+    d2 = Daemon(request.config.getoption("--shoulderd"), tmp_path / "runs")
+    st = latest(rpc.ShoulderStub(channel(d2)), pb)
+    assert st.state == pb.SUPERVISOR_STATE_DISARMED and list(st.commanded_kV) == [0.0] * 4
+    assert d2.stop() == 0
+    log = (tmp_path / "runs" / "safety-log.jsonl").read_text()
+    assert '"to":"stopping"' in log  # the SIGTERM ramp-down is in the safety log
