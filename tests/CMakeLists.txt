@@ -31,5 +31,5 @@ hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cp
 add_test(NAME integration.shoulderd
   COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration
           --shoulderd $<TARGET_FILE:shoulderd>)
-set_tests_properties(integration.shoulderd PROPERTIES LABELS integration TIMEOUT 600
+set_tests_properties(integration.shoulderd PROPERTIES LABELS integration TIMEOUT 600 RUN_SERIAL TRUE
   ENVIRONMENT "PYTHONPATH=${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")

@@ -50,8 +50,12 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
 Runtime::~Runtime() { stop(); }
 
 std::vector<std::string> Runtime::start() {
-  watchdog_->start();
+  // The loop first: its thread locks memory (mlockall faults in every page) and takes SCHED_FIFO
+  // before its first tick, which can take longer than the watchdog's 20 ms. The watchdog starts
+  // once the loop is beating.
   auto w = runner_->start();
+  while (runner_->ticks() < 2) std::this_thread::sleep_for(std::chrono::microseconds(100));
+  watchdog_->start();
   log_thread_running_ = true;
   log_thread_ = std::thread([this] {
     while (log_thread_running_.load()) {
