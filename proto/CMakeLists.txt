@@ -11,7 +11,8 @@ protobuf_generate(TARGET hasel_proto LANGUAGE grpc IMPORT_DIRS ${CMAKE_CURRENT_S
   PROTOC_OUT_DIR ${CMAKE_CURRENT_BINARY_DIR}
   GENERATE_EXTENSIONS .grpc.pb.h .grpc.pb.cc
   PLUGIN "protoc-gen-grpc=$<TARGET_FILE:gRPC::grpc_cpp_plugin>")
-target_include_directories(hasel_proto PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}>)
+# SYSTEM: generated code is not held to our warning policy (-Woverloaded-virtual fires inside it).
+target_include_directories(hasel_proto SYSTEM PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_BINARY_DIR}>)
 target_link_libraries(hasel_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)
 add_library(hasel::proto ALIAS hasel_proto)
 

@@ -38,7 +38,7 @@ class SeqlockSlot {
       for (std::size_t i = 0; i < kWords; ++i) w[i] = words_[i].load(std::memory_order_relaxed);
       std::atomic_thread_fence(std::memory_order_acquire);
       if (seq_.load(std::memory_order_relaxed) == s1) {
-        std::memcpy(&out, w.data(), sizeof(T));
+        std::memcpy(static_cast<void*>(&out), w.data(), sizeof(T));  // T is trivially copyable (asserted)
         if (version != nullptr) *version = s1 / 2;
         return true;
       }
