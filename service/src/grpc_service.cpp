@@ -135,6 +135,11 @@ void ShoulderService::fanout() {
       if (c->owned_by_submitter) continue;
       std::unique_ptr<Command> own(c);
       auto* done = static_cast<Completion*>(c->completion);
+      if (c->kind == CommandKind::kRun && c->ok) {
+        // The loop is already pushing this run's ticks; the recorder holds them until the file is open.
+        rt_.recorder().begin_run(rt_.run_meta(c->description));
+        recorded_run_ = true;
+      }
       if (done != nullptr && done->reactor != nullptr) {
         done->response->set_state(to_proto(c->state_after));
         done->response->set_message(c->message);
@@ -151,6 +156,15 @@ void ShoulderService::fanout() {
         lease_id_.clear();
         lease_client_.clear();
       }
+    }
+    // A recorded run ends when the rig leaves Running; the file gets the final status.
+    if (recorded_run_ && rt_.latest(s, &version) && s.state != safety::SupervisorState::kRunning) {
+      std::string status = s.state == safety::SupervisorState::kArmed ? "completed"
+                           : s.state == safety::SupervisorState::kFault ? "fault: " + std::string(safety::to_string(s.latched))
+                           : s.state == safety::SupervisorState::kEStopped ? "estopped"
+                                                                           : "stopped";
+      rt_.recorder().end_run(status);
+      recorded_run_ = false;
     }
     // State to every subscriber.
     if (rt_.latest(s, &version)) {
@@ -382,6 +396,7 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(grpc::CallbackServerCon
     // Start where the arm is: a smooth 2 s move to the trajectory's first point.
     c->trajectory = std::make_unique<control::Sequenced>(l_m, rt_.current_pose(), std::move(main), 2.0, 0.0,
                                                          std::max(1, req->repeats()));
+    c->description = req->ShortDebugString();
   } catch (const InvalidArgument& e) {
     auto* r = ctx->DefaultReactor();
     r->Finish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, e.what()));

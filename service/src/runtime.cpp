@@ -5,6 +5,8 @@
 #include <filesystem>
 #include <thread>
 
+#include <nlohmann/json.hpp>
+
 #include "hasel/common/error.h"
 #include "hasel/safety/fault_log.h"
 
@@ -45,11 +47,35 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
   runner_ = std::make_unique<rig::RealtimeRunner>([this](bool missed) { tick(missed); }, rc);
   std::filesystem::create_directories(cfg.runs_dir);
   log_ = std::make_unique<safety::FaultLog>(cfg.runs_dir + "/safety-log.jsonl");
+  recorder_ = std::make_unique<Recorder>(cfg.runs_dir);
+}
+
+std::string Runtime::run_meta(const std::string& trajectory) const {
+  nlohmann::ordered_json j;
+  const auto& p = cfg_.protocol;
+  j["software_version"] = p.software_version;
+  j["api_version"] = "hasel.shoulder.v1";
+  j["backend"] = "sim";
+  j["time_scale"] = cfg_.time_scale;
+  j["trajectory"] = trajectory;
+  j["feedback"] = experiments::to_string(cfg_.feedback);
+  j["controller"] = {{"name", "ff-pi"}, {"kp_kV_per_mm", p.ff_pi.kp_kV_per_mm}, {"ki_kV_per_mm_s", p.ff_pi.ki_kV_per_mm_s},
+                     {"lookahead_s", p.ff_pi.lookahead_s}};
+  auto ch = nlohmann::ordered_json::array();
+  for (std::size_t i = 0; i < kNumChannels; ++i)
+    ch.push_back({{"name", kChannelNames[i]}, {"limit_kV", p.supervisor.output.channel[i].limit_kV},
+                  {"slew_kV_per_s", p.supervisor.output.channel[i].slew_kV_per_s},
+                  {"amplifier_gain_V_per_V", p.rig.amplifier[i].gain_V_per_V}});
+  j["rig"] = {{"l_m_mm", p.loop.l_m_mm}, {"r_t_mm", p.loop.tendon_map.r_t_mm}, {"q_t_mm", p.loop.tendon_map.q_t_mm},
+              {"loop_rate_Hz", 1.0 / p.loop.tick_s}, {"channels", ch}, {"seed", p.rig.seed}};
+  j["estimator"] = nlohmann::ordered_json::parse(cal_->lockin_model.to_json());
+  return j.dump(2);
 }
 
 Runtime::~Runtime() { stop(); }
 
 std::vector<std::string> Runtime::start() {
+  recorder_->start();
   // The loop first: its thread locks memory (mlockall faults in every page) and takes SCHED_FIFO
   // before its first tick, which can take longer than the watchdog's 20 ms. The watchdog starts
   // once the loop is beating.
@@ -90,6 +116,7 @@ void Runtime::stop() {
   }
   runner_->stop();
   watchdog_->stop();
+  recorder_->stop();  // writes out what is queued; an open run ends "interrupted"
   log_thread_running_ = false;
   if (log_thread_.joinable()) log_thread_.join();
 }
@@ -188,6 +215,7 @@ void Runtime::tick(bool missed) {
   s.latched_channel = supervisor_->latched().channel;
   s.overruns = runner_->overruns();
   slot_.publish(s);
+  if (s.state == safety::SupervisorState::kRunning) recorder_->push(s);  // wait-free
 }
 
 }  // namespace hasel::service

@@ -187,3 +187,68 @@ def test_sigterm_ramps_down_exits_zero_and_a_restart_comes_up_disarmed(request, 
     assert d2.stop() == 0
     log = (tmp_path / "runs" / "safety-log.jsonl").read_text()
     assert '"to":"stopping"' in log  # the SIGTERM ramp-down is in the safety log
+
+
+def read_run(runs_dir):
+    import csv
+    import json
+    dirs = sorted(p for p in runs_dir.iterdir() if p.is_dir())
+    assert dirs, "no run directory"
+    text = (dirs[-1] / "state.csv").read_text()
+    lines = text.split("\n")
+    header, body = lines[0].split(","), [l for l in lines[1:] if l]
+    rows = []
+    for i, line in enumerate(body):
+        cells = line.split(",")
+        if len(cells) != len(header):
+            assert i == len(body) - 1 and not text.endswith("\n"), f"row {i} is incomplete and not the last"
+            break  # only the very last line may be cut by a kill -9
+        rows.append(dict(zip(header, cells)))
+    return dirs[-1], rows, json.loads((dirs[-1] / "meta.json").read_text())
+
+
+def test_a_run_is_recorded_without_losing_a_tick(daemon, stubs, tmp_path):
+    pb, rpc = stubs
+    s = rpc.ShoulderStub(channel(daemon))
+    lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name="rec"))
+    hb = Heartbeat(s, pb, lease.lease_id)
+    try:
+        s.Arm(pb.ArmRequest(lease_id=lease.lease_id))
+        assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
+        s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, circle=pb.Circle(period_s=2, radius_mm=10)))
+        time.sleep(0.2)
+        assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
+        time.sleep(0.3)  # the recorder closes the run
+        d, rows, meta = read_run(tmp_path / "runs")
+        seqs = [int(r["sequence"]) for r in rows]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "a tick is missing from the recording"
+        assert abs(len(rows) - (2.0 + 2.0) / 0.005) <= 2  # 2 s lead-in + one 2 s circle at 200 Hz
+        assert all(r["state"] == "running" for r in rows)
+        assert meta["status"] == "completed" and meta["dropped_samples"] == 0
+        assert "circle" in meta["trajectory"] and meta["estimator"]["format"] == "hasel.polynomial_model/1"
+        assert meta["rig"]["channels"][0]["amplifier_gain_V_per_V"] == 2000.0
+    finally:
+        hb.stop = True
+
+
+def test_after_kill_9_the_recording_reads_back_whole_but_its_last_100_ms(daemon, stubs, tmp_path):
+    import signal as sig
+    pb, rpc = stubs
+    s = rpc.ShoulderStub(channel(daemon))
+    lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name="kill"))
+    hb = Heartbeat(s, pb, lease.lease_id)
+    s.Arm(pb.ArmRequest(lease_id=lease.lease_id))
+    assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
+    s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, lemniscate=pb.Lemniscate()))
+    time.sleep(0.6)
+    seq_at_kill = latest(s, pb).sequence
+    daemon.proc.send_signal(sig.SIGKILL)
+    daemon.proc.wait()
+    hb.stop = True
+    d, rows, meta = read_run(tmp_path / "runs")
+    seqs = [int(r["sequence"]) for r in rows]
+    assert len(seqs) > 100 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    ticks_per_100ms = 0.1 * 200 * 20  # 200 Hz at time scale 20
+    print(f"kill -9: last recorded tick {seqs[-1]}, last streamed tick {seq_at_kill}")
+    assert seqs[-1] >= seq_at_kill - ticks_per_100ms
+    assert meta["status"] == "running"  # it never got to write a final status

@@ -64,6 +64,7 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   std::mutex subs_mu_;
   std::unordered_set<StateWriter*> subs_;
   std::atomic<bool> running_{false};
+  bool recorded_run_ = false;  // fan-out thread only
   std::thread fanout_;
   std::mutex pending_mu_;
   struct Pending {

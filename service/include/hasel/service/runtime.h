@@ -20,6 +20,7 @@
 #include "hasel/rig/realtime_runner.h"
 #include "hasel/rig/seqlock.h"
 #include "hasel/safety/fault_log.h"
+#include "hasel/service/recorder.h"
 
 namespace hasel::service {
 
@@ -45,6 +46,7 @@ struct Command {
   CommandKind kind = CommandKind::kArm;
   std::unique_ptr<control::Trajectory> trajectory;  // kRun: built and validated by the caller
   std::string reason;                                // kReset
+  std::string description;                           // kRun: the request, for meta.json
   std::atomic<bool> done{false};
   bool ok = false;
   std::string message;
@@ -84,6 +86,9 @@ class Runtime {
   const RuntimeConfig& config() const { return cfg_; }
   const experiments::CalibrationResult& calibration() const { return *cal_; }
   const rig::RealtimeRunner& runner() const { return *runner_; }
+  Recorder& recorder() { return *recorder_; }
+  /// meta.json for a run, without its status (the recorder adds it).
+  std::string run_meta(const std::string& trajectory) const;
   double l_m_mm() const { return cfg_.protocol.loop.l_m_mm; }
   /// The loop's current pose estimate for a lead-in (fan-out thread; from the slot).
   EulerAngles current_pose() const;
@@ -103,6 +108,7 @@ class Runtime {
   std::unique_ptr<control::Trajectory> trajectory_;
   std::unique_ptr<rig::RealtimeRunner> runner_;
   std::unique_ptr<safety::FaultLog> log_;
+  std::unique_ptr<Recorder> recorder_;
   rig::SeqlockSlot<StateSample> slot_;
   boost::lockfree::queue<Command*, boost::lockfree::capacity<64>> commands_;
   boost::lockfree::queue<Command*, boost::lockfree::capacity<64>> done_;

@@ -1,0 +1,54 @@
+#pragma once
+// Records runs without losing data: the loop pushes every tick's sample into a preallocated
+// single-producer queue (never blocking, never allocating); this thread appends them to
+// runs/<time>-<id>/state.csv and flushes at least every 50 ms, so after a kill -9 the file reads
+// back whole but for at most its last 100 ms. meta.json is written when a run starts and
+// rewritten with the final status when it ends.
+#include <atomic>
+#include <boost/lockfree/spsc_queue.hpp>
+#include <cstdio>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+
+namespace hasel::service {
+
+struct StateSample;
+
+class Recorder {
+ public:
+  explicit Recorder(std::string runs_dir);
+  ~Recorder();
+  void start();
+  void stop();
+
+  /// Non-loop thread: opens a new run directory and writes meta.json (status "running").
+  /// Returns the run id ("<UTC time>-<n>").
+  std::string begin_run(const std::string& meta_json_without_status);
+  /// Non-loop thread: drains, closes, rewrites meta.json with the final status.
+  void end_run(const std::string& final_status);
+
+  /// Loop thread: wait-free. The loop pushes every tick while Running; samples wait in the queue
+  /// until begin_run() has opened the file, so none of the run's first ticks is lost.
+  void push(const StateSample& s) noexcept;
+  bool recording() const noexcept { return recording_.load(std::memory_order_acquire); }
+  std::uint64_t dropped() const noexcept { return dropped_.load(); }
+  std::string current_dir() const;
+
+ private:
+  void run();
+  void drain();
+  void write_pending_locked();  // mu_ held: the queue's one consumer at a time
+  std::string runs_dir_;
+  std::unique_ptr<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<65536>>> q_;
+  std::atomic<bool> recording_{false}, running_{false};
+  std::atomic<std::uint64_t> dropped_{0};
+  mutable std::mutex mu_;  // file state; never taken by the loop
+  std::FILE* csv_ = nullptr;
+  std::string dir_, meta_;
+  int runs_ = 0;
+  std::thread thread_;
+};
+
+}  // namespace hasel::service

@@ -1,0 +1,104 @@
+#include "hasel/service/recorder.h"
+
+#include <chrono>
+#include <ctime>
+#include <filesystem>
+#include <fstream>
+
+#include "hasel/common/error.h"
+#include "hasel/service/runtime.h"
+
+namespace hasel::service {
+
+Recorder::Recorder(std::string runs_dir)
+    : runs_dir_(std::move(runs_dir)),
+      q_(std::make_unique<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<65536>>>()) {}
+
+Recorder::~Recorder() { stop(); }
+
+void Recorder::start() {
+  if (running_.exchange(true)) return;
+  thread_ = std::thread([this] { run(); });
+}
+
+void Recorder::stop() {
+  if (recording()) end_run("interrupted");
+  if (!running_.exchange(false)) return;
+  if (thread_.joinable()) thread_.join();
+}
+
+std::string Recorder::current_dir() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return dir_;
+}
+
+std::string Recorder::begin_run(const std::string& meta) {
+  if (recording()) end_run("superseded");
+  std::lock_guard<std::mutex> lock(mu_);
+  const std::time_t now = std::time(nullptr);
+  char stamp[32];
+  std::strftime(stamp, sizeof stamp, "%Y%m%dT%H%M%SZ", std::gmtime(&now));
+  const std::string id = std::string(stamp) + "-" + std::to_string(++runs_);
+  dir_ = runs_dir_ + "/" + id;
+  std::filesystem::create_directories(dir_);
+  meta_ = meta;
+  {
+    std::ofstream m(dir_ + "/meta.json");
+    m << meta_.substr(0, meta_.size() - 1) << ",\n  \"status\": \"running\"\n}\n";
+  }
+  csv_ = std::fopen((dir_ + "/state.csv").c_str(), "w");
+  if (csv_ == nullptr) throw IoError("cannot create " + dir_ + "/state.csv");
+  std::fprintf(csv_, "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,"
+                     "mocap_z_mm,estimate_in_range,mocap_valid,qr_phi1_mm,qr_phi2_mm,qr_theta1_mm,qr_theta2_mm,"
+                     "qe_phi1_mm,qe_phi2_mm,qe_theta1_mm,qe_theta2_mm,cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,"
+                     "sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n");
+  std::fflush(csv_);
+  recording_.store(true, std::memory_order_release);
+  return id;
+}
+
+void Recorder::end_run(const std::string& status) {
+  recording_.store(false, std::memory_order_release);
+  std::lock_guard<std::mutex> lock(mu_);
+  if (csv_ == nullptr) return;
+  // The loop stopped pushing when the run left Running: write out everything still queued.
+  write_pending_locked();
+  std::fclose(csv_);
+  csv_ = nullptr;
+  std::ofstream m(dir_ + "/meta.json");
+  m << meta_.substr(0, meta_.size() - 1) << ",\n  \"status\": \"" << status << "\",\n  \"dropped_samples\": "
+    << dropped_.load() << "\n}\n";
+}
+
+void Recorder::push(const StateSample& s) noexcept {
+  if (!q_->push(s)) dropped_.fetch_add(1, std::memory_order_relaxed);  // 5.4 min of backlog: never expected
+}
+
+void Recorder::drain() {
+  std::lock_guard<std::mutex> lock(mu_);
+  if (csv_ != nullptr) write_pending_locked();
+}
+
+void Recorder::write_pending_locked() {
+  StateSample s;
+  while (q_->pop(s)) {
+    std::fprintf(csv_, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%d,%d", static_cast<unsigned long long>(s.sequence),
+                 s.t_s, safety::to_string(s.state).data(), s.ref_mm[0], s.ref_mm[1], s.ref_mm[2], s.est_mm[0],
+                 s.est_mm[1], s.est_mm[2], s.mocap_mm[0], s.mocap_mm[1], s.mocap_mm[2], s.estimate_in_range ? 1 : 0,
+                 s.mocap_valid ? 1 : 0);
+    for (const auto* a : {&s.q_ref_mm, &s.q_est_mm, &s.commanded_kV, &s.sensing_V})
+      for (double x : *a) std::fprintf(csv_, ",%.5f", x);
+    std::fprintf(csv_, ",%s\n", safety::to_string(s.latched).data());
+  }
+  std::fflush(csv_);  // to the kernel: survives a kill -9 of this process
+}
+
+void Recorder::run() {
+  while (running_.load(std::memory_order_acquire)) {
+    drain();
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  drain();
+}
+
+}  // namespace hasel::service
