@@ -8,34 +8,12 @@
 
 #include "hasel/common/rng.h"
 #include "hasel/safety/supervisor.h"
+#include "support/fake_amplifiers.h"
 
 namespace {
 using namespace hasel;
 using safety::SupervisorState;
 
-class FakeAmps final : public drivers::AmplifierOutputs {
- public:
-  FakeAmps() {
-    for (auto& i : info_) i = {"fake", 1000.0, 10.0, 100.0, 10.0};
-    info_[0].gain_V_per_V = 2000.0;
-  }
-  const drivers::AmplifierInfo& info(Channel ch) const override { return info_[static_cast<std::size_t>(ch)]; }
-  bool write(const drivers::AmplifierCommand& c) override {
-    last = c.input_V();
-    ++writes;
-    return true;
-  }
-  drivers::AmplifierStatus status(Channel) const override { return {}; }
-  void emergency_zero() noexcept override { emergency = true; }
-  void release_emergency() noexcept override { emergency = false; }
-  bool emergency_active() const noexcept override { return emergency; }
-  PerChannel last{};
-  long writes = 0;
-  bool emergency = false;
-
- private:
-  std::array<drivers::AmplifierInfo, kNumChannels> info_{};
-};
 
 double random_request(Rng& rng, std::uint64_t tick) {
   switch (rng.next() % 10) {
@@ -49,7 +27,8 @@ double random_request(Rng& rng, std::uint64_t tick) {
 }
 
 TEST(SupervisorProperty, InvariantsHoldForAMillionRandomTicks) {
-  FakeAmps amps;
+  test_support::FakeAmplifiers amps;
+  amps.keep_writes = false;  // a million of them
   safety::SupervisorConfig cfg;
   cfg.output.tick_s = 0.005;
   const std::array<double, 4> limit = {5.5, 4.0, 5.0, 2.5}, slew = {100, 50, 20, 200};
@@ -116,7 +95,7 @@ TEST(SupervisorProperty, InvariantsHoldForAMillionRandomTicks) {
   EXPECT_GT(time_in_state[static_cast<std::size_t>(SupervisorState::kStopping)], 1000u);
   EXPECT_GT(faults, 100u);
   EXPECT_GT(estops, 10u);
-  EXPECT_GE(amps.writes, 1'000'001);  // at least one write per tick, plus the zero at construction
+  EXPECT_GE(amps.write_count, 1'000'001);  // at least one write per tick, plus the zero at construction
 }
 
 }  // namespace

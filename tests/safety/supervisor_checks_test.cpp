@@ -4,25 +4,13 @@
 #include <gtest/gtest.h>
 
 #include "hasel/safety/supervisor.h"
+#include "support/fake_amplifiers.h"
 
 namespace {
 using namespace hasel;
 using safety::FaultCode;
 using safety::SupervisorState;
 
-class FakeAmps final : public drivers::AmplifierOutputs {
- public:
-  FakeAmps() { for (auto& i : info_) i = {"fake", 1000.0, 10.0, 100.0, 10.0}; }
-  const drivers::AmplifierInfo& info(Channel ch) const override { return info_[static_cast<std::size_t>(ch)]; }
-  bool write(const drivers::AmplifierCommand&) override { return true; }
-  drivers::AmplifierStatus status(Channel) const override { return {}; }
-  void emergency_zero() noexcept override {}
-  void release_emergency() noexcept override {}
-  bool emergency_active() const noexcept override { return false; }
-
- private:
-  std::array<drivers::AmplifierInfo, kNumChannels> info_{};
-};
 
 struct Rig {
   Rig() : sup(amps, [] { safety::SupervisorConfig c; for (auto& ch : c.output.channel) ch = {5.0, 1000.0}; return c; }()) {}
@@ -43,7 +31,7 @@ struct Rig {
     ASSERT_TRUE(sup.start_running().ok);
     tick();
   }
-  FakeAmps amps;
+  test_support::FakeAmplifiers amps;
   safety::Supervisor sup;
   std::uint64_t t = 0;
 };

@@ -6,35 +6,13 @@
 #include "hasel/common/error.h"
 #include "hasel/safety/output_stage.h"
 #include "hasel/safety/supervisor.h"
+#include "support/fake_amplifiers.h"
 
 namespace {
 using namespace hasel;
 using safety::OutputConfig;
 using safety::OutputStage;
 
-// A fake amplifier bank that records every write: the property observer of the output path.
-class RecordingAmps final : public drivers::AmplifierOutputs {
- public:
-  RecordingAmps() {
-    for (auto& i : info_) i = {"fake", 1000.0, 10.0, 100.0, 10.0};
-    info_[0].gain_V_per_V = 2000.0;
-  }
-  const drivers::AmplifierInfo& info(Channel ch) const override { return info_[static_cast<std::size_t>(ch)]; }
-  bool write(const drivers::AmplifierCommand& c) override {
-    writes.push_back(c.input_V());
-    return !fail;
-  }
-  drivers::AmplifierStatus status(Channel) const override { return {}; }
-  void emergency_zero() noexcept override { emergency = true; }
-  void release_emergency() noexcept override { emergency = false; }
-  bool emergency_active() const noexcept override { return emergency; }
-  bool emergency = false;
-  std::vector<PerChannel> writes;
-  bool fail = false;
-
- private:
-  std::array<drivers::AmplifierInfo, kNumChannels> info_{};
-};
 
 OutputConfig config(double limit_kV = 5.0, double slew = 100.0) {
   OutputConfig c;
@@ -44,14 +22,14 @@ OutputConfig config(double limit_kV = 5.0, double slew = 100.0) {
 }
 
 TEST(OutputStage, WritesZeroOnConstruction) {
-  RecordingAmps amps;
+  test_support::FakeAmplifiers amps;
   OutputStage out(amps, config());
   ASSERT_EQ(amps.writes.size(), 1u);
   for (double v : amps.writes[0]) EXPECT_EQ(v, 0.0);
 }
 
 TEST(OutputStage, NonFiniteRequestsBecomeZeroAndAreReported) {
-  RecordingAmps amps;
+  test_support::FakeAmplifiers amps;
   OutputStage out(amps, config());
   const double nan = std::numeric_limits<double>::quiet_NaN(), inf = std::numeric_limits<double>::infinity();
   const auto rep = out.apply({nan, inf, -inf, 0.2}, true);
@@ -62,7 +40,7 @@ TEST(OutputStage, NonFiniteRequestsBecomeZeroAndAreReported) {
 }
 
 TEST(OutputStage, ClampsToTheLimitAndNeverBelowZero) {
-  RecordingAmps amps;
+  test_support::FakeAmplifiers amps;
   OutputStage out(amps, config(4.0, 1e6));
   const auto rep = out.apply({9.0, -3.0, 4.0, 1e300}, true);
   EXPECT_DOUBLE_EQ(out.commanded_kV()[0], 4.0);
@@ -76,7 +54,7 @@ TEST(OutputStage, ClampsToTheLimitAndNeverBelowZero) {
 }
 
 TEST(OutputStage, SlewLimitsEveryStep) {
-  RecordingAmps amps;
+  test_support::FakeAmplifiers amps;
   OutputStage out(amps, config(5.0, 20.0));  // 0.1 kV per 5 ms tick
   for (int k = 0; k < 100; ++k) {
     const double before = out.commanded_kV()[2];
@@ -87,7 +65,7 @@ TEST(OutputStage, SlewLimitsEveryStep) {
 }
 
 TEST(OutputStage, HvNotAllowedMeansZeroAtOnce) {
-  RecordingAmps amps;
+  test_support::FakeAmplifiers amps;
   OutputStage out(amps, config(5.0, 1e6));
   out.apply({3, 3, 3, 3}, true);
   out.apply({3, 3, 3, 3}, false);
@@ -95,7 +73,7 @@ TEST(OutputStage, HvNotAllowedMeansZeroAtOnce) {
 }
 
 TEST(OutputStage, RampDownFollowsTheDischargeRate) {
-  RecordingAmps amps;
+  test_support::FakeAmplifiers amps;
   OutputStage out(amps, config(5.0, 1e6));
   out.apply({5, 5, 5, 5}, true);
   out.ramp_down(20.0);
@@ -103,7 +81,7 @@ TEST(OutputStage, RampDownFollowsTheDischargeRate) {
 }
 
 TEST(OutputStage, RefusesALimitAboveTheCompiledCeiling) {
-  RecordingAmps amps;
+  test_support::FakeAmplifiers amps;
   try {
     OutputStage out(amps, config(6.0));
     FAIL();
@@ -134,7 +112,7 @@ struct Sup {
     while (sup.state() == safety::SupervisorState::kArming) tick({0, 0, 0, 0});
     ASSERT_EQ(sup.state(), safety::SupervisorState::kArmed);
   }
-  RecordingAmps amps;
+  test_support::FakeAmplifiers amps;
   safety::Supervisor sup;
   std::uint64_t t = 0;
 };

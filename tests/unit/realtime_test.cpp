@@ -6,6 +6,7 @@
 #include "hasel/rig/realtime_runner.h"
 #include "hasel/rig/seqlock.h"
 #include "hasel/safety/supervisor.h"
+#include "support/fake_amplifiers.h"
 
 namespace {
 using namespace hasel;
@@ -127,22 +128,10 @@ TEST(SeqlockSlot, ReadersNeverSeeATornValue) {
 }
 
 // End to end with the supervisor: slow ticks in a row latch loop_deadline; a single one does not.
-class NullAmps final : public drivers::AmplifierOutputs {
- public:
-  NullAmps() { for (auto& i : info_) i = {"null", 1000.0, 10.0, 100.0, 10.0}; }
-  const drivers::AmplifierInfo& info(Channel ch) const override { return info_[static_cast<std::size_t>(ch)]; }
-  bool write(const drivers::AmplifierCommand&) override { return true; }
-  drivers::AmplifierStatus status(Channel) const override { return {}; }
-  void emergency_zero() noexcept override {}
-  void release_emergency() noexcept override {}
-  bool emergency_active() const noexcept override { return false; }
-
- private:
-  std::array<drivers::AmplifierInfo, kNumChannels> info_{};
-};
 
 TEST(RealtimeRunner, ConsecutiveOverrunsLatchTheLoopDeadlineFault) {
-  NullAmps amps;
+  test_support::FakeAmplifiers amps;
+  amps.keep_writes = false;
   safety::SupervisorConfig sc;
   sc.output.tick_s = 0.010;
   safety::Supervisor sup(amps, sc);
