@@ -138,6 +138,9 @@ EulerAngles Runtime::current_pose() const {
   return e;
 }
 
+// Runs on the loop thread, between ticks. Known deviation, to fix next: a refused command's
+// CommandResult message is a heap std::string, so a (rare, operator-initiated) refusal allocates on
+// this thread. The tick itself never does; the fix is a fixed-capacity message in CommandResult.
 void Runtime::execute(Command& c) {
   safety::CommandResult r{true, ""};
   switch (c.kind) {
