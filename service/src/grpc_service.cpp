@@ -166,6 +166,14 @@ void ShoulderService::fanout() {
       rt_.recorder().end_run(status);
       recorded_run_ = false;
     }
+    // Health follows the latch.
+    if (auto* h = health_.load(); h != nullptr && rt_.latest(s, &version)) {
+      const bool serving = s.state != safety::SupervisorState::kFault && s.state != safety::SupervisorState::kEStopped;
+      if (static_cast<int>(serving) != health_serving_) {
+        h->SetServingStatus(kServiceName, serving);
+        health_serving_ = serving ? 1 : 0;
+      }
+    }
     // State to every subscriber.
     if (rt_.latest(s, &version)) {
       const auto now = std::chrono::steady_clock::now();

@@ -74,6 +74,7 @@ int main(int argc, char** argv) {
     builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
     auto server = builder.BuildAndStart();
     if (!server || port == 0) throw hasel::IoError("cannot listen on " + listen);
+    service.set_health(server->GetHealthCheckService());
     std::printf("listening on %s:%d\n", host.c_str(), port);
     std::fflush(stdout);
 

@@ -252,3 +252,35 @@ def test_after_kill_9_the_recording_reads_back_whole_but_its_last_100_ms(daemon,
     print(f"kill -9: last recorded tick {seqs[-1]}, last streamed tick {seq_at_kill}")
     assert seqs[-1] >= seq_at_kill - ticks_per_100ms
     assert meta["status"] == "running"  # it never got to write a final status
+
+
+def health(daemon, service):
+    """grpc.health.v1.Health/Check by hand (Debian ships no grpc_health package): field 1 of the
+    request is the service name; field 1 of the reply the status (1 SERVING, 2 NOT_SERVING)."""
+    name = service.encode()
+    check = channel(daemon).unary_unary("/grpc.health.v1.Health/Check",
+                                        request_serializer=lambda b: b, response_deserializer=lambda b: b)
+    reply = check(b"\x0a" + bytes([len(name)]) + name)
+    assert reply[:1] == b"\x08"
+    return {1: "SERVING", 2: "NOT_SERVING"}[reply[1]]
+
+
+def test_health_reports_not_serving_while_a_fault_is_latched(daemon, stubs):
+    pb, rpc = stubs
+    s = rpc.ShoulderStub(channel(daemon))
+    svc = "hasel.shoulder.v1.Shoulder"
+    t0 = time.time()
+    while health(daemon, svc) != "SERVING" and time.time() - t0 < 5:
+        time.sleep(0.01)
+    assert health(daemon, svc) == "SERVING"
+    s.EStop(pb.EStopRequest(reason="health test"))
+    t0 = time.time()
+    while health(daemon, svc) != "NOT_SERVING" and time.time() - t0 < 5:
+        time.sleep(0.01)
+    assert health(daemon, svc) == "NOT_SERVING"
+    lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name="health"))
+    s.ResetFault(pb.ResetFaultRequest(lease_id=lease.lease_id, reason="health test done"))
+    t0 = time.time()
+    while health(daemon, svc) != "SERVING" and time.time() - t0 < 5:
+        time.sleep(0.01)
+    assert health(daemon, svc) == "SERVING"

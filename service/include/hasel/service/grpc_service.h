@@ -11,6 +11,8 @@
 #include <unordered_set>
 
 #include "hasel/service/runtime.h"
+#include <grpcpp/health_check_service_interface.h>
+
 #include "hasel/shoulder/v1/shoulder.grpc.pb.h"
 
 namespace hasel::service {
@@ -23,6 +25,10 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   ~ShoulderService() override;
 
   void start_fanout();
+  /// grpc.health.v1: the fan-out thread reports this service NOT_SERVING while a fault or an
+  /// e-stop is latched, SERVING otherwise.
+  void set_health(grpc::HealthCheckServiceInterface* h) { health_.store(h); }
+  static constexpr const char* kServiceName = "hasel.shoulder.v1.Shoulder";
   /// Ends every stream with OK and stops the fan-out thread (shutdown path).
   void finish_streams();
 
@@ -65,6 +71,8 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   std::unordered_set<StateWriter*> subs_;
   std::atomic<bool> running_{false};
   bool recorded_run_ = false;  // fan-out thread only
+  std::atomic<grpc::HealthCheckServiceInterface*> health_{nullptr};
+  int health_serving_ = -1;    // fan-out thread only: last status set
   std::thread fanout_;
   std::mutex pending_mu_;
   struct Pending {
