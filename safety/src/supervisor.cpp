@@ -31,7 +31,6 @@ Supervisor::Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& 
     : cfg_(cfg),
       out_(amps, cfg.output),
       watchdog_(watchdog),
-      latched_(std::make_unique<FaultRecord>()),
       ring_(std::make_unique<std::array<BlackBoxEntry, kBlackBoxTicks>>()),
       pool_(std::make_unique<std::array<FaultRecord, kPool>>()) {
   require(cfg.discharge_rate_kV_per_s > 0.0 && std::isfinite(cfg.discharge_rate_kV_per_s), "discharge_rate_kV_per_s",
@@ -64,7 +63,7 @@ void Supervisor::transition(SupervisorState to, std::uint64_t tick, const char* 
 
 CommandResult Supervisor::arm(bool needs_estimator, bool estimator_loaded) {
   if (state_ == SupervisorState::kFault || state_ == SupervisorState::kEStopped)
-    return {false, std::string("refused: a fault is latched (") + std::string(to_string(latched_->code)) +
+    return {false, std::string("refused: a fault is latched (") + std::string(to_string(latched_.code)) +
                        "); reset it first"};
   if (state_ != SupervisorState::kDisarmed)
     return {false, std::string("refused: arming needs state disarmed, not ") + std::string(to_string(state_))};
@@ -109,7 +108,7 @@ CommandResult Supervisor::reset(const std::string& reason) {
   if (state_ != SupervisorState::kFault && state_ != SupervisorState::kEStopped)
     return {false, std::string("refused: nothing to reset (state ") + std::string(to_string(state_)) + ")"};
   if (reason.empty()) return {false, "refused: a reset needs a reason"};
-  const FaultCode code = state_ == SupervisorState::kEStopped ? FaultCode::kEStop : latched_->code;
+  const FaultCode code = state_ == SupervisorState::kEStopped ? FaultCode::kEStop : latched_.code;
   if (code == FaultCode::kWatchdog && watchdog_ != nullptr) {
     watchdog_->rearm();  // the cause was a frozen loop; this call proves it runs again
   } else if (code != FaultCode::kEStop && code != FaultCode::kDeadman && active_.test(idx(code))) {
@@ -117,7 +116,7 @@ CommandResult Supervisor::reset(const std::string& reason) {
   }
   if (watchdog_ != nullptr && watchdog_->tripped()) return {false, "refused: the watchdog is still tripped"};
   out_.amplifiers().release_emergency();
-  *latched_ = FaultRecord{};
+  latched_ = FaultInfo{};
   for (auto& c : counters_) c.fill(0);
   SafetyEvent e;
   e.kind = SafetyEvent::Kind::kReset;
@@ -162,27 +161,14 @@ bool Supervisor::persistent(std::size_t code, int channel, bool condition, int t
 void Supervisor::latch(FaultCode code, int channel, double value, double threshold, const TickInputs& in) {
   active_.set(idx(code));
   if (state_ == SupervisorState::kFault || state_ == SupervisorState::kEStopped) return;  // first cause wins
-  FaultRecord& r = *latched_;
-  r.code = code;
-  r.channel = channel;
-  r.value = value;
-  r.threshold = threshold;
-  r.state = static_cast<std::uint8_t>(state_);
-  r.tick = in.tick;
-  r.t_s = in.t_s;
+  latched_ = {code, channel, value, threshold, static_cast<std::uint8_t>(state_), in.tick, in.t_s};
   // Snapshot the black box, oldest first, into a pooled record for the fault log.
   FaultRecord& p = (*pool_)[pool_next_];
   pool_next_ = (pool_next_ + 1) % kPool;
   const std::size_t start = (ring_head_ + kBlackBoxTicks - ring_len_) % kBlackBoxTicks;
   for (std::size_t i = 0; i < ring_len_; ++i) p.black_box[i] = (*ring_)[(start + i) % kBlackBoxTicks];
   p.black_box_len = ring_len_;
-  p.code = r.code;
-  p.channel = r.channel;
-  p.value = r.value;
-  p.threshold = r.threshold;
-  p.state = r.state;
-  p.tick = r.tick;
-  p.t_s = r.t_s;
+  static_cast<FaultInfo&>(p) = latched_;
   faults_q_.push(static_cast<std::uint8_t>(&p - pool_->data()));
   transition(code == FaultCode::kEStop ? SupervisorState::kEStopped : SupervisorState::kFault, in.tick,
              to_string(code).data());
@@ -303,7 +289,7 @@ OutputReport Supervisor::tick(const PerChannel& request_kV, const TickInputs& in
   if (estop_requested_.exchange(false, std::memory_order_acq_rel)) {
     if (state_ == SupervisorState::kFault) {  // an e-stop overrides a latched fault
       transition(SupervisorState::kEStopped, in.tick, "estop");
-      latched_->code = FaultCode::kEStop;
+      latched_.code = FaultCode::kEStop;
     } else {
       latch(FaultCode::kEStop, -1, 0.0, 0.0, in);
     }
@@ -354,7 +340,7 @@ OutputReport Supervisor::tick(const PerChannel& request_kV, const TickInputs& in
       break;
     }
     case SupervisorState::kFault:
-      rep = response_of(latched_->code) == FaultResponse::kImmediate ? out_.apply(PerChannel{}, false)
+      rep = response_of(latched_.code) == FaultResponse::kImmediate ? out_.apply(PerChannel{}, false)
                                                                       : out_.ramp_down(cfg_.discharge_rate_kV_per_s);
       break;
     case SupervisorState::kEStopped:

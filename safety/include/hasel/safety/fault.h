@@ -56,9 +56,8 @@ struct BlackBoxEntry {
 /// 2 s at 200 Hz (400 ticks); at 1 kHz the ring holds the last 0.5 s.
 inline constexpr std::size_t kBlackBoxTicks = 400;
 
-/// A latched fault with the black box at the moment it tripped. Fixed size: filled in the tick
-/// without allocating, written to the fault log outside it.
-struct FaultRecord {
+/// What latched, and when.
+struct FaultInfo {
   FaultCode code = FaultCode::kNone;
   int channel = -1;          ///< -1: not channel-specific
   double value = 0.0;        ///< what tripped it
@@ -66,6 +65,11 @@ struct FaultRecord {
   std::uint8_t state = 0;    ///< supervisor state when it tripped
   std::uint64_t tick = 0;
   double t_s = 0.0;
+};
+
+/// A latched fault with the black box at the moment it tripped. Fixed size: filled in the tick
+/// without allocating, written to the fault log outside it.
+struct FaultRecord : FaultInfo {
   std::size_t black_box_len = 0;
   std::array<BlackBoxEntry, kBlackBoxTicks> black_box{};  ///< oldest first
 };

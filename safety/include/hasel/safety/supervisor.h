@@ -120,7 +120,7 @@ class Supervisor {
   const PerChannel& commanded_kV() const { return out_.commanded_kV(); }
   const OutputStage& output() const { return out_; }
   /// The latched fault (code kNone when none).
-  const FaultRecord& latched() const { return *latched_; }
+  const FaultInfo& latched() const { return latched_; }
   /// Conditions true on the last tick.
   const std::bitset<kNumFaultCodes>& active_conditions() const { return active_; }
   const SupervisorConfig& config() const { return cfg_; }
@@ -147,7 +147,7 @@ class Supervisor {
   Watchdog* watchdog_;
   const SensingExpectation* expectation_ = nullptr;
   SupervisorState state_ = SupervisorState::kDisarmed;
-  std::unique_ptr<FaultRecord> latched_;
+  FaultInfo latched_;
   std::bitset<kNumFaultCodes> active_;
   std::array<std::array<int, kNumChannels + 1>, kNumFaultCodes> counters_{};
   int arming_good_ticks_ = 0;

@@ -74,11 +74,6 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   std::atomic<grpc::HealthCheckServiceInterface*> health_{nullptr};
   int health_serving_ = -1;    // fan-out thread only: last status set
   std::thread fanout_;
-  std::mutex pending_mu_;
-  struct Pending {
-    grpc::ServerUnaryReactor* reactor;
-    hasel::shoulder::v1::CommandResponse* response;
-  };
 };
 
 /// StateSample -> RigState.

@@ -62,8 +62,6 @@ class RigLoop {
   /// The real-time runner reports a missed deadline before the next tick.
   void note_deadline_missed() { deadline_missed_ = true; }
   void set_interlock_closed(bool closed) { interlock_closed_ = closed; }
-  const safety::TickInputs& last_inputs() const { return inputs_; }
-  const drivers::SensingBlock& last_block() const { return block_; }
 
   /// Runs one tick and fills `out`. Returns false when the DAQ failed (outputs then go through the
   /// supervisor with a zero request).

@@ -48,7 +48,6 @@ class SimRig {
   const PlantTruth& truth() const { return truth_; }
   const SimRigParams& params() const { return p_; }
   std::chrono::nanoseconds now() const { return now_; }
-  std::uint64_t sample_counter() const { return sample_counter_; }
 
   /// Places the link at a pose at rest (tests and experiment set-up only).
   void set_pose(double phi_rad, double theta_rad);
