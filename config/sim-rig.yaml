@@ -37,5 +37,14 @@ controller:
     lookahead_s: 0.04
   paper:
     self_sensing_control_lowpass_tau_s: 0.01   # [P] a control low-pass for self-sensing; value ours
+service:
+  deadman_s: 0.25               # lease heartbeat timeout: the rig ramps down when it is missed
+  motion_limits:                # every RunTrajectory is checked against these before anything moves
+    max_speed_mm_per_s: 100     # tip speed; ~5x the lemniscate's peak
+    max_accel_mm_per_s2: 1000   # tip acceleration, averaged over accel_window_s
+    accel_window_s: 0.1         # a polyline corner (the star) is a velocity step; HASELs lag ~10 ms
+    max_points: 100000          # waypoints per request
+    sphere_tolerance_mm: 1.0    # task-space waypoints off the sphere of radius l_m by more: rejected
+    max_duration_s: 3600        # a whole request, repeats included
 sim:
   seed: 1

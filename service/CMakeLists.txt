@@ -1,15 +1,15 @@
 # The service: the rig runtime, the gRPC server and shoulderd. The only layer that knows gRPC.
 add_subdirectory(rig)
 
-add_library(hasel_service src/runtime.cpp src/grpc_service.cpp src/recorder.cpp)
+add_library(hasel_service src/runtime.cpp src/grpc_service.cpp src/recorder.cpp src/auth.cpp)
 target_include_directories(hasel_service PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(hasel_service PUBLIC hasel::experiments hasel::proto gRPC::grpc++
-  PRIVATE nlohmann_json::nlohmann_json hasel::warnings)
+  PRIVATE nlohmann_json::nlohmann_json yaml-cpp spdlog::spdlog hasel::warnings)
 add_library(hasel::service ALIAS hasel_service)
 
 add_executable(shoulderd src/main.cpp)
 target_compile_definitions(shoulderd PRIVATE HASEL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
-target_link_libraries(shoulderd PRIVATE hasel::service spdlog::spdlog hasel::warnings)
+target_link_libraries(shoulderd PRIVATE hasel::service spdlog::spdlog gRPC::grpc++_reflection hasel::warnings)
 if(TARGET CLI11::CLI11)
   target_link_libraries(shoulderd PRIVATE CLI11::CLI11)
 endif()

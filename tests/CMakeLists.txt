@@ -31,6 +31,6 @@ hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cp
 # shoulderd end to end over gRPC on loopback (pytest, Debian's python3-grpcio).
 add_test(NAME integration.shoulderd
   COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration
-          --shoulderd $<TARGET_FILE:shoulderd>)
+          --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>)
 set_tests_properties(integration.shoulderd PROPERTIES LABELS integration TIMEOUT 600 RUN_SERIAL TRUE
   ENVIRONMENT "PYTHONPATH=${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")

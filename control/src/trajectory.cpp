@@ -257,6 +257,47 @@ std::unique_ptr<Trajectory> make_waypoints(double l_m, const std::vector<Waypoin
   return std::make_unique<Waypoints>(l_m, w);
 }
 
+void check_motion_limits(const Trajectory& t, const MotionLimits& lim, const std::string& field) {
+  require(std::isfinite(lim.max_speed_mm_per_s) && lim.max_speed_mm_per_s > 0, "motion_limits.max_speed_mm_per_s",
+          lim.max_speed_mm_per_s, "must be positive");
+  require(std::isfinite(lim.max_accel_mm_per_s2) && lim.max_accel_mm_per_s2 > 0, "motion_limits.max_accel_mm_per_s2",
+          lim.max_accel_mm_per_s2, "must be positive");
+  require(lim.accel_window_s >= 0.01 && lim.accel_window_s <= 1.0, "motion_limits.accel_window_s", lim.accel_window_s,
+          "must be in [0.01, 1] s");
+  const double T = t.duration_s();
+  require(std::isfinite(T) && T > 0.0 && T <= lim.max_duration_s, field + ".duration_s", T,
+          "must be in (0, " + std::to_string(lim.max_duration_s) + "] s");
+  // Sampled positions every 10 ms: speed from first differences, acceleration from the change of
+  // the window-mean velocity (first differences over the window).
+  constexpr double dt = 0.01;
+  const std::size_t n = static_cast<std::size_t>(std::ceil(T / dt));
+  const std::size_t w = std::max<std::size_t>(1, static_cast<std::size_t>(std::llround(lim.accel_window_s / dt)));
+  std::vector<Eigen::Vector3d> p(n + 1);
+  for (std::size_t k = 0; k <= n; ++k) {
+    p[k] = t.sample(std::min(T, static_cast<double>(k) * dt)).p_mm;
+    if (!p[k].allFinite())
+      throw InvalidArgument(field_message(field, "t_s = " + std::to_string(static_cast<double>(k) * dt),
+                                          "the reference is not finite there"));
+  }
+  for (std::size_t k = 1; k <= n; ++k) {
+    const double v = (p[k] - p[k - 1]).norm() / dt;
+    if (v > lim.max_speed_mm_per_s * (1.0 + 1e-9))
+      throw InvalidArgument(field_message(field + ".speed_mm_per_s", v,
+                                          "over max_speed_mm_per_s = " + std::to_string(lim.max_speed_mm_per_s) +
+                                              " at t_s = " + std::to_string(static_cast<double>(k) * dt)));
+  }
+  const double win = static_cast<double>(w) * dt;
+  for (std::size_t k = 2 * w; k <= n; ++k) {
+    const Eigen::Vector3d v1 = (p[k] - p[k - w]) / win, v0 = (p[k - w] - p[k - 2 * w]) / win;
+    const double a = (v1 - v0).norm() / win;
+    if (a > lim.max_accel_mm_per_s2 * (1.0 + 1e-9))
+      throw InvalidArgument(field_message(field + ".accel_mm_per_s2", a,
+                                          "over max_accel_mm_per_s2 = " + std::to_string(lim.max_accel_mm_per_s2) +
+                                              " (over " + std::to_string(lim.accel_window_s) + " s) at t_s = " +
+                                              std::to_string(static_cast<double>(k - w) * dt)));
+  }
+}
+
 Sequenced::Sequenced(double l_m, EulerAngles from, std::unique_ptr<Trajectory> main, double lead_in_s, double settle_s,
                      int repeats)
     : main_(std::move(main)), lead_in_s_(lead_in_s), settle_s_(settle_s), repeats_(repeats) {

@@ -60,11 +60,11 @@ struct Stack {
   /// supervisor refuses: an experiment must not run disarmed without saying so.
   void arm_and_start(bool needs_estimator, bool estimator_loaded) {
     const auto r = supervisor.arm(needs_estimator, estimator_loaded);
-    if (!r.ok) throw Error("arm: " + r.message);
+    if (!r.ok) throw Error("arm: " + std::string(r.message()));
     rig::TickRecord rec;
     for (int k = 0; k < 100 && supervisor.state() == safety::SupervisorState::kArming; ++k) loop.tick(rec);
     const auto s = supervisor.start_running();
-    if (!s.ok) throw Error("start: " + s.message + " (latched: " + std::string(safety::to_string(supervisor.latched().code)) + ")");
+    if (!s.ok) throw Error("start: " + std::string(s.message()) + " (latched: " + std::string(safety::to_string(supervisor.latched().code)) + ")");
   }
 };
 
@@ -323,6 +323,50 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   return res;
 }
 
+std::vector<control::Waypoint> live_calibration_waypoints(double l_m, double duration_s, std::uint64_t seed) {
+  require(std::isfinite(duration_s) && duration_s >= 20.0 && duration_s <= 1200.0, "duration_s", duration_s,
+          "must be in [20, 1200] s");
+  const double spiral_s = 0.4 * duration_s;
+  auto w = spiral(l_m, spiral_s, 40.0, 5.0, -1.0);
+  const int hops = std::max(1, static_cast<int>((duration_s - spiral_s - 0.5) / 4.0) - 1);
+  const auto h = random_waypoints(seed * 104729 + 5, hops, 4.0, 28.0);
+  for (std::size_t i = 1; i < h.size(); ++i) w.push_back({spiral_s + 0.5 + h[i].t_s, h[i].phi_rad, h[i].theta_rad});
+  return w;
+}
+
+LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>& samples, const ProtocolConfig& cfg,
+                                        const std::string& sequence, std::uint64_t seed) {
+  const double tick = cfg.loop.tick_s;
+  const double lag_a = 1.0 - std::exp(-tick / 0.05);  // the supervisor's 50 ms lag (run_calibration)
+  const std::size_t skip = ticks_for(0.2, tick);
+  std::vector<estimation::Sample> est;
+  std::vector<control::InverseSample> inv;
+  std::vector<safety::ExpectationSample> expect;
+  PerChannel lagged{};
+  for (std::size_t k = 0; k < samples.size(); ++k) {
+    const auto& s = samples[k];
+    for (std::size_t c = 0; c < kNumChannels; ++c) lagged[c] += lag_a * (s.commanded_kV[c] - lagged[c]);
+    if (k < skip) continue;
+    expect.push_back({lagged, s.sensing_V});
+    if (!s.mocap_valid) continue;
+    est.push_back({s.sensing_V, s.phi_mocap_rad, s.theta_mocap_rad});
+    inv.push_back({s.q_mocap_mm, s.commanded_kV});
+  }
+  const std::size_t min_samples = ticks_for(10.0, tick);
+  require(est.size() >= min_samples, "samples", est.size(),
+          "too few valid (sensing, mocap) pairs to fit (need " + std::to_string(min_samples) + ", 10 s)");
+  estimation::FitOptions opt;
+  opt.sample_period_s = tick;
+  opt.seed = seed;
+  opt.transform = estimation::InputTransform::kInverseRc;
+  opt.excitation_rms_V = 0.5 * cfg.rig.sensing.excitation_Vpp * cfg.rig.sensing.excitation_gain *
+                         cfg.rig.sensing.ina_gain / std::numbers::sqrt2;
+  estimation::Provenance prov{"shoulderd Calibrate", "lock-in", sequence, static_cast<double>(samples.size()) * tick, seed,
+                              cfg.software_version};
+  return {estimation::PolynomialModel::fit(est, opt, prov), control::ActuatorInverseModel::fit(inv),
+          safety::SensingExpectation::fit(expect)};
+}
+
 void refit_paper_model(CalibrationResult& cal, const std::vector<estimation::Sample>& logs, const ProtocolConfig& cfg) {
   std::vector<estimation::Sample> all = cal.paper_training;
   all.insert(all.end(), logs.begin(), logs.end());
@@ -438,7 +482,7 @@ FaultRunResult run_fault_script(const ProtocolConfig& cfg, const CalibrationResu
   loop.set_watchdog(&wd);
   wd.start();
   const auto a = sup.arm(feedback == rig::Feedback::kSelfSensing, true);
-  if (!a.ok) throw Error("arm: " + a.message);
+  if (!a.ok) throw Error("arm: " + std::string(a.message()));
   rig::TickRecord rec;
   while (sup.state() == safety::SupervisorState::kArming) loop.tick(rec);
   sup.start_running();

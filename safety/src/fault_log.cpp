@@ -21,7 +21,7 @@ FaultLog::~FaultLog() {
   if (f_ != nullptr) std::fclose(f_);
 }
 
-std::size_t FaultLog::drain(Supervisor& s) {
+std::size_t FaultLog::drain(Supervisor& s, const std::function<void(const std::string&)>& sink) {
   std::size_t lines = 0;
   SafetyEvent e;
   while (s.pop_event(e)) {
@@ -40,6 +40,7 @@ std::size_t FaultLog::drain(Supervisor& s) {
       j["new_limit_kV"] = e.new_value;
     }
     j["text"] = std::string(e.text.data());
+    if (sink) sink(j.dump());
     const std::string line = j.dump() + "\n";
     std::fwrite(line.data(), 1, line.size(), f_);
     ++lines;
@@ -58,6 +59,7 @@ std::size_t FaultLog::drain(Supervisor& s) {
     j["response"] = response_of(r.code) == FaultResponse::kImmediate ? "immediate" : "ramp";
     j["tick"] = r.tick;
     j["t_s"] = r.t_s;
+    if (sink) sink(j.dump());
     nlohmann::ordered_json bb;
     auto t = nlohmann::ordered_json::array(), req = t, cmd = t, sen = t, est = t, moc = t, st = t;
     for (std::size_t i = 0; i < r.black_box_len; ++i) {

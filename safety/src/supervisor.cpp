@@ -1,3 +1,4 @@
+#include <cstdarg>
 #include "hasel/safety/supervisor.h"
 
 #include <algorithm>
@@ -61,24 +62,32 @@ void Supervisor::transition(SupervisorState to, std::uint64_t tick, const char* 
   emit(e);
 }
 
+CommandResult CommandResult::refused(const char* fmt, ...) noexcept {
+  CommandResult r;
+  va_list args;
+  va_start(args, fmt);
+  std::vsnprintf(r.text.data(), r.text.size(), fmt, args);
+  va_end(args);
+  return r;
+}
+
 CommandResult Supervisor::arm(bool needs_estimator, bool estimator_loaded) {
   if (state_ == SupervisorState::kFault || state_ == SupervisorState::kEStopped)
-    return {false, std::string("refused: a fault is latched (") + std::string(to_string(latched_.code)) +
-                       "); reset it first"};
+    return CommandResult::refused("refused: a fault is latched (%s); reset it first", to_string(latched_.code).data());
   if (state_ != SupervisorState::kDisarmed)
-    return {false, std::string("refused: arming needs state disarmed, not ") + std::string(to_string(state_))};
+    return CommandResult::refused("refused: arming needs state disarmed, not %s", to_string(state_).data());
   if (needs_estimator && !estimator_loaded)
-    return {false, "refused: self-sensing feedback is selected and no estimator is loaded"};
+    return CommandResult::refused("refused: self-sensing feedback is selected and no estimator is loaded");
   arming_good_ticks_ = 0;
   transition(SupervisorState::kArming, tick_, "arm requested");
-  return {true, ""};
+  return CommandResult::accepted();
 }
 
 CommandResult Supervisor::start_running() {
   if (state_ != SupervisorState::kArmed)
-    return {false, std::string("refused: running needs state armed, not ") + std::string(to_string(state_))};
+    return CommandResult::refused("refused: running needs state armed, not %s", to_string(state_).data());
   transition(SupervisorState::kRunning, tick_, "trajectory started");
-  return {true, ""};
+  return CommandResult::accepted();
 }
 
 void Supervisor::finish_running() {
@@ -106,15 +115,15 @@ void Supervisor::deadman_expired() noexcept { deadman_requested_.store(true, std
 
 CommandResult Supervisor::reset(const std::string& reason) {
   if (state_ != SupervisorState::kFault && state_ != SupervisorState::kEStopped)
-    return {false, std::string("refused: nothing to reset (state ") + std::string(to_string(state_)) + ")"};
-  if (reason.empty()) return {false, "refused: a reset needs a reason"};
+    return CommandResult::refused("refused: nothing to reset (state %s)", to_string(state_).data());
+  if (reason.empty()) return CommandResult::refused("refused: a reset needs a reason");
   const FaultCode code = state_ == SupervisorState::kEStopped ? FaultCode::kEStop : latched_.code;
   if (code == FaultCode::kWatchdog && watchdog_ != nullptr) {
     watchdog_->rearm();  // the cause was a frozen loop; this call proves it runs again
   } else if (code != FaultCode::kEStop && code != FaultCode::kDeadman && active_.test(idx(code))) {
-    return {false, std::string("refused: the cause is still present (") + std::string(to_string(code)) + ")"};
+    return CommandResult::refused("refused: the cause is still present (%s)", to_string(code).data());
   }
-  if (watchdog_ != nullptr && watchdog_->tripped()) return {false, "refused: the watchdog is still tripped"};
+  if (watchdog_ != nullptr && watchdog_->tripped()) return CommandResult::refused("refused: the watchdog is still tripped");
   out_.amplifiers().release_emergency();
   latched_ = FaultInfo{};
   for (auto& c : counters_) c.fill(0);
@@ -126,18 +135,19 @@ CommandResult Supervisor::reset(const std::string& reason) {
   std::strncpy(e.text.data(), reason.c_str(), e.text.size() - 1);
   emit(e);
   state_ = SupervisorState::kDisarmed;
-  return {true, ""};
+  return CommandResult::accepted();
 }
 
 CommandResult Supervisor::set_limits(std::size_t ch, const ChannelLimits& l) {
-  if (ch >= kNumChannels) return {false, "channel " + std::to_string(ch) + ": no such channel"};
+  if (ch >= kNumChannels) return CommandResult::refused("channel %zu: no such channel", ch);
   if (state_ != SupervisorState::kDisarmed)
-    return {false, std::string("refused: limits change only while disarmed (state ") + std::string(to_string(state_)) + ")"};
-  const std::string key = "channels." + std::string(kChannelNames[ch]);
+    return CommandResult::refused("refused: limits change only while disarmed (state %s)", to_string(state_).data());
+  const char* name = kChannelNames[ch].data();
   if (!(std::isfinite(l.limit_kV) && l.limit_kV >= 0.0 && l.limit_kV <= kHardCeiling_kV))
-    return {false, field_message(key + ".limit_kV", l.limit_kV, "must be in [0, 5.5] kV (the compiled-in ceiling)")};
+    return CommandResult::refused("channels.%s.limit_kV = %g: must be in [0, 5.5] kV (the compiled-in ceiling)", name,
+                                  l.limit_kV);
   if (!(std::isfinite(l.slew_kV_per_s) && l.slew_kV_per_s > 0.0))
-    return {false, field_message(key + ".slew_kV_per_s", l.slew_kV_per_s, "must be positive")};
+    return CommandResult::refused("channels.%s.slew_kV_per_s = %g: must be positive", name, l.slew_kV_per_s);
   SafetyEvent e;
   e.kind = SafetyEvent::Kind::kLimits;
   e.tick = tick_;
@@ -148,7 +158,7 @@ CommandResult Supervisor::set_limits(std::size_t ch, const ChannelLimits& l) {
                 l.slew_kV_per_s);
   out_.set_limits(ch, l);
   emit(e);
-  return {true, ""};
+  return CommandResult::accepted();
 }
 
 bool Supervisor::persistent(std::size_t code, int channel, bool condition, int ticks_needed, bool relevant) {

@@ -1,6 +1,12 @@
 #include "hasel/service/grpc_service.h"
 
+#include <spdlog/spdlog.h>
+
 #include <cmath>
+#include <numbers>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
 #include <random>
 #include <sstream>
 
@@ -9,16 +15,44 @@
 namespace hasel::service {
 
 namespace pb = hasel::shoulder::v1;
+namespace fs = std::filesystem;
 
 namespace {
 pb::SupervisorState to_proto(safety::SupervisorState s) {
   return static_cast<pb::SupervisorState>(static_cast<int>(s) + 1);
+}
+pb::Feedback to_proto(rig::Feedback f) {
+  return f == rig::Feedback::kMocap ? pb::FEEDBACK_MOCAP : pb::FEEDBACK_SELF_SENSING;
+}
+pb::Controller to_proto(experiments::ControllerKind k) {
+  return k == experiments::ControllerKind::kPaper ? pb::CONTROLLER_PAPER : pb::CONTROLLER_FF_PI;
+}
+void to_proto(const control::FfPiGains& g, pb::FfPiGains* m) {
+  m->set_kp_kv_per_mm(g.kp_kV_per_mm);
+  m->set_ki_kv_per_mm_s(g.ki_kV_per_mm_s);
+  m->set_lookahead_s(g.lookahead_s);
+}
+void to_proto(const control::PaperGainSet& g, pb::PaperGains* m) {
+  m->clear_channel();
+  for (const auto& c : g.gains) {
+    auto* x = m->add_channel();
+    x->set_kp_v_per_mm(c.kp_V_per_mm);
+    x->set_ki_v_per_mm_tick(c.ki_V_per_mm_tick);
+    x->set_kd_v_tick_per_mm(c.kd_V_tick_per_mm);
+  }
+}
+pb::SupervisorState state_from_name(const std::string& n) {
+  for (int i = 0; i <= static_cast<int>(safety::SupervisorState::kEStopped); ++i)
+    if (safety::to_string(static_cast<safety::SupervisorState>(i)) == n)
+      return to_proto(static_cast<safety::SupervisorState>(i));
+  return pb::SUPERVISOR_STATE_UNSPECIFIED;
 }
 
 /// What a command's completion needs: the reactor to finish and the response to fill.
 struct Completion {
   grpc::ServerUnaryReactor* reactor;
   pb::CommandResponse* response;
+  pb::ConfigureResponse* configure = nullptr;
 };
 
 std::string new_lease_id() {
@@ -26,6 +60,30 @@ std::string new_lease_id() {
   std::ostringstream os;
   os << std::hex << rd() << rd() << rd() << rd();
   return os.str();
+}
+
+grpc::Status invalid(const std::string& what) { return {grpc::StatusCode::INVALID_ARGUMENT, what}; }
+
+/// A unary reactor finished at once.
+grpc::ServerUnaryReactor* done(grpc::CallbackServerContext* ctx, const grpc::Status& st) {
+  auto* r = ctx->DefaultReactor();
+  r->Finish(st);
+  return r;
+}
+
+/// A stream finished at once (bad request, no permission).
+template <typename T>
+class FinishedWriter final : public grpc::ServerWriteReactor<T> {
+ public:
+  explicit FinishedWriter(const grpc::Status& st) { this->Finish(st); }
+  void OnDone() override { delete this; }
+};
+
+bool valid_run_id(const std::string& id) {
+  if (id.empty() || id.size() > 64) return false;
+  for (char c : id)
+    if (!(std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '_')) return false;
+  return true;
 }
 }  // namespace
 
@@ -56,54 +114,251 @@ void to_proto(const StateSample& s, pb::RigState& m) {
   m.set_latched_fault_channel(s.latched_channel >= 0 ? std::string(kChannelNames[static_cast<std::size_t>(s.latched_channel)]) : "");
   m.set_tick_compute_s(s.compute_s);
   m.set_overruns(s.overruns);
+  m.set_published_steady_ns(s.published_ns);
 }
 
-/// One state subscriber. Only one write is in flight; the fan-out thread offers the newest sample
-/// whenever the previous write is done, so a slow client drops samples instead of queueing them.
-class StateWriter final : public grpc::ServerWriteReactor<pb::RigState> {
+// ---- subscribers --------------------------------------------------------------------------------
+
+/// Common to every stream the fan-out thread serves: one write in flight, finish once, unregister
+/// when gRPC is done with it.
+template <typename Msg>
+class PolledWriter : public grpc::ServerWriteReactor<Msg>, public Subscriber {
  public:
-  StateWriter(ShoulderService* svc, double period_s) : svc_(svc), period_s_(period_s) {}
-  /// Fan-out thread: offer a sample. Returns without writing if one is in flight or too soon.
-  void offer(const StateSample& s, std::uint64_t version, std::chrono::steady_clock::time_point now) {
+  explicit PolledWriter(ShoulderService* svc) : svc_(svc) {}
+  void finish(const grpc::Status& st) override {
     std::lock_guard<std::mutex> lock(mu_);
-    if (finished_ || in_flight_ || version == last_version_) return;
-    if (last_version_ != 0 && std::chrono::duration<double>(now - last_sent_).count() < period_s_) return;
-    to_proto(s, msg_);
-    last_version_ = version;
-    last_sent_ = now;
-    in_flight_ = true;
-    StartWrite(&msg_);
-  }
-  void finish(const grpc::Status& st) {
-    std::lock_guard<std::mutex> lock(mu_);
-    if (finished_) return;
-    finished_ = true;
-    Finish(st);
+    finish_locked(st);
   }
   void OnWriteDone(bool ok) override {
     {
       std::lock_guard<std::mutex> lock(mu_);
       in_flight_ = false;
+      if (!ok) finish_locked(grpc::Status(grpc::StatusCode::CANCELLED, "stream write failed"));
+      else if (finish_after_write_) finish_locked(final_);
     }
-    if (!ok) finish(grpc::Status(grpc::StatusCode::CANCELLED, "stream write failed"));
   }
   void OnCancel() override { finish(grpc::Status::CANCELLED); }
   void OnDone() override {
+    on_done();
     svc_->unregister(this);
     delete this;
   }
 
- private:
+ protected:
+  virtual void on_done() {}
+  void finish_locked(const grpc::Status& st) {
+    if (finished_) return;
+    if (in_flight_) {  // finish once the write in flight is done
+      finish_after_write_ = true;
+      final_ = st;
+      return;
+    }
+    finished_ = true;
+    this->Finish(st);
+  }
+  /// mu_ held. Starts a write of msg_.
+  void write_locked() {
+    in_flight_ = true;
+    this->StartWrite(&msg_);
+  }
+  bool busy_locked() const { return finished_ || in_flight_ || finish_after_write_; }
   ShoulderService* svc_;
-  double period_s_;
   std::mutex mu_;
-  bool finished_ = false, in_flight_ = false;
-  std::uint64_t last_version_ = 0;
-  std::chrono::steady_clock::time_point last_sent_{};
-  pb::RigState msg_;
+  bool finished_ = false, in_flight_ = false, finish_after_write_ = false;
+  grpc::Status final_;
+  Msg msg_;
 };
 
-ShoulderService::ShoulderService(Runtime& rt) : rt_(rt) {}
+/// A state subscriber. The fan-out thread hands it every tick's sample (at its rate); it keeps the
+/// newest kPending of them and writes them in order, one write in flight, the next started as soon
+/// as the previous one is done. A slow client therefore drops its oldest pending samples (the
+/// sequence numbers show the gap) and never holds more than kPending: it cannot delay the loop,
+/// the fan-out thread or another client.
+class StateWriter final : public PolledWriter<pb::RigState> {
+ public:
+  static constexpr std::size_t kPending = 32;
+  StateWriter(ShoulderService* svc, std::uint64_t every_n_ticks) : PolledWriter(svc), every_(every_n_ticks) {}
+  void poll(const FanoutFrame& f) override {
+    if (f.new_states == nullptr || f.new_states->empty()) return;
+    std::lock_guard<std::mutex> lock(mu_);
+    if (finished_ || finish_after_write_) return;
+    for (const auto& s : *f.new_states) {
+      if (have_last_ && s.sequence < last_sequence_ + every_) continue;
+      have_last_ = true;
+      last_sequence_ = s.sequence;
+      if (count_ == kPending) {  // drop the oldest
+        head_ = (head_ + 1) % kPending;
+        --count_;
+      }
+      ring_[(head_ + count_) % kPending] = s;
+      ++count_;
+    }
+    if (!in_flight_) next_locked();
+  }
+  void OnWriteDone(bool ok) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    in_flight_ = false;
+    if (!ok) return finish_locked(grpc::Status(grpc::StatusCode::CANCELLED, "stream write failed"));
+    if (finish_after_write_) return finish_locked(final_);
+    next_locked();
+  }
+
+ private:
+  void next_locked() {
+    if (count_ == 0 || finished_) return;
+    to_proto(ring_[head_], msg_);
+    head_ = (head_ + 1) % kPending;
+    --count_;
+    write_locked();
+  }
+  std::uint64_t every_;
+  bool have_last_ = false;
+  std::uint64_t last_sequence_ = 0;
+  std::array<StateSample, kPending> ring_{};
+  std::size_t head_ = 0, count_ = 0;
+};
+
+/// Events in order; a client that falls more than the history behind sees a sequence gap.
+class EventWriter final : public PolledWriter<pb::Event> {
+ public:
+  EventWriter(ShoulderService* svc, std::uint64_t after) : PolledWriter(svc), after_(after) {}
+  void poll(const FanoutFrame& f) override {
+    if (f.last_event <= after_) return;
+    std::lock_guard<std::mutex> lock(mu_);
+    if (busy_locked()) return;
+    const auto ev = svc_->runtime().events_after(after_, 1);
+    if (ev.empty()) return;
+    const auto& e = ev.front();
+    msg_.Clear();
+    msg_.set_sequence(e.sequence);
+    msg_.set_wall_time_s(e.wall_time_s);
+    msg_.set_kind(e.kind);
+    msg_.set_from(state_from_name(e.from));
+    msg_.set_to(state_from_name(e.to));
+    msg_.set_fault(e.fault);
+    msg_.set_channel(e.channel);
+    msg_.set_text(e.text);
+    msg_.set_json(e.json);
+    after_ = e.sequence;
+    write_locked();
+  }
+
+ private:
+  std::uint64_t after_;
+};
+
+/// The raw sensing block, decimated.
+class WaveformWriter final : public PolledWriter<pb::Waveform> {
+ public:
+  WaveformWriter(ShoulderService* svc, std::uint32_t decimation, std::uint32_t every)
+      : PolledWriter(svc), decimation_(decimation), every_(every) {
+    svc->runtime().add_waveform_subscriber(1);
+  }
+  void poll(const FanoutFrame& f) override {
+    if (f.waveform == nullptr) return;
+    const auto& w = *f.waveform;
+    std::lock_guard<std::mutex> lock(mu_);
+    if (busy_locked() || f.waveform_version == last_version_) return;
+    if (last_version_ != 0 && w.sequence < last_sequence_ + every_) return;
+    msg_.Clear();
+    msg_.set_sequence(w.sequence);
+    msg_.set_t_s(w.t_s);
+    msg_.set_sample_rate_hz(w.sample_rate_Hz / decimation_);
+    msg_.set_channels(static_cast<std::uint32_t>(kNumChannels));
+    msg_.set_volts_per_code(w.volts_per_code);
+    for (std::size_t k = 0; k < w.num_samples; k += decimation_)
+      for (std::size_t c = 0; c < kNumChannels; ++c) msg_.add_codes(w.codes[k * kNumChannels + c]);
+    last_version_ = f.waveform_version;
+    last_sequence_ = w.sequence;
+    write_locked();
+  }
+
+ private:
+  void on_done() override { svc_->runtime().add_waveform_subscriber(-1); }
+  std::uint32_t decimation_, every_;
+  std::uint64_t last_version_ = 0, last_sequence_ = 0;
+};
+
+/// The live calibration's progress; finishes after the terminal phase.
+class CalibrationWriter final : public PolledWriter<pb::CalibrationProgress> {
+ public:
+  CalibrationWriter(ShoulderService* svc, std::uint64_t after_version) : PolledWriter(svc), after_(after_version) {}
+  void poll(const FanoutFrame&) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (busy_locked()) return;
+    const auto p = svc_->runtime().calibration_progress();
+    if (p.version <= after_) return;
+    // Progress at most every 100 ms of wall time; phase changes at once.
+    const auto now = std::chrono::steady_clock::now();
+    if (p.phase == last_phase_ && now - last_sent_ < std::chrono::milliseconds(100)) return;
+    after_ = p.version;
+    last_phase_ = p.phase;
+    last_sent_ = now;
+    msg_.Clear();
+    msg_.set_phase(p.phase);
+    msg_.set_fraction(p.fraction);
+    msg_.set_samples(p.samples);
+    msg_.set_test_rmse_phi_deg(p.test_rmse_phi_deg);
+    msg_.set_test_rmse_theta_deg(p.test_rmse_theta_deg);
+    msg_.set_message(p.message);
+    write_locked();
+    if (p.terminal()) {
+      finish_after_write_ = true;
+      final_ = p.phase == "loaded"      ? grpc::Status::OK
+               : p.phase == "cancelled" ? grpc::Status(grpc::StatusCode::ABORTED, "calibration: " + p.message)
+                                        : grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, "calibration: " + p.message);
+    }
+  }
+
+ private:
+  std::uint64_t after_;
+  std::string last_phase_;
+  std::chrono::steady_clock::time_point last_sent_{};
+};
+
+/// A recorded file in 64 KB chunks, read on gRPC's threads (never the loop's or the fan-out's).
+class DownloadWriter final : public grpc::ServerWriteReactor<pb::FileChunk> {
+ public:
+  explicit DownloadWriter(const std::string& path) : f_(path, std::ios::binary) {
+    std::error_code ec;
+    total_ = fs::file_size(path, ec);
+    if (ec || !f_) total_ = 0;
+    next();
+  }
+  void OnWriteDone(bool ok) override {
+    if (!ok) return Finish(grpc::Status(grpc::StatusCode::CANCELLED, "stream write failed"));
+    if (last_) return Finish(grpc::Status::OK);
+    next();
+  }
+  void OnDone() override { delete this; }
+
+ private:
+  void next() {
+    constexpr std::size_t kChunk = 64 * 1024;
+    std::string buf(std::min<std::uint64_t>(kChunk, total_ - offset_), '\0');
+    f_.read(buf.data(), static_cast<std::streamsize>(buf.size()));
+    buf.resize(static_cast<std::size_t>(f_.gcount()));
+    msg_.Clear();
+    msg_.set_offset(offset_);
+    msg_.set_total_bytes(total_);
+    offset_ += buf.size();
+    last_ = buf.empty() || offset_ >= total_;
+    msg_.set_last(last_);
+    msg_.set_data(std::move(buf));
+    StartWrite(&msg_);
+  }
+  std::ifstream f_;
+  std::uint64_t total_ = 0, offset_ = 0;
+  bool last_ = false;
+  pb::FileChunk msg_;
+};
+
+// ---- the service --------------------------------------------------------------------------------
+
+ShoulderService::ShoulderService(Runtime& rt, Authenticator auth)
+    : rt_(rt), auth_(std::move(auth)), wave_(std::make_unique<WaveformSample>()) {
+  new_states_.reserve(kMaxPerRound);
+}
 
 ShoulderService::~ShoulderService() { finish_streams(); }
 
@@ -120,32 +375,53 @@ void ShoulderService::finish_streams() {
   if (running_.exchange(false) && fanout_.joinable()) fanout_.join();
 }
 
-void ShoulderService::unregister(StateWriter* w) {
+std::size_t ShoulderService::subscribers() const {
   std::lock_guard<std::mutex> lock(subs_mu_);
-  subs_.erase(w);
+  return subs_.size();
+}
+
+void ShoulderService::unregister(Subscriber* s) {
+  std::lock_guard<std::mutex> lock(subs_mu_);
+  subs_.erase(s);
+}
+
+bool ShoulderService::add_subscriber(Subscriber* s) {
+  std::lock_guard<std::mutex> lock(subs_mu_);
+  if (subs_.size() >= 1000) return false;
+  subs_.insert(s);
+  return true;
 }
 
 void ShoulderService::fanout() {
-  StateSample s;
-  std::uint64_t version = 0;
+  FanoutFrame f;
   while (running_.load()) {
     // Completed commands.
     Command* c = nullptr;
     while (rt_.pop_done(c)) {
+      rt_.completed(*c);
       if (c->owned_by_submitter) continue;
-      std::unique_ptr<Command> own(c);
-      auto* done = static_cast<Completion*>(c->completion);
+      std::unique_ptr<Command> own(c);  // frees whatever the command replaced, here, not in the loop
+      auto* cmp = static_cast<Completion*>(c->completion);
       if (c->kind == CommandKind::kRun && c->ok) {
         // The loop is already pushing this run's ticks; the recorder holds them until the file is open.
         rt_.recorder().begin_run(rt_.run_meta(c->description));
-        recorded_run_ = true;
+        seen_running_ = false;
       }
-      if (done != nullptr && done->reactor != nullptr) {
-        done->response->set_state(to_proto(c->state_after));
-        done->response->set_message(c->message);
-        done->reactor->Finish(c->ok ? grpc::Status::OK : grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, c->message));
+      if (cmp != nullptr && cmp->reactor != nullptr) {
+        const std::string msg(c->message_view());
+        if (cmp->response != nullptr) {
+          cmp->response->set_state(to_proto(c->state_after));
+          cmp->response->set_message(msg);
+        }
+        if (cmp->configure != nullptr && c->ok) {
+          cmp->configure->set_feedback(to_proto(c->settings.feedback));
+          cmp->configure->set_controller(to_proto(c->settings.controller));
+          to_proto(c->settings.ff_pi, cmp->configure->mutable_ff_pi_gains());
+          to_proto(c->settings.paper, cmp->configure->mutable_paper_gains());
+        }
+        cmp->reactor->Finish(c->ok ? grpc::Status::OK : grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, msg));
       }
-      delete done;
+      delete cmp;
     }
     // The operator dead-man: a lease whose heartbeat stopped ends with a controlled ramp-down.
     {
@@ -153,41 +429,111 @@ void ShoulderService::fanout() {
       if (!lease_id_.empty() &&
           std::chrono::duration<double>(std::chrono::steady_clock::now() - lease_beat_).count() > rt_.config().deadman_s) {
         rt_.deadman_expired();
+        rt_.post_event("lease", "expired: '" + lease_client_ + "' missed its heartbeat; ramping down");
+        spdlog::warn("lease of '{}' expired (no heartbeat for {} s): ramping down", lease_client_, rt_.config().deadman_s);
         lease_id_.clear();
         lease_client_.clear();
       }
     }
+    f.now = std::chrono::steady_clock::now();
+    new_states_.clear();
+    StateSample ns;
+    while (new_states_.size() < kMaxPerRound && rt_.pop_state(ns)) new_states_.push_back(ns);
+    f.new_states = &new_states_;
+    f.have_state = rt_.latest(f.state, &f.state_version);
+    f.last_event = rt_.last_event_sequence();
+    f.waveform = nullptr;
+    if (rt_.latest_waveform(*wave_, &f.waveform_version)) f.waveform = wave_.get();
     // A recorded run ends when the rig leaves Running; the file gets the final status.
-    if (recorded_run_ && rt_.latest(s, &version) && s.state != safety::SupervisorState::kRunning) {
-      std::string status = s.state == safety::SupervisorState::kArmed ? "completed"
-                           : s.state == safety::SupervisorState::kFault ? "fault: " + std::string(safety::to_string(s.latched))
-                           : s.state == safety::SupervisorState::kEStopped ? "estopped"
-                                                                           : "stopped";
-      rt_.recorder().end_run(status);
-      recorded_run_ = false;
+    if (f.have_state && rt_.recorder().recording()) {
+      const auto st = f.state.state;
+      if (st == safety::SupervisorState::kRunning) {
+        seen_running_ = true;
+      } else if (seen_running_) {
+        std::string status = st == safety::SupervisorState::kArmed ? "completed"
+                             : st == safety::SupervisorState::kFault ? "fault: " + std::string(safety::to_string(f.state.latched))
+                             : st == safety::SupervisorState::kEStopped ? "estopped"
+                                                                        : "stopped";
+        rt_.recorder().end_run(status);
+        seen_running_ = false;
+      }
     }
     // Health follows the latch.
-    if (auto* h = health_.load(); h != nullptr && rt_.latest(s, &version)) {
-      const bool serving = s.state != safety::SupervisorState::kFault && s.state != safety::SupervisorState::kEStopped;
+    if (auto* h = health_.load(); h != nullptr && f.have_state) {
+      const bool serving = f.state.state != safety::SupervisorState::kFault && f.state.state != safety::SupervisorState::kEStopped;
       if (static_cast<int>(serving) != health_serving_) {
         h->SetServingStatus(kServiceName, serving);
         health_serving_ = serving ? 1 : 0;
       }
     }
-    // State to every subscriber.
-    if (rt_.latest(s, &version)) {
-      const auto now = std::chrono::steady_clock::now();
+    {
       std::lock_guard<std::mutex> lock(subs_mu_);
-      for (auto* w : subs_) w->offer(s, version, now);
+      for (auto* w : subs_) w->poll(f);
     }
     std::this_thread::sleep_for(std::chrono::microseconds(250));
   }
 }
 
-grpc::ServerUnaryReactor* ShoulderService::GetInfo(grpc::CallbackServerContext* ctx, const pb::GetInfoRequest*,
-                                                   pb::RigInfo* info) {
+// ---- who may do what ----------------------------------------------------------------------------
+
+std::optional<Identity> ShoulderService::authorize(CallbackServerContext* ctx, Role min, grpc::Status& denied) const {
+  const auto& md = ctx->client_metadata();
+  const auto it = md.find("authorization");
+  const std::string_view value = it == md.end() ? std::string_view{} : std::string_view(it->second.data(), it->second.size());
+  auto id = auth_.authenticate(value, ctx->peer());
+  if (!id) {
+    denied = grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
+                          it == md.end() ? "authorization: missing; send 'authorization: Bearer <token>'"
+                                         : "authorization: the token is not valid");
+    return std::nullopt;
+  }
+  if (static_cast<int>(id->role) < static_cast<int>(min)) {
+    denied = grpc::Status(grpc::StatusCode::PERMISSION_DENIED, "role: '" + id->name + "' is " +
+                                                                   std::string(to_string(id->role)) + "; this needs " +
+                                                                   std::string(to_string(min)));
+    return std::nullopt;
+  }
+  return id;
+}
+
+bool ShoulderService::may_command(CallbackServerContext* ctx, const std::string& lease_id, Role min, grpc::Status& denied) {
+  if (!authorize(ctx, min, denied)) return false;
+  std::lock_guard<std::mutex> lock(lease_mu_);
+  if (lease_id_.empty() || !constant_time_equal(lease_id, lease_id_)) {
+    denied = grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                          lease_id_.empty() ? "lease_id: nobody holds the command lease (AcquireLease first)"
+                                            : "lease_id: this client does not hold the command lease (held by '" +
+                                                  lease_client_ + "')");
+    return false;
+  }
+  return true;
+}
+
+grpc::ServerUnaryReactor* ShoulderService::command(CallbackServerContext* ctx, const std::string& lease_id,
+                                                   std::unique_ptr<Command> c, pb::CommandResponse* resp, Role min) {
+  grpc::Status denied;
+  if (!may_command(ctx, lease_id, min, denied)) return done(ctx, denied);
+  auto* r = ctx->DefaultReactor();
+  c->completion = new Completion{r, resp};
+  Command* raw = c.release();
+  if (!rt_.submit(raw)) {
+    delete static_cast<Completion*>(raw->completion);
+    delete raw;
+    r->Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "the command queue is full; retry"));
+  }
+  return r;
+}
+
+// ---- reading ------------------------------------------------------------------------------------
+
+grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, const pb::GetInfoRequest*, pb::RigInfo* info) {
+  grpc::Status denied;
+  const auto id = authorize(ctx, Role::kObserver, denied);
+  if (!id) return done(ctx, denied);
   const auto& cfg = rt_.config();
   const auto& p = cfg.protocol;
+  const auto s = rt_.settings();
+  const auto m = rt_.estimator_metrics();
   info->set_software_version(p.software_version);
   info->set_api_version("hasel.shoulder.v1");
   info->set_backend("sim");
@@ -204,111 +550,359 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(grpc::CallbackServerContext* 
   info->set_q_t_mm(p.loop.tendon_map.q_t_mm);
   info->set_loop_rate_hz(1.0 / p.loop.tick_s);
   info->set_sensing_rate_hz(p.rig.sensing.sample_rate_Hz);
+  info->set_waveform_sample_rate_hz(p.rig.sensing.sample_rate_Hz);
   info->set_time_scale(cfg.time_scale);
   info->set_estimator_loaded(true);
-  info->set_estimator_test_rmse_phi_deg(rt_.calibration().lockin_model.metrics().test_rmse_phi_deg);
-  info->set_estimator_test_rmse_theta_deg(rt_.calibration().lockin_model.metrics().test_rmse_theta_deg);
-  info->set_feedback(experiments::to_string(cfg.feedback));
-  info->set_controller("ff-pi");
+  info->set_estimator_test_rmse_phi_deg(m.test_rmse_phi_deg);
+  info->set_estimator_test_rmse_theta_deg(m.test_rmse_theta_deg);
+  try {
+    info->set_estimator_provenance(nlohmann::json::parse(rt_.estimator_json()).value("provenance", nlohmann::json{}).dump());
+  } catch (const nlohmann::json::exception&) {
+    info->set_estimator_provenance("{}");
+  }
+  info->set_feedback(experiments::to_string(s.feedback));
+  info->set_controller(experiments::to_string(s.controller));
+  info->set_feedback_mode(to_proto(s.feedback));
+  info->set_controller_kind(to_proto(s.controller));
+  to_proto(s.ff_pi, info->mutable_ff_pi_gains());
+  to_proto(s.paper, info->mutable_paper_gains());
+  const auto& ml = cfg.motion_limits;
+  auto* lim = info->mutable_motion_limits();
+  lim->set_max_speed_mm_per_s(ml.max_speed_mm_per_s);
+  lim->set_max_accel_mm_per_s2(ml.max_accel_mm_per_s2);
+  lim->set_max_points(static_cast<std::uint32_t>(ml.max_points));
+  lim->set_sphere_tolerance_mm(ml.sphere_tolerance_mm);
+  lim->set_cone_half_angle_rad(std::numbers::pi / 4.0);
+  lim->set_max_duration_s(ml.max_duration_s);
   info->set_deadman_s(cfg.deadman_s);
-  auto* r = ctx->DefaultReactor();
-  r->Finish(grpc::Status::OK);
-  return r;
+  info->set_caller_role(static_cast<pb::Role>(static_cast<int>(id->role)));
+  {
+    std::lock_guard<std::mutex> lock(lease_mu_);
+    info->set_lease_holder(lease_client_);
+  }
+  return done(ctx, grpc::Status::OK);
 }
 
-grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(grpc::CallbackServerContext*,
+grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(CallbackServerContext* ctx,
                                                                      const pb::StreamStateRequest* req) {
-  const double loop_hz = 1.0 / rt_.config().protocol.loop.tick_s * rt_.config().time_scale;
+  grpc::Status denied;
+  if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::RigState>(denied);
   const double rate = req->rate_hz();
-  auto* w = new StateWriter(this, (rate <= 0.0 || rate >= loop_hz) ? 0.0 : 1.0 / rate);
-  if (!std::isfinite(rate) || rate < 0.0) {
-    w->finish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                           field_message("rate_Hz", rate, "must be finite and >= 0 (0: every tick)")));
-    return w;
-  }
-  std::lock_guard<std::mutex> lock(subs_mu_);
-  if (subs_.size() >= 1000) {
-    w->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many state subscribers (1000)"));
-    return w;
-  }
-  subs_.insert(w);
+  if (!std::isfinite(rate) || rate < 0.0)
+    return new FinishedWriter<pb::RigState>(invalid(field_message("rate_Hz", rate, "must be finite and >= 0 (0: every tick)")));
+  // In rig time: rate_Hz = 50 on the 200 Hz loop is every 4th tick (under --time-scale the wall
+  // rate is that times the scale).
+  const double loop_hz = 1.0 / rt_.config().protocol.loop.tick_s;
+  const auto every = (rate <= 0.0 || rate >= loop_hz) ? std::uint64_t{1}
+                                                      : static_cast<std::uint64_t>(std::llround(loop_hz / rate));
+  auto* w = new StateWriter(this, every);
+  if (!add_subscriber(w)) w->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many subscribers (1000)"));
   return w;
 }
 
-bool ShoulderService::lease_ok(const std::string& id) {
-  std::lock_guard<std::mutex> lock(lease_mu_);
-  return !lease_id_.empty() && id == lease_id_;
+grpc::ServerWriteReactor<pb::Event>* ShoulderService::StreamEvents(CallbackServerContext* ctx,
+                                                                   const pb::StreamEventsRequest* req) {
+  grpc::Status denied;
+  if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::Event>(denied);
+  auto* w = new EventWriter(this, req->replay() ? 0 : rt_.last_event_sequence());
+  if (!add_subscriber(w)) w->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many subscribers (1000)"));
+  return w;
 }
 
-grpc::ServerUnaryReactor* ShoulderService::AcquireLease(grpc::CallbackServerContext* ctx,
-                                                        const pb::AcquireLeaseRequest* req, pb::Lease* lease) {
-  auto* r = ctx->DefaultReactor();
-  std::lock_guard<std::mutex> lock(lease_mu_);
-  if (!lease_id_.empty()) {
-    r->Finish(grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
-                           "the lease is held by '" + lease_client_ + "'; it must be released or expire first"));
-    return r;
+grpc::ServerWriteReactor<pb::Waveform>* ShoulderService::StreamWaveform(CallbackServerContext* ctx,
+                                                                        const pb::StreamWaveformRequest* req) {
+  grpc::Status denied;
+  if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::Waveform>(denied);
+  const std::uint32_t d = req->decimation() == 0 ? 10 : req->decimation();
+  const std::uint32_t n = req->every_nth_tick() == 0 ? 1 : req->every_nth_tick();
+  if (d > 1000) return new FinishedWriter<pb::Waveform>(invalid(field_message("decimation", d, "must be 1..1000 (0: 10)")));
+  if (n > 10000)
+    return new FinishedWriter<pb::Waveform>(invalid(field_message("every_nth_tick", n, "must be 1..10000 (0: 1)")));
+  auto* w = new WaveformWriter(this, d, n);
+  if (!add_subscriber(w)) w->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many subscribers (1000)"));
+  return w;
+}
+
+grpc::ServerUnaryReactor* ShoulderService::GetFaultLog(CallbackServerContext* ctx, const pb::GetFaultLogRequest* req,
+                                                       pb::GetFaultLogResponse* resp) {
+  grpc::Status denied;
+  if (!authorize(ctx, Role::kObserver, denied)) return done(ctx, denied);
+  const std::uint32_t max = req->max_entries() == 0 ? 100 : req->max_entries();
+  if (max > 10000) return done(ctx, invalid(field_message("max_entries", max, "must be 0..10000 (0: 100)")));
+  std::ifstream f(rt_.fault_log_path());
+  std::deque<std::string> lines;
+  std::uint64_t total = 0;
+  for (std::string line; std::getline(f, line);) {
+    if (line.empty()) continue;
+    ++total;
+    lines.push_back(std::move(line));
+    if (lines.size() > max) lines.pop_front();
   }
+  // Keep the answer under 3.5 MB (the default client receive limit is 4 MB): newest first.
+  std::size_t bytes = 0;
+  std::vector<std::string> out;
+  for (auto it = lines.rbegin(); it != lines.rend(); ++it) {
+    std::string l = *it;
+    if (!req->include_black_box()) {
+      try {
+        auto j = nlohmann::ordered_json::parse(l);
+        if (j.contains("black_box")) {
+          j.erase("black_box");
+          l = j.dump();
+        }
+      } catch (const nlohmann::json::exception&) {
+        // a torn last line after a kill: pass it on as it is
+      }
+    }
+    bytes += l.size();
+    if (bytes > 3'500'000) break;
+    out.push_back(std::move(l));
+  }
+  for (auto it = out.rbegin(); it != out.rend(); ++it) resp->add_json_lines(*it);
+  resp->set_total_entries(total);
+  return done(ctx, grpc::Status::OK);
+}
+
+grpc::ServerUnaryReactor* ShoulderService::ListRuns(CallbackServerContext* ctx, const pb::ListRunsRequest*,
+                                                    pb::ListRunsResponse* resp) {
+  grpc::Status denied;
+  if (!authorize(ctx, Role::kObserver, denied)) return done(ctx, denied);
+  std::vector<fs::path> dirs;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(rt_.config().runs_dir, ec))
+    if (e.is_directory() && fs::exists(e.path() / "meta.json")) dirs.push_back(e.path());
+  std::sort(dirs.begin(), dirs.end());
+  for (const auto& d : dirs) {
+    auto* r = resp->add_runs();
+    r->set_run_id(d.filename().string());
+    r->set_started_utc(d.filename().string().substr(0, 16));
+    std::error_code size_ec;
+    const auto sz = fs::file_size(d / "state.csv", size_ec);
+    r->set_state_csv_bytes(size_ec ? 0 : sz);
+    try {
+      std::ifstream m(d / "meta.json");
+      const auto j = nlohmann::json::parse(m);
+      r->set_status(j.value("status", "unknown"));
+      r->set_trajectory(j.value("trajectory", ""));
+    } catch (const nlohmann::json::exception&) {
+      r->set_status("unreadable meta.json");  // e.g. killed while rewriting it
+    }
+  }
+  return done(ctx, grpc::Status::OK);
+}
+
+grpc::ServerWriteReactor<pb::FileChunk>* ShoulderService::DownloadRun(CallbackServerContext* ctx,
+                                                                      const pb::DownloadRunRequest* req) {
+  grpc::Status denied;
+  if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::FileChunk>(denied);
+  if (!valid_run_id(req->run_id()))
+    return new FinishedWriter<pb::FileChunk>(
+        invalid(field_message("run_id", req->run_id(), "must be a run id from ListRuns (letters, digits, '-', '_')")));
+  if (req->file() != "state.csv" && req->file() != "meta.json")
+    return new FinishedWriter<pb::FileChunk>(invalid(field_message("file", req->file(), "must be state.csv or meta.json")));
+  const fs::path path = fs::path(rt_.config().runs_dir) / req->run_id() / req->file();
+  if (!fs::exists(path))
+    return new FinishedWriter<pb::FileChunk>(
+        grpc::Status(grpc::StatusCode::NOT_FOUND, "run_id: no run '" + req->run_id() + "' with " + req->file()));
+  return new DownloadWriter(path.string());
+}
+
+// ---- the lease ----------------------------------------------------------------------------------
+
+/// The holder as the logs show it: the client's own name, and the token's name when there are tokens.
+std::string ShoulderService::lease_name(const Identity& id, const std::string& client_name) const {
+  if (client_name.empty()) return id.name;
+  return auth_.has_tokens() ? client_name + " (" + id.name + ")" : client_name;
+}
+
+grpc::ServerUnaryReactor* ShoulderService::AcquireLease(CallbackServerContext* ctx, const pb::AcquireLeaseRequest* req,
+                                                        pb::Lease* lease) {
+  grpc::Status denied;
+  const auto id = authorize(ctx, Role::kOperator, denied);
+  if (!id) return done(ctx, denied);
+  std::lock_guard<std::mutex> lock(lease_mu_);
+  if (!lease_id_.empty())
+    return done(ctx, grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                                  "the lease is held by '" + lease_client_ + "'; it must be released or expire first "
+                                  "(an admin may StealLease)"));
   lease_id_ = new_lease_id();
-  lease_client_ = req->client_name().empty() ? ctx->peer() : req->client_name();
+  lease_client_ = lease_name(*id, req->client_name());
   lease_beat_ = std::chrono::steady_clock::now();
   lease->set_lease_id(lease_id_);
   lease->set_deadman_s(rt_.config().deadman_s);
-  r->Finish(grpc::Status::OK);
-  return r;
+  rt_.post_event("lease", "acquired by '" + lease_client_ + "'");
+  spdlog::info("lease acquired by '{}'", lease_client_);
+  return done(ctx, grpc::Status::OK);
 }
 
-grpc::ServerUnaryReactor* ShoulderService::Heartbeat(grpc::CallbackServerContext* ctx, const pb::HeartbeatRequest* req,
-                                                     pb::Lease* lease) {
-  auto* r = ctx->DefaultReactor();
+grpc::ServerUnaryReactor* ShoulderService::StealLease(CallbackServerContext* ctx, const pb::StealLeaseRequest* req,
+                                                      pb::Lease* lease) {
+  grpc::Status denied;
+  const auto id = authorize(ctx, Role::kAdmin, denied);
+  if (!id) return done(ctx, denied);
+  if (req->reason().empty()) return done(ctx, invalid("reason: required (it goes into the log)"));
   std::lock_guard<std::mutex> lock(lease_mu_);
-  if (lease_id_.empty() || req->lease_id() != lease_id_) {
-    r->Finish(grpc::Status(grpc::StatusCode::PERMISSION_DENIED, "lease_id: not the current lease (expired or never held)"));
-    return r;
-  }
+  const std::string from = lease_client_.empty() ? "nobody" : "'" + lease_client_ + "'";
+  lease_id_ = new_lease_id();
+  lease_client_ = lease_name(*id, req->client_name());
   lease_beat_ = std::chrono::steady_clock::now();
   lease->set_lease_id(lease_id_);
   lease->set_deadman_s(rt_.config().deadman_s);
-  r->Finish(grpc::Status::OK);
-  return r;
+  const std::string text = "stolen from " + from + " by admin '" + lease_client_ + "': " + req->reason();
+  rt_.post_event("lease", text);
+  spdlog::warn("lease {}", text);
+  return done(ctx, grpc::Status::OK);
 }
 
-grpc::ServerUnaryReactor* ShoulderService::ReleaseLease(grpc::CallbackServerContext* ctx,
-                                                        const pb::ReleaseLeaseRequest* req, pb::ReleaseLeaseResponse*) {
-  auto* r = ctx->DefaultReactor();
+grpc::ServerUnaryReactor* ShoulderService::Heartbeat(CallbackServerContext* ctx, const pb::HeartbeatRequest* req,
+                                                     pb::Lease* lease) {
+  grpc::Status denied;
+  if (!authorize(ctx, Role::kOperator, denied)) return done(ctx, denied);
+  std::lock_guard<std::mutex> lock(lease_mu_);
+  if (lease_id_.empty() || !constant_time_equal(req->lease_id(), lease_id_))
+    return done(ctx, grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                                  "lease_id: not the current lease (expired, stolen or never held)"));
+  lease_beat_ = std::chrono::steady_clock::now();
+  lease->set_lease_id(lease_id_);
+  lease->set_deadman_s(rt_.config().deadman_s);
+  return done(ctx, grpc::Status::OK);
+}
+
+grpc::ServerUnaryReactor* ShoulderService::ReleaseLease(CallbackServerContext* ctx, const pb::ReleaseLeaseRequest* req,
+                                                        pb::ReleaseLeaseResponse*) {
+  grpc::Status denied;
+  if (!authorize(ctx, Role::kOperator, denied)) return done(ctx, denied);
   {
     std::lock_guard<std::mutex> lock(lease_mu_);
-    if (lease_id_.empty() || req->lease_id() != lease_id_) {
-      r->Finish(grpc::Status(grpc::StatusCode::PERMISSION_DENIED, "lease_id: not the current lease"));
-      return r;
-    }
+    if (lease_id_.empty() || !constant_time_equal(req->lease_id(), lease_id_))
+      return done(ctx, grpc::Status(grpc::StatusCode::PERMISSION_DENIED, "lease_id: not the current lease"));
+    rt_.post_event("lease", "released by '" + lease_client_ + "'");
     lease_id_.clear();
     lease_client_.clear();
   }
   // Releasing while HV is on ramps the rig down: nobody is in control any more.
   auto* c = new Command;
   c->kind = CommandKind::kDisarm;
-  c->completion = new Completion{nullptr, nullptr};
+  c->completion = new Completion{nullptr, nullptr};  // completed without a reactor: only freed
   if (!rt_.submit(c)) {
     delete static_cast<Completion*>(c->completion);
     delete c;
     rt_.deadman_expired();
-  } else {
-    // Completed without a reactor: the fan-out thread only deletes it.
   }
-  r->Finish(grpc::Status::OK);
-  return r;
+  return done(ctx, grpc::Status::OK);
 }
 
-grpc::ServerUnaryReactor* ShoulderService::command(grpc::CallbackServerContext* ctx, const std::string& lease_id,
-                                                   std::unique_ptr<Command> c, pb::CommandResponse* resp) {
-  auto* r = ctx->DefaultReactor();
-  if (!lease_ok(lease_id)) {
-    r->Finish(grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
-                           "lease_id: this client does not hold the command lease (AcquireLease first)"));
-    return r;
+// ---- commands -----------------------------------------------------------------------------------
+
+grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const pb::ArmRequest* req,
+                                               pb::CommandResponse* resp) {
+  auto c = std::make_unique<Command>();
+  c->kind = CommandKind::kArm;
+  return command(ctx, req->lease_id(), std::move(c), resp);
+}
+
+grpc::ServerUnaryReactor* ShoulderService::Disarm(CallbackServerContext* ctx, const pb::DisarmRequest* req,
+                                                  pb::CommandResponse* resp) {
+  auto c = std::make_unique<Command>();
+  c->kind = CommandKind::kDisarm;
+  return command(ctx, req->lease_id(), std::move(c), resp);
+}
+
+grpc::ServerUnaryReactor* ShoulderService::Cancel(CallbackServerContext* ctx, const pb::CancelRequest* req,
+                                                  pb::CommandResponse* resp) {
+  auto c = std::make_unique<Command>();
+  c->kind = CommandKind::kCancel;
+  const auto pose = rt_.current_pose();  // validated: inside the workspace
+  c->trajectory = control::make_hold(rt_.l_m_mm(), pose.phi_rad, pose.theta_rad, 3599.0);
+  return command(ctx, req->lease_id(), std::move(c), resp);
+}
+
+grpc::ServerUnaryReactor* ShoulderService::ResetFault(CallbackServerContext* ctx, const pb::ResetFaultRequest* req,
+                                                      pb::CommandResponse* resp) {
+  if (req->reason().empty()) {
+    grpc::Status denied;
+    if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
+    return done(ctx, invalid("reason: required (say what was checked)"));
   }
-  c->completion = new Completion{r, resp};
+  auto c = std::make_unique<Command>();
+  c->kind = CommandKind::kReset;
+  c->reason = req->reason();
+  return command(ctx, req->lease_id(), std::move(c), resp);
+}
+
+grpc::ServerUnaryReactor* ShoulderService::SetLimits(CallbackServerContext* ctx, const pb::SetLimitsRequest* req,
+                                                     pb::CommandResponse* resp) {
+  grpc::Status denied;
+  if (!may_command(ctx, req->lease_id(), Role::kAdmin, denied)) return done(ctx, denied);
+  std::size_t ch = kNumChannels;
+  for (std::size_t i = 0; i < kNumChannels; ++i)
+    if (req->channel() == kChannelNames[i]) ch = i;
+  if (ch == kNumChannels)
+    return done(ctx, invalid(field_message("channel", req->channel(), "must be phi1, phi2, theta1 or theta2")));
+  if (!(std::isfinite(req->limit_kv()) && req->limit_kv() > 0.0 && req->limit_kv() <= 5.5))
+    return done(ctx, invalid(field_message("limit_kV", req->limit_kv(), "must be in (0, 5.5] kV (the compiled-in ceiling)")));
+  if (!(std::isfinite(req->slew_kv_per_s()) && req->slew_kv_per_s() > 0.0 && req->slew_kv_per_s() <= 1000.0))
+    return done(ctx, invalid(field_message("slew_kV_per_s", req->slew_kv_per_s(), "must be in (0, 1000] kV/s")));
+  auto c = std::make_unique<Command>();
+  c->kind = CommandKind::kLimits;
+  c->channel = ch;
+  c->limits.limit_kV = req->limit_kv();
+  c->limits.slew_kV_per_s = req->slew_kv_per_s();
+  return command(ctx, req->lease_id(), std::move(c), resp, Role::kAdmin);
+}
+
+grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx, const pb::ConfigureRequest* req,
+                                                     pb::ConfigureResponse* resp) {
+  grpc::Status denied;
+  if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
+  auto s = rt_.settings();
+  const auto before = s;
+  // Validate everything first; a rejected request changes nothing.
+  if (!pb::Feedback_IsValid(req->feedback()))
+    return done(ctx, invalid(field_message("feedback", req->feedback(), "unknown enum value")));
+  if (!pb::Controller_IsValid(req->controller()))
+    return done(ctx, invalid(field_message("controller", req->controller(), "unknown enum value")));
+  if (req->feedback() == pb::FEEDBACK_MOCAP) s.feedback = rig::Feedback::kMocap;
+  if (req->feedback() == pb::FEEDBACK_SELF_SENSING) s.feedback = rig::Feedback::kSelfSensing;
+  if (req->controller() == pb::CONTROLLER_PAPER) s.controller = experiments::ControllerKind::kPaper;
+  if (req->controller() == pb::CONTROLLER_FF_PI) s.controller = experiments::ControllerKind::kFfPi;
+  auto gain = [&](const std::string& field, double v, double hi) {
+    require(std::isfinite(v) && v >= 0.0 && v <= hi, field, v, "must be in [0, " + std::to_string(hi) + "]");
+  };
+  try {
+    if (req->has_ff_pi_gains()) {
+      const auto& g = req->ff_pi_gains();
+      gain("ff_pi_gains.kp_kV_per_mm", g.kp_kv_per_mm(), 20.0);
+      gain("ff_pi_gains.ki_kV_per_mm_s", g.ki_kv_per_mm_s(), 200.0);
+      gain("ff_pi_gains.lookahead_s", g.lookahead_s(), 0.5);
+      s.ff_pi = {g.kp_kv_per_mm(), g.ki_kv_per_mm_s(), g.lookahead_s()};
+    }
+    if (req->has_paper_gains()) {
+      const auto& g = req->paper_gains();
+      require(g.channel_size() == static_cast<int>(kNumChannels), "paper_gains.channel", g.channel_size(),
+              "must have 4 entries (phi1, phi2, theta1, theta2)");
+      for (int i = 0; i < g.channel_size(); ++i) {
+        const std::string f = "paper_gains.channel[" + std::to_string(i) + "]";
+        gain(f + ".kp_V_per_mm", g.channel(i).kp_v_per_mm(), 100.0);
+        gain(f + ".ki_V_per_mm_tick", g.channel(i).ki_v_per_mm_tick(), 10.0);
+        gain(f + ".kd_V_tick_per_mm", g.channel(i).kd_v_tick_per_mm(), 1000.0);
+        s.paper.gains[static_cast<std::size_t>(i)] = {g.channel(i).kp_v_per_mm(), g.channel(i).ki_v_per_mm_tick(),
+                                                      g.channel(i).kd_v_tick_per_mm()};
+      }
+    }
+  } catch (const InvalidArgument& e) {
+    return done(ctx, invalid(e.what()));
+  }
+  auto c = std::make_unique<Command>();
+  c->kind = CommandKind::kConfigure;
+  c->settings = s;
+  // A new controller whenever anything it depends on changed (the paper's low-pass follows the
+  // feedback); built here, swapped in by the loop, the old one freed back here.
+  const bool rebuild = s.controller != before.controller || req->has_ff_pi_gains() || req->has_paper_gains() ||
+                       (s.controller == experiments::ControllerKind::kPaper && s.feedback != before.feedback);
+  if (rebuild) c->controller = rt_.build_controller(s);
+  auto* r = ctx->DefaultReactor();
+  c->completion = new Completion{r, nullptr, resp};
   Command* raw = c.release();
   if (!rt_.submit(raw)) {
     delete static_cast<Completion*>(raw->completion);
@@ -318,109 +912,156 @@ grpc::ServerUnaryReactor* ShoulderService::command(grpc::CallbackServerContext* 
   return r;
 }
 
-grpc::ServerUnaryReactor* ShoulderService::Arm(grpc::CallbackServerContext* ctx, const pb::ArmRequest* req,
-                                               pb::CommandResponse* resp) {
-  auto c = std::make_unique<Command>();
-  c->kind = CommandKind::kArm;
-  return command(ctx, req->lease_id(), std::move(c), resp);
-}
-
-grpc::ServerUnaryReactor* ShoulderService::Disarm(grpc::CallbackServerContext* ctx, const pb::DisarmRequest* req,
-                                                  pb::CommandResponse* resp) {
-  auto c = std::make_unique<Command>();
-  c->kind = CommandKind::kDisarm;
-  return command(ctx, req->lease_id(), std::move(c), resp);
-}
-
-grpc::ServerUnaryReactor* ShoulderService::Cancel(grpc::CallbackServerContext* ctx, const pb::CancelRequest* req,
-                                                  pb::CommandResponse* resp) {
-  auto c = std::make_unique<Command>();
-  c->kind = CommandKind::kCancel;
-  const auto pose = rt_.current_pose();  // validated: inside the workspace
-  c->trajectory = control::make_hold(rt_.l_m_mm(), pose.phi_rad, pose.theta_rad, 3599.0);
-  return command(ctx, req->lease_id(), std::move(c), resp);
-}
-
-grpc::ServerUnaryReactor* ShoulderService::ResetFault(grpc::CallbackServerContext* ctx, const pb::ResetFaultRequest* req,
-                                                      pb::CommandResponse* resp) {
-  if (req->reason().empty()) {
-    auto* r = ctx->DefaultReactor();
-    r->Finish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "reason: required (say what was checked)"));
-    return r;
+grpc::ServerWriteReactor<pb::CalibrationProgress>* ShoulderService::Calibrate(CallbackServerContext* ctx,
+                                                                              const pb::CalibrateRequest* req) {
+  grpc::Status denied;
+  if (!may_command(ctx, req->lease_id(), Role::kOperator, denied))
+    return new FinishedWriter<pb::CalibrationProgress>(denied);
+  const double duration = req->duration_s() == 0.0 ? 120.0 : req->duration_s();
+  const std::uint64_t seed = req->seed() == 0 ? 1 : req->seed();
+  if (!(std::isfinite(duration) && duration >= 20.0 && duration <= 1200.0))
+    return new FinishedWriter<pb::CalibrationProgress>(
+        invalid(field_message("duration_s", duration, "must be in [20, 1200] s (0: 120)")));
+  const auto before = rt_.calibration_progress().version;
+  const std::string why = rt_.start_calibration(duration, seed);
+  if (!why.empty()) {
+    const bool busy = why.find("already") != std::string::npos || why.find("queue") != std::string::npos;
+    return new FinishedWriter<pb::CalibrationProgress>(
+        grpc::Status(busy ? grpc::StatusCode::FAILED_PRECONDITION : grpc::StatusCode::INVALID_ARGUMENT, why));
   }
-  auto c = std::make_unique<Command>();
-  c->kind = CommandKind::kReset;
-  c->reason = req->reason();
-  return command(ctx, req->lease_id(), std::move(c), resp);
+  auto* w = new CalibrationWriter(this, before);
+  if (!add_subscriber(w)) w->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many subscribers (1000)"));
+  return w;
 }
 
-grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(grpc::CallbackServerContext* ctx,
-                                                         const pb::RunTrajectoryRequest* req, pb::CommandResponse* resp) {
-  // Validate and build before anything moves; a rejected request changes nothing.
+grpc::ServerUnaryReactor* ShoulderService::EStop(CallbackServerContext* ctx, const pb::EStopRequest* req,
+                                                 pb::CommandResponse* resp) {
+  grpc::Status denied;
+  const auto id = authorize(ctx, Role::kObserver, denied);
+  if (!id) return done(ctx, denied);
+  rt_.estop();  // never waits; lease or not
+  rt_.post_event("estop", "e-stop by '" + id->name + "'" + (req->reason().empty() ? "" : ": " + req->reason()));
+  resp->set_state(pb::SUPERVISOR_STATE_ESTOPPED);
+  resp->set_message("e-stop: the amplifiers' enable line is down; reset with a reason to continue");
+  return done(ctx, grpc::Status::OK);
+}
+
+// ---- trajectories -------------------------------------------------------------------------------
+
+std::unique_ptr<control::Trajectory> ShoulderService::build_trajectory(const pb::RunTrajectoryRequest& req) const {
   const double l_m = rt_.l_m_mm();
+  const auto& lim = rt_.config().motion_limits;
+  require(req.repeats() >= 0 && req.repeats() <= 100, "repeats", req.repeats(), "must be 0..100");
   std::unique_ptr<control::Trajectory> main;
-  try {
-    require(req->repeats() >= 0 && req->repeats() <= 100, "repeats", req->repeats(), "must be 0..100");
-    switch (req->trajectory_case()) {
-      case pb::RunTrajectoryRequest::kLemniscate: {
-        control::LemniscateSpec s;
-        const auto& m = req->lemniscate();
-        if (m.period_s() != 0) s.period_s = m.period_s();
-        if (m.half_width_mm() != 0) s.half_width_mm = m.half_width_mm();
-        if (m.half_height_mm() != 0) s.half_height_mm = m.half_height_mm();
-        main = control::make_lemniscate(l_m, s);
-        break;
-      }
-      case pb::RunTrajectoryRequest::kStar: {
-        control::StarSpec s;
-        const auto& m = req->star();
-        if (m.period_s() != 0) s.period_s = m.period_s();
-        if (m.outer_radius_mm() != 0) s.outer_radius_mm = m.outer_radius_mm();
-        if (m.inner_radius_mm() != 0) s.inner_radius_mm = m.inner_radius_mm();
-        main = control::make_star(l_m, s);
-        break;
-      }
-      case pb::RunTrajectoryRequest::kCircle:
-        main = control::make_circle(l_m, {req->circle().period_s(), req->circle().radius_mm(), 0.0, 0.0});
-        break;
-      case pb::RunTrajectoryRequest::kHold:
-        main = control::make_hold(l_m, req->hold().phi_rad(), req->hold().theta_rad(), req->hold().duration_s());
-        break;
-      case pb::RunTrajectoryRequest::kGoTo:
-        main = control::make_goto(l_m, {}, {req->go_to().phi_rad(), req->go_to().theta_rad()},
-                                  req->go_to().duration_s());  // the lead-in starts it where the arm is
-        break;
-      default:
-        throw InvalidArgument("trajectory: not set (lemniscate, star, circle, hold or go_to)");
+  switch (req.trajectory_case()) {
+    case pb::RunTrajectoryRequest::kLemniscate: {
+      control::LemniscateSpec s;
+      const auto& m = req.lemniscate();
+      if (m.period_s() != 0) s.period_s = m.period_s();
+      if (m.half_width_mm() != 0) s.half_width_mm = m.half_width_mm();
+      if (m.half_height_mm() != 0) s.half_height_mm = m.half_height_mm();
+      main = control::make_lemniscate(l_m, s);
+      break;
     }
-  } catch (const InvalidArgument& e) {
-    auto* r = ctx->DefaultReactor();
-    r->Finish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, e.what()));
-    return r;
+    case pb::RunTrajectoryRequest::kStar: {
+      control::StarSpec s;
+      const auto& m = req.star();
+      if (m.period_s() != 0) s.period_s = m.period_s();
+      if (m.outer_radius_mm() != 0) s.outer_radius_mm = m.outer_radius_mm();
+      if (m.inner_radius_mm() != 0) s.inner_radius_mm = m.inner_radius_mm();
+      main = control::make_star(l_m, s);
+      break;
+    }
+    case pb::RunTrajectoryRequest::kCircle:
+      main = control::make_circle(l_m, {req.circle().period_s(), req.circle().radius_mm(), 0.0, 0.0});
+      break;
+    case pb::RunTrajectoryRequest::kHold:
+      main = control::make_hold(l_m, req.hold().phi_rad(), req.hold().theta_rad(), req.hold().duration_s());
+      break;
+    case pb::RunTrajectoryRequest::kGoTo:
+      main = control::make_goto(l_m, {}, {req.go_to().phi_rad(), req.go_to().theta_rad()},
+                                req.go_to().duration_s());  // the lead-in starts it where the arm is
+      break;
+    case pb::RunTrajectoryRequest::kWaypoints: {
+      const auto& w = req.waypoints();
+      const bool joint = w.joint_size() > 0, task = w.task_size() > 0;
+      require(joint != task, "waypoints", std::to_string(w.joint_size()) + " joint, " + std::to_string(w.task_size()) + " task",
+              "give exactly one of joint or task");
+      const std::size_t n = static_cast<std::size_t>(joint ? w.joint_size() : w.task_size());
+      require(n <= lim.max_points, joint ? "waypoints.joint" : "waypoints.task", n,
+              "too many points (max_points " + std::to_string(lim.max_points) + ")");
+      std::vector<control::Waypoint> pts;
+      pts.reserve(n);
+      for (std::size_t i = 0; i < n; ++i) {
+        if (joint) {
+          const auto& p = w.joint(static_cast<int>(i));
+          pts.push_back({p.t_s(), p.phi_rad(), p.theta_rad()});
+          continue;
+        }
+        const auto& p = w.task(static_cast<int>(i));
+        const std::string f = "waypoints.task[" + std::to_string(i) + "]";
+        const Eigen::Vector3d x(p.x_mm(), p.y_mm(), p.z_mm());
+        require(x.allFinite(), f, "(" + std::to_string(p.x_mm()) + ", " + std::to_string(p.y_mm()) + ", " +
+                                      std::to_string(p.z_mm()) + ")", "must be finite");
+        const double off = std::abs(x.norm() - l_m);
+        require(off <= lim.sphere_tolerance_mm, f, std::to_string(off) + " mm off the sphere",
+                "must lie on the sphere of radius l_m = " + std::to_string(l_m) + " mm (tolerance " +
+                    std::to_string(lim.sphere_tolerance_mm) + " mm)");
+        // The cone around the rest pose (0, 0, -l_m).
+        const double angle = std::acos(std::clamp(-x.z() / x.norm(), -1.0, 1.0));
+        require(angle <= std::numbers::pi / 4.0, f, std::to_string(angle * 180.0 / std::numbers::pi) + " deg from rest",
+                "outside the 45 deg workspace cone");
+        const auto e = euler_from_tip(x);
+        pts.push_back({p.t_s(), e.phi_rad, e.theta_rad});
+      }
+      try {
+        main = control::make_waypoints(l_m, pts);
+      } catch (const InvalidArgument& e) {
+        // make_waypoints names "waypoints[i]"; say which list.
+        std::string m = e.what();
+        const auto at = m.find("waypoints[");
+        if (at != std::string::npos) m.insert(at + 9, joint ? ".joint" : ".task");
+        throw InvalidArgument(m);
+      }
+      break;
+    }
+    default:
+      if (req.trajectory_case() == pb::RunTrajectoryRequest::TRAJECTORY_NOT_SET)
+        throw InvalidArgument("trajectory: not set (lemniscate, star, circle, hold, go_to or waypoints)");
+      throw InvalidArgument("trajectory: unknown kind " + std::to_string(static_cast<int>(req.trajectory_case())));
   }
+  // Start where the arm is: a smooth minimum-jerk move to the trajectory's first point, long
+  // enough to respect the speed limit (its peak speed is 1.875 distance / duration) with margin.
+  const auto from = rt_.current_pose();
+  const auto start = main->sample(0.0);
+  const Eigen::Vector3d p_from = tip_position_mm(rotation_from_euler(from.phi_rad, from.theta_rad), l_m);
+  const double dist = (start.p_mm - p_from).norm();
+  const double lead_in_s = std::max(2.0, 1.875 * dist / (0.5 * lim.max_speed_mm_per_s));
+  auto seq = std::make_unique<control::Sequenced>(l_m, from, std::move(main), lead_in_s, 0.0, std::max(1, req.repeats()));
+  control::check_motion_limits(*seq, lim, "trajectory");
+  return seq;
+}
+
+grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* ctx, const pb::RunTrajectoryRequest* req,
+                                                         pb::CommandResponse* resp) {
+  grpc::Status denied;
+  if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
+  // Validate and build before anything moves; a rejected request changes nothing.
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kRun;
   try {
-    // Start where the arm is: a smooth 2 s move to the trajectory's first point.
-    c->trajectory = std::make_unique<control::Sequenced>(l_m, rt_.current_pose(), std::move(main), 2.0, 0.0,
-                                                         std::max(1, req->repeats()));
-    c->description = req->ShortDebugString();
+    c->trajectory = build_trajectory(*req);
   } catch (const InvalidArgument& e) {
-    auto* r = ctx->DefaultReactor();
-    r->Finish(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, e.what()));
-    return r;
+    return done(ctx, invalid(e.what()));
   }
+  c->description = req->trajectory_case() == pb::RunTrajectoryRequest::kWaypoints
+                       ? "waypoints: " + std::to_string(req->waypoints().joint_size() + req->waypoints().task_size()) +
+                             " points, repeats " + std::to_string(req->repeats())
+                       : req->ShortDebugString();
+  // The lease id is a secret: keep it out of meta.json.
+  if (const auto at = c->description.find(req->lease_id()); !req->lease_id().empty() && at != std::string::npos)
+    c->description.replace(at, req->lease_id().size(), "(lease)");
   return command(ctx, req->lease_id(), std::move(c), resp);
-}
-
-grpc::ServerUnaryReactor* ShoulderService::EStop(grpc::CallbackServerContext* ctx, const pb::EStopRequest*,
-                                                 pb::CommandResponse* resp) {
-  rt_.estop();  // never waits; lease or not
-  resp->set_state(pb::SUPERVISOR_STATE_ESTOPPED);
-  resp->set_message("e-stop: the amplifiers' enable line is down; reset with a reason to continue");
-  auto* r = ctx->DefaultReactor();
-  r->Finish(grpc::Status::OK);
-  return r;
 }
 
 }  // namespace hasel::service

@@ -38,8 +38,11 @@ std::string Recorder::begin_run(const std::string& meta) {
   const std::time_t now = std::time(nullptr);
   char stamp[32];
   std::strftime(stamp, sizeof stamp, "%Y%m%dT%H%M%SZ", std::gmtime(&now));
-  const std::string id = std::string(stamp) + "-" + std::to_string(++runs_);
-  dir_ = runs_dir_ + "/" + id;
+  std::string id;
+  do {  // never reuse a directory (a restart within the same second)
+    id = std::string(stamp) + "-" + std::to_string(++runs_);
+    dir_ = runs_dir_ + "/" + id;
+  } while (std::filesystem::exists(dir_));
   std::filesystem::create_directories(dir_);
   meta_ = meta;
   {

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <thread>
 
@@ -12,12 +13,26 @@
 
 namespace hasel::service {
 
+namespace {
+double wall_time_s() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+void set_message(Command& c, std::string_view m) {
+  const std::size_t n = std::min(m.size(), c.message.size() - 1);
+  std::memcpy(c.message.data(), m.data(), n);
+  c.message[n] = '\0';
+}
+}  // namespace
+
 Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
   require(cfg.deadman_s >= 0.02 && cfg.deadman_s <= 60.0, "deadman_s", cfg.deadman_s, "must be in [0.02, 60] s");
   const auto& p = cfg.protocol;
   // The simulated rig is calibrated in virtual time before it goes real-time: the estimator, the
-  // inverse actuator model and the sensing expectation (experiments::run_calibration).
+  // inverse actuator model and the sensing expectation (experiments::run_calibration). Calibrate
+  // over the API refits all three on the live loop.
   cal_ = std::make_unique<experiments::CalibrationResult>(experiments::run_calibration(p));
+  model_ = std::make_unique<experiments::LiveCalibrationFit>(
+      experiments::LiveCalibrationFit{cal_->lockin_model, cal_->inverse, cal_->expectation});
   auto params = p.rig;
   params.run_stream = 1000;
   rig_ = std::make_unique<drivers::sim::SimRig>(params);
@@ -25,15 +40,21 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
       rig_->amplifiers(), std::chrono::nanoseconds(static_cast<std::int64_t>(
                               p.supervisor.thresholds.watchdog_stale_s * 1e9)));  // wall time: it guards the process
   supervisor_ = std::make_unique<safety::Supervisor>(rig_->amplifiers(), p.supervisor, watchdog_.get());
-  supervisor_->set_sensing_expectation(&cal_->expectation);
+  supervisor_->set_sensing_expectation(&model_->expectation);
   loop_ = std::make_unique<rig::RigLoop>(rig_->daq(), rig_->mocap(), rig_->amplifiers(), *supervisor_, p.loop);
   fe_ = std::make_unique<estimation::LockInFrontEnd>(estimation::LockInConfig{}, params.sensing.sample_rate_Hz,
                                                      p.loop.tick_s, rig_->daq().block_size());
-  PerChannel lim{};
-  for (std::size_t i = 0; i < kNumChannels; ++i) lim[i] = p.supervisor.output.channel[i].limit_kV;
-  controller_ = std::make_unique<control::FfPiController>(cal_->inverse, p.ff_pi, lim, p.loop.tick_s);
+  settings_.feedback = cfg.feedback;
+  settings_.controller = experiments::ControllerKind::kFfPi;
+  settings_.ff_pi = p.ff_pi;
+  settings_.paper = control::table_ii_gains(cfg.feedback == rig::Feedback::kMocap ? control::PaperRun::kLemniscateMocap
+                                                                                 : control::PaperRun::kLemniscateSelfSensing);
+  metrics_ = model_->model.metrics();
+  estimator_json_ = model_->model.to_json();
+  inverse_ = model_->inverse;
+  controller_ = build_controller(settings_);
   loop_->set_front_end(fe_.get());
-  loop_->set_estimator(&cal_->lockin_model);
+  loop_->set_estimator(&model_->model);
   loop_->set_feedback(cfg.feedback);
   loop_->set_controller(controller_.get());
   loop_->set_watchdog(watchdog_.get());
@@ -41,6 +62,9 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
   // co-contracted, which also keeps the self-sensing estimate inside its trained range.
   trajectory_ = control::make_hold(p.loop.l_m_mm, 0.0, 0.0, 3599.0);
   loop_->set_trajectory(trajectory_.get());
+  wave_scratch_ = std::make_unique<WaveformSample>();
+  state_q_ = std::make_unique<std::remove_reference_t<decltype(*state_q_)>>();
+  cal_q_ = std::make_unique<std::remove_reference_t<decltype(*cal_q_)>>();
   rig::RealtimeConfig rc;
   rc.period = std::chrono::nanoseconds(static_cast<std::int64_t>(p.loop.tick_s * 1e9));
   rc.time_scale = cfg.time_scale;
@@ -50,29 +74,75 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
   recorder_ = std::make_unique<Recorder>(cfg.runs_dir);
 }
 
+std::unique_ptr<control::Controller> Runtime::build_controller(const ControllerSettings& s) const {
+  const auto& p = cfg_.protocol;
+  PerChannel lim{}, gain{};
+  for (std::size_t i = 0; i < kNumChannels; ++i) {
+    lim[i] = p.supervisor.output.channel[i].limit_kV;
+    gain[i] = p.rig.amplifier[i].gain_V_per_V;
+  }
+  if (s.controller == experiments::ControllerKind::kPaper) {
+    // [P]: self-sensing feedback needed a low-pass on the control output; mocap did not.
+    const double alpha = s.feedback == rig::Feedback::kSelfSensing
+                             ? 1.0 - std::exp(-p.loop.tick_s / p.paper_ss_control_lowpass_tau_s)
+                             : 1.0;
+    return std::make_unique<control::PaperController>(s.paper, gain, lim, alpha);
+  }
+  control::ActuatorInverseModel inv;
+  {
+    std::lock_guard<std::mutex> lock(settings_mu_);
+    inv = inverse_;
+  }
+  return std::make_unique<control::FfPiController>(inv, s.ff_pi, lim, p.loop.tick_s);
+}
+
+ControllerSettings Runtime::settings() const {
+  std::lock_guard<std::mutex> lock(settings_mu_);
+  return settings_;
+}
+estimation::FitMetrics Runtime::estimator_metrics() const {
+  std::lock_guard<std::mutex> lock(settings_mu_);
+  return metrics_;
+}
+std::string Runtime::estimator_json() const {
+  std::lock_guard<std::mutex> lock(settings_mu_);
+  return estimator_json_;
+}
+
 std::string Runtime::run_meta(const std::string& trajectory) const {
   nlohmann::ordered_json j;
   const auto& p = cfg_.protocol;
+  const auto s = settings();
   j["software_version"] = p.software_version;
   j["api_version"] = "hasel.shoulder.v1";
   j["backend"] = "sim";
   j["time_scale"] = cfg_.time_scale;
   j["trajectory"] = trajectory;
-  j["feedback"] = experiments::to_string(cfg_.feedback);
-  j["controller"] = {{"name", "ff-pi"}, {"kp_kV_per_mm", p.ff_pi.kp_kV_per_mm}, {"ki_kV_per_mm_s", p.ff_pi.ki_kV_per_mm_s},
-                     {"lookahead_s", p.ff_pi.lookahead_s}};
+  j["feedback"] = experiments::to_string(s.feedback);
+  if (s.controller == experiments::ControllerKind::kFfPi) {
+    j["controller"] = {{"name", "ff-pi"}, {"kp_kV_per_mm", s.ff_pi.kp_kV_per_mm}, {"ki_kV_per_mm_s", s.ff_pi.ki_kV_per_mm_s},
+                       {"lookahead_s", s.ff_pi.lookahead_s}};
+  } else {
+    auto g = nlohmann::ordered_json::array();
+    for (const auto& c : s.paper.gains)
+      g.push_back({{"kp_V_per_mm", c.kp_V_per_mm}, {"ki_V_per_mm_tick", c.ki_V_per_mm_tick}, {"kd_V_tick_per_mm", c.kd_V_tick_per_mm}});
+    j["controller"] = {{"name", "paper"}, {"gains", g}};
+  }
   auto ch = nlohmann::ordered_json::array();
   for (std::size_t i = 0; i < kNumChannels; ++i)
-    ch.push_back({{"name", kChannelNames[i]}, {"limit_kV", p.supervisor.output.channel[i].limit_kV},
-                  {"slew_kV_per_s", p.supervisor.output.channel[i].slew_kV_per_s},
+    ch.push_back({{"name", kChannelNames[i]}, {"limit_kV", supervisor_->config().output.channel[i].limit_kV},
+                  {"slew_kV_per_s", supervisor_->config().output.channel[i].slew_kV_per_s},
                   {"amplifier_gain_V_per_V", p.rig.amplifier[i].gain_V_per_V}});
   j["rig"] = {{"l_m_mm", p.loop.l_m_mm}, {"r_t_mm", p.loop.tendon_map.r_t_mm}, {"q_t_mm", p.loop.tendon_map.q_t_mm},
               {"loop_rate_Hz", 1.0 / p.loop.tick_s}, {"channels", ch}, {"seed", p.rig.seed}};
-  j["estimator"] = nlohmann::ordered_json::parse(cal_->lockin_model.to_json());
+  j["estimator"] = nlohmann::ordered_json::parse(estimator_json());
   return j.dump(2);
 }
 
-Runtime::~Runtime() { stop(); }
+Runtime::~Runtime() {
+  stop();
+  if (cal_thread_.joinable()) cal_thread_.join();
+}
 
 std::vector<std::string> Runtime::start() {
   recorder_->start();
@@ -84,13 +154,36 @@ std::vector<std::string> Runtime::start() {
   watchdog_->start();
   log_thread_running_ = true;
   log_thread_ = std::thread([this] {
+    auto sink = [this](const std::string& line) {
+      EventRecord e;
+      e.json = line;
+      try {
+        const auto j = nlohmann::json::parse(line);
+        e.kind = j.value("kind", "");
+        e.wall_time_s = j.value("wall_time_s", wall_time_s());
+        e.from = j.value("from", "");
+        e.to = j.value("to", "");
+        if (e.kind == "fault") {
+          e.fault = j.value("code", "");
+          if (j.contains("channel") && j["channel"].is_string()) e.channel = j["channel"].get<std::string>();
+          e.text = e.fault + " (" + j.value("response", "") + ")";
+        } else {
+          if (j.contains("channel") && j["channel"].is_string()) e.channel = j["channel"].get<std::string>();
+          e.text = j.value("text", "");
+        }
+      } catch (const nlohmann::json::exception&) {
+        e.kind = "unknown";
+      }
+      std::lock_guard<std::mutex> lock(ev_mu_);
+      e.sequence = ++ev_seq_;
+      events_.push_back(std::move(e));
+      if (events_.size() > 1000) events_.pop_front();
+    };
     while (log_thread_running_.load()) {
-      log_->drain(*supervisor_);
-      control::Trajectory* t = nullptr;
-      while (retired_.pop(t)) delete t;  // trajectories leave the loop here, not in the tick
-      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+      log_->drain(*supervisor_, sink);
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
     }
-    log_->drain(*supervisor_);
+    log_->drain(*supervisor_, sink);
   });
   return w;
 }
@@ -111,10 +204,17 @@ void Runtime::stop() {
       std::this_thread::sleep_for(std::chrono::microseconds(500));
     }
   }
-  Command* d = nullptr;
-  while (done_.pop(d)) {
-  }
   runner_->stop();
+  // The loop has stopped: commands it never ran are answered as refused (the fan-out thread
+  // completes them; a submitter waiting on its own sees done).
+  Command* d = nullptr;
+  while (commands_.pop(d)) {
+    d->ok = false;
+    set_message(*d, "refused: shoulderd is shutting down");
+    d->state_after = supervisor_->state();
+    d->done.store(true, std::memory_order_release);
+    if (!d->owned_by_submitter) done_.push(d);
+  }
   watchdog_->stop();
   recorder_->stop();  // writes out what is queued; an open run ends "interrupted"
   log_thread_running_ = false;
@@ -138,49 +238,269 @@ EulerAngles Runtime::current_pose() const {
   return e;
 }
 
-// Runs on the loop thread, between ticks. Known deviation, to fix next: a refused command's
-// CommandResult message is a heap std::string, so a (rare, operator-initiated) refusal allocates on
-// this thread. The tick itself never does; the fix is a fixed-capacity message in CommandResult.
+void Runtime::completed(const Command& c) {
+  if (!c.ok) return;
+  if (c.kind == CommandKind::kConfigure) {
+    std::lock_guard<std::mutex> lock(settings_mu_);
+    settings_ = c.settings;
+  }
+  // kLoadModel: the model description was updated by the calibration thread after completion.
+}
+
+void Runtime::post_event(const std::string& kind, const std::string& text) {
+  nlohmann::ordered_json j;
+  j["kind"] = kind;
+  j["wall_time_s"] = wall_time_s();
+  j["text"] = text;
+  EventRecord e;
+  e.kind = kind;
+  e.wall_time_s = j["wall_time_s"];
+  e.text = text;
+  e.json = j.dump();
+  std::lock_guard<std::mutex> lock(ev_mu_);
+  e.sequence = ++ev_seq_;
+  events_.push_back(std::move(e));
+  if (events_.size() > 1000) events_.pop_front();
+}
+
+std::vector<EventRecord> Runtime::events_after(std::uint64_t after, std::size_t max) const {
+  std::vector<EventRecord> out;
+  std::lock_guard<std::mutex> lock(ev_mu_);
+  for (const auto& e : events_) {
+    if (e.sequence <= after) continue;
+    out.push_back(e);
+    if (out.size() >= max) break;
+  }
+  return out;
+}
+
+std::uint64_t Runtime::last_event_sequence() const {
+  std::lock_guard<std::mutex> lock(ev_mu_);
+  return ev_seq_;
+}
+
+// ---- live calibration ---------------------------------------------------------------------------
+
+CalibrationProgress Runtime::calibration_progress() const {
+  std::lock_guard<std::mutex> lock(cal_mu_);
+  return progress_;
+}
+
+void Runtime::set_progress(const std::function<void(CalibrationProgress&)>& f) {
+  std::lock_guard<std::mutex> lock(cal_mu_);
+  f(progress_);
+  ++progress_.version;
+}
+
+std::string Runtime::start_calibration(double duration_s, std::uint64_t seed) {
+  if (cal_busy_.exchange(true)) return "a calibration is already in progress";
+  std::unique_ptr<control::Trajectory> traj;
+  try {
+    traj = control::make_waypoints(l_m_mm(), experiments::live_calibration_waypoints(l_m_mm(), duration_s, seed));
+    // Start where the arm is (a 2 s lead-in), like every run.
+    traj = std::make_unique<control::Sequenced>(l_m_mm(), current_pose(), std::move(traj), 2.0, 0.0, 1);
+    control::check_motion_limits(*traj, cfg_.motion_limits, "calibration");
+  } catch (const InvalidArgument& e) {
+    cal_busy_ = false;
+    return e.what();
+  }
+  if (cal_thread_.joinable()) cal_thread_.join();
+  cal_end_ = 0;
+  experiments::LiveCalibrationSample drop;
+  while (cal_q_->pop(drop)) {
+  }
+  set_progress([](CalibrationProgress& p) {
+    const auto v = p.version;
+    p = CalibrationProgress{};
+    p.version = v;
+    p.phase = "moving";
+  });
+  auto* c = new Command;
+  c->kind = CommandKind::kCalibrate;
+  c->trajectory = std::move(traj);
+  c->description = "calibration: duration_s " + std::to_string(duration_s) + ", seed " + std::to_string(seed);
+  c->owned_by_submitter = true;  // the calibration thread waits for it and frees it
+  if (!submit(c)) {
+    delete c;
+    cal_busy_ = false;
+    set_progress([](CalibrationProgress& p) { p.phase = "failed"; p.message = "the command queue is full; retry"; });
+    return "the command queue is full; retry";
+  }
+  post_event("calibration", c->description);
+  cal_thread_ = std::thread([this, c, duration_s, seed] {
+    std::unique_ptr<Command> own(c);
+    while (!c->done.load(std::memory_order_acquire)) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    if (!c->ok) {
+      set_progress([&](CalibrationProgress& p) { p.phase = "failed"; p.message = std::string(c->message_view()); });
+      post_event("calibration", "refused: " + std::string(c->message_view()));
+      cal_busy_ = false;
+      return;
+    }
+    recorder_->begin_run(run_meta(c->description));  // a calibration is a recorded run too
+    calibration_worker(duration_s, seed);
+    cal_busy_ = false;
+  });
+  return "";
+}
+
+void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
+  std::vector<experiments::LiveCalibrationSample> samples;
+  samples.reserve(static_cast<std::size_t>((duration_s + 3.0) / cfg_.protocol.loop.tick_s));
+  const double total_s = duration_s + 2.0;  // the lead-in
+  auto drain = [&] {
+    experiments::LiveCalibrationSample s;
+    while (cal_q_->pop(s)) samples.push_back(s);
+  };
+  int end = 0;
+  while ((end = cal_end_.load(std::memory_order_acquire)) == 0) {
+    drain();
+    const double f = std::min(1.0, static_cast<double>(samples.size()) * cfg_.protocol.loop.tick_s / total_s);
+    set_progress([&](CalibrationProgress& p) {
+      p.fraction = f;
+      p.samples = samples.size();
+    });
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  drain();
+  if (end != 1) {
+    set_progress([&](CalibrationProgress& p) {
+      p.phase = "cancelled";
+      p.samples = samples.size();
+      p.message = "the rig left Running before the calibration path ended (cancel, stop or fault); nothing was loaded";
+    });
+    post_event("calibration", "cancelled; nothing loaded");
+    return;
+  }
+  set_progress([&](CalibrationProgress& p) {
+    p.phase = "fitting";
+    p.fraction = 1.0;
+    p.samples = samples.size();
+  });
+  auto* c = new Command;
+  c->kind = CommandKind::kLoadModel;
+  c->owned_by_submitter = true;
+  std::unique_ptr<Command> own(c);
+  try {
+    c->fit = std::make_unique<experiments::LiveCalibrationFit>(experiments::fit_live_calibration(
+        samples, cfg_.protocol, "live: spiral + random hops over " + std::to_string(duration_s) + " s", seed));
+  } catch (const Error& e) {
+    set_progress([&](CalibrationProgress& p) {
+      p.phase = "failed";
+      p.message = e.what();
+    });
+    post_event("calibration", std::string("fit failed: ") + e.what());
+    return;
+  }
+  const auto metrics = c->fit->model.metrics();
+  const auto json = c->fit->model.to_json();
+  const auto inverse = c->fit->inverse;
+  {
+    std::lock_guard<std::mutex> lock(settings_mu_);
+    inverse_ = inverse;  // controllers built from now on use the new inverse model
+  }
+  auto s = settings();
+  if (s.controller == experiments::ControllerKind::kFfPi) c->controller = build_controller(s);
+  while (!submit(c)) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  while (!c->done.load(std::memory_order_acquire)) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  {
+    std::lock_guard<std::mutex> lock(settings_mu_);
+    metrics_ = metrics;
+    estimator_json_ = json;
+  }
+  set_progress([&](CalibrationProgress& p) {
+    p.phase = "loaded";
+    p.test_rmse_phi_deg = metrics.test_rmse_phi_deg;
+    p.test_rmse_theta_deg = metrics.test_rmse_theta_deg;
+    p.message = "estimator, inverse model and sensing expectation loaded";
+  });
+  char buf[160];
+  std::snprintf(buf, sizeof buf, "loaded: test RMSE phi %.3f deg, theta %.3f deg (%zu samples)", metrics.test_rmse_phi_deg,
+                metrics.test_rmse_theta_deg, samples.size());
+  post_event("calibration", buf);
+}
+
+// ---- the loop thread ----------------------------------------------------------------------------
+
+// Runs on the loop thread, between ticks. Allocation-free: every object a command brings in was
+// built by the submitter, and what it replaces goes back in the command.
 void Runtime::execute(Command& c) {
-  safety::CommandResult r{true, ""};
+  auto r = safety::CommandResult::accepted();
+  using S = safety::SupervisorState;
+  const S st = supervisor_->state();
   switch (c.kind) {
     case CommandKind::kArm:
-      r = supervisor_->arm(cfg_.feedback == rig::Feedback::kSelfSensing, true);
+      r = supervisor_->arm(loop_->feedback() == rig::Feedback::kSelfSensing, true);
       break;
     case CommandKind::kDisarm:
-      if (supervisor_->state() == safety::SupervisorState::kArming || supervisor_->state() == safety::SupervisorState::kArmed ||
-          supervisor_->state() == safety::SupervisorState::kRunning)
-        supervisor_->stop();  // a ramp: the arm hangs on gravity instead of dropping
+      if (st == S::kArming || st == S::kArmed || st == S::kRunning) supervisor_->stop();  // a ramp: the arm hangs on gravity
       break;
     case CommandKind::kRun:
-    case CommandKind::kCancel:
-      if (c.kind == CommandKind::kRun && supervisor_->state() != safety::SupervisorState::kArmed) {
-        r = {false, std::string("running needs state armed, not ") + std::string(safety::to_string(supervisor_->state()))};
+    case CommandKind::kCalibrate:
+      if (st != S::kArmed) {
+        r = safety::CommandResult::refused("refused: running needs state armed, not %s", safety::to_string(st).data());
         break;
       }
-      if (c.kind == CommandKind::kCancel && supervisor_->state() != safety::SupervisorState::kRunning) {
-        r = {false, "nothing is running"};
-        break;
-      }
-      if (trajectory_) retired_.push(trajectory_.release());
-      trajectory_ = std::move(c.trajectory);
+      std::swap(trajectory_, c.trajectory);
       loop_->set_trajectory(trajectory_.get());
-      if (c.kind == CommandKind::kRun) {
-        controller_->reset();
-        r = supervisor_->start_running();
-      } else {
-        supervisor_->finish_running();  // hold where it is
+      if (c.kind == CommandKind::kCalibrate) {
+        feedback_before_cal_ = loop_->feedback();
+        loop_->set_feedback(rig::Feedback::kMocap);  // calibration closes the loop on mocap ([P])
+        calibrating_ = true;
       }
+      controller_->reset();
+      r = supervisor_->start_running();
+      break;
+    case CommandKind::kCancel:
+      if (st != S::kRunning) {
+        r = safety::CommandResult::refused("refused: nothing is running (state %s)", safety::to_string(st).data());
+        break;
+      }
+      std::swap(trajectory_, c.trajectory);
+      loop_->set_trajectory(trajectory_.get());
+      supervisor_->finish_running();  // hold where it is
       break;
     case CommandKind::kReset:
       r = supervisor_->reset(c.reason);
       break;
+    case CommandKind::kConfigure:
+      if (st == S::kArming || st == S::kRunning || st == S::kStopping) {
+        r = safety::CommandResult::refused("refused: configure only while not running (state %s)",
+                                           safety::to_string(st).data());
+        break;
+      }
+      loop_->set_feedback(c.settings.feedback);
+      if (c.controller) {
+        std::swap(controller_, c.controller);
+        controller_->reset();
+        loop_->set_controller(controller_.get());
+      }
+      break;
+    case CommandKind::kLoadModel:
+      if (st == S::kRunning || st == S::kArming) {
+        // Between runs only; the calibration thread submits it once the path has ended.
+        r = safety::CommandResult::refused("refused: a model loads only while not running (state %s)",
+                                           safety::to_string(st).data());
+        break;
+      }
+      std::swap(model_, c.fit);
+      loop_->set_estimator(&model_->model);
+      supervisor_->set_sensing_expectation(&model_->expectation);
+      if (c.controller) {
+        std::swap(controller_, c.controller);
+        controller_->reset();
+        loop_->set_controller(controller_.get());
+      }
+      break;
+    case CommandKind::kLimits:
+      r = supervisor_->set_limits(c.channel, c.limits);
+      break;
   }
   c.ok = r.ok;
-  c.message = r.message;
+  std::memcpy(c.message.data(), r.text.data(), std::min(c.message.size(), r.text.size()));
+  c.message.back() = '\0';
   c.state_after = supervisor_->state();
   c.done.store(true, std::memory_order_release);
-  done_.push(&c);
+  if (!c.owned_by_submitter) done_.push(&c);
 }
 
 void Runtime::tick(bool missed) {
@@ -197,6 +517,26 @@ void Runtime::tick(bool missed) {
   loop_->tick(rec_);
   if (supervisor_->state() == safety::SupervisorState::kRunning && trajectory_ && rec_.t_s >= trajectory_->duration_s())
     supervisor_->finish_running();
+
+  if (calibrating_) {
+    if (rec_.state == safety::SupervisorState::kRunning) {
+      experiments::LiveCalibrationSample cs;
+      cs.sensing_V = rec_.sensing_V;
+      cs.commanded_kV = rec_.commanded_kV;
+      cs.q_mocap_mm = rec_.q_mocap_mm;
+      cs.phi_mocap_rad = rec_.phi_mocap_rad;
+      cs.theta_mocap_rad = rec_.theta_mocap_rad;
+      cs.mocap_valid = rec_.mocap_valid;
+      cal_q_->push(cs);  // wait-free; the calibration thread drains it every 20 ms
+    }
+    if (supervisor_->state() != safety::SupervisorState::kRunning) {
+      calibrating_ = false;
+      loop_->set_feedback(feedback_before_cal_);
+      const bool completed = trajectory_ && rec_.t_s >= trajectory_->duration_s() &&
+                             supervisor_->state() == safety::SupervisorState::kArmed;
+      cal_end_.store(completed ? 1 : 2, std::memory_order_release);
+    }
+  }
 
   StateSample s;
   s.sequence = rec_.tick;
@@ -217,8 +557,25 @@ void Runtime::tick(bool missed) {
   s.latched = supervisor_->latched().code;
   s.latched_channel = supervisor_->latched().channel;
   s.overruns = runner_->overruns();
+  s.compute_s = runner_->last_compute_s();
+  s.published_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                       std::chrono::steady_clock::now().time_since_epoch()).count();
   slot_.publish(s);
+  state_q_->push(s);  // wait-free; full means the fan-out thread is behind: subscribers see a gap
   if (s.state == safety::SupervisorState::kRunning) recorder_->push(s);  // wait-free
+
+  if (wave_subs_.load(std::memory_order_relaxed) > 0) {
+    const auto& b = loop_->last_block();
+    auto& w = *wave_scratch_;
+    w.sequence = rec_.tick;
+    w.t_s = s.t_s;
+    w.sample_rate_Hz = b.sample_rate_Hz;
+    w.volts_per_code = b.volts_per_code;
+    const std::size_t n = std::min(b.num_samples, WaveformSample::kMaxCodes / kNumChannels);
+    w.num_samples = static_cast<std::uint32_t>(n);
+    std::copy_n(b.codes.begin(), static_cast<std::ptrdiff_t>(n * kNumChannels), w.codes.begin());
+    wave_slot_.publish(w);
+  }
 }
 
 }  // namespace hasel::service

@@ -1,25 +1,30 @@
-"""Fixtures: a real shoulderd on a free loopback port (simulated rig, time-scaled)."""
-import os
+"""Fixtures: a real shoulderd on a free loopback port (simulated rig, time-scaled), and helpers
+shared by the integration tests."""
 import pathlib
 import signal
 import subprocess
-import sys
+import threading
 import time
 
+import grpc
 import pytest
 
 
 def pytest_addoption(parser):
     parser.addoption("--shoulderd", required=True, help="path to build/bin/shoulderd")
+    parser.addoption("--shoulder-sim", default=None, help="path to build/bin/shoulder-sim")
 
 
 class Daemon:
-    def __init__(self, binary, runs_dir, time_scale=20.0):
+    def __init__(self, binary, runs_dir, time_scale=20.0, args=(), expect_fail=False):
+        self.runs_dir = pathlib.Path(runs_dir)
         self.proc = subprocess.Popen(
-            [binary, "--listen", "127.0.0.1:0", "--time-scale", str(time_scale), "--runs-dir", str(runs_dir)],
+            [binary, "--listen", "127.0.0.1:0", "--time-scale", str(time_scale), "--runs-dir", str(runs_dir), *args],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        deadline = time.time() + 60
         self.target = None
+        if expect_fail:
+            return
+        deadline = time.time() + 90
         while time.time() < deadline:
             line = self.proc.stdout.readline()
             if not line:
@@ -35,17 +40,103 @@ class Daemon:
             self.proc.send_signal(sig)
         return self.proc.wait(timeout=timeout)
 
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
 
 @pytest.fixture
-def daemon(request, tmp_path):
-    d = Daemon(request.config.getoption("--shoulderd"), tmp_path / "runs")
-    yield d
-    if d.proc.poll() is None:
-        d.proc.kill()
-        d.proc.wait()
+def start_daemon(request, tmp_path):
+    """start_daemon(time_scale=20, args=[...]) -> Daemon; every one is killed at the end."""
+    started = []
+
+    def start(time_scale=20.0, args=(), runs_dir=None, expect_fail=False):
+        d = Daemon(request.config.getoption("--shoulderd"), runs_dir or tmp_path / f"runs{len(started)}", time_scale,
+                   args, expect_fail)
+        started.append(d)
+        return d
+
+    yield start
+    for d in started:
+        d.kill()
+
+
+@pytest.fixture
+def daemon(start_daemon):
+    return start_daemon()
 
 
 @pytest.fixture
 def stubs():
     from hasel.shoulder.v1 import shoulder_pb2, shoulder_pb2_grpc
     return shoulder_pb2, shoulder_pb2_grpc
+
+
+# ---- helpers ----------------------------------------------------------------------------------
+
+class Authed:
+    """A stub whose every call carries `authorization: Bearer <token>`."""
+
+    def __init__(self, stub, token):
+        self._stub, self._md = stub, (("authorization", "Bearer " + token),) if token else ()
+
+    def __getattr__(self, name):
+        f = getattr(self._stub, name)
+        return lambda req, **kw: f(req, metadata=self._md, **kw)
+
+
+def code_of(f):
+    try:
+        f()
+    except grpc.RpcError as e:
+        return e.code(), e.details()
+    return grpc.StatusCode.OK, ""
+
+
+def latest(stub, pb):
+    return next(iter(stub.StreamState(pb.StreamStateRequest())))
+
+
+def wait_state(stub, pb, states, timeout_s=15.0):
+    t0 = time.time()
+    st = latest(stub, pb)
+    while time.time() - t0 < timeout_s:
+        st = latest(stub, pb)
+        if st.state in states:
+            return st
+        time.sleep(0.01)
+    return st
+
+
+class Heartbeat:
+    def __init__(self, stub, pb, lease_id, period_s=0.05):
+        self.stop = False
+        self.t = threading.Thread(target=self.run, args=(stub, pb, lease_id, period_s), daemon=True)
+        self.t.start()
+
+    def run(self, stub, pb, lease_id, period_s):
+        while not self.stop:
+            try:
+                stub.Heartbeat(pb.HeartbeatRequest(lease_id=lease_id))
+            except grpc.RpcError:
+                return
+            time.sleep(period_s)
+
+
+class Holder:
+    """Takes the lease and heartbeats until closed."""
+
+    def __init__(self, stub, pb, name="test"):
+        self.stub, self.pb = stub, pb
+        self.lease = stub.AcquireLease(pb.AcquireLeaseRequest(client_name=name)).lease_id
+        self.hb = Heartbeat(stub, pb, self.lease)
+
+    def arm(self):
+        self.stub.Arm(self.pb.ArmRequest(lease_id=self.lease))
+        st = wait_state(self.stub, self.pb, {self.pb.SUPERVISOR_STATE_ARMED})
+        assert st.state == self.pb.SUPERVISOR_STATE_ARMED, st
+        return st
+
+    def close(self):
+        self.hb.stop = True

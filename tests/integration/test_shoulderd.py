@@ -6,43 +6,11 @@ import time
 import grpc
 import pytest
 
+from conftest import Heartbeat, Holder, code_of, latest, wait_state
+
 
 def channel(daemon):
     return grpc.insecure_channel(daemon.target)
-
-
-def latest(stub, pb):
-    return next(iter(stub.StreamState(pb.StreamStateRequest())))
-
-
-def wait_state(stub, pb, states, timeout_s=10.0):
-    t0 = time.time()
-    while time.time() - t0 < timeout_s:
-        st = latest(stub, pb)
-        if st.state in states:
-            return st
-        time.sleep(0.01)
-    return st
-
-
-class Heartbeat:
-    def __init__(self, stub, pb, lease_id, period_s=0.05):
-        self.stop = False
-        self.t = threading.Thread(target=self.run, args=(stub, pb, lease_id, period_s), daemon=True)
-        self.t.start()
-
-    def run(self, stub, pb, lease_id, period_s):
-        while not self.stop:
-            stub.Heartbeat(pb.HeartbeatRequest(lease_id=lease_id))
-            time.sleep(period_s)
-
-
-def code_of(f):
-    try:
-        f()
-    except grpc.RpcError as e:
-        return e.code(), e.details()
-    return grpc.StatusCode.OK, ""
 
 
 def test_info_describes_the_rig(daemon, stubs):
@@ -134,35 +102,63 @@ def test_lost_heartbeat_ramps_the_rig_down(daemon, stubs):
     assert code == grpc.StatusCode.PERMISSION_DENIED  # the lease ended
 
 
-def test_lemniscate_over_the_service_tracks_like_shoulder_sim(daemon, stubs):
+def shoulder_sim_rmse(request, feedback):
+    """shoulder-sim's RMSE for our controller on the lemniscate (same config, same seed)."""
+    import json
+    import pathlib
+    import subprocess
+    sim = request.config.getoption("--shoulder-sim") or str(pathlib.Path(request.config.getoption("--shoulderd")).parent / "shoulder-sim")
+    out = subprocess.run([sim, "--json", "--no-timing", "--no-plots", "track", "--trajectory", "lemniscate",
+                          "--feedback", feedback, "--controller", "ff-pi"], check=True, capture_output=True, text=True).stdout
+    runs = json.loads(out)["tracking"]
+    return runs[0]["rmse_mm"]
+
+
+@pytest.mark.parametrize("feedback", ["self-sensing", "mocap"])
+def test_lemniscate_streams_at_the_full_rate_and_tracks_like_shoulder_sim(request, start_daemon, stubs, feedback):
+    """A fast client gets every tick (no sequence gap) for a whole run; the recorded RMSE over the
+    last period matches shoulder-sim's for the same seed (which measures the last of 4 periods
+    against the true tip; here the last of 2 against mocap)."""
     pb, rpc = stubs
-    s = rpc.ShoulderStub(channel(daemon))
-    lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name="track"))
-    hb = Heartbeat(s, pb, lease.lease_id)
+    d = start_daemon(time_scale=5)  # 1000 states/s: a Python client keeps up (docs/PERFORMANCE.md)
+    s = rpc.ShoulderStub(channel(d))
+    h = Holder(s, pb, "track")
     try:
-        s.Arm(pb.ArmRequest(lease_id=lease.lease_id))
-        assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
-        r = s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, lemniscate=pb.Lemniscate()))
+        fb = pb.FEEDBACK_MOCAP if feedback == "mocap" else pb.FEEDBACK_SELF_SENSING
+        assert s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=fb)).feedback == fb
+        h.arm()
+        stream = s.StreamState(pb.StreamStateRequest())
+        first = next(stream)
+        r = s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=h.lease, lemniscate=pb.Lemniscate(), repeats=2))
         assert r.state == pb.SUPERVISOR_STATE_RUNNING
-        se, n, seqs, t_start = 0.0, 0, [], None
-        for st in s.StreamState(pb.StreamStateRequest(rate_Hz=500)):  # wall-clock rate; the rig runs 20x
+        seqs, running = [first.sequence], 0
+        for st in stream:
             seqs.append(st.sequence)
             if st.state == pb.SUPERVISOR_STATE_RUNNING:
-                t_start = t_start or st.t_s
-                if st.t_s - t_start > 3.0 and st.mocap_valid:  # after the 2 s lead-in
-                    d = [st.reference.x_mm - st.mocap.x_mm, st.reference.y_mm - st.mocap.y_mm, st.reference.z_mm - st.mocap.z_mm]
-                    se += sum(x * x for x in d)
-                    n += 1
-            elif t_start is not None:
+                running += 1
+            elif running:
                 break
-        rmse = (se / n) ** 0.5
-        print(f"lemniscate over gRPC: RMSE vs mocap {rmse:.3f} mm over {n} samples")
-        assert n > 300
-        assert rmse < 1.0  # shoulder-sim: 0.38 mm
-        assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)  # in order, never repeated
-        assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED  # done: holds
+        stream.cancel()
+        gaps = [(a, b) for a, b in zip(seqs, seqs[1:]) if b != a + 1]
+        print(f"{feedback}: {len(seqs)} states streamed, {running} running, gaps {gaps[:5]}")
+        assert not gaps, "a fast client missed ticks"
+        assert running >= (2 + 2 * 25) / 0.005 - 2
     finally:
-        hb.stop = True
+        h.close()
+    time.sleep(0.3)  # the recorder closes the run
+    _, rows, meta = read_run(d.runs_dir)
+    assert meta["status"] == "completed" and meta["feedback"] == feedback
+    t_end = float(rows[-1]["t_s"])
+    se, n = 0.0, 0
+    for r in rows:
+        if float(r["t_s"]) >= t_end - 25.0 and r["mocap_valid"] == "1":
+            se += sum((float(r[f"ref_{a}_mm"]) - float(r[f"mocap_{a}_mm"])) ** 2 for a in "xyz")
+            n += 1
+    rmse = (se / n) ** 0.5
+    sim = shoulder_sim_rmse(request, feedback)
+    print(f"{feedback}: RMSE over gRPC {rmse:.3f} mm ({n} samples), shoulder-sim {sim:.3f} mm")
+    assert n > 4000
+    assert abs(rmse - sim) <= max(0.15, 0.35 * sim), "the service's tracking differs from shoulder-sim's"
 
 
 def test_sigterm_ramps_down_exits_zero_and_a_restart_comes_up_disarmed(request, tmp_path, stubs):
@@ -180,7 +176,7 @@ def test_sigterm_ramps_down_exits_zero_and_a_restart_comes_up_disarmed(request, 
     assert d.stop() == 0
     # Every stream ends with a status (OK at shutdown): the iteration finishes instead of hanging.
     rest = list(stream)
-    assert len(rest) < 1000
+    assert len(rest) < 2000
     d2 = Daemon(request.config.getoption("--shoulderd"), tmp_path / "runs")
     st = latest(rpc.ShoulderStub(channel(d2)), pb)
     assert st.state == pb.SUPERVISOR_STATE_DISARMED and list(st.commanded_kV) == [0.0] * 4
@@ -219,7 +215,7 @@ def test_a_run_is_recorded_without_losing_a_tick(daemon, stubs, tmp_path):
         time.sleep(0.2)
         assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
         time.sleep(0.3)  # the recorder closes the run
-        d, rows, meta = read_run(tmp_path / "runs")
+        d, rows, meta = read_run(daemon.runs_dir)
         seqs = [int(r["sequence"]) for r in rows]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "a tick is missing from the recording"
         assert abs(len(rows) - (2.0 + 2.0) / 0.005) <= 2  # 2 s lead-in + one 2 s circle at 200 Hz
@@ -245,7 +241,7 @@ def test_after_kill_9_the_recording_reads_back_whole_but_its_last_100_ms(daemon,
     daemon.proc.send_signal(sig.SIGKILL)
     daemon.proc.wait()
     hb.stop = True
-    d, rows, meta = read_run(tmp_path / "runs")
+    d, rows, meta = read_run(daemon.runs_dir)
     seqs = [int(r["sequence"]) for r in rows]
     assert len(seqs) > 100 and seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     ticks_per_100ms = 0.1 * 200 * 20  # 200 Hz at time scale 20

@@ -155,7 +155,7 @@ void check_interlock(const std::string& script, FaultCode expect, int expect_cha
   s.rig.clear_faults();
   for (int k = 0; k < 10; ++k) s.tick();
   const auto r = s.supervisor.reset("cable reseated");
-  EXPECT_TRUE(r.ok) << r.message;
+  EXPECT_TRUE(r.ok) << r.message();
   EXPECT_EQ(s.supervisor.state(), SupervisorState::kDisarmed);
   EXPECT_TRUE(s.supervisor.arm(fb == rig::Feedback::kSelfSensing, true).ok);
 }

@@ -158,7 +158,7 @@ TEST(SupervisorChecks, LimitsChangeOnlyWhileDisarmedAndNeverAboveTheCeiling) {
   EXPECT_TRUE(r.sup.set_limits(2, {3.0, 50.0}).ok);
   const auto above = r.sup.set_limits(2, {6.0, 50.0});
   EXPECT_FALSE(above.ok);
-  EXPECT_NE(above.message.find("channels.theta1.limit_kV = 6"), std::string::npos) << above.message;
+  EXPECT_NE(above.message().find("channels.theta1.limit_kV = 6"), std::string::npos) << above.message();
   r.run();
   EXPECT_FALSE(r.sup.set_limits(2, {2.0, 50.0}).ok);
   r.tick();

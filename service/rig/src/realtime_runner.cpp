@@ -103,6 +103,7 @@ void RealtimeRunner::run() {
     tick_(missed);
     const std::int64_t done = mono_ns();
     compute_.add(std::chrono::nanoseconds(done - wake));
+    last_compute_ns_.store(static_cast<std::int64_t>(done - wake), std::memory_order_relaxed);
     ticks_.fetch_add(1, std::memory_order_relaxed);
     next += period;
     missed = done > next;  // this tick ran into the next one's deadline

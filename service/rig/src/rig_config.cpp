@@ -46,7 +46,7 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
   }
   RigConfig c;
   if (!root || root.IsNull()) return c;
-  only_keys(root, "", {"rig", "safety", "controller", "sim"});
+  only_keys(root, "", {"rig", "safety", "controller", "sim", "service"});
   if (const auto r = root["rig"]) {
     only_keys(r, "rig", {"l_m_mm", "control_rate_Hz", "tendon_map"});
     c.l_m_mm = number(r["l_m_mm"], "rig.l_m_mm", 10.0, 1000.0, c.l_m_mm);
@@ -116,6 +116,24 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
       c.paper_self_sensing_control_lowpass_tau_s =
           number(p["self_sensing_control_lowpass_tau_s"], "controller.paper.self_sensing_control_lowpass_tau_s", 1e-4,
                  1.0, c.paper_self_sensing_control_lowpass_tau_s);
+    }
+  }
+  if (const auto s = root["service"]) {
+    only_keys(s, "service", {"deadman_s", "motion_limits"});
+    c.deadman_s = number(s["deadman_s"], "service.deadman_s", 0.02, 60.0, c.deadman_s);
+    if (const auto m = s["motion_limits"]) {
+      const std::string p = "service.motion_limits";
+      only_keys(m, p, {"max_speed_mm_per_s", "max_accel_mm_per_s2", "accel_window_s", "max_points",
+                       "sphere_tolerance_mm", "max_duration_s"});
+      auto& ml = c.motion_limits;
+      ml.max_speed_mm_per_s = number(m["max_speed_mm_per_s"], p + ".max_speed_mm_per_s", 0.1, 2000.0, ml.max_speed_mm_per_s);
+      ml.max_accel_mm_per_s2 = number(m["max_accel_mm_per_s2"], p + ".max_accel_mm_per_s2", 0.1, 1e5, ml.max_accel_mm_per_s2);
+      ml.accel_window_s = number(m["accel_window_s"], p + ".accel_window_s", 0.01, 1.0, ml.accel_window_s);
+      const double pts = number(m["max_points"], p + ".max_points", 2, 1e6, static_cast<double>(ml.max_points));
+      require(std::floor(pts) == pts, p + ".max_points", pts, "must be a whole number");
+      ml.max_points = static_cast<std::size_t>(pts);
+      ml.sphere_tolerance_mm = number(m["sphere_tolerance_mm"], p + ".sphere_tolerance_mm", 0.01, 50.0, ml.sphere_tolerance_mm);
+      ml.max_duration_s = number(m["max_duration_s"], p + ".max_duration_s", 1.0, 86400.0, ml.max_duration_s);
     }
   }
   if (const auto s = root["sim"]) {

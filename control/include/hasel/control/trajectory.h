@@ -83,6 +83,23 @@ class Sequenced final : public Trajectory {
   int repeats_;
 };
 
+/// What a submitted trajectory may ask of the arm (shoulderd validates every request against it
+/// before anything moves). Speeds are the tip's along the reference.
+struct MotionLimits {
+  double max_speed_mm_per_s = 100.0;    ///< ~5x the lemniscate's peak; HASELs lag 10 ms ([P] Fig. 3)
+  /// Averaged over `accel_window_s`: a polyline's corner (the star) is a velocity step, which the
+  /// actuators' lag filters anyway; a step up to this size in a window passes.
+  double max_accel_mm_per_s2 = 1000.0;
+  double accel_window_s = 0.1;
+  std::size_t max_points = 100000;      ///< waypoints per request
+  double sphere_tolerance_mm = 1.0;     ///< task-space waypoints: | |p| - l_m | at most this
+  double max_duration_s = 3600.0;       ///< the whole trajectory, repeats included
+};
+
+/// Throws InvalidArgument naming `field`, the time and the value when the trajectory's sampled
+/// speed or windowed acceleration exceeds the limits, or its duration does.
+void check_motion_limits(const Trajectory& t, const MotionLimits& lim, const std::string& field);
+
 /// Point on the sphere from tangent-plane coordinates at the rest pose.
 Eigen::Vector3d project_to_sphere(double u_mm, double v_mm, double l_m_mm);
 

@@ -65,6 +65,29 @@ void refit_paper_model(CalibrationResult& cal, const std::vector<estimation::Sam
                        const ProtocolConfig& cfg);
 CalibrationResult run_calibration(const ProtocolConfig& cfg);
 
+/// One tick of a live calibration (shoulderd's Calibrate): what the loop saw, on mocap feedback.
+struct LiveCalibrationSample {
+  PerChannel sensing_V{};      ///< the lock-in front end's output
+  PerChannel commanded_kV{};
+  PerChannel q_mocap_mm{};     ///< T(x_mocap)
+  double phi_mocap_rad = 0, theta_mocap_rad = 0;
+  bool mocap_valid = false;
+};
+/// The live calibration's covering path (joint space): a spiral out and back over the first 40 %,
+/// then random hops 4 s apart across the workspace disk (28 deg), back at rest at the end. The
+/// same recipe as phases C and D of run_calibration, fitted to `duration_s`.
+std::vector<control::Waypoint> live_calibration_waypoints(double l_m_mm, double duration_s, std::uint64_t seed);
+/// What a live calibration fits and loads.
+struct LiveCalibrationFit {
+  estimation::PolynomialModel model;        ///< lock-in features, inverse-RC transform
+  control::ActuatorInverseModel inverse;
+  safety::SensingExpectation expectation;
+};
+/// Fits from consecutive samples (the first 0.2 s skipped: the front end's fill). Throws
+/// InvalidArgument when there are too few valid samples to fit.
+LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>& samples, const ProtocolConfig& cfg,
+                                        const std::string& sequence_description, std::uint64_t seed);
+
 enum class ControllerKind { kPaper, kFfPi };
 std::string to_string(ControllerKind k);
 std::string to_string(rig::Feedback f);

@@ -3,6 +3,7 @@
 // every state change, limit change, reset and refused command. Written outside the tick by
 // draining the supervisor's lock-free queues; flushed after every drain that wrote anything.
 #include <cstdio>
+#include <functional>
 #include <string>
 
 #include "hasel/safety/supervisor.h"
@@ -17,8 +18,9 @@ class FaultLog {
   FaultLog(const FaultLog&) = delete;
   FaultLog& operator=(const FaultLog&) = delete;
 
-  /// Writes everything queued; returns the number of lines written.
-  std::size_t drain(Supervisor& s);
+  /// Writes everything queued; returns the number of lines written. `sink`, if given, also gets
+  /// each line (a fault's without its black box), for the live event stream.
+  std::size_t drain(Supervisor& s, const std::function<void(const std::string&)>& sink = {});
   const std::string& path() const { return path_; }
 
  private:

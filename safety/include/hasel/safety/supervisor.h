@@ -82,9 +82,14 @@ struct SafetyEvent {
   std::array<char, 96> text{};  ///< reason, NUL-terminated, truncated
 };
 
+/// A command's answer. Fixed capacity: commands run on the loop thread, between ticks, and a
+/// refusal must not allocate there.
 struct CommandResult {
   bool ok = false;
-  std::string message;  ///< why not, naming what failed
+  std::array<char, 160> text{};  ///< why not, naming what failed; NUL-terminated, truncated
+  std::string_view message() const { return text.data(); }
+  static CommandResult accepted() noexcept { return {true, {}}; }
+  [[gnu::format(printf, 1, 2)]] static CommandResult refused(const char* fmt, ...) noexcept;
 };
 
 class Supervisor {

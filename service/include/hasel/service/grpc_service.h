@@ -1,27 +1,48 @@
 #pragma once
 // hasel.shoulder.v1.Shoulder over the gRPC callback API. Reactions never block: commands are
-// queued into the loop and completed by the fan-out thread, which also serves every state
-// subscriber from the loop's latest sample (one write in flight per subscriber, the newest sample
-// wins, the sequence number shows what was dropped) and enforces the lease's dead-man time.
+// queued into the loop and completed by the fan-out thread, which also serves every subscriber
+// (state, events, waveform, calibration progress) from the loop's latest sample: one write in
+// flight per subscriber, the newest sample wins, the sequence number shows what was dropped. It
+// also enforces the lease's dead-man time.
 #include <atomic>
 #include <memory>
 #include <mutex>
 #include <string>
 #include <thread>
 #include <unordered_set>
+#include <vector>
 
-#include "hasel/service/runtime.h"
 #include <grpcpp/health_check_service_interface.h>
 
+#include "hasel/service/auth.h"
+#include "hasel/service/runtime.h"
 #include "hasel/shoulder/v1/shoulder.grpc.pb.h"
 
 namespace hasel::service {
 
-class StateWriter;
+/// What the fan-out thread read this round, shared by every subscriber.
+struct FanoutFrame {
+  const std::vector<StateSample>* new_states = nullptr;  // every tick since the last round, in order
+  bool have_state = false;
+  StateSample state;
+  std::uint64_t state_version = 0;
+  const WaveformSample* waveform = nullptr;  // null when no waveform subscriber or none yet
+  std::uint64_t waveform_version = 0;
+  std::uint64_t last_event = 0;
+  std::chrono::steady_clock::time_point now;
+};
+
+/// A subscriber the fan-out thread serves. finish() may be called from any thread.
+class Subscriber {
+ public:
+  virtual ~Subscriber() = default;
+  virtual void poll(const FanoutFrame& f) = 0;
+  virtual void finish(const grpc::Status& st) = 0;
+};
 
 class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackService {
  public:
-  explicit ShoulderService(Runtime& rt);
+  ShoulderService(Runtime& rt, Authenticator auth);
   ~ShoulderService() override;
 
   void start_fanout();
@@ -31,48 +52,79 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   static constexpr const char* kServiceName = "hasel.shoulder.v1.Shoulder";
   /// Ends every stream with OK and stops the fan-out thread (shutdown path).
   void finish_streams();
+  std::size_t subscribers() const;
 
-  grpc::ServerUnaryReactor* GetInfo(grpc::CallbackServerContext*, const hasel::shoulder::v1::GetInfoRequest*,
+  using CallbackServerContext = grpc::CallbackServerContext;
+  grpc::ServerUnaryReactor* GetInfo(CallbackServerContext*, const hasel::shoulder::v1::GetInfoRequest*,
                                     hasel::shoulder::v1::RigInfo*) override;
   grpc::ServerWriteReactor<hasel::shoulder::v1::RigState>* StreamState(
-      grpc::CallbackServerContext*, const hasel::shoulder::v1::StreamStateRequest*) override;
-  grpc::ServerUnaryReactor* AcquireLease(grpc::CallbackServerContext*, const hasel::shoulder::v1::AcquireLeaseRequest*,
+      CallbackServerContext*, const hasel::shoulder::v1::StreamStateRequest*) override;
+  grpc::ServerWriteReactor<hasel::shoulder::v1::Event>* StreamEvents(
+      CallbackServerContext*, const hasel::shoulder::v1::StreamEventsRequest*) override;
+  grpc::ServerWriteReactor<hasel::shoulder::v1::Waveform>* StreamWaveform(
+      CallbackServerContext*, const hasel::shoulder::v1::StreamWaveformRequest*) override;
+  grpc::ServerUnaryReactor* AcquireLease(CallbackServerContext*, const hasel::shoulder::v1::AcquireLeaseRequest*,
                                          hasel::shoulder::v1::Lease*) override;
-  grpc::ServerUnaryReactor* Heartbeat(grpc::CallbackServerContext*, const hasel::shoulder::v1::HeartbeatRequest*,
+  grpc::ServerUnaryReactor* Heartbeat(CallbackServerContext*, const hasel::shoulder::v1::HeartbeatRequest*,
                                       hasel::shoulder::v1::Lease*) override;
-  grpc::ServerUnaryReactor* ReleaseLease(grpc::CallbackServerContext*, const hasel::shoulder::v1::ReleaseLeaseRequest*,
+  grpc::ServerUnaryReactor* ReleaseLease(CallbackServerContext*, const hasel::shoulder::v1::ReleaseLeaseRequest*,
                                          hasel::shoulder::v1::ReleaseLeaseResponse*) override;
-  grpc::ServerUnaryReactor* Arm(grpc::CallbackServerContext*, const hasel::shoulder::v1::ArmRequest*,
+  grpc::ServerUnaryReactor* StealLease(CallbackServerContext*, const hasel::shoulder::v1::StealLeaseRequest*,
+                                       hasel::shoulder::v1::Lease*) override;
+  grpc::ServerUnaryReactor* Arm(CallbackServerContext*, const hasel::shoulder::v1::ArmRequest*,
                                 hasel::shoulder::v1::CommandResponse*) override;
-  grpc::ServerUnaryReactor* Disarm(grpc::CallbackServerContext*, const hasel::shoulder::v1::DisarmRequest*,
+  grpc::ServerUnaryReactor* Disarm(CallbackServerContext*, const hasel::shoulder::v1::DisarmRequest*,
                                    hasel::shoulder::v1::CommandResponse*) override;
-  grpc::ServerUnaryReactor* RunTrajectory(grpc::CallbackServerContext*, const hasel::shoulder::v1::RunTrajectoryRequest*,
+  grpc::ServerUnaryReactor* RunTrajectory(CallbackServerContext*, const hasel::shoulder::v1::RunTrajectoryRequest*,
                                           hasel::shoulder::v1::CommandResponse*) override;
-  grpc::ServerUnaryReactor* Cancel(grpc::CallbackServerContext*, const hasel::shoulder::v1::CancelRequest*,
+  grpc::ServerUnaryReactor* Cancel(CallbackServerContext*, const hasel::shoulder::v1::CancelRequest*,
                                    hasel::shoulder::v1::CommandResponse*) override;
-  grpc::ServerUnaryReactor* ResetFault(grpc::CallbackServerContext*, const hasel::shoulder::v1::ResetFaultRequest*,
+  grpc::ServerUnaryReactor* ResetFault(CallbackServerContext*, const hasel::shoulder::v1::ResetFaultRequest*,
                                        hasel::shoulder::v1::CommandResponse*) override;
-  grpc::ServerUnaryReactor* EStop(grpc::CallbackServerContext*, const hasel::shoulder::v1::EStopRequest*,
+  grpc::ServerUnaryReactor* Configure(CallbackServerContext*, const hasel::shoulder::v1::ConfigureRequest*,
+                                      hasel::shoulder::v1::ConfigureResponse*) override;
+  grpc::ServerWriteReactor<hasel::shoulder::v1::CalibrationProgress>* Calibrate(
+      CallbackServerContext*, const hasel::shoulder::v1::CalibrateRequest*) override;
+  grpc::ServerUnaryReactor* SetLimits(CallbackServerContext*, const hasel::shoulder::v1::SetLimitsRequest*,
+                                      hasel::shoulder::v1::CommandResponse*) override;
+  grpc::ServerUnaryReactor* EStop(CallbackServerContext*, const hasel::shoulder::v1::EStopRequest*,
                                   hasel::shoulder::v1::CommandResponse*) override;
+  grpc::ServerUnaryReactor* GetFaultLog(CallbackServerContext*, const hasel::shoulder::v1::GetFaultLogRequest*,
+                                        hasel::shoulder::v1::GetFaultLogResponse*) override;
+  grpc::ServerUnaryReactor* ListRuns(CallbackServerContext*, const hasel::shoulder::v1::ListRunsRequest*,
+                                     hasel::shoulder::v1::ListRunsResponse*) override;
+  grpc::ServerWriteReactor<hasel::shoulder::v1::FileChunk>* DownloadRun(
+      CallbackServerContext*, const hasel::shoulder::v1::DownloadRunRequest*) override;
 
-  void unregister(StateWriter* w);
+  void unregister(Subscriber* s);
+  bool add_subscriber(Subscriber* s);  // false: too many
+  Runtime& runtime() { return rt_; }
 
  private:
-  grpc::ServerUnaryReactor* command(grpc::CallbackServerContext* ctx, const std::string& lease_id,
-                                    std::unique_ptr<Command> c, hasel::shoulder::v1::CommandResponse* resp);
-  bool lease_ok(const std::string& id);
+  /// The caller's identity if it authenticates and has at least `min`; else the status to return.
+  std::optional<Identity> authorize(CallbackServerContext* ctx, Role min, grpc::Status& denied) const;
+  /// authorize() plus the lease check, for commands.
+  bool may_command(CallbackServerContext* ctx, const std::string& lease_id, Role min, grpc::Status& denied);
+  grpc::ServerUnaryReactor* command(CallbackServerContext* ctx, const std::string& lease_id, std::unique_ptr<Command> c,
+                                    hasel::shoulder::v1::CommandResponse* resp, Role min = Role::kOperator);
+  std::unique_ptr<control::Trajectory> build_trajectory(const hasel::shoulder::v1::RunTrajectoryRequest& req) const;
   void fanout();
+  std::string lease_name(const Identity& id, const std::string& client_name) const;
 
   Runtime& rt_;
+  Authenticator auth_;
   std::mutex lease_mu_;
   std::string lease_id_, lease_client_;
   std::chrono::steady_clock::time_point lease_beat_{};
-  std::mutex subs_mu_;
-  std::unordered_set<StateWriter*> subs_;
+  mutable std::mutex subs_mu_;
+  std::unordered_set<Subscriber*> subs_;
   std::atomic<bool> running_{false};
-  bool recorded_run_ = false;  // fan-out thread only
+  bool seen_running_ = false;  // fan-out thread only: the open recording has reached Running
   std::atomic<grpc::HealthCheckServiceInterface*> health_{nullptr};
   int health_serving_ = -1;    // fan-out thread only: last status set
+  std::unique_ptr<WaveformSample> wave_;  // fan-out thread only
+  static constexpr std::size_t kMaxPerRound = 4096;
+  std::vector<StateSample> new_states_;   // fan-out thread only
   std::thread fanout_;
 };
 

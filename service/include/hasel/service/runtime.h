@@ -1,19 +1,26 @@
 #pragma once
 // The rig runtime behind shoulderd: the simulated rig (or real drivers), the supervisor, the
-// watchdog, the rig loop on its real-time thread, the state slot the loop publishes into, the
-// command queue into the loop, and the lease. It knows nothing of gRPC: service/src/grpc_service
-// translates between the two.
+// watchdog, the rig loop on its real-time thread, the slots the loop publishes into, the command
+// queue into the loop, the event history and the live calibration. It knows nothing of gRPC:
+// service/src/grpc_service translates between the two.
 //
 // Threads: the loop thread (RealtimeRunner) ticks, and between ticks executes queued commands;
-// the service's fan-out thread reads the state slot, completes commands and checks the lease; gRPC
-// threads only enqueue. The loop thread never takes a lock.
+// the service's fan-out thread reads the slots and completes commands; the log thread drains the
+// supervisor's queues into the safety log and the event history; a calibration thread collects
+// and fits; gRPC threads only enqueue. The loop thread never takes a lock and never frees:
+// whatever a command replaces (trajectory, controller, estimator) goes back inside the command and
+// is destroyed by whoever completes it.
+#include <array>
 #include <atomic>
 #include <boost/lockfree/queue.hpp>
+#include <boost/lockfree/spsc_queue.hpp>
 #include <chrono>
+#include <deque>
 #include <memory>
 #include <mutex>
 #include <optional>
 #include <string>
+#include <thread>
 
 #include "hasel/drivers/sim/sim_rig.h"
 #include "hasel/experiments/protocol.h"
@@ -36,23 +43,73 @@ struct StateSample {
   int latched_channel = -1;
   double compute_s = 0.0;
   std::uint64_t overruns = 0;
+  /// steady_clock time the loop published this sample (tick-to-client latency), ns since epoch.
+  std::int64_t published_ns = 0;
 };
 
-enum class CommandKind : std::uint8_t { kArm, kDisarm, kRun, kCancel, kReset };
+/// One tick's raw sensing block, for the waveform stream. Plain data for the seqlock; copied only
+/// while someone subscribes.
+struct WaveformSample {
+  static constexpr std::size_t kMaxCodes = 4 * 1000;  // 4 channels x one 200 Hz block
+  std::uint64_t sequence = 0;
+  double t_s = 0.0;
+  double sample_rate_Hz = 0.0, volts_per_code = 0.0;
+  std::uint32_t num_samples = 0;  // per channel
+  std::array<std::int16_t, kMaxCodes> codes{};
+};
+
+/// Feedback, controller and gains: what Configure changes.
+struct ControllerSettings {
+  rig::Feedback feedback = rig::Feedback::kSelfSensing;
+  experiments::ControllerKind controller = experiments::ControllerKind::kFfPi;
+  control::FfPiGains ff_pi;
+  control::PaperGainSet paper;
+};
+
+enum class CommandKind : std::uint8_t { kArm, kDisarm, kRun, kCancel, kReset, kConfigure, kCalibrate, kLoadModel, kLimits };
 
 /// A command travelling into the loop and back. Created by a gRPC thread, executed by the loop
 /// thread, completed by the fan-out thread once `done` is set.
 struct Command {
   CommandKind kind = CommandKind::kArm;
-  std::unique_ptr<control::Trajectory> trajectory;  // kRun: built and validated by the caller
+  /// kRun/kCancel/kCalibrate: the new trajectory, built and validated by the caller; afterwards the
+  /// one it replaced.
+  std::unique_ptr<control::Trajectory> trajectory;
+  /// kConfigure/kLoadModel: the new controller (or none to keep it); afterwards the replaced one.
+  std::unique_ptr<control::Controller> controller;
+  /// kLoadModel: the new estimator etc.; afterwards the replaced one.
+  std::unique_ptr<experiments::LiveCalibrationFit> fit;
+  ControllerSettings settings;                       // kConfigure: what is in effect after it
   std::string reason;                                // kReset
-  std::string description;                           // kRun: the request, for meta.json
+  std::string description;                           // kRun/kCalibrate: the request, for meta.json
+  std::size_t channel = 0;                           // kLimits
+  safety::ChannelLimits limits;                      // kLimits
   std::atomic<bool> done{false};
   bool ok = false;
-  std::string message;
+  std::array<char, 160> message{};  // fixed: written on the loop thread
   safety::SupervisorState state_after = safety::SupervisorState::kDisarmed;
-  void* completion = nullptr;  // the transport's handle (a gRPC reactor), opaque here
+  void* completion = nullptr;       // the transport's handle (a gRPC reactor), opaque here
   bool owned_by_submitter = false;  // true: whoever pops it from done must not delete it
+  std::string_view message_view() const { return message.data(); }
+};
+
+/// One entry of the event history (state changes, faults, resets, limits, refusals, leases,
+/// calibration).
+struct EventRecord {
+  std::uint64_t sequence = 0;
+  double wall_time_s = 0.0;
+  std::string kind, from, to, fault, channel, text, json;
+};
+
+/// The live calibration's progress, for the Calibrate stream.
+struct CalibrationProgress {
+  std::uint64_t version = 0;  // bumps on every change
+  std::string phase = "idle";  // idle | moving | fitting | loaded | cancelled | failed
+  double fraction = 0.0;
+  std::uint64_t samples = 0;
+  double test_rmse_phi_deg = 0.0, test_rmse_theta_deg = 0.0;
+  std::string message;
+  bool terminal() const { return phase == "loaded" || phase == "cancelled" || phase == "failed"; }
 };
 
 struct RuntimeConfig {
@@ -60,6 +117,7 @@ struct RuntimeConfig {
   double time_scale = 1.0;
   double deadman_s = 0.25;
   rig::Feedback feedback = rig::Feedback::kSelfSensing;
+  control::MotionLimits motion_limits;
   std::string runs_dir = "runs";
 };
 
@@ -80,22 +138,51 @@ class Runtime {
   void deadman_expired() noexcept { supervisor_->deadman_expired(); }
 
   bool latest(StateSample& out, std::uint64_t* version = nullptr) const { return slot_.read(out, version); }
-  /// Completed commands come back through here (fan-out thread).
+  /// Every tick's sample in order, for the fan-out thread (the one consumer). The loop pushes
+  /// wait-free; when the consumer falls 4096 ticks behind, the loop drops (subscribers see a gap).
+  bool pop_state(StateSample& out) { return state_q_->pop(out); }
+  bool latest_waveform(WaveformSample& out, std::uint64_t* version = nullptr) const {
+    return wave_slot_.read(out, version);
+  }
+  /// The loop copies the raw block only while this is non-zero.
+  void add_waveform_subscriber(int delta) { wave_subs_.fetch_add(delta, std::memory_order_relaxed); }
+  /// Completed commands come back through here (fan-out thread). Call completed() on each.
   bool pop_done(Command*& c) { return done_.pop(c); }
+  /// Fan-out thread: the side effects of a completed command (settings now in effect).
+  void completed(const Command& c);
 
   const RuntimeConfig& config() const { return cfg_; }
-  const experiments::CalibrationResult& calibration() const { return *cal_; }
   const rig::RealtimeRunner& runner() const { return *runner_; }
   Recorder& recorder() { return *recorder_; }
+  const std::string& fault_log_path() const { return log_->path(); }
   /// meta.json for a run, without its status (the recorder adds it).
   std::string run_meta(const std::string& trajectory) const;
   double l_m_mm() const { return cfg_.protocol.loop.l_m_mm; }
-  /// The loop's current pose estimate for a lead-in (fan-out thread; from the slot).
+  /// The loop's current pose estimate for a lead-in (any thread; from the slot).
   EulerAngles current_pose() const;
+
+  /// Settings in effect, and a copy of the loaded estimator's metrics and provenance.
+  ControllerSettings settings() const;
+  estimation::FitMetrics estimator_metrics() const;
+  std::string estimator_json() const;
+  /// Builds the controller `s` asks for, with the loaded inverse model (any non-loop thread).
+  std::unique_ptr<control::Controller> build_controller(const ControllerSettings& s) const;
+
+  /// Event history: appends (any thread) and reads the events after `after_sequence`.
+  void post_event(const std::string& kind, const std::string& text);
+  std::vector<EventRecord> events_after(std::uint64_t after_sequence, std::size_t max) const;
+  std::uint64_t last_event_sequence() const;
+
+  /// Starts a live calibration: the caller has checked the lease. Returns "" when started, else why
+  /// not (another is running, or bad arguments). Progress through calibration_progress().
+  std::string start_calibration(double duration_s, std::uint64_t seed);
+  CalibrationProgress calibration_progress() const;
 
  private:
   void tick(bool missed);
   void execute(Command& c);
+  void calibration_worker(double duration_s, std::uint64_t seed);
+  void set_progress(const std::function<void(CalibrationProgress&)>& f);
 
   RuntimeConfig cfg_;
   std::unique_ptr<experiments::CalibrationResult> cal_;
@@ -104,18 +191,45 @@ class Runtime {
   std::unique_ptr<safety::Supervisor> supervisor_;
   std::unique_ptr<rig::RigLoop> loop_;
   std::unique_ptr<estimation::LockInFrontEnd> fe_;
-  std::unique_ptr<control::FfPiController> controller_;
-  std::unique_ptr<control::Trajectory> trajectory_;
+  std::unique_ptr<experiments::LiveCalibrationFit> model_;  // loop-owned after start()
+  std::unique_ptr<control::Controller> controller_;        // loop-owned after start()
+  std::unique_ptr<control::Trajectory> trajectory_;        // loop-owned after start()
   std::unique_ptr<rig::RealtimeRunner> runner_;
   std::unique_ptr<safety::FaultLog> log_;
   std::unique_ptr<Recorder> recorder_;
   rig::SeqlockSlot<StateSample> slot_;
+  std::unique_ptr<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<4096>>> state_q_;
+  rig::SeqlockSlot<WaveformSample> wave_slot_;
+  std::unique_ptr<WaveformSample> wave_scratch_;
+  std::atomic<int> wave_subs_{0};
   boost::lockfree::queue<Command*, boost::lockfree::capacity<64>> commands_;
   boost::lockfree::queue<Command*, boost::lockfree::capacity<64>> done_;
-  boost::lockfree::queue<control::Trajectory*, boost::lockfree::capacity<64>> retired_;
   rig::TickRecord rec_;
   std::atomic<bool> log_thread_running_{false};
   std::thread log_thread_;
+
+  // Settings and the loaded model's description, for readers off the loop (guarded).
+  mutable std::mutex settings_mu_;
+  ControllerSettings settings_;
+  estimation::FitMetrics metrics_;
+  std::string estimator_json_;
+  control::ActuatorInverseModel inverse_;  // a copy of the loaded one, to build controllers
+
+  // Events.
+  mutable std::mutex ev_mu_;
+  std::deque<EventRecord> events_;
+  std::uint64_t ev_seq_ = 0;
+
+  // Live calibration. The loop pushes a sample per Running tick while calibrating_ (loop thread
+  // only) and reports the end in cal_end_: 1 completed, 2 stopped early.
+  bool calibrating_ = false;
+  rig::Feedback feedback_before_cal_ = rig::Feedback::kSelfSensing;
+  std::unique_ptr<boost::lockfree::spsc_queue<experiments::LiveCalibrationSample, boost::lockfree::capacity<16384>>> cal_q_;
+  std::atomic<int> cal_end_{0};
+  std::atomic<bool> cal_busy_{false};
+  std::thread cal_thread_;
+  mutable std::mutex cal_mu_;
+  CalibrationProgress progress_;
 };
 
 }  // namespace hasel::service

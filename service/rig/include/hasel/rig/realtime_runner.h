@@ -59,6 +59,8 @@ class RealtimeRunner {
   std::uint64_t overruns() const { return overruns_.load(std::memory_order_relaxed); }
   const LatencyHistogram& wake_jitter() const { return jitter_; }
   const LatencyHistogram& compute_time() const { return compute_; }
+  /// The last finished tick's compute time (the one running now is not known yet).
+  double last_compute_s() const { return static_cast<double>(last_compute_ns_.load(std::memory_order_relaxed)) * 1e-9; }
   std::chrono::nanoseconds wall_period() const { return wall_period_; }
 
  private:
@@ -69,6 +71,7 @@ class RealtimeRunner {
   std::atomic<bool> running_{false};
   std::atomic<std::uint64_t> ticks_{0}, overruns_{0};
   LatencyHistogram jitter_, compute_;
+  std::atomic<std::int64_t> last_compute_ns_{0};
   std::thread thread_;
   std::vector<std::string> warnings_;
   std::atomic<bool> started_{false};

@@ -9,6 +9,7 @@
 #include "hasel/common/channels.h"
 #include "hasel/control/controller.h"
 #include "hasel/control/kinematics.h"
+#include "hasel/control/trajectory.h"
 #include "hasel/safety/supervisor.h"
 
 namespace hasel::rig {
@@ -28,6 +29,8 @@ struct RigConfig {
   double paper_self_sensing_control_lowpass_tau_s = 0.01;
   safety::SafetyThresholds thresholds;
   std::uint64_t sim_seed = 1;
+  double deadman_s = 0.25;               ///< service.deadman_s: lease heartbeat timeout
+  control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts
 };
 
 /// Throws InvalidArgument naming the key; IoError when the file cannot be read or parsed.

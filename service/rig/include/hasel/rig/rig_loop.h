@@ -68,6 +68,8 @@ class RigLoop {
   bool tick(TickRecord& out);
 
   const RigLoopConfig& config() const { return cfg_; }
+  /// The last tick's raw sensing block (the waveform stream copies it out).
+  const drivers::SensingBlock& last_block() const { return block_; }
 
  private:
   drivers::SensingDaq& daq_;
