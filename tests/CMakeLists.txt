@@ -34,3 +34,6 @@ add_test(NAME integration.shoulderd
           --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>)
 set_tests_properties(integration.shoulderd PROPERTIES LABELS integration TIMEOUT 600 RUN_SERIAL TRUE
   ENVIRONMENT "PYTHONPATH=${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
+
+set(HASEL_TEST_LIBS hasel::service)
+hasel_test(service_unit_tests unit unit/auth_test.cpp)

@@ -331,6 +331,7 @@ std::vector<control::Waypoint> live_calibration_waypoints(double l_m, double dur
   const int hops = std::max(1, static_cast<int>((duration_s - spiral_s - 0.5) / 4.0) - 1);
   const auto h = random_waypoints(seed * 104729 + 5, hops, 4.0, 28.0);
   for (std::size_t i = 1; i < h.size(); ++i) w.push_back({spiral_s + 0.5 + h[i].t_s, h[i].phi_rad, h[i].theta_rad});
+  if (w.back().t_s < duration_s - 1e-9) w.push_back({duration_s, 0.0, 0.0});  // at rest until the end
   return w;
 }
 

@@ -534,6 +534,7 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
   const auto& p = cfg.protocol;
   const auto s = rt_.settings();
   const auto m = rt_.estimator_metrics();
+  const auto limits = rt_.channel_limits();
   info->set_software_version(p.software_version);
   info->set_api_version("hasel.shoulder.v1");
   info->set_backend("sim");
@@ -542,8 +543,8 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
     ch->set_name(std::string(kChannelNames[i]));
     ch->set_amplifier(p.rig.amplifier[i].model);
     ch->set_amplifier_gain_v_per_v(p.rig.amplifier[i].gain_V_per_V);
-    ch->set_limit_kv(p.supervisor.output.channel[i].limit_kV);
-    ch->set_slew_kv_per_s(p.supervisor.output.channel[i].slew_kV_per_s);
+    ch->set_limit_kv(limits[i].limit_kV);
+    ch->set_slew_kv_per_s(limits[i].slew_kV_per_s);
   }
   info->set_l_m_mm(p.loop.l_m_mm);
   info->set_r_t_mm(p.loop.tendon_map.r_t_mm);

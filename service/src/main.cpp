@@ -6,6 +6,7 @@
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <csignal>
 #include <cstdio>
 #include <fstream>
@@ -20,6 +21,23 @@ namespace {
 bool is_loopback(const std::string& host) {
   return host == "127.0.0.1" || host == "localhost" || host == "[::1]" || host.rfind("127.", 0) == 0;
 }
+/// Server reflection on or off. Linking libgrpc++_reflection registers its plugin for every server
+/// at static-initialisation time, so "off" has to take it out again; "on" adds it if it is missing.
+class ReflectionOption final : public grpc::ServerBuilderOption {
+ public:
+  explicit ReflectionOption(bool on) : on_(on) {}
+  void UpdateArguments(grpc::ChannelArguments*) override {}
+  void UpdatePlugins(std::vector<std::unique_ptr<grpc::ServerBuilderPlugin>>* plugins) override {
+    const std::string name = grpc::reflection::ProtoServerReflectionPlugin().name();
+    auto it = std::find_if(plugins->begin(), plugins->end(), [&](const auto& p) { return p->name() == name; });
+    if (!on_ && it != plugins->end()) plugins->erase(it);
+    if (on_ && it == plugins->end()) plugins->push_back(std::make_unique<grpc::reflection::ProtoServerReflectionPlugin>());
+  }
+
+ private:
+  bool on_;
+};
+
 std::string read_file(const std::string& flag, const std::string& path) {
   std::ifstream f(path);
   if (!f) throw hasel::IoError(flag + ": cannot read '" + path + "'");
@@ -93,7 +111,6 @@ int main(int argc, char** argv) {
     service.start_fanout();
 
     grpc::EnableDefaultHealthCheckService(true);
-    if (reflection) grpc::reflection::InitProtoReflectionServerBuilderPlugin();
     std::shared_ptr<grpc::ServerCredentials> creds = grpc::InsecureServerCredentials();
     if (tls) {
       grpc::SslServerCredentialsOptions opts(tls_client_ca.empty()
@@ -107,6 +124,7 @@ int main(int argc, char** argv) {
     int port = 0;
     builder.AddListeningPort(listen, creds, &port);
     builder.RegisterService(&service);
+    builder.SetOption(std::make_unique<ReflectionOption>(reflection));
     // 100 000 waypoints are ~3.3 MB on the wire; anything larger is refused by gRPC with
     // RESOURCE_EXHAUSTED before it reaches us.
     builder.SetMaxReceiveMessageSize(4 * 1024 * 1024);

@@ -52,6 +52,7 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
   metrics_ = model_->model.metrics();
   estimator_json_ = model_->model.to_json();
   inverse_ = model_->inverse;
+  for (std::size_t i = 0; i < kNumChannels; ++i) limits_[i] = p.supervisor.output.channel[i];
   controller_ = build_controller(settings_);
   loop_->set_front_end(fe_.get());
   loop_->set_estimator(&model_->model);
@@ -100,6 +101,10 @@ ControllerSettings Runtime::settings() const {
   std::lock_guard<std::mutex> lock(settings_mu_);
   return settings_;
 }
+std::array<safety::ChannelLimits, kNumChannels> Runtime::channel_limits() const {
+  std::lock_guard<std::mutex> lock(settings_mu_);
+  return limits_;
+}
 estimation::FitMetrics Runtime::estimator_metrics() const {
   std::lock_guard<std::mutex> lock(settings_mu_);
   return metrics_;
@@ -129,9 +134,9 @@ std::string Runtime::run_meta(const std::string& trajectory) const {
     j["controller"] = {{"name", "paper"}, {"gains", g}};
   }
   auto ch = nlohmann::ordered_json::array();
+  const auto limits = channel_limits();
   for (std::size_t i = 0; i < kNumChannels; ++i)
-    ch.push_back({{"name", kChannelNames[i]}, {"limit_kV", supervisor_->config().output.channel[i].limit_kV},
-                  {"slew_kV_per_s", supervisor_->config().output.channel[i].slew_kV_per_s},
+    ch.push_back({{"name", kChannelNames[i]}, {"limit_kV", limits[i].limit_kV}, {"slew_kV_per_s", limits[i].slew_kV_per_s},
                   {"amplifier_gain_V_per_V", p.rig.amplifier[i].gain_V_per_V}});
   j["rig"] = {{"l_m_mm", p.loop.l_m_mm}, {"r_t_mm", p.loop.tendon_map.r_t_mm}, {"q_t_mm", p.loop.tendon_map.q_t_mm},
               {"loop_rate_Hz", 1.0 / p.loop.tick_s}, {"channels", ch}, {"seed", p.rig.seed}};
@@ -243,6 +248,10 @@ void Runtime::completed(const Command& c) {
   if (c.kind == CommandKind::kConfigure) {
     std::lock_guard<std::mutex> lock(settings_mu_);
     settings_ = c.settings;
+  }
+  if (c.kind == CommandKind::kLimits) {
+    std::lock_guard<std::mutex> lock(settings_mu_);
+    limits_[c.channel] = c.limits;
   }
   // kLoadModel: the model description was updated by the calibration thread after completion.
 }

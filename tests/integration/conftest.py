@@ -18,8 +18,9 @@ def pytest_addoption(parser):
 class Daemon:
     def __init__(self, binary, runs_dir, time_scale=20.0, args=(), expect_fail=False):
         self.runs_dir = pathlib.Path(runs_dir)
+        listen = [] if "--listen" in args else ["--listen", "127.0.0.1:0"]
         self.proc = subprocess.Popen(
-            [binary, "--listen", "127.0.0.1:0", "--time-scale", str(time_scale), "--runs-dir", str(runs_dir), *args],
+            [binary, *listen, "--time-scale", str(time_scale), "--runs-dir", str(runs_dir), *args],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.target = None
         if expect_fail:

@@ -81,3 +81,42 @@ TEST(Trajectory, RejectsBadInputNamingTheField) {
 }
 
 }  // namespace
+
+namespace {
+std::string limit_error(const Trajectory& t, const MotionLimits& l) {
+  try {
+    check_motion_limits(t, l, "trajectory");
+  } catch (const hasel::InvalidArgument& e) {
+    return e.what();
+  }
+  return "accepted";
+}
+}  // namespace
+
+TEST(MotionLimits, TheEvaluationTrajectoriesPassTheDefaults) {
+  const MotionLimits lim;
+  EXPECT_EQ(limit_error(*make_lemniscate(kLm), lim), "accepted");
+  EXPECT_EQ(limit_error(*make_star(kLm), lim), "accepted");  // polyline corners: a windowed step
+  EXPECT_EQ(limit_error(*make_goto(kLm, {}, {0.5, -0.5}, 2.0), lim), "accepted");
+}
+
+TEST(MotionLimits, TooFastTooSharpOrTooLongIsRejectedNamingWhatAndWhen) {
+  MotionLimits lim;
+  // A 35 mm lemniscate in 1 s: ~220 mm/s peak.
+  const auto fast = make_lemniscate(kLm, {1.0, 35.0, 15.0});
+  const auto e = limit_error(*fast, lim);
+  EXPECT_NE(e.find("trajectory.speed_mm_per_s"), std::string::npos) << e;
+  EXPECT_NE(e.find("max_speed_mm_per_s"), std::string::npos) << e;
+  EXPECT_NE(e.find("at t_s"), std::string::npos) << e;
+  lim.max_speed_mm_per_s = 1000.0;
+  const auto a = limit_error(*fast, lim);  // speed now fine; the lobes' curvature is not
+  EXPECT_NE(a.find("trajectory.accel_mm_per_s2"), std::string::npos) << a;
+  lim.max_duration_s = 10.0;
+  EXPECT_NE(limit_error(*make_hold(kLm, 0, 0, 20.0), lim).find("trajectory.duration_s = 20"), std::string::npos);
+}
+
+TEST(MotionLimits, AStepInTheWaypointsIsRejected) {
+  // 30 deg in 50 ms: far over both limits.
+  const auto t = make_waypoints(kLm, {{0.0, 0.0, 0.0}, {0.05, 0.0, 0.5}, {1.0, 0.0, 0.5}});
+  EXPECT_NE(limit_error(*t, {}).find("trajectory.speed_mm_per_s"), std::string::npos);
+}

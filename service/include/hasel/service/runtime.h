@@ -164,6 +164,8 @@ class Runtime {
   /// Settings in effect, and a copy of the loaded estimator's metrics and provenance.
   ControllerSettings settings() const;
   estimation::FitMetrics estimator_metrics() const;
+  /// The channel limits in effect (SetLimits changes them).
+  std::array<safety::ChannelLimits, kNumChannels> channel_limits() const;
   std::string estimator_json() const;
   /// Builds the controller `s` asks for, with the loaded inverse model (any non-loop thread).
   std::unique_ptr<control::Controller> build_controller(const ControllerSettings& s) const;
@@ -214,6 +216,7 @@ class Runtime {
   estimation::FitMetrics metrics_;
   std::string estimator_json_;
   control::ActuatorInverseModel inverse_;  // a copy of the loaded one, to build controllers
+  std::array<safety::ChannelLimits, kNumChannels> limits_{};
 
   // Events.
   mutable std::mutex ev_mu_;
