@@ -1,10 +1,40 @@
 #!/usr/bin/env bash
-# Builds and starts the main job on the simulated rig. Until shoulderd exists (issue 4), the main job
-# is the paper's whole experiment: `shoulder-sim paper`, which prints the results table and writes
-# the run files and figures under runs/.
+# Builds and starts the main job on the simulated rig: shoulderd, serving hasel.shoulder.v1 on
+# 127.0.0.1:50051 (override with --listen HOST:PORT; any shoulderd flag passes through). It
+# calibrates the simulated rig in virtual time (a few seconds), prints how to connect and
+# `listening on HOST:PORT`, and serves until Ctrl-C (which ramps the rig down and exits 0).
+# The paper's whole experiment is `build/bin/shoulder-sim paper --out runs` (docs/EXPERIMENTS.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 cmake -S . -B build -G Ninja -DPython3_EXECUTABLE=/usr/bin/python3 >/dev/null
-cmake --build build -j "$(nproc)" --target shoulder-sim
-exec build/bin/shoulder-sim paper --out runs "$@"
+cmake --build build -j "$(nproc)" --target shoulderd hasel_proto_python
+
+listen="127.0.0.1:50051"
+args=("$@")
+for ((i = 0; i < ${#args[@]}; i++)); do
+  [[ "${args[$i]}" == "--listen" && $((i + 1)) -lt ${#args[@]} ]] && listen="${args[$((i + 1))]}"
+  [[ "${args[$i]}" == --listen=* ]] && listen="${args[$i]#--listen=}"
+done
+has_listen=0 has_runs=0
+for a in "$@"; do
+  [[ "$a" == --listen* ]] && has_listen=1
+  [[ "$a" == --runs-dir* ]] && has_runs=1
+done
+extra=()
+[[ $has_listen == 0 ]] && extra+=(--listen "$listen")
+[[ $has_runs == 0 ]] && extra+=(--runs-dir runs)
+
+cat <<MSG
+shoulderd on the simulated rig. Connect from Python (Debian's /usr/bin/python3):
+
+  PYTHONPATH=$PWD/build/python /usr/bin/python3
+  >>> import grpc
+  >>> from hasel.shoulder.v1 import shoulder_pb2 as pb, shoulder_pb2_grpc as rpc
+  >>> rig = rpc.ShoulderStub(grpc.insecure_channel("$listen"))
+  >>> rig.GetInfo(pb.GetInfoRequest())
+  >>> next(iter(rig.StreamState(pb.StreamStateRequest(rate_Hz=10))))
+
+The API, roles, TLS and examples: docs/SERVICE.md. Recordings and the safety log go to runs/.
+MSG
+exec build/bin/shoulderd "${extra[@]}" "$@"

@@ -470,7 +470,9 @@ void ShoulderService::fanout() {
       std::lock_guard<std::mutex> lock(subs_mu_);
       for (auto* w : subs_) w->poll(f);
     }
-    std::this_thread::sleep_for(std::chrono::microseconds(250));
+    // Until the loop publishes again (or 1 ms: commands, the dead-man and shutdown still run when
+    // the loop is stopped).
+    rt_.wait_published(std::chrono::microseconds(1000));
   }
 }
 

@@ -338,6 +338,7 @@ std::string Runtime::start_calibration(double duration_s, std::uint64_t seed) {
   post_event("calibration", c->description);
   cal_thread_ = std::thread([this, c, duration_s, seed] {
     std::unique_ptr<Command> own(c);
+    // done is set by the loop, or by stop() for a command the loop never ran.
     while (!c->done.load(std::memory_order_acquire)) std::this_thread::sleep_for(std::chrono::milliseconds(1));
     if (!c->ok) {
       set_progress([&](CalibrationProgress& p) { p.phase = "failed"; p.message = std::string(c->message_view()); });
@@ -361,7 +362,7 @@ void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
     while (cal_q_->pop(s)) samples.push_back(s);
   };
   int end = 0;
-  while ((end = cal_end_.load(std::memory_order_acquire)) == 0) {
+  while ((end = cal_end_.load(std::memory_order_acquire)) == 0 && runner_->running()) {
     drain();
     const double f = std::min(1.0, static_cast<double>(samples.size()) * cfg_.protocol.loop.tick_s / total_s);
     set_progress([&](CalibrationProgress& p) {
@@ -403,14 +404,32 @@ void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
   const auto metrics = c->fit->model.metrics();
   const auto json = c->fit->model.to_json();
   const auto inverse = c->fit->inverse;
+  control::ActuatorInverseModel model_inverse_before;
   {
     std::lock_guard<std::mutex> lock(settings_mu_);
+    model_inverse_before = inverse_;
     inverse_ = inverse;  // controllers built from now on use the new inverse model
   }
   auto s = settings();
   if (s.controller == experiments::ControllerKind::kFfPi) c->controller = build_controller(s);
-  while (!submit(c)) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  // The loop may be stopping (shutdown): then the command is answered as refused by stop().
+  while (!submit(c)) {
+    if (!runner_->running()) return;
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
   while (!c->done.load(std::memory_order_acquire)) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  if (!c->ok) {
+    {
+      std::lock_guard<std::mutex> lock(settings_mu_);
+      inverse_ = model_inverse_before;
+    }
+    set_progress([&](CalibrationProgress& p) {
+      p.phase = "failed";
+      p.message = "fitted, but not loaded: " + std::string(c->message_view());
+    });
+    post_event("calibration", "fitted, not loaded: " + std::string(c->message_view()));
+    return;
+  }
   {
     std::lock_guard<std::mutex> lock(settings_mu_);
     metrics_ = metrics;
@@ -571,6 +590,8 @@ void Runtime::tick(bool missed) {
                        std::chrono::steady_clock::now().time_since_epoch()).count();
   slot_.publish(s);
   state_q_->push(s);  // wait-free; full means the fan-out thread is behind: subscribers see a gap
+  // Wake the fan-out thread: a futex wake at most, never a wait (released only when taken).
+  if (!signalled_.exchange(true, std::memory_order_acq_rel)) published_.release();
   if (s.state == safety::SupervisorState::kRunning) recorder_->push(s);  // wait-free
 
   if (wave_subs_.load(std::memory_order_relaxed) > 0) {

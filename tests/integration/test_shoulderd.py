@@ -211,14 +211,16 @@ def test_a_run_is_recorded_without_losing_a_tick(daemon, stubs, tmp_path):
     try:
         s.Arm(pb.ArmRequest(lease_id=lease.lease_id))
         assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
-        s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, circle=pb.Circle(period_s=2, radius_mm=10)))
+        time.sleep(0.15)  # 3 s of rig time: the arm settles after arming
+        # A gentle circle (16 mm/s): the point is the recording, not the tracking.
+        s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=lease.lease_id, circle=pb.Circle(period_s=4, radius_mm=10)))
         time.sleep(0.2)
         assert wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
         time.sleep(0.3)  # the recorder closes the run
         d, rows, meta = read_run(daemon.runs_dir)
         seqs = [int(r["sequence"]) for r in rows]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "a tick is missing from the recording"
-        assert abs(len(rows) - (2.0 + 2.0) / 0.005) <= 2  # 2 s lead-in + one 2 s circle at 200 Hz
+        assert abs(len(rows) - (2.0 + 4.0) / 0.005) <= 2  # 2 s lead-in + one 4 s circle at 200 Hz
         assert all(r["state"] == "running" for r in rows)
         assert meta["status"] == "completed" and meta["dropped_samples"] == 0
         assert "circle" in meta["trajectory"] and meta["estimator"]["format"] == "hasel.polynomial_model/1"

@@ -19,6 +19,7 @@
 #include <memory>
 #include <mutex>
 #include <optional>
+#include <semaphore>
 #include <string>
 #include <thread>
 
@@ -141,6 +142,13 @@ class Runtime {
   /// Every tick's sample in order, for the fan-out thread (the one consumer). The loop pushes
   /// wait-free; when the consumer falls 4096 ticks behind, the loop drops (subscribers see a gap).
   bool pop_state(StateSample& out) { return state_q_->pop(out); }
+  /// The fan-out thread's wake-up: returns once the loop has published since the last call, or
+  /// after `timeout`. The loop's side never blocks (it signals only when the last signal was taken).
+  bool wait_published(std::chrono::microseconds timeout) {
+    const bool got = published_.try_acquire_for(timeout);
+    signalled_.store(false, std::memory_order_release);
+    return got;
+  }
   bool latest_waveform(WaveformSample& out, std::uint64_t* version = nullptr) const {
     return wave_slot_.read(out, version);
   }
@@ -153,6 +161,7 @@ class Runtime {
 
   const RuntimeConfig& config() const { return cfg_; }
   const rig::RealtimeRunner& runner() const { return *runner_; }
+  void reset_loop_statistics() { runner_->reset_statistics(); }
   Recorder& recorder() { return *recorder_; }
   const std::string& fault_log_path() const { return log_->path(); }
   /// meta.json for a run, without its status (the recorder adds it).
@@ -200,6 +209,8 @@ class Runtime {
   std::unique_ptr<safety::FaultLog> log_;
   std::unique_ptr<Recorder> recorder_;
   rig::SeqlockSlot<StateSample> slot_;
+  std::binary_semaphore published_{0};
+  std::atomic<bool> signalled_{false};
   std::unique_ptr<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<4096>>> state_q_;
   rig::SeqlockSlot<WaveformSample> wave_slot_;
   std::unique_ptr<WaveformSample> wave_scratch_;

@@ -62,6 +62,12 @@ class RealtimeRunner {
   /// The last finished tick's compute time (the one running now is not known yet).
   double last_compute_s() const { return static_cast<double>(last_compute_ns_.load(std::memory_order_relaxed)) * 1e-9; }
   std::chrono::nanoseconds wall_period() const { return wall_period_; }
+  /// Clears the histograms (benchmarks: one phase at a time). A tick finishing meanwhile may be
+  /// counted in either phase.
+  void reset_statistics() noexcept {
+    jitter_.reset();
+    compute_.reset();
+  }
 
  private:
   void run();
