@@ -73,8 +73,10 @@ Authenticator Authenticator::from_yaml(const std::string& text, const std::strin
     else if (role == "admin") en.role = Role::kAdmin;
     else throw InvalidArgument(field_message(at + ".role", role, "must be observer, operator or admin"));
     // The value is not echoed: a token must not end up in a log.
-    require(en.token.size() >= 16, at + ".token", "(" + std::to_string(en.token.size()) + " characters)",
-            "must be at least 16 characters");
+    // (Built with append: GCC 12's -Wrestrict misfires on "(" + std::to_string(n) + ...)
+    std::string length = "(";
+    length.append(std::to_string(en.token.size())).append(" characters)");
+    require(en.token.size() >= 16, at + ".token", length, "must be at least 16 characters");
     require(names.insert(en.name).second, at + ".name", en.name, "duplicate name");
     require(tokens.insert(en.token).second, at + ".token", "(hidden)", "duplicate token");
     a.entries_.push_back(std::move(en));

@@ -229,7 +229,7 @@ def test_a_run_is_recorded_without_losing_a_tick(daemon, stubs, tmp_path):
         hb.stop = True
 
 
-def test_after_kill_9_the_recording_reads_back_whole_but_its_last_100_ms(daemon, stubs, tmp_path):
+def test_after_kill_9_the_recording_reads_back_whole_but_its_last_100_ms(request, daemon, stubs, tmp_path):
     import signal as sig
     pb, rpc = stubs
     s = rpc.ShoulderStub(channel(daemon))
@@ -250,6 +250,59 @@ def test_after_kill_9_the_recording_reads_back_whole_but_its_last_100_ms(daemon,
     print(f"kill -9: last recorded tick {seqs[-1]}, last streamed tick {seq_at_kill}")
     assert seqs[-1] >= seq_at_kill - ticks_per_100ms
     assert meta["status"] == "running"  # it never got to write a final status
+    # A restart after the kill comes up disarmed at 0 V, with the old run still on disk.
+    from conftest import Daemon
+    d2 = Daemon(request.config.getoption("--shoulderd"), daemon.runs_dir)
+    try:
+        st = latest(rpc.ShoulderStub(channel(d2)), pb)
+        assert st.state == pb.SUPERVISOR_STATE_DISARMED and list(st.commanded_kV) == [0.0] * 4
+        runs = rpc.ShoulderStub(channel(d2)).ListRuns(pb.ListRunsRequest()).runs
+        assert [r.run_id for r in runs] == [d.name] and runs[0].status == "running"
+    finally:
+        assert d2.stop() == 0
+
+
+HOLDER_SCRIPT = """
+import sys, time, grpc
+from hasel.shoulder.v1 import shoulder_pb2 as pb, shoulder_pb2_grpc as rpc
+s = rpc.ShoulderStub(grpc.insecure_channel(sys.argv[1]))
+lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name="doomed")).lease_id
+s.Arm(pb.ArmRequest(lease_id=lease))
+print("armed", flush=True)
+while True:
+    s.Heartbeat(pb.HeartbeatRequest(lease_id=lease))
+    time.sleep(0.05)
+"""
+
+
+def test_killing_the_holders_process_ramps_the_rig_down(daemon, stubs):
+    import os
+    import signal as sig
+    import subprocess
+    import sys
+    pb, rpc = stubs
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER_SCRIPT, daemon.target], stdout=subprocess.PIPE, text=True,
+                              env=os.environ)
+    try:
+        assert holder.stdout.readline().strip() == "armed"
+        obs = rpc.ShoulderStub(channel(daemon))
+        assert wait_state(obs, pb, {pb.SUPERVISOR_STATE_ARMED}).state == pb.SUPERVISOR_STATE_ARMED
+        time.sleep(0.3)
+        assert max(latest(obs, pb).commanded_kV) > 0.5
+        holder.send_signal(sig.SIGKILL)
+        t0 = time.time()
+        st = wait_state(obs, pb, {pb.SUPERVISOR_STATE_FAULT})
+        print(f"holder killed: deadman latched after {time.time() - t0:.3f} s wall (configured 0.25 s)")
+        assert st.latched_fault == "deadman"
+        t0 = time.time()
+        while max(latest(obs, pb).commanded_kV) > 0.0 and time.time() - t0 < 10:
+            time.sleep(0.01)
+        assert max(latest(obs, pb).commanded_kV) == 0.0  # ramped down
+        # The lease ended: another client may take it.
+        assert obs.AcquireLease(pb.AcquireLeaseRequest(client_name="next")).lease_id
+    finally:
+        holder.kill()
+        holder.wait()
 
 
 def health(daemon, service):
