@@ -402,9 +402,10 @@ void ShoulderService::fanout() {
       if (c->owned_by_submitter) continue;
       std::unique_ptr<Command> own(c);  // frees whatever the command replaced, here, not in the loop
       auto* cmp = static_cast<Completion*>(c->completion);
+      std::string run_id;
       if (c->kind == CommandKind::kRun && c->ok) {
         // The loop is already pushing this run's ticks; the recorder holds them until the file is open.
-        rt_.recorder().begin_run(rt_.run_meta(c->description));
+        run_id = rt_.recorder().begin_run(rt_.run_meta(c->description), c->lead_in_s);
         seen_running_ = false;
       }
       if (cmp != nullptr && cmp->reactor != nullptr) {
@@ -412,6 +413,11 @@ void ShoulderService::fanout() {
         if (cmp->response != nullptr) {
           cmp->response->set_state(to_proto(c->state_after));
           cmp->response->set_message(msg);
+          if (!run_id.empty()) {
+            cmp->response->set_run_id(run_id);
+            cmp->response->set_lead_in_s(c->lead_in_s);
+            cmp->response->set_duration_s(c->duration_s);
+          }
         }
         if (cmp->configure != nullptr && c->ok) {
           cmp->configure->set_feedback(to_proto(c->settings.feedback));
@@ -687,6 +693,8 @@ grpc::ServerUnaryReactor* ShoulderService::ListRuns(CallbackServerContext* ctx, 
       const auto j = nlohmann::json::parse(m);
       r->set_status(j.value("status", "unknown"));
       r->set_trajectory(j.value("trajectory", ""));
+      r->set_rmse_mm(j.value("rmse_vs_mocap_mm", -1.0));
+      r->set_estimate_rmse_mm(j.value("estimate_rmse_vs_mocap_mm", -1.0));
     } catch (const nlohmann::json::exception&) {
       r->set_status("unreadable meta.json");  // e.g. killed while rewriting it
     }
@@ -949,6 +957,31 @@ grpc::ServerUnaryReactor* ShoulderService::EStop(CallbackServerContext* ctx, con
   return done(ctx, grpc::Status::OK);
 }
 
+grpc::ServerUnaryReactor* ShoulderService::InjectFault(CallbackServerContext* ctx, const pb::InjectFaultRequest* req,
+                                                       pb::CommandResponse* resp) {
+  grpc::Status denied;
+  if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
+  auto c = std::make_unique<Command>();
+  c->kind = CommandKind::kInjectFault;
+  c->clear_faults = req->clear();
+  try {
+    c->script = drivers::sim::FaultScript::parse(req->script());
+  } catch (const InvalidArgument& e) {
+    return done(ctx, invalid(std::string("script: ") + e.what()));
+  }
+  if (c->script.events.size() > 32)
+    return done(ctx, invalid(field_message("script", std::to_string(c->script.events.size()) + " events", "at most 32")));
+  StateSample now;
+  rt_.latest(now);
+  for (auto& e : c->script.events) {
+    if (e.at_tick) return done(ctx, invalid("script: 'tick N' lines are not accepted here; use 't SECONDS' (from now)"));
+    e.at_s += now.t_s;  // from now, in rig time
+  }
+  c->fired.assign(c->script.events.size(), false);
+  rt_.post_event("inject", "fault script injected: " + req->script());
+  return command(ctx, req->lease_id(), std::move(c), resp);
+}
+
 // ---- trajectories -------------------------------------------------------------------------------
 
 std::unique_ptr<control::Trajectory> ShoulderService::build_trajectory(const pb::RunTrajectoryRequest& req) const {
@@ -1004,8 +1037,11 @@ std::unique_ptr<control::Trajectory> ShoulderService::build_trajectory(const pb:
         const auto& p = w.task(static_cast<int>(i));
         const std::string f = "waypoints.task[" + std::to_string(i) + "]";
         const Eigen::Vector3d x(p.x_mm(), p.y_mm(), p.z_mm());
-        require(x.allFinite(), f, "(" + std::to_string(p.x_mm()) + ", " + std::to_string(p.y_mm()) + ", " +
-                                      std::to_string(p.z_mm()) + ")", "must be finite");
+        if (!x.allFinite()) {
+          std::ostringstream v;
+          v << "(" << p.x_mm() << ", " << p.y_mm() << ", " << p.z_mm() << ")";
+          throw InvalidArgument(field_message(f, v.str(), "must be finite"));
+        }
         const double off = std::abs(x.norm() - l_m);
         require(off <= lim.sphere_tolerance_mm, f, std::to_string(off) + " mm off the sphere",
                 "must lie on the sphere of radius l_m = " + std::to_string(l_m) + " mm (tolerance " +
@@ -1057,6 +1093,9 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* 
   } catch (const InvalidArgument& e) {
     return done(ctx, invalid(e.what()));
   }
+  const auto* seq = dynamic_cast<const control::Sequenced*>(c->trajectory.get());
+  c->lead_in_s = seq != nullptr ? seq->main_start_s() : 0.0;
+  c->duration_s = c->trajectory->duration_s();
   c->description = req->trajectory_case() == pb::RunTrajectoryRequest::kWaypoints
                        ? "waypoints: " + std::to_string(req->waypoints().joint_size() + req->waypoints().task_size()) +
                              " points, repeats " + std::to_string(req->repeats())

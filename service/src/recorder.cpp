@@ -1,6 +1,7 @@
 #include "hasel/service/recorder.h"
 
 #include <chrono>
+#include <cmath>
 #include <ctime>
 #include <filesystem>
 #include <fstream>
@@ -32,9 +33,13 @@ std::string Recorder::current_dir() const {
   return dir_;
 }
 
-std::string Recorder::begin_run(const std::string& meta) {
+std::string Recorder::begin_run(const std::string& meta, double lead_in_s) {
   if (recording()) end_run("superseded");
   std::lock_guard<std::mutex> lock(mu_);
+  lead_in_s_ = lead_in_s;
+  t_first_ = -1.0;
+  se_ref_ = se_est_ = 0.0;
+  n_measured_ = 0;
   const std::time_t now = std::time(nullptr);
   char stamp[32];
   std::strftime(stamp, sizeof stamp, "%Y%m%dT%H%M%SZ", std::gmtime(&now));
@@ -69,8 +74,11 @@ void Recorder::end_run(const std::string& status) {
   std::fclose(csv_);
   csv_ = nullptr;
   std::ofstream m(dir_ + "/meta.json");
+  const double n = static_cast<double>(n_measured_);
   m << meta_.substr(0, meta_.size() - 1) << ",\n  \"status\": \"" << status << "\",\n  \"dropped_samples\": "
-    << dropped_.load() << "\n}\n";
+    << dropped_.load() << ",\n  \"measured_from_s\": " << lead_in_s_ << ",\n  \"measured_samples\": " << n_measured_
+    << ",\n  \"rmse_vs_mocap_mm\": " << (n_measured_ > 0 ? std::sqrt(se_ref_ / n) : -1.0)
+    << ",\n  \"estimate_rmse_vs_mocap_mm\": " << (n_measured_ > 0 ? std::sqrt(se_est_ / n) : -1.0) << "\n}\n";
 }
 
 void Recorder::push(const StateSample& s) noexcept {
@@ -85,6 +93,14 @@ void Recorder::drain() {
 void Recorder::write_pending_locked() {
   StateSample s;
   while (q_->pop(s)) {
+    if (t_first_ < 0.0) t_first_ = s.t_s;
+    if (s.mocap_valid && s.t_s - t_first_ >= lead_in_s_) {
+      for (int i = 0; i < 3; ++i) {
+        se_ref_ += (s.ref_mm[i] - s.mocap_mm[i]) * (s.ref_mm[i] - s.mocap_mm[i]);
+        se_est_ += (s.est_mm[i] - s.mocap_mm[i]) * (s.est_mm[i] - s.mocap_mm[i]);
+      }
+      ++n_measured_;
+    }
     std::fprintf(csv_, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%d,%d", static_cast<unsigned long long>(s.sequence),
                  s.t_s, safety::to_string(s.state).data(), s.ref_mm[0], s.ref_mm[1], s.ref_mm[2], s.est_mm[0],
                  s.est_mm[1], s.est_mm[2], s.mocap_mm[0], s.mocap_mm[1], s.mocap_mm[2], s.estimate_in_range ? 1 : 0,

@@ -346,7 +346,7 @@ std::string Runtime::start_calibration(double duration_s, std::uint64_t seed) {
       cal_busy_ = false;
       return;
     }
-    recorder_->begin_run(run_meta(c->description));  // a calibration is a recorded run too
+    recorder_->begin_run(run_meta(c->description), 2.0);  // a calibration is a recorded run too
     calibration_worker(duration_s, seed);
     cal_busy_ = false;
   });
@@ -521,6 +521,10 @@ void Runtime::execute(Command& c) {
       break;
     case CommandKind::kLimits:
       r = supervisor_->set_limits(c.channel, c.limits);
+      break;
+    case CommandKind::kInjectFault:
+      if (c.clear_faults) rig_->clear_faults();
+      rig_->swap_fault_script(c.script, c.fired);  // built off the loop; the old one leaves with c
       break;
   }
   c.ok = r.ok;

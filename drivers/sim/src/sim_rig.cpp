@@ -103,6 +103,7 @@ SimRig::SimRig(const SimRigParams& params)
       rng_(params.seed),
       noise_rng_(Rng(params.seed ^ 0x5EED).fork(1 + 2 * params.run_stream)),
       mocap_rng_(Rng(params.seed ^ 0x5EED).fork(2 + 2 * params.run_stream)) {
+  active_.reserve(kMaxActiveFaults);  // a script swapped in on the loop thread never grows it
   const auto& s = p_.sensing;
   const double block = s.sample_rate_Hz / p_.control_rate_Hz;
   require(std::abs(block - std::round(block)) < 1e-9 && block >= 1.0, "sensing.sample_rate_Hz",
@@ -397,7 +398,12 @@ DaqStatus SimRig::advance_block(SensingBlock& out) {
 void SimRig::set_fault_script(const FaultScript& script) {
   script_ = script;
   script_fired_.assign(script.events.size(), false);
-  active_.reserve(script.events.size() + 4);
+  active_.reserve(std::max(kMaxActiveFaults, script.events.size() + 4));
+}
+
+void SimRig::swap_fault_script(FaultScript& script, std::vector<bool>& fired) noexcept {
+  std::swap(script_, script);
+  std::swap(script_fired_, fired);
 }
 
 void SimRig::clear_faults() {

@@ -89,6 +89,8 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
                                       hasel::shoulder::v1::CommandResponse*) override;
   grpc::ServerUnaryReactor* EStop(CallbackServerContext*, const hasel::shoulder::v1::EStopRequest*,
                                   hasel::shoulder::v1::CommandResponse*) override;
+  grpc::ServerUnaryReactor* InjectFault(CallbackServerContext*, const hasel::shoulder::v1::InjectFaultRequest*,
+                                        hasel::shoulder::v1::CommandResponse*) override;
   grpc::ServerUnaryReactor* GetFaultLog(CallbackServerContext*, const hasel::shoulder::v1::GetFaultLogRequest*,
                                         hasel::shoulder::v1::GetFaultLogResponse*) override;
   grpc::ServerUnaryReactor* ListRuns(CallbackServerContext*, const hasel::shoulder::v1::ListRunsRequest*,

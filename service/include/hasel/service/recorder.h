@@ -25,7 +25,9 @@ class Recorder {
 
   /// Non-loop thread: opens a new run directory and writes meta.json (status "running").
   /// Returns the run id ("<UTC time>-<n>").
-  std::string begin_run(const std::string& meta_json_without_status);
+  /// The run's RMSE (reference and estimate against mocap) is accumulated over the rows from
+  /// `lead_in_s` after its first and written into meta.json at the end.
+  std::string begin_run(const std::string& meta_json_without_status, double lead_in_s = 0.0);
   /// Non-loop thread: drains, closes, rewrites meta.json with the final status.
   void end_run(const std::string& final_status);
 
@@ -48,6 +50,8 @@ class Recorder {
   std::FILE* csv_ = nullptr;
   std::string dir_, meta_;
   int runs_ = 0;
+  double lead_in_s_ = 0.0, t_first_ = -1.0, se_ref_ = 0.0, se_est_ = 0.0;
+  std::uint64_t n_measured_ = 0;
   std::thread thread_;
 };
 

@@ -67,7 +67,9 @@ struct ControllerSettings {
   control::PaperGainSet paper;
 };
 
-enum class CommandKind : std::uint8_t { kArm, kDisarm, kRun, kCancel, kReset, kConfigure, kCalibrate, kLoadModel, kLimits };
+enum class CommandKind : std::uint8_t {
+  kArm, kDisarm, kRun, kCancel, kReset, kConfigure, kCalibrate, kLoadModel, kLimits, kInjectFault
+};
 
 /// A command travelling into the loop and back. Created by a gRPC thread, executed by the loop
 /// thread, completed by the fan-out thread once `done` is set.
@@ -85,6 +87,10 @@ struct Command {
   std::string description;                           // kRun/kCalibrate: the request, for meta.json
   std::size_t channel = 0;                           // kLimits
   safety::ChannelLimits limits;                      // kLimits
+  double lead_in_s = 0.0, duration_s = 0.0;          // kRun: for the recording and the answer
+  drivers::sim::FaultScript script;                  // kInjectFault: swapped in; the old one comes back
+  std::vector<bool> fired;                           // kInjectFault: one per event
+  bool clear_faults = false;                         // kInjectFault
   std::atomic<bool> done{false};
   bool ok = false;
   std::array<char, 160> message{};  // fixed: written on the loop thread

@@ -56,6 +56,11 @@ class SimRig {
   void set_fault_script(const FaultScript& script);
   /// Ends every active injected fault: the cause is gone (a repaired cable, a new pouch).
   void clear_faults();
+  /// Loop-thread safe: takes `script` and its `fired` flags (one per event, all false) by swap,
+  /// so nothing is allocated or freed here; the old script comes back in the arguments. Active
+  /// faults stay. At most kMaxActiveFaults can be active at once.
+  void swap_fault_script(FaultScript& script, std::vector<bool>& fired) noexcept;
+  static constexpr std::size_t kMaxActiveFaults = 64;
   /// Names of the faults active now (for reports).
   bool fault_active(InjectedFault f, int channel = -1) const;
   std::uint64_t tick() const { return sample_counter_ / ref_sin_.size(); }

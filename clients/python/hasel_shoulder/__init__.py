@@ -1,0 +1,23 @@
+"""hasel_shoulder: lab scripts for the hasel-shoulder rig (shoulderd, hasel.shoulder.v1).
+
+    from hasel_shoulder import Shoulder, Lemniscate
+
+    with Shoulder("127.0.0.1:50051") as sh, sh.control("my experiment") as ctl:
+        ctl.set_feedback("self-sensing")
+        ctl.arm()
+        result = ctl.run(Lemniscate(), wait=True)
+        print(result.rmse_mm, result.run_id)
+
+Leaving `control()` disarms and releases the lease, on an exception or Ctrl-C too. Needs the
+generated stubs on the path: PYTHONPATH=clients/python:build/python (docs/PYTHON.md).
+"""
+from ._client import (Aborted, Control, FailedPrecondition, InvalidArgument, PermissionDenied, Shoulder,
+                      ShoulderError, TOKEN_ENV, Unauthenticated, Unavailable)
+from ._types import (CHANNELS, CalibrationProgress, Channel, Circle, Event, GoTo, Hold, Info, Lemniscate, RunResult,
+                     RunSummary, Star, State, Tls, Waypoints)
+
+__version__ = "0.1.0"
+__all__ = ["Shoulder", "Control", "ShoulderError", "Unauthenticated", "PermissionDenied", "FailedPrecondition",
+           "InvalidArgument", "Unavailable", "Aborted", "TOKEN_ENV", "CHANNELS", "CalibrationProgress", "Channel",
+           "Circle", "Event", "GoTo", "Hold", "Info", "Lemniscate", "RunResult", "RunSummary", "Star", "State", "Tls",
+           "Waypoints"]
