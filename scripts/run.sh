@@ -4,11 +4,37 @@
 # calibrates the simulated rig in virtual time (a few seconds), prints how to connect and
 # `listening on HOST:PORT`, and serves until Ctrl-C (which ramps the rig down and exits 0).
 # The paper's whole experiment is `build/bin/shoulder-sim paper --out runs` (docs/EXPERIMENTS.md).
+#
+# scripts/run.sh --demo: starts shoulderd at time scale 20 on a free port, runs
+# clients/python/examples/paper_experiment.py against it (calibrate, then the lemniscate and the
+# star on mocap and on self-sensing), prints the table, writes the figures under runs/demo/, and
+# stops the service cleanly (SIGTERM: ramp down, exit 0).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 cmake -S . -B build -G Ninja -DPython3_EXECUTABLE=/usr/bin/python3 >/dev/null
 cmake --build build -j "$(nproc)" --target shoulderd hasel_proto_python
+
+if [[ "${1:-}" == "--demo" ]]; then
+  shift
+  mkdir -p runs/demo
+  coproc SHOULDERD { exec build/bin/shoulderd --listen 127.0.0.1:0 --time-scale 20 --runs-dir runs/demo "$@" 2>runs/demo/shoulderd.log; }
+  pid=$SHOULDERD_PID
+  trap 'kill -TERM $pid 2>/dev/null || true; wait $pid 2>/dev/null || true' EXIT
+  target=""
+  while read -r line <&"${SHOULDERD[0]}"; do
+    [[ "$line" == "listening on "* ]] && target="${line#listening on }" && break
+  done
+  [[ -n "$target" ]] || { echo "shoulderd did not start; see runs/demo/shoulderd.log" >&2; exit 1; }
+  echo "demo: shoulderd (simulated rig, time scale 20) on $target"
+  status=0
+  PYTHONPATH="$PWD/clients/python:$PWD/build/python" /usr/bin/python3 clients/python/examples/paper_experiment.py \
+    --target "$target" --out runs/demo || status=$?
+  kill -TERM "$pid"
+  wait "$pid" && echo "demo: shoulderd stopped cleanly (exit 0)" || { echo "demo: shoulderd exited $?" >&2; status=1; }
+  trap - EXIT
+  exit $status
+fi
 
 listen="127.0.0.1:50051"
 args=("$@")

@@ -33,7 +33,7 @@ add_test(NAME integration.shoulderd
   COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration
           --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>)
 set_tests_properties(integration.shoulderd PROPERTIES LABELS integration TIMEOUT 600 RUN_SERIAL TRUE
-  ENVIRONMENT "PYTHONPATH=${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
+  ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/clients/python:${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
 
 set(HASEL_TEST_LIBS hasel::service)
 hasel_test(service_unit_tests unit unit/auth_test.cpp)

@@ -1,0 +1,128 @@
+"""The hasel_shoulder package against a real shoulderd: the context manager always disarms and
+releases, streaming and recording give typed samples with units, errors map to exceptions with
+the code and the server's message, tokens and TLS work."""
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+import hasel_shoulder as hs
+from test_security import TOKENS, pki, server_args, tokens_file  # noqa: F401 (fixtures)
+
+EXAMPLES = pathlib.Path(__file__).parents[2] / "clients" / "python" / "examples"
+
+
+def test_info_state_and_typed_stream(daemon):
+    with hs.Shoulder(daemon.target) as sh:
+        info = sh.info()
+        assert info.api_version == "hasel.shoulder.v1" and [c.name for c in info.channels] == list(hs.CHANNELS)
+        assert info.loop_rate_Hz == 200.0 and info.role == "operator"
+        st = sh.state()
+        assert isinstance(st, hs.State) and st.state == "disarmed" and st.commanded_kV == (0.0,) * 4
+        seqs = [s.sequence for s in sh.stream(rate_hz=50, max_samples=20)]
+        assert len(seqs) == 20 and all(b - a == 4 for a, b in zip(seqs, seqs[1:]))  # 50 Hz of a 200 Hz loop
+
+
+def test_record_returns_arrays_with_units_in_their_names(daemon):
+    with hs.Shoulder(daemon.target) as sh:
+        d = sh.record(0.5, as_dataframe=False)
+        n = len(d["t_s"])
+        assert n >= 0.5 / 0.005 - 1
+        assert d["reference_mm"].shape == (n, 3) and d["commanded_kV"].shape == (n, 4) and d["sensing_V"].shape == (n, 4)
+        assert np.all(np.diff(d["sequence"].astype(np.int64)) == 1)  # every tick
+        assert np.allclose(np.diff(d["t_s"]), 0.005)
+        # At rest the tip hangs at (0, 0, -l_m).
+        assert np.allclose(d["mocap_mm"][:, 2], -100.0, atol=1.0)
+
+
+def test_leaving_control_on_an_exception_disarms_and_releases(daemon):
+    with hs.Shoulder(daemon.target) as sh:
+        with pytest.raises(RuntimeError, match="the script failed"):
+            with sh.control("crashy script") as ctl:
+                ctl.arm()
+                assert sh.info().lease_holder == "crashy script"
+                ctl.run(hs.Lemniscate(), wait=False)
+                raise RuntimeError("the script failed")
+        st = sh.wait_state({"disarmed"}, 20)
+        assert st.state == "disarmed" and max(st.commanded_kV) == 0.0
+        assert sh.info().lease_holder == ""  # released: another client may take it
+        with sh.control("next") as ctl:
+            assert ctl.lease_id
+
+
+def test_keyboard_interrupt_while_waiting_cancels_the_run_and_disarms(daemon):
+    with hs.Shoulder(daemon.target) as sh:
+        with pytest.raises(KeyboardInterrupt):
+            with sh.control("interrupted") as ctl:
+                ctl.arm()
+                def progress(fraction, state):
+                    if fraction > 0.05:
+                        raise KeyboardInterrupt  # as Ctrl-C would, inside the wait
+                ctl.run(hs.Lemniscate(), wait=True, progress=progress)
+        assert sh.wait_state({"disarmed"}, 20).state == "disarmed"
+        runs = sh.runs()
+        assert runs and runs[-1].status in ("stopped", "completed")
+
+
+def test_run_wait_returns_the_recorded_rmse(daemon):
+    with hs.Shoulder(daemon.target) as sh, sh.control("rmse") as ctl:
+        ctl.arm()
+        seen = []
+        r = ctl.run(hs.Circle(period_s=10, radius_mm=15), wait=True, progress=lambda f, s: seen.append(f))
+        assert r.status == "completed" and 0 < r.rmse_mm < 1.5 and 0 < r.estimate_rmse_mm < 1.5
+        assert r.lead_in_s >= 2.0 and r.duration_s == pytest.approx(r.lead_in_s + 10.0)
+        assert seen and seen == sorted(seen)
+        assert [x.run_id for x in sh.runs()] == [r.run_id]
+
+
+def test_errors_carry_the_code_and_the_servers_message(daemon):
+    with hs.Shoulder(daemon.target) as sh:
+        with sh.control("errors") as ctl:
+            with pytest.raises(hs.FailedPrecondition) as e:
+                ctl.run(hs.Hold(duration_s=1.0))
+            assert e.value.code == "FAILED_PRECONDITION" and "armed" in e.value.details
+            with pytest.raises(hs.InvalidArgument) as e:
+                ctl.run(hs.Circle(period_s=-1, radius_mm=5))
+            assert "circle.period_s" in str(e.value)
+            with pytest.raises(ValueError, match="feedback"):
+                ctl.set_feedback("telepathy")
+            with pytest.raises(TypeError, match="trajectory"):
+                ctl.run("a figure eight")
+            with pytest.raises(hs.PermissionDenied):
+                ctl.set_limits("phi1", 4.0, 50.0)  # needs admin
+        with pytest.raises(hs.Unavailable):
+            hs.Shoulder("127.0.0.1:1", timeout_s=1.0).info()
+
+
+def test_tokens_and_tls(start_daemon, pki, tokens_file, monkeypatch):  # noqa: F811
+    d = start_daemon(args=server_args("tls", pki, tokens_file))
+    tls = hs.Tls(ca=str(pki / "ca.pem"))
+    with pytest.raises(hs.Unauthenticated):
+        hs.Shoulder(d.target, tls=tls).info()
+    assert hs.Shoulder(d.target, token=TOKENS["observer"], tls=tls).info().role == "observer"
+    monkeypatch.setenv(hs.TOKEN_ENV, TOKENS["admin"])
+    assert hs.Shoulder(d.target, tls=tls).info().role == "admin"
+    with pytest.raises(hs.Unavailable):
+        hs.Shoulder(d.target, tls=hs.Tls(ca=str(pki / "other-ca.pem")), timeout_s=3).info()
+
+
+def run_example(name, target, *args):
+    env = dict(os.environ)
+    return subprocess.run([sys.executable, str(EXAMPLES / name), "--target", target, *args], env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_interlock_check_example_passes(daemon):
+    r = run_example("interlock_check.py", daemon.target)
+    print(r.stdout)
+    assert r.returncode == 0 and "interlock check: PASS" in r.stdout, r.stdout + r.stderr
+
+
+def test_live_plot_example_renders(daemon, tmp_path):
+    r = run_example("live_plot.py", daemon.target, "--save", str(tmp_path / "live.png"), "--seconds", "2")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "live.png").stat().st_size > 10000
