@@ -48,6 +48,7 @@ add_subdirectory(control)
 add_subdirectory(safety)
 add_subdirectory(experiments)
 add_subdirectory(service)
+add_subdirectory(clients)
 
 if(HASEL_BUILD_TESTS)
   enable_testing()

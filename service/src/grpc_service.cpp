@@ -403,10 +403,12 @@ void ShoulderService::fanout() {
       std::unique_ptr<Command> own(c);  // frees whatever the command replaced, here, not in the loop
       auto* cmp = static_cast<Completion*>(c->completion);
       std::string run_id;
+      if (c->kind == CommandKind::kCancel && c->ok && rt_.recorder().recording()) cancelled_ = true;
       if (c->kind == CommandKind::kRun && c->ok) {
         // The loop is already pushing this run's ticks; the recorder holds them until the file is open.
         run_id = rt_.recorder().begin_run(rt_.run_meta(c->description), c->lead_in_s);
         seen_running_ = false;
+        cancelled_ = false;
       }
       if (cmp != nullptr && cmp->reactor != nullptr) {
         const std::string msg(c->message_view());
@@ -456,12 +458,14 @@ void ShoulderService::fanout() {
       if (st == safety::SupervisorState::kRunning) {
         seen_running_ = true;
       } else if (seen_running_) {
-        std::string status = st == safety::SupervisorState::kArmed ? "completed"
+        std::string status = cancelled_ ? "cancelled"
+                             : st == safety::SupervisorState::kArmed ? "completed"
                              : st == safety::SupervisorState::kFault ? "fault: " + std::string(safety::to_string(f.state.latched))
                              : st == safety::SupervisorState::kEStopped ? "estopped"
                                                                         : "stopped";
         rt_.recorder().end_run(status);
         seen_running_ = false;
+        cancelled_ = false;
       }
     }
     // Health follows the latch.

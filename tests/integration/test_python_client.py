@@ -65,7 +65,7 @@ def test_keyboard_interrupt_while_waiting_cancels_the_run_and_disarms(daemon):
                 ctl.run(hs.Lemniscate(), wait=True, progress=progress)
         assert sh.wait_state({"disarmed"}, 20).state == "disarmed"
         runs = sh.runs()
-        assert runs and runs[-1].status in ("stopped", "completed")
+        assert runs and runs[-1].status == "cancelled"
 
 
 def test_run_wait_returns_the_recorded_rmse(daemon):

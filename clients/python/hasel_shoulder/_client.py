@@ -338,7 +338,9 @@ class Control:
         """Arms (the supervisor's self test, then Armed). Returns the state."""
         self._cmd("Arm", pb.ArmRequest(lease_id=self.lease_id))
         if wait:
-            s = self.sh.wait_state({"armed", "fault", "estopped", "disarmed"}, timeout_s)
+            # Not "disarmed": the first sample may predate the command (the stream is in tick
+            # order); a refusal raises from Arm itself, and a failed self test latches a fault.
+            s = self.sh.wait_state({"armed", "fault", "estopped"}, timeout_s)
             if s.state != "armed":
                 raise FailedPrecondition("FAILED_PRECONDITION", f"arming ended {s.state} (latched {s.latched_fault})", "Arm")
             return s.state

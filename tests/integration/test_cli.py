@@ -1,0 +1,150 @@
+"""shoulderctl, the real binary against a real shoulderd: outputs, --json, exit codes (docs/CLI.md),
+tokens, and Ctrl-C during `run --wait` (cancels the run, disarms, releases the lease)."""
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import time
+
+import pytest
+
+from test_security import TOKENS, pki, server_args, tokens_file  # noqa: F401 (fixtures)
+
+
+@pytest.fixture
+def ctl(request):
+    binary = str(pathlib.Path(request.config.getoption("--shoulderd")).parent / "shoulderctl")
+
+    def run(daemon, *args, env=None, timeout=120):
+        e = dict(os.environ)
+        e.pop("HASEL_SHOULDER_TOKEN", None)
+        e.update(env or {})
+        return subprocess.run([binary, "--target", daemon.target, *args], capture_output=True, text=True, timeout=timeout, env=e)
+    run.binary = binary
+    return run
+
+
+def test_info_status_and_json(daemon, ctl):
+    r = ctl(daemon, "info")
+    assert r.returncode == 0 and "hasel.shoulder.v1" in r.stdout and "theta2" in r.stdout
+    j = json.loads(ctl(daemon, "--json", "info").stdout)
+    assert j["loop_rate_Hz"] == 200.0 and len(j["channels"]) == 4
+    r = ctl(daemon, "status")
+    assert r.returncode == 0 and r.stdout.startswith("disarmed")
+    j = json.loads(ctl(daemon, "--json", "status").stdout)
+    assert j["state"] == "SUPERVISOR_STATE_DISARMED" and j["commanded_kV"] == [0.0] * 4
+    r = ctl(daemon, "watch", "--count", "3")
+    assert r.returncode == 0 and r.stdout.count("reference") == 3 and "kV" in r.stdout
+
+
+def test_run_wait_reports_rmse_and_recording_then_runs_and_download(daemon, ctl, tmp_path):
+    r = ctl(daemon, "run", "circle", "--period-s", "10", "--radius-mm", "10", "--wait")
+    assert r.returncode == 0, r.stderr
+    assert "completed: RMSE" in r.stdout and "/state.csv" in r.stdout
+    runs = json.loads(ctl(daemon, "--json", "runs", "list").stdout)["runs"]
+    assert len(runs) == 1 and runs[0]["status"] == "completed" and 0 < runs[0]["rmse_mm"] < 1.5
+    out = tmp_path / "s.csv"
+    r = ctl(daemon, "runs", "download", runs[0]["run_id"], "--out", str(out))
+    assert r.returncode == 0 and out.read_bytes() == (daemon.runs_dir / runs[0]["run_id"] / "state.csv").read_bytes()
+    # After the run the rig is disarmed and the lease is free: nothing was left energized.
+    j = json.loads(ctl(daemon, "--json", "status").stdout)
+    assert j["state"] in ("SUPERVISOR_STATE_STOPPING", "SUPERVISOR_STATE_DISARMED")
+    assert json.loads(ctl(daemon, "--json", "info").stdout)["lease_holder"] == ""
+
+
+def test_waypoints_from_csv_and_bad_csv(daemon, ctl, tmp_path):
+    good = tmp_path / "w.csv"
+    good.write_text("t_s,phi_rad,theta_rad\n0,0,0\n2,0.1,-0.1\n4,0,0\n")
+    r = ctl(daemon, "--json", "run", "waypoints", "--file", str(good))
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["status"] == "completed"
+    bad = tmp_path / "b.csv"
+    bad.write_text("t_s,phi_rad,theta_rad\n0,0,0\n1,zero,0\n")
+    r = ctl(daemon, "run", "waypoints", "--file", str(bad))
+    assert r.returncode == 2 and "b.csv:3" in r.stderr and "not a number" in r.stderr
+
+
+def test_errors_are_one_line_with_the_code_and_documented_exit_codes(daemon, ctl):
+    r = ctl(daemon, "run", "circle", "--period-s", "-1", "--radius-mm", "10")
+    assert r.returncode == 6 and r.stderr.strip().count("\n") == 0
+    assert "INVALID_ARGUMENT" in r.stderr and "circle.period_s" in r.stderr
+    assert json.loads(ctl(daemon, "--json", "status").stdout)["state"] == "SUPERVISOR_STATE_DISARMED"  # never armed
+    r = ctl(daemon, "reset", "--reason", "nothing to reset")
+    assert r.returncode == 5 and "FAILED_PRECONDITION" in r.stderr
+    r = ctl(daemon, "run", "spiral")
+    assert r.returncode == 2
+    r = subprocess.run([ctl.binary, "--target", "127.0.0.1:1", "--timeout", "2", "info"], capture_output=True, text=True)
+    assert r.returncode == 3 and "UNAVAILABLE" in r.stderr
+
+
+def test_estop_reset_faults_config_stream_and_inject(daemon, ctl, tmp_path):
+    r = ctl(daemon, "arm", "--for", "0.2")
+    assert r.returncode == 0 and "armed" in r.stdout
+    r = ctl(daemon, "estop", "--reason", "cli test")
+    assert r.returncode == 0 and r.stdout.startswith("estopped")
+    time.sleep(0.1)
+    assert ctl(daemon, "reset", "--reason", "cli test done").returncode == 0
+    j = json.loads(ctl(daemon, "--json", "faults", "--max", "50").stdout)
+    assert any(e.get("to") == "estopped" for e in j["entries"])
+    r = ctl(daemon, "config", "set", "--feedback", "mocap", "--kp", "0.9")
+    assert r.returncode == 0 and "mocap" in r.stdout
+    j = json.loads(ctl(daemon, "--json", "config", "get").stdout)
+    assert j["feedback"] == "mocap" and j["ff_pi"]["kp_kV_per_mm"] == 0.9 and len(j["paper"]) == 4
+    r = ctl(daemon, "config", "set", "--feedback", "telepathy")
+    assert r.returncode == 2
+    out = tmp_path / "stream.csv"
+    r = ctl(daemon, "stream", "--csv", str(out), "--duration", "1", "--rate", "50")
+    rows = out.read_text().strip().split("\n")
+    assert r.returncode == 0 and rows[0].startswith("sequence,t_s,state") and 49 <= len(rows) - 1 <= 51
+    r = ctl(daemon, "inject", "--script", "tick 5 - mocap_loss")
+    assert r.returncode == 6 and "t SECONDS" in r.stderr
+
+
+def test_tokens(start_daemon, ctl, pki, tokens_file):  # noqa: F811
+    d = start_daemon(args=server_args("plaintext", pki, tokens_file))
+    r = ctl(d, "info")
+    assert r.returncode == 4 and "UNAUTHENTICATED" in r.stderr
+    assert ctl(d, "--token", TOKENS["observer"], "info").returncode == 0
+    r = ctl(d, "--token", TOKENS["observer"], "run", "hold", "--duration-s", "1")
+    assert r.returncode == 4 and "PERMISSION_DENIED" in r.stderr
+    r = ctl(d, "status", env={"HASEL_SHOULDER_TOKEN": TOKENS["operator"]})
+    assert r.returncode == 0
+
+
+def test_tls(start_daemon, ctl, pki, tokens_file):  # noqa: F811
+    d = start_daemon(args=server_args("mtls", pki, tokens_file))
+    base = ["--tls-ca", str(pki / "ca.pem"), "--token", TOKENS["observer"]]
+    r = ctl(d, *base, "--tls-cert", str(pki / "client.pem"), "--tls-key", str(pki / "client.key"), "status")
+    assert r.returncode == 0, r.stderr
+    r = ctl(d, *base, "--timeout", "3", "status")  # no client certificate
+    assert r.returncode == 3
+
+
+def test_ctrl_c_during_run_wait_cancels_disarms_and_releases(daemon, ctl):
+    p = subprocess.Popen([ctl.binary, "--target", daemon.target, "run", "lemniscate", "--wait"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    line = p.stdout.readline()
+    assert line.startswith("running lemniscate"), line + p.stderr.read()
+    time.sleep(0.3)
+    p.send_signal(signal.SIGINT)
+    rc = p.wait(timeout=30)
+    out = p.stdout.read()
+    assert rc == 130 and "interrupted" in out
+    t0 = time.time()
+    while time.time() - t0 < 10:
+        j = json.loads(ctl(daemon, "--json", "status").stdout)
+        if j["state"] == "SUPERVISOR_STATE_DISARMED":
+            break
+        time.sleep(0.05)
+    assert j["state"] == "SUPERVISOR_STATE_DISARMED" and j["commanded_kV"] == [0.0] * 4
+    assert json.loads(ctl(daemon, "--json", "info").stdout)["lease_holder"] == ""
+    runs = json.loads(ctl(daemon, "--json", "runs", "list").stdout)["runs"]
+    assert runs[-1]["status"] == "cancelled"
+
+
+def test_calibrate_shows_progress_and_loads(daemon, ctl):
+    r = ctl(daemon, "calibrate", "--duration-s", "20")
+    assert r.returncode == 0, r.stderr
+    assert "moving" in r.stdout and "loaded: held-out RMSE" in r.stdout
+    assert "shoulderd Calibrate" in json.loads(ctl(daemon, "--json", "info").stdout)["estimator_provenance"]
