@@ -126,3 +126,16 @@ def test_live_plot_example_renders(daemon, tmp_path):
     r = run_example("live_plot.py", daemon.target, "--save", str(tmp_path / "live.png"), "--seconds", "2")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "live.png").stat().st_size > 10000
+
+
+def test_the_documented_install_command_gives_an_importable_package(request, tmp_path):
+    build = pathlib.Path(request.config.getoption("--shoulderd")).parents[1]
+    r = subprocess.run(["cmake", "--install", str(build), "--component", "python", "--prefix", str(tmp_path)],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    site = next(tmp_path.glob("lib/python3*/site-packages"))
+    r = subprocess.run([sys.executable, "-c", "import hasel_shoulder, hasel.shoulder.v1.shoulder_pb2 as pb; "
+                        "print(hasel_shoulder.__file__, pb.DESCRIPTOR.package)"],
+                       capture_output=True, text=True, env={"PYTHONPATH": str(site), "PATH": os.environ["PATH"]})
+    assert r.returncode == 0, r.stderr
+    assert str(site) in r.stdout and "hasel.shoulder.v1" in r.stdout
