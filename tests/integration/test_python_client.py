@@ -139,3 +139,12 @@ def test_the_documented_install_command_gives_an_importable_package(request, tmp
                        capture_output=True, text=True, env={"PYTHONPATH": str(site), "PATH": os.environ["PATH"]})
     assert r.returncode == 0, r.stderr
     assert str(site) in r.stdout and "hasel.shoulder.v1" in r.stdout
+
+
+def test_paper_experiment_example_runs_the_protocol_through_the_service(daemon, tmp_path):
+    r = run_example("paper_experiment.py", daemon.target, "--out", str(tmp_path), "--calibration-s", "40")
+    print(r.stdout[-900:])
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "lemniscate self-sensing" in r.stdout and "star       mocap" in r.stdout
+    for name in ("lemniscate-mocap", "star-mocap", "lemniscate-self-sensing", "star-self-sensing"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 10000 and (tmp_path / f"{name}.csv").exists()
