@@ -5,3 +5,4 @@ target_link_libraries(hasel_drivers INTERFACE hasel::common Eigen3::Eigen)
 add_library(hasel::drivers ALIAS hasel_drivers)
 
 add_subdirectory(sim)
+add_subdirectory(qtm)
