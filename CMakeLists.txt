@@ -37,6 +37,7 @@ find_package(spdlog REQUIRED)
 find_package(CLI11 CONFIG QUIET)
 find_package(Threads REQUIRED)
 find_package(Boost 1.74 REQUIRED)
+find_package(tinyxml2 CONFIG REQUIRED)
 find_package(Protobuf REQUIRED)
 find_package(gRPC CONFIG REQUIRED)
 

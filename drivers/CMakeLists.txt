@@ -4,5 +4,5 @@ target_include_directories(hasel_drivers INTERFACE $<BUILD_INTERFACE:${CMAKE_CUR
 target_link_libraries(hasel_drivers INTERFACE hasel::common Eigen3::Eigen)
 add_library(hasel::drivers ALIAS hasel_drivers)
 
-add_subdirectory(sim)
 add_subdirectory(qtm)
+add_subdirectory(sim)

@@ -38,5 +38,5 @@ set_tests_properties(integration.shoulderd PROPERTIES LABELS integration TIMEOUT
 set(HASEL_TEST_LIBS hasel::service)
 hasel_test(service_unit_tests unit unit/auth_test.cpp)
 
-set(HASEL_TEST_LIBS hasel::drivers_qtm)
-hasel_test(qtm_unit_tests unit unit/qtm_protocol_test.cpp)
+set(HASEL_TEST_LIBS hasel::drivers_qtm hasel::drivers_sim)
+hasel_test(qtm_unit_tests unit unit/qtm_protocol_test.cpp unit/qtm_loopback_test.cpp)

@@ -4,7 +4,7 @@
 
 #include "hasel/common/error.h"
 #include "hasel/rig/realtime_runner.h"
-#include "hasel/rig/seqlock.h"
+#include "hasel/common/seqlock.h"
 #include "hasel/safety/supervisor.h"
 #include "support/fake_amplifiers.h"
 
@@ -90,7 +90,7 @@ struct Payload {
 };
 
 TEST(SeqlockSlot, ReadersNeverSeeATornValue) {
-  rig::SeqlockSlot<Payload> slot;
+  SeqlockSlot<Payload> slot;
   Payload p{};
   EXPECT_FALSE(slot.read(p));
   std::atomic<bool> done{false};

@@ -26,7 +26,7 @@
 #include "hasel/drivers/sim/sim_rig.h"
 #include "hasel/experiments/protocol.h"
 #include "hasel/rig/realtime_runner.h"
-#include "hasel/rig/seqlock.h"
+#include "hasel/common/seqlock.h"
 #include "hasel/safety/fault_log.h"
 #include "hasel/service/recorder.h"
 
@@ -214,11 +214,11 @@ class Runtime {
   std::unique_ptr<rig::RealtimeRunner> runner_;
   std::unique_ptr<safety::FaultLog> log_;
   std::unique_ptr<Recorder> recorder_;
-  rig::SeqlockSlot<StateSample> slot_;
+  SeqlockSlot<StateSample> slot_;
   std::binary_semaphore published_{0};
   std::atomic<bool> signalled_{false};
   std::unique_ptr<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<4096>>> state_q_;
-  rig::SeqlockSlot<WaveformSample> wave_slot_;
+  SeqlockSlot<WaveformSample> wave_slot_;
   std::unique_ptr<WaveformSample> wave_scratch_;
   std::atomic<int> wave_subs_{0};
   boost::lockfree::queue<Command*, boost::lockfree::capacity<64>> commands_;

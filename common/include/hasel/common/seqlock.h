@@ -9,7 +9,7 @@
 #include <cstring>
 #include <type_traits>
 
-namespace hasel::rig {
+namespace hasel {
 
 template <typename T>
 class SeqlockSlot {
@@ -50,4 +50,4 @@ class SeqlockSlot {
   std::array<std::atomic<std::uint64_t>, kWords> words_{};
 };
 
-}  // namespace hasel::rig
+}  // namespace hasel
