@@ -2,6 +2,8 @@
 # Installs what is missing, configures, builds and runs every test; prints ctest's summary.
 #   scripts/test.sh             Release build in build/, all tests
 #   scripts/test.sh --sanitize  ASan+UBSan build in build-asan/ (safety tests), TSan in build-tsan/
+# When clang++ is present, the QTM packet parser's libFuzzer target (tests/fuzz) also runs for
+# FUZZ_SECONDS (default 20) from its seed corpus; a crash fails the run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
@@ -26,3 +28,16 @@ fi
 
 configure_build build
 ctest --test-dir build --output-on-failure -j "$JOBS"
+
+if command -v clang++ >/dev/null 2>&1; then
+  mkdir -p build-fuzz
+  clang++ -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined \
+    -Idrivers/qtm/include -Idrivers/include -Icommon/include -isystem /usr/include/eigen3 \
+    drivers/qtm/src/protocol.cpp tests/fuzz/qtm_packet_fuzz.cpp -o build-fuzz/qtm_packet_fuzz
+  rm -rf build-fuzz/corpus && cp -r tests/fuzz/corpus build-fuzz/corpus
+  build-fuzz/qtm_packet_fuzz -max_total_time="${FUZZ_SECONDS:-20}" -print_final_stats=1 build-fuzz/corpus 2>build-fuzz/fuzz.log \
+    || { tail -40 build-fuzz/fuzz.log; echo "fuzz: the QTM packet parser crashed (build-fuzz/fuzz.log)"; exit 1; }
+  echo "fuzz: $(grep -E '^stat::number_of_executed_units' build-fuzz/fuzz.log | awk '{print $2}') inputs through the QTM packet parser, no crash"
+else
+  echo "fuzz: clang++ not found; the QTM parser's fuzz target was skipped"
+fi

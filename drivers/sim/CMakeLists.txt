@@ -8,3 +8,10 @@ add_library(hasel_drivers_sim
 target_include_directories(hasel_drivers_sim PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(hasel_drivers_sim PUBLIC hasel::drivers hasel::drivers_qtm PRIVATE Boost::headers hasel::warnings)
 add_library(hasel::drivers_sim ALIAS hasel_drivers_sim)
+
+# qtm-sim: the simulated QTM RT server as a standalone executable.
+add_executable(qtm-sim src/qtm_sim_main.cpp)
+target_link_libraries(qtm-sim PRIVATE hasel::drivers_sim hasel::warnings)
+if(TARGET CLI11::CLI11)
+  target_link_libraries(qtm-sim PRIVATE CLI11::CLI11)
+endif()

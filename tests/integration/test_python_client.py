@@ -29,12 +29,14 @@ def test_info_state_and_typed_stream(daemon):
 
 def test_record_returns_arrays_with_units_in_their_names(daemon):
     with hs.Shoulder(daemon.target) as sh:
-        d = sh.record(0.5, as_dataframe=False)
+        # 50 Hz of rig time: 1000 samples/s at time scale 20, which a loaded CI machine keeps up with
+        # (every tick at x20 is 4000/s; a client that falls behind drops, by design).
+        d = sh.record(2.0, rate_hz=50, as_dataframe=False)
         n = len(d["t_s"])
-        assert n >= 0.5 / 0.005 - 1
+        assert 95 <= n <= 100
         assert d["reference_mm"].shape == (n, 3) and d["commanded_kV"].shape == (n, 4) and d["sensing_V"].shape == (n, 4)
-        assert np.all(np.diff(d["sequence"].astype(np.int64)) == 1)  # every tick
-        assert np.allclose(np.diff(d["t_s"]), 0.005)
+        assert np.all(np.diff(d["sequence"].astype(np.int64)) == 4)  # every 4th tick, none dropped
+        assert np.allclose(np.diff(d["t_s"]), 0.02)
         # At rest the tip hangs at (0, 0, -l_m).
         assert np.allclose(d["mocap_mm"][:, 2], -100.0, atol=1.0)
 
