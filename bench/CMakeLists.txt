@@ -10,3 +10,6 @@ target_link_libraries(hasel_fanout_bench PRIVATE hasel::service nlohmann_json::n
 if(TARGET CLI11::CLI11)
   target_link_libraries(hasel_fanout_bench PRIVATE CLI11::CLI11)
 endif()
+
+add_executable(hasel_qtm_latency qtm_latency.cpp)
+target_link_libraries(hasel_qtm_latency PRIVATE hasel::drivers_qtm hasel::drivers_sim hasel::warnings)
