@@ -1,5 +1,5 @@
 add_executable(shoulderctl shoulderctl.cpp)
-target_link_libraries(shoulderctl PRIVATE hasel::proto gRPC::grpc++ nlohmann_json::nlohmann_json hasel::warnings)
+target_link_libraries(shoulderctl PRIVATE hasel::common hasel::proto gRPC::grpc++ nlohmann_json::nlohmann_json hasel::warnings)
 if(TARGET CLI11::CLI11)
   target_link_libraries(shoulderctl PRIVATE CLI11::CLI11)
 endif()

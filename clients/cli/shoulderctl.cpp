@@ -23,6 +23,7 @@
 #include <thread>
 #include <unistd.h>
 
+#include "hasel/common/signals.h"
 #include "hasel/shoulder/v1/shoulder.grpc.pb.h"
 
 namespace pb = hasel::shoulder::v1;
@@ -309,11 +310,7 @@ std::vector<std::pair<std::string, std::vector<double>>> read_csv(const std::str
 
 int main(int argc, char** argv) {
   // Ctrl-C and SIGTERM: a watcher thread cancels the blocking call; commands then clean up.
-  sigset_t sigs;
-  sigemptyset(&sigs);
-  sigaddset(&sigs, SIGINT);
-  sigaddset(&sigs, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &sigs, nullptr);
+  sigset_t sigs = hasel::block_termination_signals();
   std::thread([sigs]() mutable {
     int sig = 0;
     sigwait(&sigs, &sig);

@@ -385,11 +385,16 @@ void ShoulderService::unregister(Subscriber* s) {
   subs_.erase(s);
 }
 
-bool ShoulderService::add_subscriber(Subscriber* s) {
-  std::lock_guard<std::mutex> lock(subs_mu_);
-  if (subs_.size() >= 1000) return false;
-  subs_.insert(s);
-  return true;
+void ShoulderService::add_subscriber(Subscriber* s) {
+  {
+    std::lock_guard<std::mutex> lock(subs_mu_);
+    if (subs_.size() < kMaxSubscribers) {
+      subs_.insert(s);
+      return;
+    }
+  }
+  s->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                         "too many subscribers (" + std::to_string(kMaxSubscribers) + ")"));
 }
 
 void ShoulderService::fanout() {
@@ -403,8 +408,8 @@ void ShoulderService::fanout() {
       std::unique_ptr<Command> own(c);  // frees whatever the command replaced, here, not in the loop
       auto* cmp = static_cast<Completion*>(c->completion);
       std::string run_id;
-      if (c->kind == CommandKind::kCancel && c->ok && rt_.recorder().recording()) cancelled_ = true;
-      if (c->kind == CommandKind::kRun && c->ok) {
+      if (c->kind == CommandKind::kCancel && c->ok() && rt_.recorder().recording()) cancelled_ = true;
+      if (c->kind == CommandKind::kRun && c->ok()) {
         // The loop is already pushing this run's ticks; the recorder holds them until the file is open.
         run_id = rt_.recorder().begin_run(rt_.run_meta(c->description), c->lead_in_s);
         seen_running_ = false;
@@ -421,13 +426,13 @@ void ShoulderService::fanout() {
             cmp->response->set_duration_s(c->duration_s);
           }
         }
-        if (cmp->configure != nullptr && c->ok) {
+        if (cmp->configure != nullptr && c->ok()) {
           cmp->configure->set_feedback(to_proto(c->settings.feedback));
           cmp->configure->set_controller(to_proto(c->settings.controller));
           to_proto(c->settings.ff_pi, cmp->configure->mutable_ff_pi_gains());
           to_proto(c->settings.paper, cmp->configure->mutable_paper_gains());
         }
-        cmp->reactor->Finish(c->ok ? grpc::Status::OK : grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, msg));
+        cmp->reactor->Finish(c->ok() ? grpc::Status::OK : grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, msg));
       }
       delete cmp;
     }
@@ -609,7 +614,7 @@ grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(CallbackSer
   const auto every = (rate <= 0.0 || rate >= loop_hz) ? std::uint64_t{1}
                                                       : static_cast<std::uint64_t>(std::llround(loop_hz / rate));
   auto* w = new StateWriter(this, every);
-  if (!add_subscriber(w)) w->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many subscribers (1000)"));
+  add_subscriber(w);
   return w;
 }
 
@@ -618,7 +623,7 @@ grpc::ServerWriteReactor<pb::Event>* ShoulderService::StreamEvents(CallbackServe
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::Event>(denied);
   auto* w = new EventWriter(this, req->replay() ? 0 : rt_.last_event_sequence());
-  if (!add_subscriber(w)) w->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many subscribers (1000)"));
+  add_subscriber(w);
   return w;
 }
 
@@ -632,7 +637,7 @@ grpc::ServerWriteReactor<pb::Waveform>* ShoulderService::StreamWaveform(Callback
   if (n > 10000)
     return new FinishedWriter<pb::Waveform>(invalid(field_message("every_nth_tick", n, "must be 1..10000 (0: 1)")));
   auto* w = new WaveformWriter(this, d, n);
-  if (!add_subscriber(w)) w->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many subscribers (1000)"));
+  add_subscriber(w);
   return w;
 }
 
@@ -945,7 +950,7 @@ grpc::ServerWriteReactor<pb::CalibrationProgress>* ShoulderService::Calibrate(Ca
         grpc::Status(busy ? grpc::StatusCode::FAILED_PRECONDITION : grpc::StatusCode::INVALID_ARGUMENT, why));
   }
   auto* w = new CalibrationWriter(this, before);
-  if (!add_subscriber(w)) w->finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many subscribers (1000)"));
+  add_subscriber(w);
   return w;
 }
 
@@ -988,7 +993,7 @@ grpc::ServerUnaryReactor* ShoulderService::InjectFault(CallbackServerContext* ct
 
 // ---- trajectories -------------------------------------------------------------------------------
 
-std::unique_ptr<control::Trajectory> ShoulderService::build_trajectory(const pb::RunTrajectoryRequest& req) const {
+std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::RunTrajectoryRequest& req) const {
   const double l_m = rt_.l_m_mm();
   const auto& lim = rt_.config().motion_limits;
   require(req.repeats() >= 0 && req.repeats() <= 100, "repeats", req.repeats(), "must be 0..100");
@@ -1093,13 +1098,13 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* 
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kRun;
   try {
-    c->trajectory = build_trajectory(*req);
+    auto seq = build_trajectory(*req);
+    c->lead_in_s = seq->main_start_s();
+    c->duration_s = seq->duration_s();
+    c->trajectory = std::move(seq);
   } catch (const InvalidArgument& e) {
     return done(ctx, invalid(e.what()));
   }
-  const auto* seq = dynamic_cast<const control::Sequenced*>(c->trajectory.get());
-  c->lead_in_s = seq != nullptr ? seq->main_start_s() : 0.0;
-  c->duration_s = c->trajectory->duration_s();
   c->description = req->trajectory_case() == pb::RunTrajectoryRequest::kWaypoints
                        ? "waypoints: " + std::to_string(req->waypoints().joint_size() + req->waypoints().task_size()) +
                              " points, repeats " + std::to_string(req->repeats())

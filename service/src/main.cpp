@@ -13,6 +13,7 @@
 #include <iostream>
 #include <sstream>
 
+#include "hasel/common/signals.h"
 #include "hasel/common/error.h"
 #include "hasel/rig/rig_config.h"
 #include "hasel/service/grpc_service.h"
@@ -70,11 +71,7 @@ int main(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
 
   // Signals are handled by sigwait on the main thread: block them before any thread starts.
-  sigset_t sigs;
-  sigemptyset(&sigs);
-  sigaddset(&sigs, SIGINT);
-  sigaddset(&sigs, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &sigs, nullptr);
+  sigset_t sigs = hasel::block_termination_signals();
 
   try {
     const auto colon = listen.rfind(':');

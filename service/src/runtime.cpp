@@ -17,11 +17,6 @@ namespace {
 double wall_time_s() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
-void set_message(Command& c, std::string_view m) {
-  const std::size_t n = std::min(m.size(), c.message.size() - 1);
-  std::memcpy(c.message.data(), m.data(), n);
-  c.message[n] = '\0';
-}
 }  // namespace
 
 Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
@@ -214,8 +209,7 @@ void Runtime::stop() {
   // completes them; a submitter waiting on its own sees done).
   Command* d = nullptr;
   while (commands_.pop(d)) {
-    d->ok = false;
-    set_message(*d, "refused: shoulderd is shutting down");
+    d->result = safety::CommandResult::refused("refused: shoulderd is shutting down");
     d->state_after = supervisor_->state();
     d->done.store(true, std::memory_order_release);
     if (!d->owned_by_submitter) done_.push(d);
@@ -244,7 +238,7 @@ EulerAngles Runtime::current_pose() const {
 }
 
 void Runtime::completed(const Command& c) {
-  if (!c.ok) return;
+  if (!c.ok()) return;
   if (c.kind == CommandKind::kConfigure) {
     std::lock_guard<std::mutex> lock(settings_mu_);
     settings_ = c.settings;
@@ -340,7 +334,7 @@ std::string Runtime::start_calibration(double duration_s, std::uint64_t seed) {
     std::unique_ptr<Command> own(c);
     // done is set by the loop, or by stop() for a command the loop never ran.
     while (!c->done.load(std::memory_order_acquire)) std::this_thread::sleep_for(std::chrono::milliseconds(1));
-    if (!c->ok) {
+    if (!c->ok()) {
       set_progress([&](CalibrationProgress& p) { p.phase = "failed"; p.message = std::string(c->message_view()); });
       post_event("calibration", "refused: " + std::string(c->message_view()));
       cal_busy_ = false;
@@ -418,7 +412,7 @@ void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
     std::this_thread::sleep_for(std::chrono::milliseconds(1));
   }
   while (!c->done.load(std::memory_order_acquire)) std::this_thread::sleep_for(std::chrono::milliseconds(1));
-  if (!c->ok) {
+  if (!c->ok()) {
     {
       std::lock_guard<std::mutex> lock(settings_mu_);
       inverse_ = model_inverse_before;
@@ -527,9 +521,7 @@ void Runtime::execute(Command& c) {
       rig_->swap_fault_script(c.script, c.fired);  // built off the loop; the old one leaves with c
       break;
   }
-  c.ok = r.ok;
-  std::memcpy(c.message.data(), r.text.data(), std::min(c.message.size(), r.text.size()));
-  c.message.back() = '\0';
+  c.result = r;
   c.state_after = supervisor_->state();
   c.done.store(true, std::memory_order_release);
   if (!c.owned_by_submitter) done_.push(&c);

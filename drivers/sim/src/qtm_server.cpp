@@ -240,14 +240,12 @@ struct QtmServer::Impl {
   asio::io_context io;
   tcp::acceptor le, be;
   std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
-  std::vector<std::weak_ptr<Session>> sessions;
 
   void accept(tcp::acceptor& a, ByteOrder order) {
     a.async_accept([this, &a, order](boost::system::error_code ec, tcp::socket s) {
       if (ec) return;
       s.set_option(tcp::no_delay(true), ec);
       auto session = std::make_shared<Session>(*this, std::move(s), order);
-      sessions.push_back(session);
       self.connections_.fetch_add(1);
       session->start();
       accept(a, order);
@@ -285,15 +283,10 @@ void QtmServer::start() {
 
 void QtmServer::stop() {
   if (!impl_) return;
-  asio::post(impl_->io, [this] {
-    boost::system::error_code ec;
-    impl_->le.close(ec);
-    impl_->be.close(ec);
-    for (auto& w : impl_->sessions)
-      if (auto s = w.lock()) s->close();
-  });
   impl_->io.stop();
   if (thread_.joinable()) thread_.join();
+  // Destroying the io_context frees the handlers and with them every session: the acceptors and
+  // sockets close in their destructors.
   impl_.reset();
 }
 

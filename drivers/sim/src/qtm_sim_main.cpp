@@ -12,6 +12,7 @@
 #include <numbers>
 #include <thread>
 
+#include "hasel/common/signals.h"
 #include "hasel/common/error.h"
 #include "hasel/drivers/sim/qtm_server.h"
 
@@ -38,11 +39,7 @@ int main(int argc, char** argv) {
   app.add_option("--close-after-s", close_after_s, "close every connection after this many seconds (0: never)");
   CLI11_PARSE(app, argc, argv);
 
-  sigset_t sigs;
-  sigemptyset(&sigs);
-  sigaddset(&sigs, SIGINT);
-  sigaddset(&sigs, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &sigs, nullptr);
+  sigset_t sigs = hasel::block_termination_signals();
   try {
     const bool circle = motion == "circle";
     hasel::drivers::sim::QtmServer server(cfg, [=](double t) {

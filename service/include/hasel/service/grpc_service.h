@@ -99,7 +99,10 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
       CallbackServerContext*, const hasel::shoulder::v1::DownloadRunRequest*) override;
 
   void unregister(Subscriber* s);
-  bool add_subscriber(Subscriber* s);  // false: too many
+  /// Registers a stream with the fan-out thread, or finishes it RESOURCE_EXHAUSTED when there
+  /// are kMaxSubscribers already.
+  void add_subscriber(Subscriber* s);
+  static constexpr std::size_t kMaxSubscribers = 1000;
   Runtime& runtime() { return rt_; }
 
  private:
@@ -109,7 +112,9 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   bool may_command(CallbackServerContext* ctx, const std::string& lease_id, Role min, grpc::Status& denied);
   grpc::ServerUnaryReactor* command(CallbackServerContext* ctx, const std::string& lease_id, std::unique_ptr<Command> c,
                                     hasel::shoulder::v1::CommandResponse* resp, Role min = Role::kOperator);
-  std::unique_ptr<control::Trajectory> build_trajectory(const hasel::shoulder::v1::RunTrajectoryRequest& req) const;
+  /// The request's trajectory behind its lead-in from the current pose, checked against the
+  /// motion limits. Throws InvalidArgument naming the field.
+  std::unique_ptr<control::Sequenced> build_trajectory(const hasel::shoulder::v1::RunTrajectoryRequest& req) const;
   void fanout();
   std::string lease_name(const Identity& id, const std::string& client_name) const;
 

@@ -92,12 +92,12 @@ struct Command {
   std::vector<bool> fired;                           // kInjectFault: one per event
   bool clear_faults = false;                         // kInjectFault
   std::atomic<bool> done{false};
-  bool ok = false;
-  std::array<char, 160> message{};  // fixed: written on the loop thread
+  safety::CommandResult result;     // fixed capacity: written on the loop thread
   safety::SupervisorState state_after = safety::SupervisorState::kDisarmed;
   void* completion = nullptr;       // the transport's handle (a gRPC reactor), opaque here
   bool owned_by_submitter = false;  // true: whoever pops it from done must not delete it
-  std::string_view message_view() const { return message.data(); }
+  bool ok() const { return result.ok; }
+  std::string_view message_view() const { return result.message(); }
 };
 
 /// One entry of the event history (state changes, faults, resets, limits, refusals, leases,
