@@ -33,7 +33,7 @@ def test_record_returns_arrays_with_units_in_their_names(daemon):
         # (every tick at x20 is 4000/s; a client that falls behind drops, by design).
         d = sh.record(2.0, rate_hz=50, as_dataframe=False)
         n = len(d["t_s"])
-        assert 95 <= n <= 100
+        assert 95 <= n <= 101  # 2 s at 50 Hz: the sample at exactly +2 s falls either side in floating point
         assert d["reference_mm"].shape == (n, 3) and d["commanded_kV"].shape == (n, 4) and d["sensing_V"].shape == (n, 4)
         assert np.all(np.diff(d["sequence"].astype(np.int64)) == 4)  # every 4th tick, none dropped
         assert np.allclose(np.diff(d["t_s"]), 0.02)
