@@ -151,7 +151,11 @@ std::vector<std::string> Runtime::start() {
   // once the loop is beating.
   auto w = runner_->start();
   while (runner_->ticks() < 2) std::this_thread::sleep_for(std::chrono::microseconds(100));
-  watchdog_->start();
+  // The independent watchdog guards a process whose outputs act in wall time. Under --time-scale
+  // the simulated plant advances only inside the tick, so a stalled loop stalls the physics too
+  // and HV cannot act unsupervised; a host stall of 20 ms would only latch a fault that models
+  // nothing. As with missed deadlines (tick()), it is armed at time scale 1 only.
+  if (cfg_.time_scale == 1.0) watchdog_->start();
   log_thread_running_ = true;
   log_thread_ = std::thread([this] {
     auto sink = [this](const std::string& line) {
