@@ -61,8 +61,10 @@ def test_keyboard_interrupt_while_waiting_cancels_the_run_and_disarms(daemon):
         with pytest.raises(KeyboardInterrupt):
             with sh.control("interrupted") as ctl:
                 ctl.arm()
+                time.sleep(0.15)  # 3 s of rig time: the arm settles after arming
+
                 def progress(fraction, state):
-                    if fraction > 0.05:
+                    if state.state == "running":
                         raise KeyboardInterrupt  # as Ctrl-C would, inside the wait
                 ctl.run(hs.Lemniscate(), wait=True, progress=progress)
         assert sh.wait_state({"disarmed"}, 20).state == "disarmed"
