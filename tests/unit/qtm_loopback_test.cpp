@@ -10,6 +10,7 @@
 #include "hasel/common/error.h"
 #include "hasel/drivers/qtm/qtm_client.h"
 #include "hasel/drivers/sim/qtm_server.h"
+#include "hasel/drivers/sim/sim_qtm_cameras.h"
 
 namespace hasel::drivers {
 namespace {
@@ -172,6 +173,105 @@ TEST(QtmLoopback, AMissingBodyIsReportedByName) {
   r.client->start();
   ASSERT_TRUE(eventually([&] { return r.client->stats().protocol_errors >= 1; }));
   EXPECT_NE(r.client->stats().last_error.find("'elbow'"), std::string::npos) << r.client->stats().last_error;
+}
+
+TEST(QtmLoopback, StreamsOverTheBigEndianPort) {
+  QtmServer server({}, pose_at);
+  server.start();
+  QtmClientConfig c;
+  c.big_endian = true;
+  c.base_port = static_cast<std::uint16_t>(server.big_endian_port() - 2);  // base+2 is big-endian
+  QtmClient client(c);
+  client.start();
+  ASSERT_TRUE(eventually([&] { return client.stats().frames >= 10; })) << client.stats().last_error;
+  EXPECT_EQ(client.stats().protocol_errors, 0u);
+  MocapFrame f;
+  ASSERT_TRUE(client.latest(f));
+  EXPECT_TRUE(f.valid);
+  EXPECT_NEAR(f.p_RB_mm.z(), 500.0, 1e-3);  // the same pose as on the little-endian port
+  EXPECT_NEAR((f.R_RB.transpose() * f.R_RB - Eigen::Matrix3d::Identity()).norm(), 0.0, 1e-5);
+}
+
+/// The simulated rig's cameras: frames offered by the loop come out of the client with the same
+/// numbers, mapped back from the cameras' lab frame by the client's transform.
+struct Cameras {
+  explicit Cameras(QtmClientConfig c = {}) : cams([] {
+      sim::SimQtmCamerasConfig k;
+      k.R_MR = Eigen::AngleAxisd(0.5 * M_PI, Eigen::Vector3d::UnitZ()).toRotationMatrix() *
+               Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()).toRotationMatrix();
+      k.p_MR_mm = Eigen::Vector3d(400.0, -250.0, 1200.0);
+      return k;
+    }()) {
+    cams.start();
+    c.base_port = static_cast<std::uint16_t>(cams.server().little_endian_port() - 1);
+    c.R_RM = Eigen::AngleAxisd(M_PI, Eigen::Vector3d::UnitX()).toRotationMatrix().transpose() *
+             Eigen::AngleAxisd(0.5 * M_PI, Eigen::Vector3d::UnitZ()).toRotationMatrix().transpose();
+    c.p_RM_mm = -(c.R_RM * Eigen::Vector3d(400.0, -250.0, 1200.0));
+    client = std::make_unique<QtmClient>(c);
+    client->start();
+  }
+  MocapFrame rig_frame(std::uint32_t n, bool valid = true) const {
+    MocapFrame f;
+    f.R_RB = Eigen::AngleAxisd(0.2, Eigen::Vector3d(1, 2, 0).normalized()).toRotationMatrix();
+    f.p_RB_mm = f.R_RB * Eigen::Vector3d(0, 0, -100);
+    f.frame_number = n;
+    f.timestamp = std::chrono::microseconds(6667 * n);
+    f.valid = valid;
+    return f;
+  }
+  /// Offers frame n and waits until the client has a frame numbered n (or the deadline passes).
+  bool offer_and_wait(std::uint32_t n, bool valid = true) {
+    cams.offer(rig_frame(n, valid));
+    MocapFrame got;
+    return eventually([&] { return client->latest(got) && got.frame_number == n; });
+  }
+  sim::SimQtmCameras cams;
+  std::unique_ptr<QtmClient> client;
+};
+
+TEST(QtmCameras, EachCameraFrameReachesTheClientOnceInTheRigFrame) {
+  Cameras c;
+  ASSERT_TRUE(eventually([&] { return c.client->connected(); })) << c.client->stats().last_error;
+  // The client streams only once it is connected; frames offered before that are not replayed.
+  std::uint32_t n = 1;
+  ASSERT_TRUE(eventually([&] { c.cams.offer(c.rig_frame(n++)); return c.client->stats().frames > 0; }));
+  const auto base = c.client->stats();
+  for (std::uint32_t k = 0; k < 20; ++k) ASSERT_TRUE(c.offer_and_wait(n++)) << k;
+  c.cams.offer(c.rig_frame(n - 1));  // the same number again: not a new frame, not sent
+  EXPECT_TRUE(c.offer_and_wait(n += 2));  // two numbers skipped: the cameras lost frames
+  const auto st = c.client->stats();
+  EXPECT_EQ(st.frames - base.frames, 21u);
+  EXPECT_EQ(st.gaps - base.gaps, 1u);
+  EXPECT_EQ(st.regressions, 0u);
+  MocapFrame f;
+  ASSERT_TRUE(c.client->latest(f));
+  const auto want = c.rig_frame(n);
+  EXPECT_TRUE(f.valid);
+  EXPECT_NEAR((f.p_RB_mm - want.p_RB_mm).norm(), 0.0, 1e-3);  // float32 on the wire, at ~1.2 m
+  EXPECT_NEAR((f.R_RB - want.R_RB).norm(), 0.0, 1e-5);
+  // An untracked camera frame (an injected mocap loss) arrives as an invalid frame.
+  EXPECT_TRUE(c.offer_and_wait(++n, /*valid=*/false));
+  ASSERT_TRUE(c.client->latest(f));
+  EXPECT_FALSE(f.valid);
+  EXPECT_GE(c.client->stats().untracked, 1u);
+}
+
+TEST(QtmCameras, ALowerFrequencyGetsEveryNthCameraFrame) {
+  QtmClientConfig k;
+  k.rate_Hz = 50.0;  // a third of the 150 Hz cameras
+  Cameras c(k);
+  ASSERT_TRUE(eventually([&] { return c.client->connected(); }));
+  std::uint32_t n = 0;
+  ASSERT_TRUE(eventually([&] { c.cams.offer(c.rig_frame(++n)); return c.client->stats().frames > 0; }));
+  while (n % 3 != 0) c.cams.offer(c.rig_frame(++n));
+  const auto before = c.client->stats().frames;
+  for (int k2 = 0; k2 < 10; ++k2) {
+    c.cams.offer(c.rig_frame(++n));
+    c.cams.offer(c.rig_frame(++n));
+    ASSERT_TRUE(c.offer_and_wait(++n));  // a multiple of 3
+  }
+  EXPECT_EQ(c.client->stats().frames - before, 10u);
+  EXPECT_EQ(c.client->stats().gaps, 0u);  // numbers step by 3 at a third of the rate: no gap
 }
 
 TEST(QtmXml, TheBodyIsFoundByNameInTheServersParameters) {

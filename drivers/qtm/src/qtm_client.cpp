@@ -30,8 +30,12 @@ struct QtmClient::Impl {
   tcp::socket sock;
   udp::socket usock;
   std::vector<std::uint8_t> buf;
-  std::uint32_t last_frame = 0;
-  bool have_frame = false;
+  std::uint32_t last_frame = 0, min_step = 0;
+  bool have_frame = false;  // on this connection: a restarted QTM numbers its frames afresh
+
+  /// base+1 is QTM's little-endian port, base+2 its big-endian one (qtm-rt-protocol.md).
+  ByteOrder order() const { return self.cfg_.big_endian ? ByteOrder::kBig : ByteOrder::kLittle; }
+  int port() const { return self.cfg_.base_port + (self.cfg_.big_endian ? 2 : 1); }
 
   /// Runs the io_context until `done` or the timeout; on a timeout cancels and reports it.
   bool run_until(bool& done, std::chrono::milliseconds timeout) {
@@ -51,7 +55,7 @@ struct QtmClient::Impl {
     boost::system::error_code ec;
     sock.close(ec);
     tcp::resolver res(io);
-    const auto eps = res.resolve(self.cfg_.host, std::to_string(self.cfg_.base_port + 1), ec);
+    const auto eps = res.resolve(self.cfg_.host, std::to_string(port()), ec);
     if (ec) throw ProtocolError("resolve " + self.cfg_.host + ": " + ec.message());
     bool done = false;
     boost::system::error_code cec;
@@ -60,7 +64,7 @@ struct QtmClient::Impl {
       done = true;
     });
     if (!run_until(done, self.cfg_.reply_timeout) || cec)
-      throw ProtocolError("connect " + self.cfg_.host + ":" + std::to_string(self.cfg_.base_port + 1) + ": " +
+      throw ProtocolError("connect " + self.cfg_.host + ":" + std::to_string(port()) + ": " +
                           (cec ? cec.message() : "timed out"));
     sock.set_option(tcp::no_delay(true), ec);
   }
@@ -77,7 +81,7 @@ struct QtmClient::Impl {
     if (!run_until(done, timeout)) throw ProtocolError("no packet within " + std::to_string(timeout.count()) + " ms");
     if (ec) throw ProtocolError("read: " + ec.message());
     Header h;
-    const auto why = parse_header(std::span<const std::uint8_t, kHeaderSize>(p.data(), kHeaderSize), ByteOrder::kLittle, h);
+    const auto why = parse_header(std::span<const std::uint8_t, kHeaderSize>(p.data(), kHeaderSize), order(), h);
     if (!why.empty()) throw ProtocolError(why);
     p.resize(h.size);
     if (h.size > kHeaderSize) {
@@ -94,7 +98,7 @@ struct QtmClient::Impl {
   }
 
   void send_command(const std::string& text) {
-    const auto p = make_text(PacketType::kCommand, text, ByteOrder::kLittle);
+    const auto p = make_text(PacketType::kCommand, text, order());
     bool done = false;
     boost::system::error_code ec;
     asio::async_write(sock, asio::buffer(p), [&](boost::system::error_code e, std::size_t) {
@@ -112,7 +116,7 @@ struct QtmClient::Impl {
       if (left.count() <= 0) throw ProtocolError("no reply in time");
       auto p = read_packet(left);
       Header h;
-      parse_header(std::span<const std::uint8_t, kHeaderSize>(p.data(), kHeaderSize), ByteOrder::kLittle, h);
+      parse_header(std::span<const std::uint8_t, kHeaderSize>(p.data(), kHeaderSize), order(), h);
       for (auto w : want)
         if (h.type == w) return p;
       if (h.type == PacketType::kEvent) {
@@ -131,9 +135,9 @@ struct QtmClient::Impl {
     if (!t) throw ProtocolError(why);
     return *t;
   }
-  static PacketType type_of(const std::vector<std::uint8_t>& p) {
+  PacketType type_of(const std::vector<std::uint8_t>& p) {
     Header h;
-    parse_header(std::span<const std::uint8_t, kHeaderSize>(p.data(), kHeaderSize), ByteOrder::kLittle, h);
+    parse_header(std::span<const std::uint8_t, kHeaderSize>(p.data(), kHeaderSize), order(), h);
     return h.type;
   }
 
@@ -171,11 +175,18 @@ struct QtmClient::Impl {
 
   void handle_frame(const std::vector<std::uint8_t>& p, int index) {
     DataFrame f;
-    const auto why = parse_data(p, ByteOrder::kLittle, f);
+    const auto why = parse_data(p, order(), f);
     if (!why.empty()) throw ProtocolError(why);
     std::lock_guard<std::mutex> l(self.stats_mu_);
-    if (have_frame && f.frame_number <= last_frame) ++self.stats_.regressions;
-    else if (have_frame && f.frame_number != last_frame + 1) ++self.stats_.gaps;
+    // QTM numbers camera frames: at a reduced rate (Frequency, FrequencyDivisor) the numbers step
+    // by the divisor. The smallest step seen is the stream's own; a larger one is a gap.
+    if (have_frame && f.frame_number <= last_frame) {
+      ++self.stats_.regressions;
+    } else if (have_frame) {
+      const std::uint32_t step = f.frame_number - last_frame;
+      if (min_step == 0 || step < min_step) min_step = step;
+      if (step > min_step) ++self.stats_.gaps;
+    }
     // A frozen or regressing stream is not new data: do not refresh the frame's age.
     const bool fresh = !have_frame || f.frame_number > last_frame;
     have_frame = true;
@@ -213,6 +224,8 @@ struct QtmClient::Impl {
       std::lock_guard<std::mutex> l(self.stats_mu_);
       ++self.stats_.connects;
     }
+    have_frame = false;
+    min_step = 0;
     self.connected_ = true;
     // A stream that stays silent this long is a lost link: reconnect.
     const auto silence = std::chrono::milliseconds(std::max<long>(500, static_cast<long>(20000.0 / self.cfg_.rate_Hz)));
@@ -233,7 +246,7 @@ struct QtmClient::Impl {
         p.resize(n);
         if (n < kHeaderSize) throw ProtocolError("a UDP datagram shorter than a header");
         Header h;
-        const auto why = parse_header(std::span<const std::uint8_t, kHeaderSize>(p.data(), kHeaderSize), ByteOrder::kLittle, h);
+        const auto why = parse_header(std::span<const std::uint8_t, kHeaderSize>(p.data(), kHeaderSize), order(), h);
         if (!why.empty() || h.size != n) throw ProtocolError(why.empty() ? "a datagram's size field disagrees with its length" : why);
       } else {
         p = read_packet(silence);

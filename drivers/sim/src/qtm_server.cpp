@@ -6,7 +6,11 @@
 #include <cctype>
 #include <chrono>
 #include <deque>
+#include <cerrno>
+#include <cstring>
 #include <sstream>
+#include <sys/eventfd.h>
+#include <unistd.h>
 
 #include "hasel/common/error.h"
 
@@ -81,7 +85,9 @@ struct QtmServer::Impl {
     std::uint32_t frame_number = 0;
     std::uint64_t frames = 0;
     std::chrono::nanoseconds period{};
+    std::uint32_t divisor = 1;  // camera mode
     qtm::Body last{};
+    std::int64_t last_ts_us = 0;
 
     void start() {
       if (impl.self.faults_.error_on_connect.load()) {
@@ -192,60 +198,102 @@ struct QtmServer::Impl {
       } else if (w.size() != 3) {
         return send(qtm::make_text(PacketType::kError, "Parse Error", order));
       }
-      period = std::chrono::nanoseconds(static_cast<std::int64_t>(1e9 / hz));
       streaming = true;
+      if (impl.self.camera_) {
+        // The cameras set the pace: every divisor-th of their frames (QTM's FrequencyDivisor).
+        divisor = rate == "allframes" ? 1 : std::max<std::uint32_t>(1, static_cast<std::uint32_t>(std::lround(impl.self.cfg_.rate_Hz / hz)));
+        return;
+      }
+      period = std::chrono::nanoseconds(static_cast<std::int64_t>(1e9 / hz));
       timer.expires_after(period);
       tick();
     }
+    /// The scripted motion's next frame (GetCurrentFrame, and the timer while streaming).
     std::vector<std::uint8_t> frame() {
-      auto& f = impl.self.faults_;
-      if (!f.freeze.load()) {
+      if (impl.self.camera_) return packet(last, last_ts_us);
+      if (!impl.self.faults_.freeze.load()) {
         const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - impl.t0).count();
         last = impl.self.pose_(t);
         ++frame_number;
+        last_ts_us = std::chrono::duration_cast<std::chrono::microseconds>(std::chrono::steady_clock::now() - impl.t0).count();
       }
-      qtm::Body b = last;
-      if (f.nan.load()) b.tracked = false;
-      const auto ts = std::chrono::duration_cast<std::chrono::microseconds>(std::chrono::steady_clock::now() - impl.t0).count();
-      return qtm::make_6d_data(ts, frame_number, std::span<const qtm::Body>(&b, 1), qtm::ComponentType::k6D, order);
+      return packet(last, last_ts_us);
+    }
+    std::vector<std::uint8_t> packet(qtm::Body b, std::int64_t ts_us) const {
+      if (impl.self.faults_.nan.load()) b.tracked = false;
+      return qtm::make_6d_data(ts_us, frame_number, std::span<const qtm::Body>(&b, 1), qtm::ComponentType::k6D, order);
+    }
+    /// One streamed frame, through the fault switches.
+    void emit(std::vector<std::uint8_t> p) {
+      auto& f = impl.self.faults_;
+      ++frames;
+      const int drop = f.drop_every_n.load();
+      if (drop > 0 && frames % static_cast<std::uint64_t>(drop) == 0) return;
+      if (f.interleave_events.load() && frames % 10 == 0) send(qtm::make_event(qtm::Event::kTrigger, order));
+      if (udp_to) {
+        boost::system::error_code uec;
+        udp_sock.send_to(asio::buffer(p), *udp_to, 0, uec);
+      } else {
+        send(std::move(p));
+      }
+      impl.self.frames_sent_.fetch_add(1);
     }
     void tick() {
       auto self = shared_from_this();
       timer.async_wait([self](boost::system::error_code ec) {
         if (ec || !self->streaming || self->closed) return;
-        auto& f = self->impl.self.faults_;
-        if (f.close_now.load()) return self->close();
-        auto p = self->frame();
-        ++self->frames;
-        const int drop = f.drop_every_n.load();
-        const bool dropped = drop > 0 && self->frames % static_cast<std::uint64_t>(drop) == 0;
-        if (!dropped) {
-          if (f.interleave_events.load() && self->frames % 10 == 0) self->send(qtm::make_event(qtm::Event::kTrigger, self->order));
-          if (self->udp_to) {
-            boost::system::error_code uec;
-            self->udp_sock.send_to(asio::buffer(p), *self->udp_to, 0, uec);
-          } else {
-            self->send(std::move(p));
-          }
-          self->impl.self.frames_sent_.fetch_add(1);
-        }
+        if (self->impl.self.faults_.close_now.load()) return self->close();
+        self->emit(self->frame());
         self->timer.expires_at(self->timer.expiry() + self->period);
         self->tick();
       });
     }
+    /// Camera mode: a new frame from the cameras (the I/O thread, after frame_ready()).
+    void camera_frame(const CameraFrame& c) {
+      if (closed) return;
+      if (!impl.self.faults_.freeze.load()) {  // frozen: the last frame again, same number and pose
+        last = c.body;
+        frame_number = c.frame_number;
+        last_ts_us = c.timestamp_us;
+      }
+      if (!streaming || c.frame_number % divisor != 0) return;
+      if (impl.self.faults_.close_now.load()) return close();
+      emit(packet(last, last_ts_us));
+    }
   };
 
-  explicit Impl(QtmServer& s) : self(s), le(io), be(io) {}
+  explicit Impl(QtmServer& s) : self(s), le(io), be(io), wake(io) {}
   QtmServer& self;
   asio::io_context io;
   tcp::acceptor le, be;
+  asio::posix::stream_descriptor wake;  // camera mode: the eventfd frame_ready() writes
+  std::uint64_t wake_count = 0;
+  std::uint32_t last_camera_frame = 0;
+  bool have_camera_frame = false;
+  std::vector<std::weak_ptr<Session>> sessions;  // I/O thread only
   std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
+
+  void wait_for_frames() {
+    wake.async_read_some(asio::buffer(&wake_count, sizeof wake_count), [this](boost::system::error_code ec, std::size_t) {
+      if (ec) return;
+      CameraFrame c;
+      if (self.camera_(c) && (!have_camera_frame || c.frame_number != last_camera_frame)) {
+        have_camera_frame = true;
+        last_camera_frame = c.frame_number;
+        std::erase_if(sessions, [](const auto& w) { return w.expired(); });
+        for (auto& w : sessions)
+          if (auto s = w.lock()) s->camera_frame(c);
+      }
+      wait_for_frames();
+    });
+  }
 
   void accept(tcp::acceptor& a, ByteOrder order) {
     a.async_accept([this, &a, order](boost::system::error_code ec, tcp::socket s) {
       if (ec) return;
       s.set_option(tcp::no_delay(true), ec);
       auto session = std::make_shared<Session>(*this, std::move(s), order);
+      if (self.camera_) sessions.push_back(session);
       self.connections_.fetch_add(1);
       session->start();
       accept(a, order);
@@ -254,6 +302,15 @@ struct QtmServer::Impl {
 };
 
 QtmServer::QtmServer(const QtmServerConfig& cfg, PoseSource pose) : cfg_(cfg), pose_(std::move(pose)) {}
+QtmServer::QtmServer(const QtmServerConfig& cfg, CameraSource camera) : cfg_(cfg), camera_(std::move(camera)) {}
+
+void QtmServer::frame_ready() noexcept {
+  const int fd = wake_fd_.load(std::memory_order_acquire);
+  if (fd < 0) return;
+  const std::uint64_t one = 1;
+  // Non-blocking (EFD_NONBLOCK): the counter only saturates after 2^64-2 unread wakes.
+  [[maybe_unused]] const auto n = ::write(fd, &one, sizeof one);
+}
 
 QtmServer::~QtmServer() { stop(); }
 
@@ -278,11 +335,19 @@ void QtmServer::start() {
   }
   impl_->accept(impl_->le, ByteOrder::kLittle);
   impl_->accept(impl_->be, ByteOrder::kBig);
+  if (camera_) {
+    const int fd = ::eventfd(0, EFD_NONBLOCK | EFD_CLOEXEC);
+    if (fd < 0) throw IoError(std::string("qtm-sim: eventfd: ") + std::strerror(errno));
+    impl_->wake.assign(fd);  // the descriptor closes with it
+    impl_->wait_for_frames();
+    wake_fd_.store(fd, std::memory_order_release);
+  }
   thread_ = std::thread([this] { impl_->io.run(); });
 }
 
 void QtmServer::stop() {
   if (!impl_) return;
+  wake_fd_.store(-1, std::memory_order_release);
   impl_->io.stop();
   if (thread_.joinable()) thread_.join();
   // Destroying the io_context frees the handlers and with them every session: the acceptors and

@@ -446,7 +446,18 @@ void SimRig::capture_mocap_frames() {
   const bool lost = fault_active(InjectedFault::kMocapLoss);
   while (now_ >= next_mocap_capture_) {
     ++mocap_frame_number_;
-    if (mocap_rng_.uniform() >= m.drop_probability && !lost) {
+    const bool dropped = mocap_rng_.uniform() < m.drop_probability;
+    if (lost && !dropped) {
+      // Injected mocap loss: the cameras lose the body, and the frame says so (QTM sends the body
+      // as NaN: not tracked). Its pose is the last one, never read.
+      PendingFrame f;
+      f.frame = mocap_latest_;
+      f.frame.frame_number = mocap_frame_number_;
+      f.frame.timestamp = next_mocap_capture_;
+      f.frame.valid = false;
+      f.deliver_at = next_mocap_capture_ + latency;
+      if (mocap_pending_.size() < mocap_pending_.capacity()) mocap_pending_.push_back(f);
+    } else if (!dropped) {
       PendingFrame f;
       const Eigen::Vector3d dr(m.rotation_noise_rad * mocap_rng_.normal(), m.rotation_noise_rad * mocap_rng_.normal(),
                                m.rotation_noise_rad * mocap_rng_.normal());

@@ -49,9 +49,14 @@ bool RigLoop::tick(TickRecord& out) {
   out.mocap_valid = false;
   const auto block_end = block_.timestamp + std::chrono::nanoseconds(static_cast<std::int64_t>(
                                                  1e9 * static_cast<double>(block_.num_samples) / block_.sample_rate_Hz));
-  double age_s = 1e9;
-  if (mocap_.latest(frame_) && frame_.valid) {
-    age_s = std::chrono::duration<double>(block_end - frame_.timestamp).count();
+  // The supervisor's mocap age is the time since the last *tracked* frame: one untracked frame
+  // (an occlusion, QTM's NaN body) is not a lost link, but a body that stays untracked is.
+  const bool tracked = mocap_.latest(frame_) && frame_.valid;
+  if (tracked) last_valid_frame_ = frame_.timestamp;
+  const double age_s = last_valid_frame_.count() < 0
+                           ? 1e9
+                           : std::chrono::duration<double>(block_end - last_valid_frame_).count();
+  if (tracked) {
     if (age_s <= cfg_.mocap_stale_s) {
       out.mocap_valid = true;
       const auto e = euler_from_rotation(frame_.R_RB);

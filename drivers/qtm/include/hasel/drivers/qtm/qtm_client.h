@@ -26,6 +26,7 @@ namespace hasel::drivers::qtm {
 struct QtmClientConfig {
   std::string host = "127.0.0.1";
   std::uint16_t base_port = 22222;  ///< the client connects to base+1 (little-endian)
+  bool big_endian = false;          ///< connect to base+2 and speak big-endian instead
   std::string body = "shoulder";    ///< the rigid body's name in QTM
   double rate_Hz = 150.0;           ///< StreamFrames Frequency:N ([P] 150 Hz)
   bool udp = false;                 ///< stream over UDP to `udp_port` (0: any free port)

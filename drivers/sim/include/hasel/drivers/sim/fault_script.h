@@ -21,7 +21,7 @@ enum class InjectedFault {
   kDaqTimeout,      ///< read_block times out
   kStaleCounter,    ///< the DAQ's sample counter stops advancing
   kAmplifierFault,  ///< the amplifier reports a fault and drops its output
-  kMocapLoss,       ///< no more motion-capture frames
+  kMocapLoss,       ///< the cameras lose the body: frames come untracked (QTM: NaN)
   kLoopStall,       ///< read_block blocks for `ms` of real time (freezes the loop thread)
 };
 

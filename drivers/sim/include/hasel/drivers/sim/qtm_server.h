@@ -38,12 +38,26 @@ struct QtmFaults {
   std::atomic<bool> error_on_connect{false};   ///< send an Error instead of the welcome
 };
 
-/// The body's pose in the mocap frame at time t (seconds since the server started).
+/// The body's pose in the mocap frame at time t (seconds since the server started): a scripted
+/// motion, streamed on the server's own timer at the client's requested frequency.
 using PoseSource = std::function<qtm::Body(double t_s)>;
+
+/// One frame of a camera system that keeps its own time (the simulated rig's cameras).
+struct CameraFrame {
+  std::uint32_t frame_number = 0;  ///< the cameras' count: a skipped number is a lost frame
+  std::int64_t timestamp_us = 0;   ///< capture time
+  qtm::Body body;                  ///< in the mocap frame; tracked = false for NaN
+};
+/// The newest camera frame; false while there is none. Called on the server's I/O thread.
+using CameraSource = std::function<bool(CameraFrame& out)>;
 
 class QtmServer {
  public:
   QtmServer(const QtmServerConfig& cfg, PoseSource pose);
+  /// Camera mode: the cameras set the pace. After each frame_ready() the server reads `camera` and
+  /// streams the frame, if new, to every streaming client: all of them (AllFrames, or a Frequency at
+  /// or above cfg.rate_Hz, the camera rate) or every n-th (a lower Frequency, FrequencyDivisor:n).
+  QtmServer(const QtmServerConfig& cfg, CameraSource camera);
   ~QtmServer();
   QtmServer(const QtmServer&) = delete;
   QtmServer& operator=(const QtmServer&) = delete;
@@ -54,6 +68,9 @@ class QtmServer {
   std::uint16_t little_endian_port() const { return le_port_; }
   std::uint16_t big_endian_port() const { return be_port_; }
   QtmFaults& faults() { return faults_; }
+  /// Camera mode, any thread (the control loop): a new frame is there. Never blocks, never
+  /// allocates: one write to an eventfd the I/O thread waits on.
+  void frame_ready() noexcept;
   /// Frames sent so far (all connections, TCP and UDP).
   std::uint64_t frames_sent() const { return frames_sent_.load(); }
   std::uint64_t connections() const { return connections_.load(); }
@@ -65,6 +82,8 @@ class QtmServer {
   struct Impl;
   QtmServerConfig cfg_;
   PoseSource pose_;
+  CameraSource camera_;
+  std::atomic<int> wake_fd_{-1};
   QtmFaults faults_;
   std::unique_ptr<Impl> impl_;
   std::uint16_t le_port_ = 0, be_port_ = 0;

@@ -1,0 +1,38 @@
+#include "hasel/drivers/sim/sim_qtm_cameras.h"
+
+#include <chrono>
+
+namespace hasel::drivers::sim {
+
+SimQtmCameras::SimQtmCameras(const SimQtmCamerasConfig& cfg)
+    : cfg_(cfg), server_(cfg.server, [this](CameraFrame& out) { return read(out); }) {}
+
+void SimQtmCameras::offer(const MocapFrame& f) noexcept {
+  if (offered_any_ && f.frame_number == last_offered_) return;
+  offered_any_ = true;
+  last_offered_ = f.frame_number;
+  Plain p{};
+  // Into the cameras' frame: R_MB = R_MR R_RB, p_M = R_MR p_R + p_MR. Column-major, like Eigen.
+  Eigen::Map<Eigen::Matrix3d>(p.R) = cfg_.R_MR * f.R_RB;
+  Eigen::Map<Eigen::Vector3d>(p.p) = cfg_.R_MR * f.p_RB_mm + cfg_.p_MR_mm;
+  p.frame_number = f.frame_number;
+  p.timestamp_us = std::chrono::duration_cast<std::chrono::microseconds>(f.timestamp).count();
+  p.tracked = f.valid;
+  slot_.publish(p);
+  ++offered_;
+  server_.frame_ready();
+}
+
+bool SimQtmCameras::read(CameraFrame& out) const {
+  Plain p{};
+  if (!slot_.read(p)) return false;
+  out.frame_number = p.frame_number;
+  out.timestamp_us = p.timestamp_us;
+  out.body.tracked = p.tracked;
+  out.body.has_rotation = true;
+  out.body.rotation = Eigen::Map<const Eigen::Matrix3d>(p.R);
+  out.body.position_mm = Eigen::Map<const Eigen::Vector3d>(p.p);
+  return true;
+}
+
+}  // namespace hasel::drivers::sim
