@@ -56,3 +56,60 @@ TEST(RigConfig, TheServiceSectionSetsTheDeadmanAndTheMotionLimits) {
             std::string::npos);
   EXPECT_NE(error_of("service: {motion_limit: {}}").find("service.motion_limit"), std::string::npos);
 }
+
+TEST(RigConfig, TheQtmProfileExtendsTheSimRigWithQtmMocap) {
+  using hasel::rig::MocapSource;
+  const auto base = hasel::rig::load_rig_config(HASEL_SOURCE_DIR "/config/sim-rig.yaml");
+  EXPECT_EQ(base.mocap.source, MocapSource::kSim);
+  const auto c = hasel::rig::load_rig_config(HASEL_SOURCE_DIR "/config/sim-rig-qtm.yaml");
+  EXPECT_EQ(c.mocap.source, MocapSource::kQtm);
+  EXPECT_TRUE(c.mocap.simulated_qtm);
+  EXPECT_EQ(c.mocap.qtm.base_port, 0);
+  EXPECT_EQ(c.mocap.qtm.body, "shoulder");
+  EXPECT_FALSE(c.mocap.qtm.udp);
+  // Everything else comes from sim-rig.yaml.
+  EXPECT_DOUBLE_EQ(c.deadman_s, base.deadman_s);
+  EXPECT_DOUBLE_EQ(c.thresholds.mocap_lost_s, 0.1);
+  // The client's transform undoes the simulated lab pose.
+  const Eigen::Vector3d p_rig(3.0, -7.0, -99.0);
+  const Eigen::Vector3d p_lab = c.mocap.sim_R_MR * p_rig + c.mocap.sim_p_MR_mm;
+  EXPECT_NEAR((c.mocap.qtm.R_RM * p_lab + c.mocap.qtm.p_RM_mm - p_rig).norm(), 0.0, 1e-9);
+  EXPECT_NEAR((c.mocap.qtm.R_RM * c.mocap.sim_R_MR - Eigen::Matrix3d::Identity()).norm(), 0.0, 1e-12);
+}
+
+TEST(RigConfig, TheMocapSectionIsValidatedNamingTheKey) {
+  const auto d = parse_rig_config(
+      "mocap: {source: qtm, qtm: {host: qtm.lab, base_port: 22222, body: arm, transport: udp, udp_port: 6734,"
+      " rate_Hz: 100, big_endian: true, R_RM: [[0.7071, -0.7071, 0], [0.7071, 0.7071, 0], [0, 0, 1]], p_RM_mm: [1, 2, 3]}}");
+  EXPECT_EQ(d.mocap.qtm.host, "qtm.lab");
+  EXPECT_EQ(d.mocap.qtm.base_port, 22222);
+  EXPECT_TRUE(d.mocap.qtm.udp);
+  EXPECT_TRUE(d.mocap.qtm.big_endian);
+  EXPECT_EQ(d.mocap.qtm.udp_port, 6734);
+  // Rounded entries are re-orthonormalised to the nearest rotation.
+  EXPECT_NEAR((d.mocap.qtm.R_RM.transpose() * d.mocap.qtm.R_RM - Eigen::Matrix3d::Identity()).norm(), 0.0, 1e-12);
+  EXPECT_NEAR(d.mocap.qtm.R_RM(1, 0), std::sqrt(0.5), 1e-4);
+  EXPECT_NE(error_of("mocap: {source: vicon}").find("mocap.source = vicon: expected sim or qtm"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {qtm: {transport: serial}}").find("mocap.qtm.transport = serial"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {qtm: {base_port: 0}}").find("mocap.qtm.base_port = 0"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {qtm: {base_port: 70000}}").find("mocap.qtm.base_port"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {qtm: {body: ''}}").find("mocap.qtm.body"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {qtm: {R_RM: [[1, 0, 0], [0, 1, 0]]}}").find("mocap.qtm.R_RM"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {qtm: {R_RM: [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}}").find("not a reflection"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {qtm: {R_RM: [[1, 0.1, 0], [0, 1, 0], [0, 0, 1]]}}").find("must be a rotation"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {qtm: {p_RM_mm: [1, 2]}}").find("mocap.qtm.p_RM_mm"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {qtm: {frequency: 100}}").find("mocap.qtm.frequency"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {simulated_qtm: {enabled: true}}").find("needs mocap.source: qtm"), std::string::npos);
+  EXPECT_NE(error_of("mocap: {source: qtm, simulated_qtm: {}, qtm: {host: 10.0.0.5}}").find("127.0.0.1 only"),
+            std::string::npos);
+}
+
+TEST(RigConfig, AProfileThatExtendsAMissingFileIsAnError) {
+  const std::string path = testing::TempDir() + "/profile.yaml";
+  {
+    std::FILE* f = std::fopen(path.c_str(), "w");
+    std::fputs("extends: no-such-base.yaml\nmocap: {source: qtm}\n", f);
+    std::fclose(f);
+  }
+  EXPECT_THROW(hasel::rig::load_rig_config(path), hasel::IoError);
+}

@@ -2,6 +2,8 @@
 
 #include <yaml-cpp/yaml.h>
 
+#include <Eigen/SVD>
+
 #include <cmath>
 #include <cstdio>
 #include <set>
@@ -35,7 +37,60 @@ double number(const YAML::Node& n, const std::string& path, double lo, double hi
   return v;
 }
 
+std::string string_at(const YAML::Node& n, const std::string& path, const std::string& fallback) {
+  if (!n) return fallback;
+  if (!n.IsScalar()) throw InvalidArgument(field_message(path, "(not a scalar)", "must be a string"));
+  const auto v = n.as<std::string>();
+  require(!v.empty(), path, "\"\"", "must not be empty");
+  return v;
+}
+
+bool boolean(const YAML::Node& n, const std::string& path, bool fallback) {
+  if (!n) return fallback;
+  try {
+    return n.as<bool>();
+  } catch (const YAML::Exception&) {
+    throw InvalidArgument(field_message(path, n.as<std::string>(""), "must be true or false"));
+  }
+}
+
+std::uint16_t port(const YAML::Node& n, const std::string& path, double lo, double hi, std::uint16_t fallback) {
+  const double v = number(n, path, lo, hi, fallback);
+  require(std::floor(v) == v, path, v, "must be a whole number");
+  return static_cast<std::uint16_t>(v);
+}
+
+Eigen::Vector3d vector3(const YAML::Node& n, const std::string& path, const Eigen::Vector3d& fallback) {
+  if (!n) return fallback;
+  if (!n.IsSequence() || n.size() != 3) throw InvalidArgument(field_message(path, "(not a list of 3)", "must be [x, y, z]"));
+  Eigen::Vector3d v;
+  for (std::size_t i = 0; i < 3; ++i)
+    v(static_cast<Eigen::Index>(i)) = number(n[i], path + "[" + std::to_string(i) + "]", -1e5, 1e5, 0.0);
+  return v;
+}
+
+/// A rotation as three rows. Rounded entries (0.7071) are accepted to 1e-3 and re-orthonormalised
+/// (the nearest rotation, by SVD); anything further off, or a reflection, is an error.
+Eigen::Matrix3d rotation(const YAML::Node& n, const std::string& path, const Eigen::Matrix3d& fallback) {
+  if (!n) return fallback;
+  if (!n.IsSequence() || n.size() != 3) throw InvalidArgument(field_message(path, "(not 3 rows)", "must be [[r11, r12, r13], [r21, ...], [r31, ...]]"));
+  Eigen::Matrix3d R;
+  for (std::size_t r = 0; r < 3; ++r) {
+    const std::string rp = path + "[" + std::to_string(r) + "]";
+    if (!n[r].IsSequence() || n[r].size() != 3) throw InvalidArgument(field_message(rp, "(not a row of 3)", "must be [a, b, c]"));
+    for (std::size_t k = 0; k < 3; ++k)
+      R(static_cast<Eigen::Index>(r), static_cast<Eigen::Index>(k)) = number(n[r][k], rp + "[" + std::to_string(k) + "]", -1.0, 1.0, 0.0);
+  }
+  const double off = (R.transpose() * R - Eigen::Matrix3d::Identity()).norm();
+  require(off <= 1e-3, path, off, "must be a rotation: |R^T R - I| is this, more than 1e-3");
+  require(R.determinant() > 0.0, path, R.determinant(), "must be a rotation, not a reflection (det must be +1)");
+  Eigen::JacobiSVD<Eigen::Matrix3d> svd(R, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  return svd.matrixU() * svd.matrixV().transpose();
+}
+
 }  // namespace
+
+std::string to_string(MocapSource s) { return s == MocapSource::kQtm ? "qtm" : "sim"; }
 
 RigConfig parse_rig_config(const std::string& text, const std::string& source) {
   YAML::Node root;
@@ -46,7 +101,7 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
   }
   RigConfig c;
   if (!root || root.IsNull()) return c;
-  only_keys(root, "", {"rig", "safety", "controller", "sim", "service"});
+  only_keys(root, "", {"rig", "safety", "controller", "sim", "service", "mocap"});
   if (const auto r = root["rig"]) {
     only_keys(r, "rig", {"l_m_mm", "control_rate_Hz", "tendon_map"});
     c.l_m_mm = number(r["l_m_mm"], "rig.l_m_mm", 10.0, 1000.0, c.l_m_mm);
@@ -136,6 +191,42 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
       ml.max_duration_s = number(m["max_duration_s"], p + ".max_duration_s", 1.0, 86400.0, ml.max_duration_s);
     }
   }
+  if (const auto m = root["mocap"]) {
+    only_keys(m, "mocap", {"source", "qtm", "simulated_qtm"});
+    auto& mc = c.mocap;
+    const auto src = string_at(m["source"], "mocap.source", "sim");
+    if (src == "qtm") mc.source = MocapSource::kQtm;
+    else if (src != "sim") throw InvalidArgument(field_message("mocap.source", src, "expected sim or qtm"));
+    auto& q = mc.qtm;
+    if (const auto s = m["simulated_qtm"]) {
+      only_keys(s, "mocap.simulated_qtm", {"enabled", "R_MR", "p_MR_mm"});
+      mc.simulated_qtm = boolean(s["enabled"], "mocap.simulated_qtm.enabled", true);
+      mc.sim_R_MR = rotation(s["R_MR"], "mocap.simulated_qtm.R_MR", mc.sim_R_MR);
+      mc.sim_p_MR_mm = vector3(s["p_MR_mm"], "mocap.simulated_qtm.p_MR_mm", mc.sim_p_MR_mm);
+    }
+    if (const auto k = m["qtm"]) {
+      const std::string p = "mocap.qtm";
+      only_keys(k, p, {"host", "base_port", "big_endian", "body", "rate_Hz", "transport", "udp_port", "R_RM", "p_RM_mm"});
+      q.host = string_at(k["host"], p + ".host", q.host);
+      // Port 0 asks the in-process simulated QTM for free ports; a real QTM has a fixed base port.
+      q.base_port = port(k["base_port"], p + ".base_port", mc.simulated_qtm ? 0 : 1, 65533, q.base_port);
+      q.big_endian = boolean(k["big_endian"], p + ".big_endian", q.big_endian);
+      q.body = string_at(k["body"], p + ".body", q.body);
+      q.rate_Hz = number(k["rate_Hz"], p + ".rate_Hz", 1.0, 1000.0, q.rate_Hz);
+      const auto transport = string_at(k["transport"], p + ".transport", "tcp");
+      if (transport != "tcp" && transport != "udp")
+        throw InvalidArgument(field_message(p + ".transport", transport, "expected tcp or udp"));
+      q.udp = transport == "udp";
+      q.udp_port = port(k["udp_port"], p + ".udp_port", 0, 65535, q.udp_port);
+      q.R_RM = rotation(k["R_RM"], p + ".R_RM", q.R_RM);
+      q.p_RM_mm = vector3(k["p_RM_mm"], p + ".p_RM_mm", q.p_RM_mm);
+    }
+    if (mc.simulated_qtm) {
+      require(mc.source == MocapSource::kQtm, "mocap.simulated_qtm.enabled", "true", "needs mocap.source: qtm");
+      require(q.host == "127.0.0.1" || q.host == "localhost", "mocap.qtm.host", q.host,
+              "the simulated QTM listens on 127.0.0.1 only");
+    }
+  }
   if (const auto s = root["sim"]) {
     only_keys(s, "sim", {"seed"});
     if (s["seed"]) {
@@ -149,17 +240,57 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
   return c;
 }
 
-RigConfig load_rig_config(const std::string& path) {
+namespace {
+
+std::string read_text(const std::string& path) {
   std::string text;
-  {
-    std::FILE* f = std::fopen(path.c_str(), "rb");
-    if (!f) throw IoError("cannot read rig config '" + path + "'");
-    char buf[4096];
-    std::size_t n;
-    while ((n = std::fread(buf, 1, sizeof buf, f)) > 0) text.append(buf, n);
-    std::fclose(f);
+  std::FILE* f = std::fopen(path.c_str(), "rb");
+  if (!f) throw IoError("cannot read rig config '" + path + "'");
+  char buf[4096];
+  std::size_t n;
+  while ((n = std::fread(buf, 1, sizeof buf, f)) > 0) text.append(buf, n);
+  std::fclose(f);
+  return text;
+}
+
+/// `over` on top of `base`: mappings merge key by key, anything else replaces.
+YAML::Node merged(const YAML::Node& base, const YAML::Node& over) {
+  if (!base || !base.IsMap() || !over.IsMap()) return YAML::Clone(over);
+  YAML::Node out = YAML::Clone(base);
+  for (const auto& kv : over) {
+    const auto key = kv.first.as<std::string>();
+    out[key] = out[key] ? merged(out[key], kv.second) : YAML::Clone(kv.second);
   }
-  return parse_rig_config(text, path);
+  return out;
+}
+
+/// A profile names the file it builds on with `extends:` (relative to itself), and changes only
+/// what differs: config/sim-rig-qtm.yaml is config/sim-rig.yaml with QTM mocap.
+YAML::Node load_node(const std::string& path, int depth) {
+  YAML::Node n;
+  try {
+    n = YAML::Load(read_text(path));
+  } catch (const YAML::Exception& e) {
+    throw IoError(path + ": not valid YAML: " + e.what());
+  }
+  if (!n || !n.IsMap() || !n["extends"]) return n;
+  require(depth < 4, path + ": extends", n["extends"].as<std::string>(""), "profiles nest at most 4 deep");
+  const auto base_name = n["extends"].as<std::string>("");
+  require(!base_name.empty(), path + ": extends", "\"\"", "must name a file");
+  const auto slash = path.rfind('/');
+  const std::string base_path = base_name[0] == '/' || slash == std::string::npos ? base_name : path.substr(0, slash + 1) + base_name;
+  n.remove("extends");
+  return merged(load_node(base_path, depth + 1), n);
+}
+
+}  // namespace
+
+RigConfig load_rig_config(const std::string& path) {
+  const auto node = load_node(path, 0);
+  if (!node || node.IsNull()) return RigConfig{};
+  YAML::Emitter e;
+  e << node;
+  return parse_rig_config(e.c_str(), path);
 }
 
 }  // namespace hasel::rig

@@ -10,6 +10,7 @@
 #include "hasel/control/controller.h"
 #include "hasel/control/kinematics.h"
 #include "hasel/control/trajectory.h"
+#include "hasel/drivers/qtm/qtm_client.h"
 #include "hasel/safety/supervisor.h"
 
 namespace hasel::rig {
@@ -18,6 +19,24 @@ struct ChannelConfig {
   double limit_kV = 5.5;
   double slew_kV_per_s = 100.0;
 };
+
+/// Where mocap frames come from (docs/MOCAP.md).
+enum class MocapSource : std::uint8_t {
+  kSim,  ///< the simulated rig's cameras, read in process
+  kQtm,  ///< a Qualisys Track Manager over its RT protocol (drivers/qtm)
+};
+
+struct MocapConfig {
+  MocapSource source = MocapSource::kSim;
+  drivers::qtm::QtmClientConfig qtm;  ///< mocap.qtm: host, port, body, rate, transport, transform
+  /// mocap.simulated_qtm: the simulated rig serves its own cameras as a QTM on 127.0.0.1 (qtm-sim in
+  /// process), so that `source: qtm` runs end to end without a Qualisys system.
+  bool simulated_qtm = false;
+  Eigen::Matrix3d sim_R_MR = Eigen::Matrix3d::Identity();  ///< the rig's pose in the simulated lab
+  Eigen::Vector3d sim_p_MR_mm = Eigen::Vector3d::Zero();
+};
+
+std::string to_string(MocapSource s);
 
 struct RigConfig {
   double l_m_mm = 100.0;
@@ -31,6 +50,7 @@ struct RigConfig {
   std::uint64_t sim_seed = 1;
   double deadman_s = 0.25;               ///< service.deadman_s: lease heartbeat timeout
   control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts
+  MocapConfig mocap;                     ///< mocap: the motion-capture source
 };
 
 /// Throws InvalidArgument naming the key; IoError when the file cannot be read or parsed.
