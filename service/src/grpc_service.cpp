@@ -593,6 +593,30 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
   lim->set_cone_half_angle_rad(std::numbers::pi / 4.0);
   lim->set_max_duration_s(ml.max_duration_s);
   info->set_deadman_s(cfg.deadman_s);
+  {
+    const auto mc = rt_.mocap_status();
+    auto* mi = info->mutable_mocap();
+    mi->set_source(rig::to_string(mc.source));
+    mi->set_rate_hz(mc.rate_Hz);
+    if (mc.source == rig::MocapSource::kQtm) {
+      mi->set_simulated_qtm(mc.simulated_qtm);
+      mi->set_host(mc.host);
+      mi->set_port(static_cast<std::uint32_t>(mc.port));
+      mi->set_body(mc.body);
+      mi->set_transport(mc.transport);
+      mi->set_connected(mc.connected);
+      mi->set_qtm_version(mc.stats.qtm_version);
+      mi->set_protocol_version_minor(static_cast<std::uint32_t>(mc.stats.version_minor));
+      mi->set_frames(mc.stats.frames);
+      mi->set_untracked(mc.stats.untracked);
+      mi->set_gaps(mc.stats.gaps);
+      mi->set_regressions(mc.stats.regressions);
+      mi->set_protocol_errors(mc.stats.protocol_errors);
+      mi->set_connects(mc.stats.connects);
+      mi->set_last_error(mc.stats.last_error);
+      mi->set_body_index(mc.stats.body_index);
+    }
+  }
   info->set_caller_role(static_cast<pb::Role>(static_cast<int>(id->role)));
   {
     std::lock_guard<std::mutex> lock(lease_mu_);

@@ -97,6 +97,7 @@ int main(int argc, char** argv) {
     cfg.runs_dir = runs_dir;
     cfg.deadman_s = rc.deadman_s;
     cfg.motion_limits = rc.motion_limits;
+    cfg.mocap = rc.mocap;
     if (feedback == "mocap") cfg.feedback = hasel::rig::Feedback::kMocap;
     else if (feedback != "self-sensing")
       throw hasel::InvalidArgument(hasel::field_message("--feedback", feedback, "expected mocap or self-sensing"));

@@ -36,7 +36,28 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
                               p.supervisor.thresholds.watchdog_stale_s * 1e9)));  // wall time: it guards the process
   supervisor_ = std::make_unique<safety::Supervisor>(rig_->amplifiers(), p.supervisor, watchdog_.get());
   supervisor_->set_sensing_expectation(&model_->expectation);
-  loop_ = std::make_unique<rig::RigLoop>(rig_->daq(), rig_->mocap(), rig_->amplifiers(), *supervisor_, p.loop);
+  drivers::MotionCapture* mocap = &rig_->mocap();
+  if (cfg.mocap.source == rig::MocapSource::kQtm) {
+    auto q = cfg.mocap.qtm;
+    if (cfg.mocap.simulated_qtm) {
+      // The simulated rig's cameras as a QTM on loopback: they report in the simulated lab's frame,
+      // at their own rate and latency, untracked during an injected mocap loss.
+      drivers::sim::SimQtmCamerasConfig k;
+      k.server.base_port = q.base_port;
+      k.server.body_name = q.body;
+      k.server.rate_Hz = params.mocap.rate_Hz;
+      k.R_MR = cfg.mocap.sim_R_MR;
+      k.p_MR_mm = cfg.mocap.sim_p_MR_mm;
+      cameras_ = std::make_unique<drivers::sim::SimQtmCameras>(k);
+      cameras_->start();  // throws IoError when the ports are taken
+      q.base_port = static_cast<std::uint16_t>(q.big_endian ? cameras_->server().big_endian_port() - 2
+                                                            : cameras_->server().little_endian_port() - 1);
+    }
+    qtm_ = std::make_unique<drivers::qtm::QtmClient>(
+        q, [this] { return std::chrono::nanoseconds(rig_now_ns_.load(std::memory_order_acquire)); });
+    mocap = qtm_.get();
+  }
+  loop_ = std::make_unique<rig::RigLoop>(rig_->daq(), *mocap, rig_->amplifiers(), *supervisor_, p.loop);
   fe_ = std::make_unique<estimation::LockInFrontEnd>(estimation::LockInConfig{}, params.sensing.sample_rate_Hz,
                                                      p.loop.tick_s, rig_->daq().block_size());
   settings_.feedback = cfg.feedback;
@@ -104,6 +125,24 @@ estimation::FitMetrics Runtime::estimator_metrics() const {
   std::lock_guard<std::mutex> lock(settings_mu_);
   return metrics_;
 }
+MocapStatus Runtime::mocap_status() const {
+  MocapStatus m;
+  m.source = cfg_.mocap.source;
+  m.rate_Hz = qtm_ ? cfg_.mocap.qtm.rate_Hz : cfg_.protocol.rig.mocap.rate_Hz;
+  if (!qtm_) return m;
+  const auto& q = cfg_.mocap.qtm;
+  m.simulated_qtm = cfg_.mocap.simulated_qtm;
+  m.host = q.host;
+  m.body = q.body;
+  m.transport = q.udp ? "udp" : "tcp";
+  m.big_endian = q.big_endian;
+  m.port = cameras_ ? (q.big_endian ? cameras_->server().big_endian_port() : cameras_->server().little_endian_port())
+                    : q.base_port + (q.big_endian ? 2 : 1);
+  m.connected = qtm_->connected();
+  m.stats = qtm_->stats();
+  return m;
+}
+
 std::string Runtime::estimator_json() const {
   std::lock_guard<std::mutex> lock(settings_mu_);
   return estimator_json_;
@@ -135,6 +174,12 @@ std::string Runtime::run_meta(const std::string& trajectory) const {
                   {"amplifier_gain_V_per_V", p.rig.amplifier[i].gain_V_per_V}});
   j["rig"] = {{"l_m_mm", p.loop.l_m_mm}, {"r_t_mm", p.loop.tendon_map.r_t_mm}, {"q_t_mm", p.loop.tendon_map.q_t_mm},
               {"loop_rate_Hz", 1.0 / p.loop.tick_s}, {"channels", ch}, {"seed", p.rig.seed}};
+  const auto m = mocap_status();
+  j["mocap"] = {{"source", rig::to_string(m.source)}, {"rate_Hz", m.rate_Hz}};
+  if (m.source == rig::MocapSource::kQtm)
+    j["mocap"].update({{"simulated_qtm", m.simulated_qtm}, {"host", m.host}, {"port", m.port}, {"body", m.body},
+                       {"transport", m.transport}, {"qtm_version", m.stats.qtm_version}, {"frames", m.stats.frames},
+                       {"untracked", m.stats.untracked}, {"gaps", m.stats.gaps}});
   j["estimator"] = nlohmann::ordered_json::parse(estimator_json());
   return j.dump(2);
 }
@@ -146,6 +191,7 @@ Runtime::~Runtime() {
 
 std::vector<std::string> Runtime::start() {
   recorder_->start();
+  if (qtm_) qtm_->start();  // its own I/O thread; it connects (and reconnects) on its own
   // The loop first: its thread locks memory (mlockall faults in every page) and takes SCHED_FIFO
   // before its first tick, which can take longer than the watchdog's 20 ms. The watchdog starts
   // once the loop is beating.
@@ -185,6 +231,13 @@ std::vector<std::string> Runtime::start() {
     };
     while (log_thread_running_.load()) {
       log_->drain(*supervisor_, sink);
+      if (qtm_ && qtm_->connected() != qtm_was_connected_) {
+        qtm_was_connected_ = !qtm_was_connected_;
+        const auto st = qtm_->stats();
+        const auto where = cfg_.mocap.qtm.host + " (" + st.qtm_version + ", protocol 1." + std::to_string(st.version_minor) +
+                           ", body '" + cfg_.mocap.qtm.body + "' at index " + std::to_string(st.body_index) + ")";
+        post_event("mocap", qtm_was_connected_ ? "QTM connected: " + where : "QTM link lost: " + st.last_error);
+      }
       std::this_thread::sleep_for(std::chrono::milliseconds(10));
     }
     log_->drain(*supervisor_, sink);
@@ -219,6 +272,8 @@ void Runtime::stop() {
     if (!d->owned_by_submitter) done_.push(d);
   }
   watchdog_->stop();
+  if (qtm_) qtm_->stop();
+  if (cameras_) cameras_->stop();
   recorder_->stop();  // writes out what is queued; an open run ends "interrupted"
   log_thread_running_ = false;
   if (log_thread_.joinable()) log_thread_.join();
@@ -543,6 +598,18 @@ void Runtime::tick(bool missed) {
     execute(*c);
   }
   loop_->tick(rec_);
+  rig_now_ns_.store(rig_->now().count(), std::memory_order_release);  // the QTM client's clock
+  if (cameras_) {
+    // The cameras' frames of this block go out over the RT protocol as captured (wait-free: a
+    // queue and an eventfd write), and the loop reads them back through qtm_ on a later tick. The
+    // hand-over (to the end of this tick, then the network, then the next tick's read) is the
+    // camera-to-client latency here: 5-10 ms at 200 Hz, where the in-process path models 4 ms
+    // plus the wait for the next tick (docs/MOCAP.md).
+    std::array<drivers::MocapFrame, drivers::sim::SimRig::kCaptureRing> f;
+    const auto n = rig_->captures_after(last_offered_frame_, f);
+    for (std::size_t i = 0; i < n; ++i) cameras_->offer(f[i]);
+    if (n > 0) last_offered_frame_ = f[n - 1].frame_number;
+  }
   if (supervisor_->state() == safety::SupervisorState::kRunning && trajectory_ && rec_.t_s >= trajectory_->duration_s())
     supervisor_->finish_running();
 

@@ -6,11 +6,16 @@
 //   5. arming is refused while the fault is latched.
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
+#include <array>
+#include <atomic>
 #include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <thread>
 
+#include "hasel/drivers/qtm/qtm_client.h"
+#include "hasel/drivers/sim/sim_qtm_cameras.h"
 #include "hasel/drivers/sim/sim_rig.h"
 #include "hasel/experiments/protocol.h"
 #include "hasel/safety/fault_log.h"
@@ -56,15 +61,67 @@ const experiments::CalibrationResult& calibration() {
   return cal;
 }
 
+/// Mocap over the real RT protocol (issue 6): the rig's cameras served by a simulated QTM on
+/// loopback, read back by the QtmClient, as shoulderd does with config/sim-rig-qtm.yaml. The test
+/// runs the loop in virtual time, far faster than the network: in lock-step, each tick waits
+/// (bounded) until the client has the frames offered after the last one, so the loop sees what a
+/// 200 Hz loop would. A test that breaks the link turns lock-step off.
+struct QtmPath {
+  explicit QtmPath(drivers::sim::SimRig& r) : rig(r), cams([] {
+      drivers::sim::SimQtmCamerasConfig k;
+      k.R_MR = Eigen::AngleAxisd(0.5 * M_PI, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+      k.p_MR_mm = Eigen::Vector3d(400.0, -250.0, 1200.0);
+      return k;
+    }()) {
+    cams.start();
+    drivers::qtm::QtmClientConfig c;
+    c.base_port = static_cast<std::uint16_t>(cams.server().little_endian_port() - 1);
+    c.R_RM = Eigen::AngleAxisd(-0.5 * M_PI, Eigen::Vector3d::UnitZ()).toRotationMatrix();
+    c.p_RM_mm = -(c.R_RM * Eigen::Vector3d(400.0, -250.0, 1200.0));
+    c.backoff_min = std::chrono::milliseconds(20);
+    c.backoff_max = std::chrono::milliseconds(100);
+    client = std::make_unique<drivers::qtm::QtmClient>(c, [this] { return std::chrono::nanoseconds(now_ns.load()); });
+    client->start();
+    wait_connected();
+  }
+  void wait_connected() {
+    const auto end = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+    while (!client->connected() && std::chrono::steady_clock::now() < end) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    EXPECT_TRUE(client->connected()) << client->stats().last_error;
+  }
+  /// After each tick: the clock, the block's camera frames out, and (lock-step) wait for them.
+  void after_tick() {
+    now_ns.store(rig.now().count());
+    std::array<drivers::MocapFrame, drivers::sim::SimRig::kCaptureRing> f;
+    const auto n = rig.captures_after(last, f);
+    for (std::size_t i = 0; i < n; ++i) cams.offer(f[i]);
+    if (n == 0) return;
+    last = f[n - 1].frame_number;
+    if (!lockstep) return;
+    const auto end = std::chrono::steady_clock::now() + std::chrono::milliseconds(200);
+    drivers::MocapFrame got;
+    while (!(client->latest(got) && got.frame_number >= last) && std::chrono::steady_clock::now() < end)
+      std::this_thread::yield();
+  }
+  drivers::sim::SimRig& rig;
+  drivers::sim::SimQtmCameras cams;
+  std::unique_ptr<drivers::qtm::QtmClient> client;
+  std::atomic<std::int64_t> now_ns{0};
+  std::uint32_t last = 0;
+  bool lockstep = true;
+};
+
 /// The simulated rig under our controller on a slow circle, with the property observer in the path.
 struct Scenario {
-  explicit Scenario(rig::Feedback fb, bool watchdog = false)
+  explicit Scenario(rig::Feedback fb, bool watchdog = false, bool qtm = false)
       : cfg(experiments::default_protocol_config(1)),
         rig([&] { auto p = cfg.rig; p.run_stream = 900; return p; }()),
+        qtm_path(qtm ? std::make_unique<QtmPath>(rig) : nullptr),
         observer(rig.amplifiers(), cfg.supervisor.output),
         wd(observer, std::chrono::milliseconds(20)),
         supervisor(observer, cfg.supervisor, watchdog ? &wd : nullptr),
-        loop(rig.daq(), rig.mocap(), observer, supervisor, cfg.loop),
+        loop(rig.daq(), qtm_path ? static_cast<drivers::MotionCapture&>(*qtm_path->client) : rig.mocap(), observer,
+             supervisor, cfg.loop),
         fe({}, cfg.rig.sensing.sample_rate_Hz, cfg.loop.tick_s, rig.daq().block_size()),
         ctl(calibration().inverse, cfg.ff_pi, {5.5, 5.5, 5.5, 5.5}, cfg.loop.tick_s),
         traj(control::make_circle(cfg.loop.l_m_mm, {20.0, 15.0, 0.0, 0.0})) {
@@ -83,7 +140,10 @@ struct Scenario {
     loop.set_controller(&ctl);
     loop.set_trajectory(traj.get());
   }
-  void tick() { loop.tick(rec); }
+  void tick() {
+    loop.tick(rec);
+    if (qtm_path) qtm_path->after_tick();
+  }
   /// Runs until a fault latches (or max ticks); returns the ticks run.
   int run_until_fault(int max_ticks) {
     for (int k = 0; k < max_ticks; ++k) {
@@ -100,6 +160,7 @@ struct Scenario {
 
   experiments::ProtocolConfig cfg;
   drivers::sim::SimRig rig;
+  std::unique_ptr<QtmPath> qtm_path;
   PropertyObserver observer;
   safety::Watchdog wd;
   safety::Supervisor supervisor;
@@ -112,9 +173,9 @@ struct Scenario {
 
 /// The five properties for one injected fault.
 void check_interlock(const std::string& script, FaultCode expect, int expect_channel, rig::Feedback fb,
-                     bool cause_persists = true, bool watchdog = false) {
+                     bool cause_persists = true, bool watchdog = false, bool qtm = false) {
   SCOPED_TRACE(script);
-  Scenario s(fb, watchdog);
+  Scenario s(fb, watchdog, qtm);
   for (int k = 0; k < 600; ++k) s.tick();  // 3 s of healthy running first
   ASSERT_EQ(s.supervisor.state(), SupervisorState::kRunning) << safety::to_string(s.supervisor.latched().code);
   ASSERT_GT(s.max_commanded(), 0.5);
@@ -175,6 +236,83 @@ TEST(Interlock, DaqTimeout) { check_interlock("t 0 - daq_timeout", FaultCode::kD
 TEST(Interlock, StaleSampleCounter) { check_interlock("t 0 - stale_counter", FaultCode::kDaqStaleCounter, -1, kSS); }
 TEST(Interlock, AmplifierFault) { check_interlock("t 0 phi1 amp_fault", FaultCode::kAmplifierFault, 0, kSS); }
 TEST(Interlock, MocapLossWithMocapFeedback) { check_interlock("t 0 - mocap_loss", FaultCode::kMocapLost, -1, kMocap); }
+TEST(Interlock, BriefOcclusionIsNotALostLinkButAStayingOneIs) {
+  // Untracked frames for 60 ms (an occlusion): feedback pauses, nothing latches. The age counts
+  // from the last tracked frame, so a body that stays untracked latches mocap_lost after 100 ms.
+  Scenario s(kMocap);
+  for (int k = 0; k < 600; ++k) s.tick();
+  s.rig.set_fault_script(FaultScript::parse("t 0 - mocap_loss for 0.06"));
+  int untracked_ticks = 0;
+  for (int k = 0; k < 60; ++k) {
+    s.tick();
+    untracked_ticks += s.rec.mocap_valid ? 0 : 1;
+  }
+  EXPECT_GE(untracked_ticks, 8);  // 60 ms of 5 ms ticks, less the frames already in flight
+  EXPECT_EQ(s.supervisor.state(), SupervisorState::kRunning) << safety::to_string(s.supervisor.latched().code);
+  EXPECT_TRUE(s.rec.mocap_valid);
+  s.rig.set_fault_script(FaultScript::parse("t 0 - mocap_loss"));
+  const int ticks = s.run_until_fault(100);
+  EXPECT_EQ(s.supervisor.latched().code, FaultCode::kMocapLost);
+  // Virtual time: 100 ms is 20 ticks, plus the camera latency and a frame period at most.
+  EXPECT_GE(ticks, 18);
+  EXPECT_LE(ticks, 25);
+}
+
+// The same interlocks with mocap over the Qualisys RT protocol, on loopback (issue 6).
+TEST(InterlockOverQtm, MocapLossSendsTheBodyUntrackedAndLatchesMocapLost) {
+  check_interlock("t 0 - mocap_loss", FaultCode::kMocapLost, -1, kMocap, true, false, /*qtm=*/true);
+}
+
+TEST(InterlockOverQtm, ALostLinkLatchesMocapLostAndTheClientReconnects) {
+  Scenario s(kMocap, false, /*qtm=*/true);
+  for (int k = 0; k < 600; ++k) s.tick();
+  ASSERT_EQ(s.supervisor.state(), SupervisorState::kRunning) << safety::to_string(s.supervisor.latched().code);
+  EXPECT_TRUE(s.rec.mocap_valid);
+  const auto before = s.qtm_path->client->stats();
+  EXPECT_GT(before.frames, 400u);
+  EXPECT_EQ(before.protocol_errors, 0u);
+  // The server closes every connection: no more frames reach the loop.
+  s.qtm_path->lockstep = false;
+  s.qtm_path->cams.server().faults().close_now = true;
+  for (int k = 0; k < 200 && s.qtm_path->client->connected(); ++k) {
+    s.tick();
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  EXPECT_FALSE(s.qtm_path->client->connected());
+  s.run_until_fault(100);
+  EXPECT_EQ(s.supervisor.latched().code, FaultCode::kMocapLost);
+  for (int k = 0; k < 400 && s.max_commanded() > 0; ++k) s.tick();
+  EXPECT_EQ(s.max_commanded(), 0.0);
+  EXPECT_EQ(s.observer.violations, 0);
+  // The link comes back: the client reconnects on its own, frames flow, and only then does a
+  // reset succeed.
+  EXPECT_FALSE(s.supervisor.reset("mocap back?").ok);
+  s.qtm_path->cams.server().faults().close_now = false;
+  s.qtm_path->wait_connected();
+  s.qtm_path->lockstep = true;
+  for (int k = 0; k < 20; ++k) s.tick();
+  EXPECT_TRUE(s.rec.mocap_valid);
+  EXPECT_GE(s.qtm_path->client->stats().connects, 2u);
+  const auto r = s.supervisor.reset("QTM link restored");
+  EXPECT_TRUE(r.ok) << r.message();
+  EXPECT_TRUE(s.supervisor.arm(false, true).ok);
+}
+
+TEST(InterlockOverQtm, AFrozenStreamLatchesMocapLost) {
+  // QTM keeps sending, but the same frame: the client does not refresh it, so it ages.
+  Scenario s(kMocap, false, /*qtm=*/true);
+  for (int k = 0; k < 600; ++k) s.tick();
+  ASSERT_EQ(s.supervisor.state(), SupervisorState::kRunning);
+  s.qtm_path->lockstep = false;
+  s.qtm_path->cams.server().faults().freeze = true;
+  for (int k = 0; k < 100 && s.supervisor.state() == SupervisorState::kRunning; ++k) {
+    s.tick();
+    std::this_thread::sleep_for(std::chrono::microseconds(200));
+  }
+  EXPECT_EQ(s.supervisor.latched().code, FaultCode::kMocapLost);
+  EXPECT_GT(s.qtm_path->client->stats().regressions, 0u);
+}
+
 TEST(Interlock, LoopStallTripsTheIndependentWatchdog) {
   // A real watchdog thread; the loop thread blocks 100 ms inside read_block.
   check_interlock("t 0 - loop_stall ms 100", FaultCode::kWatchdog, -1, kSS, /*cause_persists=*/false, /*watchdog=*/true);

@@ -235,6 +235,7 @@ TEST(QtmCameras, EachCameraFrameReachesTheClientOnceInTheRigFrame) {
   // The client streams only once it is connected; frames offered before that are not replayed.
   std::uint32_t n = 1;
   ASSERT_TRUE(eventually([&] { c.cams.offer(c.rig_frame(n++)); return c.client->stats().frames > 0; }));
+  ASSERT_TRUE(c.offer_and_wait(n++));  // nothing in flight any more
   const auto base = c.client->stats();
   for (std::uint32_t k = 0; k < 20; ++k) ASSERT_TRUE(c.offer_and_wait(n++)) << k;
   c.cams.offer(c.rig_frame(n - 1));  // the same number again: not a new frame, not sent
@@ -264,6 +265,7 @@ TEST(QtmCameras, ALowerFrequencyGetsEveryNthCameraFrame) {
   std::uint32_t n = 0;
   ASSERT_TRUE(eventually([&] { c.cams.offer(c.rig_frame(++n)); return c.client->stats().frames > 0; }));
   while (n % 3 != 0) c.cams.offer(c.rig_frame(++n));
+  ASSERT_TRUE(c.offer_and_wait(n += 3));  // nothing in flight any more
   const auto before = c.client->stats().frames;
   for (int k2 = 0; k2 < 10; ++k2) {
     c.cams.offer(c.rig_frame(++n));

@@ -276,11 +276,11 @@ struct QtmServer::Impl {
   void wait_for_frames() {
     wake.async_read_some(asio::buffer(&wake_count, sizeof wake_count), [this](boost::system::error_code ec, std::size_t) {
       if (ec) return;
-      CameraFrame c;
-      if (self.camera_(c) && (!have_camera_frame || c.frame_number != last_camera_frame)) {
+      std::erase_if(sessions, [](const auto& w) { return w.expired(); });
+      for (CameraFrame c; self.camera_(c);) {
+        if (have_camera_frame && c.frame_number == last_camera_frame) continue;
         have_camera_frame = true;
         last_camera_frame = c.frame_number;
-        std::erase_if(sessions, [](const auto& w) { return w.expired(); });
         for (auto& w : sessions)
           if (auto s = w.lock()) s->camera_frame(c);
       }

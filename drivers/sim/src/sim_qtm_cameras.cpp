@@ -5,7 +5,7 @@
 namespace hasel::drivers::sim {
 
 SimQtmCameras::SimQtmCameras(const SimQtmCamerasConfig& cfg)
-    : cfg_(cfg), server_(cfg.server, [this](CameraFrame& out) { return read(out); }) {}
+    : cfg_(cfg), server_(cfg.server, [this](CameraFrame& out) { return take(out); }) {}
 
 void SimQtmCameras::offer(const MocapFrame& f) noexcept {
   if (offered_any_ && f.frame_number == last_offered_) return;
@@ -18,14 +18,14 @@ void SimQtmCameras::offer(const MocapFrame& f) noexcept {
   p.frame_number = f.frame_number;
   p.timestamp_us = std::chrono::duration_cast<std::chrono::microseconds>(f.timestamp).count();
   p.tracked = f.valid;
-  slot_.publish(p);
+  if (!queue_.push(p)) return;
   ++offered_;
   server_.frame_ready();
 }
 
-bool SimQtmCameras::read(CameraFrame& out) const {
+bool SimQtmCameras::take(CameraFrame& out) {
   Plain p{};
-  if (!slot_.read(p)) return false;
+  if (!queue_.pop(p)) return false;
   out.frame_number = p.frame_number;
   out.timestamp_us = p.timestamp_us;
   out.body.tracked = p.tracked;

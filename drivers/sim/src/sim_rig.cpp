@@ -439,6 +439,16 @@ void SimRig::update_injected_faults() {
   for (std::size_t c = 0; c < kNumChannels; ++c) amp_fault_[c] = fault_active(InjectedFault::kAmplifierFault, static_cast<int>(c));
 }
 
+std::size_t SimRig::captures_after(std::uint32_t after, std::span<MocapFrame> out) const {
+  const std::uint64_t first = captured_count_ > kCaptureRing ? captured_count_ - kCaptureRing : 0;
+  std::size_t n = 0;
+  for (std::uint64_t i = first; i < captured_count_ && n < out.size(); ++i) {
+    const auto& f = captured_[i % kCaptureRing];
+    if (f.frame_number > after) out[n++] = f;
+  }
+  return n;
+}
+
 void SimRig::capture_mocap_frames() {
   const auto& m = p_.mocap;
   const auto period = std::chrono::nanoseconds(static_cast<std::int64_t>(std::llround(1e9 / m.rate_Hz)));
@@ -457,6 +467,7 @@ void SimRig::capture_mocap_frames() {
       f.frame.valid = false;
       f.deliver_at = next_mocap_capture_ + latency;
       if (mocap_pending_.size() < mocap_pending_.capacity()) mocap_pending_.push_back(f);
+      captured_[captured_count_++ % kCaptureRing] = f.frame;
     } else if (!dropped) {
       PendingFrame f;
       const Eigen::Vector3d dr(m.rotation_noise_rad * mocap_rng_.normal(), m.rotation_noise_rad * mocap_rng_.normal(),
@@ -472,6 +483,7 @@ void SimRig::capture_mocap_frames() {
       f.frame.valid = true;
       f.deliver_at = next_mocap_capture_ + latency;
       if (mocap_pending_.size() < mocap_pending_.capacity()) mocap_pending_.push_back(f);
+      captured_[captured_count_++ % kCaptureRing] = f.frame;
     }
     next_mocap_capture_ += period;
   }

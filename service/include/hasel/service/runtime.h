@@ -23,6 +23,8 @@
 #include <string>
 #include <thread>
 
+#include "hasel/drivers/qtm/qtm_client.h"
+#include "hasel/drivers/sim/sim_qtm_cameras.h"
 #include "hasel/drivers/sim/sim_rig.h"
 #include "hasel/experiments/protocol.h"
 #include "hasel/rig/realtime_runner.h"
@@ -125,7 +127,19 @@ struct RuntimeConfig {
   double deadman_s = 0.25;
   rig::Feedback feedback = rig::Feedback::kSelfSensing;
   control::MotionLimits motion_limits;
+  rig::MocapConfig mocap;  ///< the simulated rig's cameras in process, or a QTM (docs/MOCAP.md)
   std::string runs_dir = "runs";
+};
+
+/// The motion-capture source and, for a QTM, what its client has seen (GetInfo).
+struct MocapStatus {
+  rig::MocapSource source = rig::MocapSource::kSim;
+  bool simulated_qtm = false;
+  std::string host, body, transport;
+  int port = 0;  ///< the port the client talks to (base+1, or base+2 big-endian)
+  bool big_endian = false, connected = false;
+  double rate_Hz = 0.0;
+  drivers::qtm::QtmClientStats stats;
 };
 
 class Runtime {
@@ -182,6 +196,7 @@ class Runtime {
   /// The channel limits in effect (SetLimits changes them).
   std::array<safety::ChannelLimits, kNumChannels> channel_limits() const;
   std::string estimator_json() const;
+  MocapStatus mocap_status() const;
   /// Builds the controller `s` asks for, with the loaded inverse model (any non-loop thread).
   std::unique_ptr<control::Controller> build_controller(const ControllerSettings& s) const;
 
@@ -204,6 +219,13 @@ class Runtime {
   RuntimeConfig cfg_;
   std::unique_ptr<experiments::CalibrationResult> cal_;
   std::unique_ptr<drivers::sim::SimRig> rig_;
+  // mocap.source qtm: the loop reads qtm_; with simulated_qtm, cameras_ serves the rig's cameras to
+  // it. qtm_ stamps frames in the rig's clock (the DAQ's), which the loop publishes here.
+  std::atomic<std::int64_t> rig_now_ns_{0};
+  std::unique_ptr<drivers::sim::SimQtmCameras> cameras_;
+  std::unique_ptr<drivers::qtm::QtmClient> qtm_;
+  bool qtm_was_connected_ = false;  // the log thread's, for the connect/lost events
+  std::uint32_t last_offered_frame_ = 0;  // the loop's: the newest camera frame handed to cameras_
   std::unique_ptr<safety::Watchdog> watchdog_;
   std::unique_ptr<safety::Supervisor> supervisor_;
   std::unique_ptr<rig::RigLoop> loop_;

@@ -48,14 +48,15 @@ struct CameraFrame {
   std::int64_t timestamp_us = 0;   ///< capture time
   qtm::Body body;                  ///< in the mocap frame; tracked = false for NaN
 };
-/// The newest camera frame; false while there is none. Called on the server's I/O thread.
+/// The cameras' next frame not yet taken, in order; false when there is none. Called on the
+/// server's I/O thread, after frame_ready(), until it returns false.
 using CameraSource = std::function<bool(CameraFrame& out)>;
 
 class QtmServer {
  public:
   QtmServer(const QtmServerConfig& cfg, PoseSource pose);
-  /// Camera mode: the cameras set the pace. After each frame_ready() the server reads `camera` and
-  /// streams the frame, if new, to every streaming client: all of them (AllFrames, or a Frequency at
+  /// Camera mode: the cameras set the pace. After each frame_ready() the server takes every frame
+  /// `camera` has and streams each, if its number is new, to every streaming client: all of them (AllFrames, or a Frequency at
   /// or above cfg.rate_Hz, the camera rate) or every n-th (a lower Frequency, FrequencyDivisor:n).
   QtmServer(const QtmServerConfig& cfg, CameraSource camera);
   ~QtmServer();

@@ -13,7 +13,7 @@
 #include <Eigen/Geometry>
 #include <cstdint>
 
-#include "hasel/common/seqlock.h"
+#include <boost/lockfree/spsc_queue.hpp>
 #include "hasel/drivers/motion_capture.h"
 #include "hasel/drivers/sim/qtm_server.h"
 
@@ -32,23 +32,26 @@ class SimQtmCameras {
   void start() { server_.start(); }  ///< throws IoError when it cannot bind
   void stop() { server_.stop(); }
   /// The control loop, after each tick: hands `rig_frame` (the rig's newest camera frame, rig
-  /// frame) to the server if its number is new. Wait-free, allocation-free.
+  /// frame) to the server if its number is new. Wait-free, allocation-free. One thread only.
   void offer(const MocapFrame& rig_frame) noexcept;
   QtmServer& server() { return server_; }
   std::uint64_t frames_offered() const { return offered_; }
 
  private:
-  struct Plain {  // trivially copyable, for the seqlock
+  struct Plain {  // trivially copyable, for the wait-free queue
     double R[9];
     double p[3];
     std::uint32_t frame_number;
     std::int64_t timestamp_us;
     bool tracked;
   };
-  bool read(CameraFrame& out) const;
+  bool take(CameraFrame& out);
 
   SimQtmCamerasConfig cfg_;
-  SeqlockSlot<Plain> slot_;
+  // Every frame, not only the newest: at a high time scale the loop can offer two before the I/O
+  // thread wakes, and a frame lost in this hand-over would be our artefact, not the cameras'. Full
+  // (the I/O thread stalled for 64 frames): the frame is dropped, and the client sees a gap.
+  boost::lockfree::spsc_queue<Plain, boost::lockfree::capacity<64>> queue_;
   std::uint32_t last_offered_ = 0;
   bool offered_any_ = false;
   std::uint64_t offered_ = 0;

@@ -7,6 +7,7 @@
 #include <atomic>
 #include <chrono>
 #include <memory>
+#include <span>
 #include <utility>
 #include <vector>
 
@@ -64,6 +65,13 @@ class SimRig {
   /// Names of the faults active now (for reports).
   bool fault_active(InjectedFault f, int channel = -1) const;
   std::uint64_t tick() const { return sample_counter_ / ref_sin_.size(); }
+
+  /// The cameras' own output, before the camera-to-client latency that mocap() models: the frames
+  /// captured in the last few blocks (untracked ones included, lost ones absent). A simulated QTM
+  /// serves these, and its real transport then stands in for the modelled latency. Copies the
+  /// frames numbered after `after` into `out`, oldest first, and returns how many.
+  std::size_t captures_after(std::uint32_t after, std::span<MocapFrame> out) const;
+  static constexpr std::size_t kCaptureRing = 8;
 
  private:
   friend class SimDaq;
@@ -127,6 +135,8 @@ class SimRig {
   bool mocap_has_frame_ = false;
   std::uint32_t mocap_frame_number_ = 0;
   std::chrono::nanoseconds next_mocap_capture_{0};
+  std::array<MocapFrame, kCaptureRing> captured_{};
+  std::uint64_t captured_count_ = 0;
 
   std::chrono::nanoseconds now_{0};
   std::uint64_t sample_counter_ = 0;
