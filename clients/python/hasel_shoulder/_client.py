@@ -180,7 +180,15 @@ class Shoulder:
                       l_m_mm=m.l_m_mm, loop_rate_Hz=m.loop_rate_Hz, sensing_rate_Hz=m.sensing_rate_Hz,
                       time_scale=m.time_scale, feedback=m.feedback, controller=m.controller, deadman_s=m.deadman_s,
                       estimator_test_rmse_deg=(m.estimator_test_rmse_phi_deg, m.estimator_test_rmse_theta_deg),
-                      role=_ROLES.get(m.caller_role, "unknown"), lease_holder=m.lease_holder, raw=m)
+                      role=_ROLES.get(m.caller_role, "unknown"), lease_holder=m.lease_holder,
+                      mocap=t.Mocap(source=m.mocap.source, rate_Hz=m.mocap.rate_Hz, simulated_qtm=m.mocap.simulated_qtm,
+                                    host=m.mocap.host, port=m.mocap.port, body=m.mocap.body,
+                                    transport=m.mocap.transport, connected=m.mocap.connected,
+                                    qtm_version=m.mocap.qtm_version, frames=m.mocap.frames,
+                                    untracked=m.mocap.untracked, gaps=m.mocap.gaps,
+                                    protocol_errors=m.mocap.protocol_errors, connects=m.mocap.connects,
+                                    last_error=m.mocap.last_error),
+                      raw=m)
 
     def state(self) -> t.State:
         """The newest tick."""

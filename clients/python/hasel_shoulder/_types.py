@@ -88,6 +88,27 @@ class Channel:
 
 
 @dataclass(frozen=True)
+class Mocap:
+    """Where mocap frames come from: "sim" (the simulated rig's cameras) or "qtm" (a Qualisys Track
+    Manager over its RT protocol, docs/MOCAP.md), and for a QTM what its client has seen."""
+    source: str
+    rate_Hz: float
+    simulated_qtm: bool = False
+    host: str = ""
+    port: int = 0
+    body: str = ""
+    transport: str = ""
+    connected: bool = False
+    qtm_version: str = ""
+    frames: int = 0
+    untracked: int = 0
+    gaps: int = 0
+    protocol_errors: int = 0
+    connects: int = 0
+    last_error: str = ""
+
+
+@dataclass(frozen=True)
 class Info:
     software_version: str
     api_version: str
@@ -103,6 +124,7 @@ class Info:
     estimator_test_rmse_deg: Tuple[float, float]
     role: str
     lease_holder: str
+    mocap: Optional[Mocap] = None
     raw: object = field(repr=False, compare=False, default=None)
 
 
