@@ -5,3 +5,10 @@ target_include_directories(hasel_drivers_qtm PUBLIC $<BUILD_INTERFACE:${CMAKE_CU
 target_link_libraries(hasel_drivers_qtm PUBLIC hasel::drivers Eigen3::Eigen Boost::headers Threads::Threads
   PRIVATE tinyxml2::tinyxml2 hasel::warnings)
 add_library(hasel::drivers_qtm ALIAS hasel_drivers_qtm)
+
+# qtm-probe: checks a QTM from the rig's side and calibrates the transform from the rest pose.
+add_executable(qtm-probe src/qtm_probe_main.cpp)
+target_link_libraries(qtm-probe PRIVATE hasel::drivers_qtm nlohmann_json::nlohmann_json hasel::warnings)
+if(TARGET CLI11::CLI11)
+  target_link_libraries(qtm-probe PRIVATE CLI11::CLI11)
+endif()

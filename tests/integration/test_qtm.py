@@ -150,3 +150,25 @@ def test_a_bad_mocap_section_is_refused_at_start_naming_the_key(start_daemon, tm
     d = start_daemon(args=["--config", str(cfg)], expect_fail=True)
     assert d.proc.wait(timeout=30) == 2
     assert "mocap.qtm.transport = serial" in d.proc.stderr.read()
+
+
+def test_qtm_probe_calibrates_the_transform_from_the_rest_pose(request, start_daemon):
+    # shoulderd's simulated QTM reports the arm in a lab frame; at 0 V the arm hangs at rest, and
+    # qtm-probe --rest-pose must recover the profile's own transform from what it streams.
+    import json
+    d = start_daemon(time_scale=1.0, args=["--config", QTM_PROFILE])
+    with hs.Shoulder(d.target) as sh:
+        m = wait_for(lambda: (lambda i: i.mocap if i.mocap.connected else None)(sh.info()))
+        assert m
+        probe = pathlib.Path(request.config.getoption("--shoulderd")).parent / "qtm-probe"
+        out = subprocess.run([str(probe), "--port", str(m.port - 1), "--seconds", "1", "--rest-pose", "--json"],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+        j = json.loads(out.stdout)
+        assert j["connected"] and j["body_index"] == 0 and j["frames"] > 50 and j["untracked"] == 0
+        want_R = [[0, 1, 0], [-1, 0, 0], [0, 0, 1]]  # config/sim-rig-qtm.yaml, mocap.qtm.R_RM
+        want_p = [250, 400, -1200]                   # and p_RM_mm
+        assert all(abs(j["R_RM"][r][c] - want_R[r][c]) < 2e-3 for r in range(3) for c in range(3)), j["R_RM"]
+        assert all(abs(a - b) < 1.0 for a, b in zip(j["p_RM_mm"], want_p)), j["p_RM_mm"]
+    bad = subprocess.run([str(probe), "--port", "0"], capture_output=True, text=True, timeout=30)
+    assert bad.returncode == 2 and "--port = 0" in bad.stderr

@@ -98,6 +98,31 @@ TEST(SimRig, MocapArrivesAt150HzWithLatencyAndDropsSome) {
   EXPECT_GT(frames, 700u);  // at 200 Hz ticks some frames are superseded before a tick reads them
 }
 
+TEST(SimRig, TheCamerasOwnOutputHasEveryCapturedFrameAndUntrackedOnesDuringALoss) {
+  // What a simulated QTM serves (SimRig::captures_after): each captured frame once, at capture
+  // time (no modelled latency: the transport supplies it), lost frames absent, and an injected
+  // mocap loss as untracked frames rather than silence.
+  Rig r;
+  std::array<drivers::MocapFrame, SimRig::kCaptureRing> f;
+  std::uint32_t last = 0, frames = 0, untracked = 0;
+  for (int k = 0; k < 2000; ++k) {  // 10 s
+    if (k == 1000) r.rig.set_fault_script(drivers::sim::FaultScript::parse("t 0 - mocap_loss for 1"));
+    r.rig.daq().read_block(r.block);
+    const auto n = r.rig.captures_after(last, f);
+    for (std::size_t i = 0; i < n; ++i) {
+      EXPECT_GT(f[i].frame_number, last);
+      EXPECT_LE(f[i].timestamp, r.rig.now());
+      last = f[i].frame_number;
+      ++frames;
+      untracked += f[i].valid ? 0 : 1;
+    }
+  }
+  EXPECT_NEAR(static_cast<double>(last), 1500.0, 2.0);  // 150 Hz for 10 s
+  EXPECT_GT(frames, 1480u);                              // all but the ~0.3 % lost ([A] drop_probability)
+  EXPECT_NEAR(static_cast<double>(untracked), 150.0, 3.0);  // 1 s of loss at 150 Hz
+  EXPECT_EQ(r.rig.captures_after(last, f), 0u);          // nothing new without a block
+}
+
 TEST(SimRig, RejectsASampleRateThatIsNotAWholeMultiple) {
   auto p = SimRigParams::paper_defaults(1);
   p.sensing.sample_rate_Hz = 199999.0;
