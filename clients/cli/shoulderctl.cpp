@@ -442,12 +442,12 @@ int main(int argc, char** argv) {
                     m.controller().c_str(), m.estimator_test_rmse_phi_deg(), m.estimator_test_rmse_theta_deg());
         const auto& mc = m.mocap();
         if (mc.source() == "qtm")
-          std::printf("mocap: qtm %s:%u%s, body '%s' over %s, %s; %llu frames, %llu untracked, %llu gaps%s%s\n",
+          std::printf("mocap: qtm %s:%u%s, body '%s' over %s, %s; %llu frames, %llu untracked, %llu gaps, %llu lock-step waits%s%s\n",
                       mc.host().c_str(), mc.port(), mc.simulated_qtm() ? " (the simulated rig's cameras)" : "",
                       mc.body().c_str(), mc.transport().c_str(), mc.connected() ? "connected" : "NOT CONNECTED",
                       static_cast<unsigned long long>(mc.frames()), static_cast<unsigned long long>(mc.untracked()),
-                      static_cast<unsigned long long>(mc.gaps()), mc.last_error().empty() ? "" : "; last error: ",
-                      mc.last_error().c_str());
+                      static_cast<unsigned long long>(mc.gaps()), static_cast<unsigned long long>(mc.lockstep_waits()),
+                      mc.last_error().empty() ? "" : "; last error: ", mc.last_error().c_str());
         else
           std::printf("mocap: %s at %.0f Hz\n", mc.source().c_str(), mc.rate_hz());
         std::printf("lease holder: %s\n", m.lease_holder().empty() ? "(none)" : m.lease_holder().c_str());

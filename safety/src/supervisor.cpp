@@ -271,9 +271,10 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
     }
   }
   // Feedback sources and the interlock. The condition is evaluated in every state (a reset is
-  // refused while it holds); it latches only while HV is on, when it matters.
+  // refused while it holds); it latches only while HV is on, when it matters, and during the
+  // self test: arming on mocap feedback without fresh frames must not reach Armed.
   const bool mocap_lost = in.mocap_in_use && in.mocap_age_s > t.mocap_lost_s;
-  if (persistent(idx(FaultCode::kMocapLost), -1, mocap_lost, 1, hv))
+  if (persistent(idx(FaultCode::kMocapLost), -1, mocap_lost, 1, hv || state_ == SupervisorState::kArming))
     latch(FaultCode::kMocapLost, -1, in.mocap_age_s, t.mocap_lost_s, in);
   const bool out_of_range = in.estimator_in_use && !in.estimate_in_range;
   if (persistent(idx(FaultCode::kEstimatorRange), -1, out_of_range, per_s(t.estimator_range_persist_s), hv))

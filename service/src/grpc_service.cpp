@@ -615,6 +615,7 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
       mi->set_connects(mc.stats.connects);
       mi->set_last_error(mc.stats.last_error);
       mi->set_body_index(mc.stats.body_index);
+      mi->set_lockstep_waits(mc.lockstep_waits);
     }
   }
   info->set_caller_role(static_cast<pb::Role>(static_cast<int>(id->role)));

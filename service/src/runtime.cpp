@@ -53,6 +53,9 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
       q.base_port = static_cast<std::uint16_t>(q.big_endian ? cameras_->server().big_endian_port() - 2
                                                             : cameras_->server().little_endian_port() - 1);
     }
+    // Every camera frame is streamed (AllFrames, or a rate at or above the cameras'): only then is
+    // the newest offered frame one the client must receive, which lock-step waits for.
+    lockstep_ = cameras_ && cfg.time_scale > 1.0 && q.rate_Hz >= params.mocap.rate_Hz;
     qtm_ = std::make_unique<drivers::qtm::QtmClient>(
         q, [this] { return std::chrono::nanoseconds(rig_now_ns_.load(std::memory_order_acquire)); });
     mocap = qtm_.get();
@@ -139,6 +142,7 @@ MocapStatus Runtime::mocap_status() const {
   m.port = cameras_ ? (q.big_endian ? cameras_->server().big_endian_port() : cameras_->server().little_endian_port())
                     : q.base_port + (q.big_endian ? 2 : 1);
   m.connected = qtm_->connected();
+  m.lockstep_waits = lockstep_waits_.load(std::memory_order_relaxed);
   m.stats = qtm_->stats();
   return m;
 }
@@ -590,6 +594,21 @@ void Runtime::tick(bool missed) {
   // A deadline is physical only in real time. The simulated rig's plant advances inside the tick,
   // so under --time-scale a late tick cannot let HV act unsupervised: misses are then counted by
   // the runner but not reported to the supervisor.
+  if (lockstep_ && lockstep_skips_ < kMaxLockstepSkips && last_offered_frame_ != 0 && qtm_->connected()) {
+    // Co-simulation under --time-scale: the simulated QTM's frames cross real sockets and threads
+    // in wall time, and at x20 a 5 ms host stall of those threads would be 100 ms of rig time, a
+    // mocap loss that models nothing. So the simulated rig waits for the frames it has handed out:
+    // this tick's slot passes without a tick (plant, loop and supervisor all pause together, as in
+    // a loop stall under --time-scale) until the client has the newest one. Never a wait: at most
+    // kMaxLockstepSkips slots in a row, then the loop goes on and a real loss ages as it should.
+    drivers::MocapFrame f;
+    if (!(qtm_->latest(f) && f.frame_number >= last_offered_frame_)) {
+      ++lockstep_skips_;
+      lockstep_waits_.fetch_add(1, std::memory_order_relaxed);
+      return;
+    }
+  }
+  lockstep_skips_ = 0;
   if (missed && cfg_.time_scale == 1.0) loop_->note_deadline_missed();
   // Commands between sense-to-output passes: a few per tick, never blocking.
   for (int i = 0; i < 4; ++i) {

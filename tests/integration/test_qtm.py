@@ -46,6 +46,10 @@ def test_mocap_feedback_over_the_simulated_qtm_tracks_and_a_mocap_loss_latches(s
             assert r.status == "completed" and 0 < r.rmse_mm < 2.0, r
             st = sh.state()
             assert st.mocap_valid
+            # Under --time-scale the simulated rig waits for frames in flight (docs/MOCAP.md): the
+            # run saw every camera frame but the lost ones, and paused for some.
+            m = sh.info().mocap
+            assert m.frames > 150 * 10 * 0.99 and m.gaps < m.frames * 0.01, m
             # The cameras lose the body: the simulated QTM sends it as NaN, the client marks the
             # frames untracked, and after 100 ms of rig time the supervisor latches mocap_lost.
             ctl.run(hs.Hold(duration_s=60.0), wait=False)
@@ -133,15 +137,18 @@ def test_arming_on_mocap_feedback_without_a_qtm_is_refused(start_daemon, tmp_pat
                    f"mocap:\n  source: qtm\n  qtm: {{host: 127.0.0.1, base_port: {base}}}\n")
     d = start_daemon(args=["--config", str(cfg), "--feedback", "mocap"])
     with hs.Shoulder(d.target) as sh:
-        assert not sh.info().mocap.connected
+        m = sh.info().mocap
+        assert not m.connected and m.frames == 0 and "refused" in m.last_error.lower(), m
         with sh.control("no-qtm") as ctl:
             with pytest.raises(hs.FailedPrecondition) as e:
                 ctl.arm(timeout_s=10)
             state = e.value.details
-            # The self test needs fresh frames on mocap feedback: it latches mocap_lost at 0 V.
+            # The self test needs fresh frames on mocap feedback: it latches mocap_lost, and its
+            # 0.1 kV test level ramps down to 0 at the discharge rate.
             assert "mocap_lost" in state, state
             st = sh.state()
-            assert (st.state, st.latched_fault) == ("fault", "mocap_lost") and max(st.commanded_kV) == 0.0, st
+            assert (st.state, st.latched_fault) == ("fault", "mocap_lost") and max(st.commanded_kV) <= 0.1 + 1e-9, st
+            assert wait_for(lambda: max(sh.state().commanded_kV) == 0.0)
 
 
 def test_a_bad_mocap_section_is_refused_at_start_naming_the_key(start_daemon, tmp_path):

@@ -122,6 +122,35 @@ TEST(SupervisorChecks, ArmingRestartsItsSelfTestOnABadSensingTick) {
   EXPECT_EQ(r.sup.state(), SupervisorState::kArmed);
 }
 
+TEST(SupervisorChecks, ArmingOnMocapFeedbackWithoutFreshFramesLatchesMocapLost) {
+  // The self test runs at 0 V, but arming must not reach Armed on a feedback that is not there
+  // (a QTM that is down): the first stale tick of the test latches mocap_lost.
+  Rig r;
+  auto mocap = [&](double age_s) {
+    auto in = r.healthy();
+    in.mocap_in_use = true;
+    in.mocap_age_s = age_s;
+    return in;
+  };
+  ASSERT_TRUE(r.sup.arm(false, false).ok);
+  for (int k = 0; k < 3; ++k) r.tick(mocap(0.02));  // fresh
+  EXPECT_EQ(r.sup.state(), SupervisorState::kArming);
+  r.tick(mocap(0.25));  // no frame for 250 ms
+  EXPECT_EQ(r.sup.state(), SupervisorState::kFault);
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kMocapLost);
+  for (double v : r.sup.commanded_kV()) EXPECT_EQ(v, 0.0);
+  EXPECT_FALSE(r.sup.reset("still no frames").ok);  // the cause persists on the last tick
+  r.tick(mocap(0.01));
+  EXPECT_TRUE(r.sup.reset("QTM is back").ok);
+  // Disarmed, the same staleness latches nothing: it only matters with HV or while arming.
+  for (int k = 0; k < 5; ++k) r.tick(mocap(0.25));
+  EXPECT_EQ(r.sup.state(), SupervisorState::kDisarmed);
+  // With fresh frames the self test passes.
+  ASSERT_TRUE(r.sup.arm(false, false).ok);
+  for (int k = 0; k < 20 && r.sup.state() == SupervisorState::kArming; ++k) r.tick(mocap(0.01));
+  EXPECT_EQ(r.sup.state(), SupervisorState::kArmed);
+}
+
 TEST(SupervisorChecks, EstimatorOutOfRangeForHalfASecondFaults) {
   Rig r;
   r.run();

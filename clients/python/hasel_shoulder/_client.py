@@ -187,7 +187,7 @@ class Shoulder:
                                     qtm_version=m.mocap.qtm_version, frames=m.mocap.frames,
                                     untracked=m.mocap.untracked, gaps=m.mocap.gaps,
                                     protocol_errors=m.mocap.protocol_errors, connects=m.mocap.connects,
-                                    last_error=m.mocap.last_error),
+                                    last_error=m.mocap.last_error, lockstep_waits=m.mocap.lockstep_waits),
                       raw=m)
 
     def state(self) -> t.State:

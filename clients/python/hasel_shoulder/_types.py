@@ -106,6 +106,7 @@ class Mocap:
     protocol_errors: int = 0
     connects: int = 0
     last_error: str = ""
+    lockstep_waits: int = 0  # simulated QTM under a time scale: tick slots paused for frames in flight
 
 
 @dataclass(frozen=True)

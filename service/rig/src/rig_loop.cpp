@@ -51,8 +51,10 @@ bool RigLoop::tick(TickRecord& out) {
                                                  1e9 * static_cast<double>(block_.num_samples) / block_.sample_rate_Hz));
   // The supervisor's mocap age is the time since the last *tracked* frame: one untracked frame
   // (an occlusion, QTM's NaN body) is not a lost link, but a body that stays untracked is.
+  // Before any tracked frame the age counts from the loop's first block: "no frame this long".
   const bool tracked = mocap_.latest(frame_) && frame_.valid;
   if (tracked) last_valid_frame_ = frame_.timestamp;
+  else if (last_valid_frame_.count() < 0 && daq_ok) last_valid_frame_ = block_.timestamp;
   const double age_s = last_valid_frame_.count() < 0
                            ? 1e9
                            : std::chrono::duration<double>(block_end - last_valid_frame_).count();
