@@ -30,7 +30,7 @@ for t in "${trajectories[@]}"; do
     circle) period=10; args=(--period-s 10 --radius-mm 15) ;;
     *) echo "unknown trajectory $t" >&2; exit 2 ;;
   esac
-  line=$("${ctlr[@]}" run "$t" "${args[@]}" --wait --repeats "$repeats" 2>&1 | tail -1)
+  line=$("${ctlr[@]}" run "$t" "${args[@]}" --wait --repeats "$repeats" 2>&1 | tail -1 || true)
   run=$(grep -o '[0-9]\{8\}T[0-9]\{6\}Z-[0-9]*' <<<"$line" | head -1)
   last=$(/usr/bin/python3 - "$runs/$run/state.csv" "$period" <<'PY'
 import csv, math, sys

@@ -594,18 +594,24 @@ void Runtime::tick(bool missed) {
   // A deadline is physical only in real time. The simulated rig's plant advances inside the tick,
   // so under --time-scale a late tick cannot let HV act unsupervised: misses are then counted by
   // the runner but not reported to the supervisor.
-  if (lockstep_ && lockstep_skips_ < kMaxLockstepSkips && last_offered_frame_ != 0 && qtm_->connected()) {
+  if (lockstep_ && last_offered_frame_ != 0 && qtm_->connected()) {
     // Co-simulation under --time-scale: the simulated QTM's frames cross real sockets and threads
     // in wall time, and at x20 a 5 ms host stall of those threads would be 100 ms of rig time, a
     // mocap loss that models nothing. So the simulated rig waits for the frames it has handed out:
     // this tick's slot passes without a tick (plant, loop and supervisor all pause together, as in
     // a loop stall under --time-scale) until the client has the newest one. Never a wait: at most
     // kMaxLockstepSkips slots in a row, then the loop goes on and a real loss ages as it should.
+    // A client that stays behind that long (a frozen stream) is left behind: no more waiting
+    // until it has caught up, so the rig never crawls at one tick per kMaxLockstepSkips.
     drivers::MocapFrame f;
-    if (!(qtm_->latest(f) && f.frame_number >= last_offered_frame_)) {
-      ++lockstep_skips_;
-      lockstep_waits_.fetch_add(1, std::memory_order_relaxed);
-      return;
+    const bool caught_up = qtm_->latest(f) && f.frame_number >= last_offered_frame_;
+    if (caught_up) lockstep_given_up_ = false;
+    if (!caught_up && !lockstep_given_up_) {
+      if (++lockstep_skips_ < kMaxLockstepSkips) {
+        lockstep_waits_.fetch_add(1, std::memory_order_relaxed);
+        return;
+      }
+      lockstep_given_up_ = true;
     }
   }
   lockstep_skips_ = 0;

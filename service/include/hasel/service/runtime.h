@@ -229,6 +229,7 @@ class Runtime {
   std::uint32_t last_offered_frame_ = 0;  // the loop's: the newest camera frame handed to cameras_
   bool lockstep_ = false;                 // simulated QTM under --time-scale: wait for frames in flight
   int lockstep_skips_ = 0;                // the loop's: slots skipped in a row
+  bool lockstep_given_up_ = false;        // the loop's: the client fell behind for good; until it catches up
   static constexpr int kMaxLockstepSkips = 200;  // x20: 50 ms of wall time
   std::atomic<std::uint64_t> lockstep_waits_{0};
   std::unique_ptr<safety::Watchdog> watchdog_;
