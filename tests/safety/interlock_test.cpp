@@ -114,7 +114,8 @@ struct QtmPath {
 /// The simulated rig under our controller on a slow circle, with the property observer in the path.
 struct Scenario {
   explicit Scenario(rig::Feedback fb, bool watchdog = false, bool qtm = false)
-      : cfg(experiments::default_protocol_config(1)),
+      : cal(calibration()),  // first: it takes a second, and a streaming QTM client would time out meanwhile
+        cfg(experiments::default_protocol_config(1)),
         rig([&] { auto p = cfg.rig; p.run_stream = 900; return p; }()),
         qtm_path(qtm ? std::make_unique<QtmPath>(rig) : nullptr),
         observer(rig.amplifiers(), cfg.supervisor.output),
@@ -123,7 +124,7 @@ struct Scenario {
         loop(rig.daq(), qtm_path ? static_cast<drivers::MotionCapture&>(*qtm_path->client) : rig.mocap(), observer,
              supervisor, cfg.loop),
         fe({}, cfg.rig.sensing.sample_rate_Hz, cfg.loop.tick_s, rig.daq().block_size()),
-        ctl(calibration().inverse, cfg.ff_pi, {5.5, 5.5, 5.5, 5.5}, cfg.loop.tick_s),
+        ctl(cal.inverse, cfg.ff_pi, {5.5, 5.5, 5.5, 5.5}, cfg.loop.tick_s),
         traj(control::make_circle(cfg.loop.l_m_mm, {20.0, 15.0, 0.0, 0.0})) {
     supervisor.set_sensing_expectation(&calibration().expectation);
     loop.set_front_end(&fe);
@@ -158,6 +159,7 @@ struct Scenario {
     return m;
   }
 
+  const experiments::CalibrationResult& cal;
   experiments::ProtocolConfig cfg;
   drivers::sim::SimRig rig;
   std::unique_ptr<QtmPath> qtm_path;

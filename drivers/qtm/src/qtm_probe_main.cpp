@@ -69,7 +69,7 @@ int main(int argc, char** argv) {
   // Averages of the tracked frames, in QTM's own frame (identity transform).
   Eigen::Matrix3d R_sum = Eigen::Matrix3d::Zero();
   Eigen::Vector3d p_sum = Eigen::Vector3d::Zero();
-  std::uint64_t tracked = 0, first_frame = 0, last_frame = 0;
+  std::uint64_t tracked = 0;
   QtmClient client(cfg);
   client.start();
   const auto connect_deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
@@ -82,8 +82,6 @@ int main(int argc, char** argv) {
       MocapFrame f;
       if (client.latest(f) && f.frame_number != seen) {
         seen = f.frame_number;
-        if (first_frame == 0) first_frame = f.frame_number;
-        last_frame = f.frame_number;
         if (f.valid) {
           R_sum += f.R_RB;
           p_sum += f.p_RB_mm;
@@ -96,6 +94,7 @@ int main(int argc, char** argv) {
   const double elapsed_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const auto st = client.stats();
   client.stop();
+  const double rate_Hz = static_cast<double>(st.frames) / elapsed_s;
 
   nlohmann::ordered_json j;
   j["host"] = cfg.host;
@@ -106,7 +105,7 @@ int main(int argc, char** argv) {
   j["body"] = cfg.body;
   j["body_index"] = st.body_index;
   j["frames"] = st.frames;
-  j["rate_Hz"] = st.frames / elapsed_s;
+  j["rate_Hz"] = rate_Hz;
   j["untracked"] = st.untracked;
   j["gaps"] = st.gaps;
   j["regressions"] = st.regressions;
@@ -135,7 +134,7 @@ int main(int argc, char** argv) {
                 st.connects > 0 ? st.qtm_version.c_str() : "NOT CONNECTED", j["protocol"].get<std::string>().c_str(),
                 cfg.body.c_str(), st.body_index);
     std::printf("%llu frames in %.1f s (%.1f Hz), %llu untracked, %llu gaps, %llu regressions, %llu protocol errors%s%s\n",
-                static_cast<unsigned long long>(st.frames), elapsed_s, st.frames / elapsed_s,
+                static_cast<unsigned long long>(st.frames), elapsed_s, rate_Hz,
                 static_cast<unsigned long long>(st.untracked), static_cast<unsigned long long>(st.gaps),
                 static_cast<unsigned long long>(st.regressions), static_cast<unsigned long long>(st.protocol_errors),
                 st.last_error.empty() ? "" : "; last error: ", st.last_error.c_str());
