@@ -7,6 +7,7 @@
 #include <thread>
 
 #include <nlohmann/json.hpp>
+#include <spdlog/spdlog.h>
 
 #include "hasel/common/error.h"
 #include "hasel/safety/fault_log.h"
@@ -55,7 +56,7 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
     }
     // Every camera frame is streamed (AllFrames, or a rate at or above the cameras'): only then is
     // the newest offered frame one the client must receive, which lock-step waits for.
-    lockstep_ = cameras_ && cfg.time_scale > 1.0 && q.rate_Hz >= params.mocap.rate_Hz;
+    lockstep_ = cameras_ && cfg.time_scale > 1.0 && (q.all_frames || q.rate_Hz >= params.mocap.rate_Hz);
     qtm_ = std::make_unique<drivers::qtm::QtmClient>(
         q, [this] { return std::chrono::nanoseconds(rig_now_ns_.load(std::memory_order_acquire)); });
     mocap = qtm_.get();
@@ -240,7 +241,10 @@ std::vector<std::string> Runtime::start() {
         const auto st = qtm_->stats();
         const auto where = cfg_.mocap.qtm.host + " (" + st.qtm_version + ", protocol 1." + std::to_string(st.version_minor) +
                            ", body '" + cfg_.mocap.qtm.body + "' at index " + std::to_string(st.body_index) + ")";
-        post_event("mocap", qtm_was_connected_ ? "QTM connected: " + where : "QTM link lost: " + st.last_error);
+        const auto text = qtm_was_connected_ ? "QTM connected: " + where : "QTM link lost: " + st.last_error;
+        if (qtm_was_connected_) spdlog::info("mocap: {}", text);  // QTMVersion is logged here
+        else spdlog::warn("mocap: {}", text);
+        post_event("mocap", text);
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(10));
     }
@@ -591,9 +595,6 @@ void Runtime::execute(Command& c) {
 }
 
 void Runtime::tick(bool missed) {
-  // A deadline is physical only in real time. The simulated rig's plant advances inside the tick,
-  // so under --time-scale a late tick cannot let HV act unsupervised: misses are then counted by
-  // the runner but not reported to the supervisor.
   if (lockstep_ && last_offered_frame_ != 0 && qtm_->connected()) {
     // Co-simulation under --time-scale: the simulated QTM's frames cross real sockets and threads
     // in wall time, and at x20 a 5 ms host stall of those threads would be 100 ms of rig time, a
@@ -615,6 +616,9 @@ void Runtime::tick(bool missed) {
     }
   }
   lockstep_skips_ = 0;
+  // A deadline is physical only in real time. The simulated rig's plant advances inside the tick,
+  // so under --time-scale a late tick cannot let HV act unsupervised: misses are then counted by
+  // the runner but not reported to the supervisor.
   if (missed && cfg_.time_scale == 1.0) loop_->note_deadline_missed();
   // Commands between sense-to-output passes: a few per tick, never blocking.
   for (int i = 0; i < 4; ++i) {

@@ -276,6 +276,21 @@ TEST(QtmCameras, ALowerFrequencyGetsEveryNthCameraFrame) {
   EXPECT_EQ(c.client->stats().gaps, 0u);  // numbers step by 3 at a third of the rate: no gap
 }
 
+TEST(QtmCameras, AllFramesGetsEveryCameraFrame) {
+  QtmClientConfig k;
+  k.all_frames = true;  // StreamFrames AllFrames 6D
+  k.rate_Hz = 10.0;     // ignored for the rate: AllFrames means every camera frame
+  Cameras c(k);
+  ASSERT_TRUE(eventually([&] { return c.client->connected(); }));
+  std::uint32_t n = 0;
+  ASSERT_TRUE(eventually([&] { c.cams.offer(c.rig_frame(++n)); return c.client->stats().frames > 0; }));
+  ASSERT_TRUE(c.offer_and_wait(++n));
+  const auto before = c.client->stats().frames;
+  for (int k2 = 0; k2 < 10; ++k2) ASSERT_TRUE(c.offer_and_wait(++n));
+  EXPECT_EQ(c.client->stats().frames - before, 10u);
+  EXPECT_EQ(c.client->stats().gaps, 0u);
+}
+
 TEST(QtmXml, TheBodyIsFoundByNameInTheServersParameters) {
   const auto xml = QtmServer::parameters_xml("shoulder", 26);
   EXPECT_EQ(QtmClient::body_index(xml, "shoulder"), 0);

@@ -80,11 +80,14 @@ TEST(RigConfig, TheQtmProfileExtendsTheSimRigWithQtmMocap) {
 TEST(RigConfig, TheMocapSectionIsValidatedNamingTheKey) {
   const auto d = parse_rig_config(
       "mocap: {source: qtm, qtm: {host: qtm.lab, base_port: 22222, body: arm, transport: udp, udp_port: 6734,"
-      " rate_Hz: 100, big_endian: true, R_RM: [[0.7071, -0.7071, 0], [0.7071, 0.7071, 0], [0, 0, 1]], p_RM_mm: [1, 2, 3]}}");
+      " rate_Hz: 100, all_frames: true, big_endian: true, R_RM: [[0.7071, -0.7071, 0], [0.7071, 0.7071, 0], [0, 0, 1]], p_RM_mm: [1, 2, 3]}}");
   EXPECT_EQ(d.mocap.qtm.host, "qtm.lab");
   EXPECT_EQ(d.mocap.qtm.base_port, 22222);
   EXPECT_TRUE(d.mocap.qtm.udp);
   EXPECT_TRUE(d.mocap.qtm.big_endian);
+  EXPECT_TRUE(d.mocap.qtm.all_frames);
+  EXPECT_NE(error_of("mocap: {qtm: {all_frames: sometimes}}").find("mocap.qtm.all_frames = sometimes: must be true or false"),
+            std::string::npos);
   EXPECT_EQ(d.mocap.qtm.udp_port, 6734);
   // Rounded entries are re-orthonormalised to the nearest rotation.
   EXPECT_NEAR((d.mocap.qtm.R_RM.transpose() * d.mocap.qtm.R_RM - Eigen::Matrix3d::Identity()).norm(), 0.0, 1e-12);

@@ -211,7 +211,9 @@ struct QtmClient::Impl {
   }
 
   void stream(int index) {
-    std::string cmd = "StreamFrames Frequency:" + std::to_string(static_cast<int>(std::lround(self.cfg_.rate_Hz)));
+    std::string cmd = self.cfg_.all_frames
+                          ? std::string("StreamFrames AllFrames")
+                          : "StreamFrames Frequency:" + std::to_string(static_cast<int>(std::lround(self.cfg_.rate_Hz)));
     if (self.cfg_.udp) {
       boost::system::error_code ec;
       usock.close(ec);

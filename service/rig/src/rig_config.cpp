@@ -206,13 +206,15 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     }
     if (const auto k = m["qtm"]) {
       const std::string p = "mocap.qtm";
-      only_keys(k, p, {"host", "base_port", "big_endian", "body", "rate_Hz", "transport", "udp_port", "R_RM", "p_RM_mm"});
+      only_keys(k, p, {"host", "base_port", "big_endian", "body", "rate_Hz", "all_frames", "transport", "udp_port", "R_RM",
+                       "p_RM_mm"});
       q.host = string_at(k["host"], p + ".host", q.host);
       // Port 0 asks the in-process simulated QTM for free ports; a real QTM has a fixed base port.
       q.base_port = port(k["base_port"], p + ".base_port", mc.simulated_qtm ? 0 : 1, 65533, q.base_port);
       q.big_endian = boolean(k["big_endian"], p + ".big_endian", q.big_endian);
       q.body = string_at(k["body"], p + ".body", q.body);
       q.rate_Hz = number(k["rate_Hz"], p + ".rate_Hz", 1.0, 1000.0, q.rate_Hz);
+      q.all_frames = boolean(k["all_frames"], p + ".all_frames", q.all_frames);
       const auto transport = string_at(k["transport"], p + ".transport", "tcp");
       if (transport != "tcp" && transport != "udp")
         throw InvalidArgument(field_message(p + ".transport", transport, "expected tcp or udp"));

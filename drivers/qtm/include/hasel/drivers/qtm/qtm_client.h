@@ -28,7 +28,8 @@ struct QtmClientConfig {
   std::uint16_t base_port = 22222;  ///< the client connects to base+1 (little-endian)
   bool big_endian = false;          ///< connect to base+2 and speak big-endian instead
   std::string body = "shoulder";    ///< the rigid body's name in QTM
-  double rate_Hz = 150.0;           ///< StreamFrames Frequency:N ([P] 150 Hz)
+  double rate_Hz = 150.0;           ///< StreamFrames Frequency:N ([P] 150 Hz); the silence timeout's scale
+  bool all_frames = false;          ///< StreamFrames AllFrames instead: every camera frame
   bool udp = false;                 ///< stream over UDP to `udp_port` (0: any free port)
   std::uint16_t udp_port = 0;
   /// Mocap frame -> rig frame: p_rig = R_RM p_mocap + p_RM_mm, R_RB = R_RM R_MB.
