@@ -45,3 +45,5 @@ PY
   "${ctlr[@]}" reset --reason "bench: next run" >/dev/null 2>&1 || true
 done
 "${ctlr[@]}" info | grep '^mocap:'
+# The loop's tick count, to set the mocap line's frames and lock-step waits against.
+"${ctlr[@]}" --json status | /usr/bin/python3 -c 'import json, sys; s = json.load(sys.stdin); print("loop: %d ticks, %.1f s of rig time" % (int(s["sequence"]) + 1, s["t_s"]))'
