@@ -134,14 +134,12 @@ MocapStatus Runtime::mocap_status() const {
   m.source = cfg_.mocap.source;
   m.rate_Hz = qtm_ ? cfg_.mocap.qtm.rate_Hz : cfg_.protocol.rig.mocap.rate_Hz;
   if (!qtm_) return m;
-  const auto& q = cfg_.mocap.qtm;
+  const auto& q = qtm_->config();  // with simulated_qtm, the ports the simulated QTM picked
   m.simulated_qtm = cfg_.mocap.simulated_qtm;
   m.host = q.host;
   m.body = q.body;
   m.transport = q.udp ? "udp" : "tcp";
-  m.big_endian = q.big_endian;
-  m.port = cameras_ ? (q.big_endian ? cameras_->server().big_endian_port() : cameras_->server().little_endian_port())
-                    : q.base_port + (q.big_endian ? 2 : 1);
+  m.port = q.port();
   m.connected = qtm_->connected();
   m.lockstep_waits = lockstep_waits_.load(std::memory_order_relaxed);
   m.stats = qtm_->stats();
@@ -595,7 +593,7 @@ void Runtime::execute(Command& c) {
 }
 
 void Runtime::tick(bool missed) {
-  if (lockstep_ && last_offered_frame_ != 0 && qtm_->connected()) {
+  if (lockstep_ && cameras_->last_offered() != 0 && qtm_->connected()) {
     // Co-simulation under --time-scale: the simulated QTM's frames cross real sockets and threads
     // in wall time, and at x20 a 5 ms host stall of those threads would be 100 ms of rig time, a
     // mocap loss that models nothing. So the simulated rig waits for the frames it has handed out:
@@ -605,7 +603,7 @@ void Runtime::tick(bool missed) {
     // A client that stays behind that long (a frozen stream) is left behind: no more waiting
     // until it has caught up, so the rig never crawls at one tick per kMaxLockstepSkips.
     drivers::MocapFrame f;
-    const bool caught_up = qtm_->latest(f) && f.frame_number >= last_offered_frame_;
+    const bool caught_up = qtm_->latest(f) && f.frame_number >= cameras_->last_offered();
     if (caught_up) lockstep_given_up_ = false;
     if (!caught_up && !lockstep_given_up_) {
       if (++lockstep_skips_ < kMaxLockstepSkips) {
@@ -628,17 +626,12 @@ void Runtime::tick(bool missed) {
   }
   loop_->tick(rec_);
   rig_now_ns_.store(rig_->now().count(), std::memory_order_release);  // the QTM client's clock
-  if (cameras_) {
-    // The cameras' frames of this block go out over the RT protocol as captured (wait-free: a
-    // queue and an eventfd write), and the loop reads them back through qtm_ on a later tick. The
-    // hand-over (to the end of this tick, then the network, then the next tick's read) is the
-    // camera-to-client latency here: 5-10 ms at 200 Hz, where the in-process path models 4 ms
-    // plus the wait for the next tick (docs/MOCAP.md).
-    std::array<drivers::MocapFrame, drivers::sim::SimRig::kCaptureRing> f;
-    const auto n = rig_->captures_after(last_offered_frame_, f);
-    for (std::size_t i = 0; i < n; ++i) cameras_->offer(f[i]);
-    if (n > 0) last_offered_frame_ = f[n - 1].frame_number;
-  }
+  // The cameras' frames of this block go out over the RT protocol as captured (wait-free: a queue
+  // and an eventfd write), and the loop reads them back through qtm_ on a later tick. The
+  // hand-over (to the end of this tick, then the network, then the next tick's read) is the
+  // camera-to-client latency here: 5-10 ms at 200 Hz, where the in-process path models 4 ms plus
+  // the wait for the next tick (docs/MOCAP.md).
+  if (cameras_) cameras_->offer_captures(*rig_);
   if (supervisor_->state() == safety::SupervisorState::kRunning && trajectory_ && rec_.t_s >= trajectory_->duration_s())
     supervisor_->finish_running();
 

@@ -92,12 +92,10 @@ struct QtmPath {
   /// After each tick: the clock, the block's camera frames out, and (lock-step) wait for them.
   void after_tick() {
     now_ns.store(rig.now().count());
-    std::array<drivers::MocapFrame, drivers::sim::SimRig::kCaptureRing> f;
-    const auto n = rig.captures_after(last, f);
-    for (std::size_t i = 0; i < n; ++i) cams.offer(f[i]);
-    if (n == 0) return;
-    last = f[n - 1].frame_number;
-    if (!lockstep) return;
+    const auto before = cams.last_offered();
+    cams.offer_captures(rig);
+    const auto last = cams.last_offered();
+    if (last == before || !lockstep) return;
     const auto end = std::chrono::steady_clock::now() + std::chrono::milliseconds(200);
     drivers::MocapFrame got;
     while (!(client->latest(got) && got.frame_number >= last) && std::chrono::steady_clock::now() < end)
@@ -107,7 +105,6 @@ struct QtmPath {
   drivers::sim::SimQtmCameras cams;
   std::unique_ptr<drivers::qtm::QtmClient> client;
   std::atomic<std::int64_t> now_ns{0};
-  std::uint32_t last = 0;
   bool lockstep = true;
 };
 

@@ -35,7 +35,7 @@ struct QtmClient::Impl {
 
   /// base+1 is QTM's little-endian port, base+2 its big-endian one (qtm-rt-protocol.md).
   ByteOrder order() const { return self.cfg_.big_endian ? ByteOrder::kBig : ByteOrder::kLittle; }
-  int port() const { return self.cfg_.base_port + (self.cfg_.big_endian ? 2 : 1); }
+  int port() const { return self.cfg_.port(); }
 
   /// Runs the io_context until `done` or the timeout; on a timeout cancels and reports it.
   bool run_until(bool& done, std::chrono::milliseconds timeout) {

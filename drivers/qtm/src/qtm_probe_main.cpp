@@ -98,7 +98,7 @@ int main(int argc, char** argv) {
 
   nlohmann::ordered_json j;
   j["host"] = cfg.host;
-  j["port"] = cfg.base_port + (cfg.big_endian ? 2 : 1);
+  j["port"] = cfg.port();
   j["connected"] = st.connects > 0;
   j["qtm_version"] = st.qtm_version;
   j["protocol"] = "1." + std::to_string(st.version_minor);
@@ -130,7 +130,7 @@ int main(int argc, char** argv) {
   if (json) {
     std::cout << j.dump(2) << '\n';
   } else {
-    std::printf("%s:%d: %s, protocol %s, body '%s' at index %d\n", cfg.host.c_str(), cfg.base_port + (cfg.big_endian ? 2 : 1),
+    std::printf("%s:%d: %s, protocol %s, body '%s' at index %d\n", cfg.host.c_str(), cfg.port(),
                 st.connects > 0 ? st.qtm_version.c_str() : "NOT CONNECTED", j["protocol"].get<std::string>().c_str(),
                 cfg.body.c_str(), st.body_index);
     std::printf("%llu frames in %.1f s (%.1f Hz), %llu untracked, %llu gaps, %llu regressions, %llu protocol errors%s%s\n",

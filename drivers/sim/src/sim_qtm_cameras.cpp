@@ -1,5 +1,6 @@
 #include "hasel/drivers/sim/sim_qtm_cameras.h"
 
+#include <array>
 #include <chrono>
 
 namespace hasel::drivers::sim {
@@ -7,9 +8,13 @@ namespace hasel::drivers::sim {
 SimQtmCameras::SimQtmCameras(const SimQtmCamerasConfig& cfg)
     : cfg_(cfg), server_(cfg.server, [this](CameraFrame& out) { return take(out); }) {}
 
+void SimQtmCameras::offer_captures(const SimRig& rig) noexcept {
+  std::array<MocapFrame, SimRig::kCaptureRing> f;
+  const auto n = rig.captures_after(last_offered_, f);
+  for (std::size_t i = 0; i < n; ++i) offer(f[i]);
+}
+
 void SimQtmCameras::offer(const MocapFrame& f) noexcept {
-  if (offered_any_ && f.frame_number == last_offered_) return;
-  offered_any_ = true;
   last_offered_ = f.frame_number;
   Plain p{};
   // Into the cameras' frame: R_MB = R_MR R_RB, p_M = R_MR p_R + p_MR. Column-major, like Eigen.
@@ -18,9 +23,7 @@ void SimQtmCameras::offer(const MocapFrame& f) noexcept {
   p.frame_number = f.frame_number;
   p.timestamp_us = std::chrono::duration_cast<std::chrono::microseconds>(f.timestamp).count();
   p.tracked = f.valid;
-  if (!queue_.push(p)) return;
-  ++offered_;
-  server_.frame_ready();
+  if (queue_.push(p)) server_.frame_ready();
 }
 
 bool SimQtmCameras::take(CameraFrame& out) {

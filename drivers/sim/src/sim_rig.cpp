@@ -457,30 +457,25 @@ void SimRig::capture_mocap_frames() {
   while (now_ >= next_mocap_capture_) {
     ++mocap_frame_number_;
     const bool dropped = mocap_rng_.uniform() < m.drop_probability;
-    if (lost && !dropped) {
-      // Injected mocap loss: the cameras lose the body, and the frame says so (QTM sends the body
-      // as NaN: not tracked). Its pose is the last one, never read.
+    if (!dropped) {
       PendingFrame f;
-      f.frame = mocap_latest_;
+      if (lost) {
+        // Injected mocap loss: the cameras lose the body, and the frame says so (QTM sends the
+        // body as NaN: not tracked). Its pose is the last one, never read; no noise is drawn.
+        f.frame = mocap_latest_;
+      } else {
+        const Eigen::Vector3d dr(m.rotation_noise_rad * mocap_rng_.normal(), m.rotation_noise_rad * mocap_rng_.normal(),
+                                 m.rotation_noise_rad * mocap_rng_.normal());
+        const Eigen::Matrix3d noise_R =
+            dr.norm() > 0 ? Eigen::AngleAxisd(dr.norm(), dr.normalized()).toRotationMatrix() : Eigen::Matrix3d::Identity();
+        f.frame.R_RB = truth_.R_RL * noise_R;
+        f.frame.p_RB_mm = truth_.p_tip_mm + Eigen::Vector3d(m.position_noise_mm * mocap_rng_.normal(),
+                                                            m.position_noise_mm * mocap_rng_.normal(),
+                                                            m.position_noise_mm * mocap_rng_.normal());
+      }
       f.frame.frame_number = mocap_frame_number_;
       f.frame.timestamp = next_mocap_capture_;
-      f.frame.valid = false;
-      f.deliver_at = next_mocap_capture_ + latency;
-      if (mocap_pending_.size() < mocap_pending_.capacity()) mocap_pending_.push_back(f);
-      captured_[captured_count_++ % kCaptureRing] = f.frame;
-    } else if (!dropped) {
-      PendingFrame f;
-      const Eigen::Vector3d dr(m.rotation_noise_rad * mocap_rng_.normal(), m.rotation_noise_rad * mocap_rng_.normal(),
-                               m.rotation_noise_rad * mocap_rng_.normal());
-      const Eigen::Matrix3d noise_R =
-          dr.norm() > 0 ? Eigen::AngleAxisd(dr.norm(), dr.normalized()).toRotationMatrix() : Eigen::Matrix3d::Identity();
-      f.frame.R_RB = truth_.R_RL * noise_R;
-      f.frame.p_RB_mm = truth_.p_tip_mm + Eigen::Vector3d(m.position_noise_mm * mocap_rng_.normal(),
-                                                          m.position_noise_mm * mocap_rng_.normal(),
-                                                          m.position_noise_mm * mocap_rng_.normal());
-      f.frame.frame_number = mocap_frame_number_;
-      f.frame.timestamp = next_mocap_capture_;
-      f.frame.valid = true;
+      f.frame.valid = !lost;
       f.deliver_at = next_mocap_capture_ + latency;
       if (mocap_pending_.size() < mocap_pending_.capacity()) mocap_pending_.push_back(f);
       captured_[captured_count_++ % kCaptureRing] = f.frame;

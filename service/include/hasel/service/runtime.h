@@ -137,7 +137,7 @@ struct MocapStatus {
   bool simulated_qtm = false;
   std::string host, body, transport;
   int port = 0;  ///< the port the client talks to (base+1, or base+2 big-endian)
-  bool big_endian = false, connected = false;
+  bool connected = false;
   double rate_Hz = 0.0;
   std::uint64_t lockstep_waits = 0;  ///< simulated QTM under --time-scale: slots waited for frames
   drivers::qtm::QtmClientStats stats;
@@ -226,7 +226,6 @@ class Runtime {
   std::unique_ptr<drivers::sim::SimQtmCameras> cameras_;
   std::unique_ptr<drivers::qtm::QtmClient> qtm_;
   bool qtm_was_connected_ = false;  // the log thread's, for the connect/lost events
-  std::uint32_t last_offered_frame_ = 0;  // the loop's: the newest camera frame handed to cameras_
   bool lockstep_ = false;                 // simulated QTM under --time-scale: wait for frames in flight
   int lockstep_skips_ = 0;                // the loop's: slots skipped in a row
   bool lockstep_given_up_ = false;        // the loop's: the client fell behind for good; until it catches up

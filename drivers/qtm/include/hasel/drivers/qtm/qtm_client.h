@@ -37,6 +37,8 @@ struct QtmClientConfig {
   Eigen::Vector3d p_RM_mm = Eigen::Vector3d::Zero();
   std::chrono::milliseconds reply_timeout{2000};
   std::chrono::milliseconds backoff_min{100}, backoff_max{2000};
+  /// The port the client talks to: base+1 is QTM's little-endian port, base+2 its big-endian one.
+  int port() const { return base_port + (big_endian ? 2 : 1); }
 };
 
 /// What the client has seen (any thread).
@@ -59,6 +61,7 @@ class QtmClient final : public MotionCapture {
   void start();
   void stop();
   double rate_Hz() const override { return cfg_.rate_Hz; }
+  const QtmClientConfig& config() const { return cfg_; }
   bool latest(MocapFrame& out) override;
   QtmClientStats stats() const;
   bool connected() const { return connected_.load(); }

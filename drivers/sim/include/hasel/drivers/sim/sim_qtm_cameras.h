@@ -16,6 +16,7 @@
 #include <boost/lockfree/spsc_queue.hpp>
 #include "hasel/drivers/motion_capture.h"
 #include "hasel/drivers/sim/qtm_server.h"
+#include "hasel/drivers/sim/sim_rig.h"
 
 namespace hasel::drivers::sim {
 
@@ -31,11 +32,15 @@ class SimQtmCameras {
   explicit SimQtmCameras(const SimQtmCamerasConfig& cfg);
   void start() { server_.start(); }  ///< throws IoError when it cannot bind
   void stop() { server_.stop(); }
-  /// The control loop, after each tick: hands `rig_frame` (the rig's newest camera frame, rig
-  /// frame) to the server if its number is new. Wait-free, allocation-free. One thread only.
+  /// The control loop, after each tick: hands the rig's camera frames captured since the last
+  /// call (SimRig::captures_after) to the server. Wait-free, allocation-free. One thread only.
+  void offer_captures(const SimRig& rig) noexcept;
+  /// One frame in the rig frame (tests feed their own). The server streams it if its number is
+  /// new. Same thread as offer_captures.
   void offer(const MocapFrame& rig_frame) noexcept;
+  /// The number of the newest frame handed over; 0 before the first.
+  std::uint32_t last_offered() const { return last_offered_; }
   QtmServer& server() { return server_; }
-  std::uint64_t frames_offered() const { return offered_; }
 
  private:
   struct Plain {  // trivially copyable, for the wait-free queue
@@ -53,8 +58,6 @@ class SimQtmCameras {
   // (the I/O thread stalled for 64 frames): the frame is dropped, and the client sees a gap.
   boost::lockfree::spsc_queue<Plain, boost::lockfree::capacity<64>> queue_;
   std::uint32_t last_offered_ = 0;
-  bool offered_any_ = false;
-  std::uint64_t offered_ = 0;
   QtmServer server_;
 };
 
