@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <numbers>
 
 #include "hasel/common/error.h"
@@ -44,9 +45,13 @@ class PlanarShape : public Trajectory {
     p.theta_rad = e.theta_rad;
     return p;
   }
+  // The central projection onto the sphere never moves the tip faster than the planar point
+  // (|d(l a/|a|)| <= l |da| / |a| <= |da|, since |a| >= l), so the planar peak speed bounds it.
+  std::optional<double> speed_bound_mm_per_s() const override { return planar_peak_speed(); }
 
  protected:
   virtual void uv(double t, double& u, double& v, double& du, double& dv) const = 0;
+  virtual double planar_peak_speed() const = 0;
   double l_m_, period_;
 };
 
@@ -63,6 +68,9 @@ class Lemniscate final : public PlanarShape {
     v = s_.half_height_mm * std::sin(2.0 * w * t);
     du = s_.half_width_mm * w * std::cos(w * t);
     dv = s_.half_height_mm * 2.0 * w * std::cos(2.0 * w * t);
+  }
+  double planar_peak_speed() const override {
+    return kTwoPi / s_.period_s * std::hypot(s_.half_width_mm, 2.0 * s_.half_height_mm);
   }
   LemniscateSpec s_;
 };
@@ -97,6 +105,7 @@ class Star final : public PlanarShape {
     du = (vu_[k + 1] - vu_[k]) / seg * speed;
     dv = (vv_[k + 1] - vv_[k]) / seg * speed;
   }
+  double planar_peak_speed() const override { return cum_.back() / s_.period_s; }
   StarSpec s_;
   std::vector<double> vu_, vv_, cum_;
 };
@@ -114,6 +123,7 @@ class Circle final : public PlanarShape {
     du = -s_.radius_mm * w * std::sin(w * t);
     dv = s_.radius_mm * w * std::cos(w * t);
   }
+  double planar_peak_speed() const override { return kTwoPi / s_.period_s * s_.radius_mm; }
   CircleSpec s_;
 };
 
@@ -123,6 +133,7 @@ class Hold final : public Trajectory {
   double duration_s() const override { return d_; }
   TrajectoryPoint sample(double) const override { return p_; }
   std::string name() const override { return "hold"; }
+  std::optional<double> speed_bound_mm_per_s() const override { return 0.0; }
 
  private:
   TrajectoryPoint p_;
@@ -141,6 +152,11 @@ class MinJerk final : public Trajectory {
                        dh * (b_.phi_rad - a_.phi_rad), dh * (b_.theta_rad - a_.theta_rad), l_m_);
   }
   std::string name() const override { return "goto"; }
+  // |v_tip| = l sqrt(theta'^2 c_phi^2 + phi'^2) <= l |(phi', theta')|, and the minimum-jerk
+  // profile's peak rate is 1.875 / d of the distance.
+  std::optional<double> speed_bound_mm_per_s() const override {
+    return l_m_ * 1.875 * std::hypot(b_.phi_rad - a_.phi_rad, b_.theta_rad - a_.theta_rad) / d_;
+  }
 
  private:
   double l_m_;
@@ -163,8 +179,10 @@ class Waypoints final : public Trajectory {
   double duration_s() const override { return w_.back().t_s - w_.front().t_s; }
   TrajectoryPoint sample(double t) const override {
     const double tt = std::clamp(t + w_.front().t_s, w_.front().t_s, w_.back().t_s);
-    std::size_t k = 0;
-    while (k + 2 < w_.size() && tt > w_[k + 1].t_s) ++k;
+    // The segment [k, k+1] with t_k <= tt <= t_(k+1): the first k+1 >= 1 whose time is >= tt.
+    const auto it = std::lower_bound(w_.begin() + 1, w_.end(), tt,
+                                     [](const Waypoint& a, double x) { return a.t_s < x; });
+    const std::size_t k = std::min<std::size_t>(static_cast<std::size_t>(it - w_.begin()) - 1, w_.size() - 2);
     const double h = w_[k + 1].t_s - w_[k].t_s, s = (tt - w_[k].t_s) / h;
     const double h00 = 2 * s * s * s - 3 * s * s + 1, h10 = s * s * s - 2 * s * s + s, h01 = -2 * s * s * s + 3 * s * s,
                  h11 = s * s * s - s * s;
@@ -198,7 +216,21 @@ void check_cone(const char* field, double r_mm, double l_m) {
 void check_angle(const std::string& field, double a) {
   require(std::isfinite(a) && std::abs(a) <= kMaxConeRad, field, a, "must be finite and within +-45 deg (rad)");
 }
+// Each angle within +-45 deg is not enough: (0.78, 0.78) puts the tip 59.6 deg from rest.
+void check_pose(const std::string& field, double phi, double theta) {
+  const double a = workspace_angle_rad(phi, theta);
+  if (a > kWorkspaceConeRad + 1e-12) {
+    char v[96];
+    std::snprintf(v, sizeof v, "(phi_rad %.4g, theta_rad %.4g): %.1f deg from rest", phi, theta, a * 180.0 / std::numbers::pi);
+    throw InvalidArgument(field_message(field, v, "outside the 45 deg workspace cone"));
+  }
+}
 }  // namespace
+
+double workspace_angle_rad(double phi, double theta) {
+  return std::acos(std::clamp(std::cos(phi) * std::cos(theta), -1.0, 1.0));
+}
+double workspace_angle_rad(const Eigen::Vector3d& p) { return std::acos(std::clamp(-p.z() / p.norm(), -1.0, 1.0)); }
 
 Eigen::Vector3d project_to_sphere(double u, double v, double l_m) {
   const Eigen::Vector3d a(u, v, -l_m);
@@ -231,6 +263,7 @@ std::unique_ptr<Trajectory> make_hold(double l_m, double phi, double theta, doub
   check_l_m(l_m);
   check_angle("hold.phi_rad", phi);
   check_angle("hold.theta_rad", theta);
+  check_pose("hold", phi, theta);
   check_period("hold.duration_s", d);
   return std::make_unique<Hold>(l_m, phi, theta, d);
 }
@@ -240,6 +273,8 @@ std::unique_ptr<Trajectory> make_goto(double l_m, EulerAngles a, EulerAngles b, 
   check_angle("goto.from.theta_rad", a.theta_rad);
   check_angle("goto.phi_rad", b.phi_rad);
   check_angle("goto.theta_rad", b.theta_rad);
+  check_pose("goto.from", a.phi_rad, a.theta_rad);
+  check_pose("goto", b.phi_rad, b.theta_rad);
   check_period("goto.duration_s", d);
   return std::make_unique<MinJerk>(l_m, a, b, d);
 }
@@ -252,50 +287,70 @@ std::unique_ptr<Trajectory> make_waypoints(double l_m, const std::vector<Waypoin
     require(std::isfinite(w[i].t_s), f + ".t_s", w[i].t_s, "must be finite");
     check_angle(f + ".phi_rad", w[i].phi_rad);
     check_angle(f + ".theta_rad", w[i].theta_rad);
+    check_pose(f, w[i].phi_rad, w[i].theta_rad);
     if (i > 0) require(w[i].t_s > w[i - 1].t_s, f + ".t_s", w[i].t_s, "time must be strictly increasing");
   }
   return std::make_unique<Waypoints>(l_m, w);
 }
 
-void check_motion_limits(const Trajectory& t, const MotionLimits& lim, const std::string& field) {
+void check_motion_limits(const Trajectory& t, const MotionLimits& lim, double tick_s, const std::string& field,
+                         const std::atomic<bool>* cancelled) {
   require(std::isfinite(lim.max_speed_mm_per_s) && lim.max_speed_mm_per_s > 0, "motion_limits.max_speed_mm_per_s",
           lim.max_speed_mm_per_s, "must be positive");
   require(std::isfinite(lim.max_accel_mm_per_s2) && lim.max_accel_mm_per_s2 > 0, "motion_limits.max_accel_mm_per_s2",
           lim.max_accel_mm_per_s2, "must be positive");
-  require(lim.accel_window_s >= 0.01 && lim.accel_window_s <= 1.0, "motion_limits.accel_window_s", lim.accel_window_s,
-          "must be in [0.01, 1] s");
+  require(std::isfinite(tick_s) && tick_s >= 1e-4 && tick_s <= 0.1, "tick_s", tick_s, "must be in [0.1, 100] ms");
+  require(lim.accel_window_s >= tick_s && lim.accel_window_s <= 1.0, "motion_limits.accel_window_s", lim.accel_window_s,
+          "must be in [one tick, 1] s");
   const double T = t.duration_s();
   require(std::isfinite(T) && T > 0.0 && T <= lim.max_duration_s, field + ".duration_s", T,
           "must be in (0, " + std::to_string(lim.max_duration_s) + "] s");
-  // Sampled positions every 10 ms: speed from first differences, acceleration from the change of
-  // the window-mean velocity (first differences over the window).
-  constexpr double dt = 0.01;
-  const std::size_t n = static_cast<std::size_t>(std::ceil(T / dt));
-  const std::size_t w = std::max<std::size_t>(1, static_cast<std::size_t>(std::llround(lim.accel_window_s / dt)));
-  std::vector<Eigen::Vector3d> p(n + 1);
+  const double v_max = lim.max_speed_mm_per_s * (1.0 + 1e-9), a_max = lim.max_accel_mm_per_s2 * (1.0 + 1e-9);
+  const auto at = [](double t_s) { return " at t_s = " + std::to_string(t_s); };
+  // The loop samples t = k tick for k = 0, 1, ... until t >= T (then the trajectory holds its end).
+  const std::size_t n = static_cast<std::size_t>(std::ceil(T / tick_s - 1e-9));
+  const std::size_t w = std::max<std::size_t>(1, static_cast<std::size_t>(std::llround(lim.accel_window_s / tick_s)));
+  const double win = static_cast<double>(w) * tick_s;
+  std::vector<Eigen::Vector3d> ring(2 * w + 1);  // the last 2w + 1 executed samples
   for (std::size_t k = 0; k <= n; ++k) {
-    p[k] = t.sample(std::min(T, static_cast<double>(k) * dt)).p_mm;
-    if (!p[k].allFinite())
-      throw InvalidArgument(field_message(field, "t_s = " + std::to_string(static_cast<double>(k) * dt),
-                                          "the reference is not finite there"));
-  }
-  for (std::size_t k = 1; k <= n; ++k) {
-    const double v = (p[k] - p[k - 1]).norm() / dt;
-    if (v > lim.max_speed_mm_per_s * (1.0 + 1e-9))
+    if (cancelled != nullptr && (k & 4095) == 0 && cancelled->load(std::memory_order_relaxed))
+      throw InvalidArgument(field + ": validation cancelled (shutting down)");
+    const double tk = static_cast<double>(k) * tick_s;
+    const auto s = t.sample(tk);
+    if (!s.p_mm.allFinite() || !s.v_mm_per_s.allFinite())
+      throw InvalidArgument(field_message(field, "t_s = " + std::to_string(tk), "the reference is not finite there"));
+    if (const double a = workspace_angle_rad(s.p_mm); a > kWorkspaceConeRad + 1e-9)
+      throw InvalidArgument(field_message(field + ".angle_from_rest_deg", a * 180.0 / std::numbers::pi,
+                                          "outside the 45 deg workspace cone" + at(tk)));
+    if (const double v = s.v_mm_per_s.norm(); v > v_max)
       throw InvalidArgument(field_message(field + ".speed_mm_per_s", v,
-                                          "over max_speed_mm_per_s = " + std::to_string(lim.max_speed_mm_per_s) +
-                                              " at t_s = " + std::to_string(static_cast<double>(k) * dt)));
+                                          "over max_speed_mm_per_s = " + std::to_string(lim.max_speed_mm_per_s) + at(tk)));
+    ring[k % ring.size()] = s.p_mm;
+    if (k >= 1) {
+      const double v = (s.p_mm - ring[(k - 1) % ring.size()]).norm() / tick_s;
+      if (v > v_max)
+        throw InvalidArgument(field_message(field + ".speed_mm_per_s", v,
+                                            "over max_speed_mm_per_s = " + std::to_string(lim.max_speed_mm_per_s) +
+                                                " between loop ticks" + at(tk)));
+    }
+    if (k >= 2 * w) {
+      const Eigen::Vector3d& p2 = s.p_mm;
+      const Eigen::Vector3d& p1 = ring[(k - w) % ring.size()];
+      const Eigen::Vector3d& p0 = ring[(k - 2 * w) % ring.size()];
+      const double a = ((p2 - p1) / win - (p1 - p0) / win).norm() / win;
+      if (a > a_max)
+        throw InvalidArgument(field_message(field + ".accel_mm_per_s2", a,
+                                            "over max_accel_mm_per_s2 = " + std::to_string(lim.max_accel_mm_per_s2) +
+                                                " (over " + std::to_string(lim.accel_window_s) + " s)" +
+                                                at(static_cast<double>(k - w) * tick_s)));
+    }
   }
-  const double win = static_cast<double>(w) * dt;
-  for (std::size_t k = 2 * w; k <= n; ++k) {
-    const Eigen::Vector3d v1 = (p[k] - p[k - w]) / win, v0 = (p[k - w] - p[k - 2 * w]) / win;
-    const double a = (v1 - v0).norm() / win;
-    if (a > lim.max_accel_mm_per_s2 * (1.0 + 1e-9))
-      throw InvalidArgument(field_message(field + ".accel_mm_per_s2", a,
-                                          "over max_accel_mm_per_s2 = " + std::to_string(lim.max_accel_mm_per_s2) +
-                                              " (over " + std::to_string(lim.accel_window_s) + " s) at t_s = " +
-                                              std::to_string(static_cast<double>(k - w) * dt)));
-  }
+  // Where the shape gives its peak speed in closed form, that too: between the loop's instants a
+  // shape may be faster than any sample shows.
+  if (const auto b = t.speed_bound_mm_per_s(); b && !(*b <= v_max))
+    throw InvalidArgument(field_message(field + ".speed_mm_per_s", *b,
+                                        "the shape's peak speed is over max_speed_mm_per_s = " +
+                                            std::to_string(lim.max_speed_mm_per_s)));
 }
 
 Sequenced::Sequenced(double l_m, EulerAngles from, std::unique_ptr<Trajectory> main, double lead_in_s, double settle_s,
@@ -304,6 +359,11 @@ Sequenced::Sequenced(double l_m, EulerAngles from, std::unique_ptr<Trajectory> m
   require(repeats >= 1 && repeats <= 100, "repeats", repeats, "must be 1..100");
   const auto start = main_->sample(0.0);
   lead_in_ = make_goto(l_m, from, {start.phi_rad, start.theta_rad}, std::max(lead_in_s, 1e-3));
+}
+std::optional<double> Sequenced::speed_bound_mm_per_s() const {
+  const auto a = lead_in_->speed_bound_mm_per_s(), b = main_->speed_bound_mm_per_s();
+  if (!a || !b) return std::nullopt;
+  return std::max(*a, *b);
 }
 double Sequenced::duration_s() const { return main_start_s() + repeats_ * main_->duration_s(); }
 TrajectoryPoint Sequenced::sample(double t) const {

@@ -531,6 +531,11 @@ grpc::ServerUnaryReactor* ShoulderService::command(CallbackServerContext* ctx, c
   grpc::Status denied;
   if (!may_command(ctx, lease_id, min, denied)) return done(ctx, denied);
   auto* r = ctx->DefaultReactor();
+  submit(r, std::move(c), resp);
+  return r;
+}
+
+void ShoulderService::submit(grpc::ServerUnaryReactor* r, std::unique_ptr<Command> c, pb::CommandResponse* resp) {
   c->completion = new Completion{r, resp};
   Command* raw = c.release();
   if (!rt_.submit(raw)) {
@@ -538,7 +543,6 @@ grpc::ServerUnaryReactor* ShoulderService::command(CallbackServerContext* ctx, c
     delete raw;
     r->Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "the command queue is full; retry"));
   }
-  return r;
 }
 
 // ---- reading ------------------------------------------------------------------------------------
@@ -843,6 +847,8 @@ grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const
                                                pb::CommandResponse* resp) {
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kArm;
+  // Armed holds the rest pose, where the arm hangs at 0 V: arming never moves the arm.
+  c->trajectory = control::make_hold(rt_.l_m_mm(), 0.0, 0.0, 3599.0);
   return command(ctx, req->lease_id(), std::move(c), resp);
 }
 
@@ -1111,7 +1117,7 @@ std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::
   const double dist = (start.p_mm - p_from).norm();
   const double lead_in_s = std::max(2.0, 1.875 * dist / (0.5 * lim.max_speed_mm_per_s));
   auto seq = std::make_unique<control::Sequenced>(l_m, from, std::move(main), lead_in_s, 0.0, std::max(1, req.repeats()));
-  control::check_motion_limits(*seq, lim, "trajectory");
+  control::check_motion_limits(*seq, lim, rt_.config().protocol.loop.tick_s, "trajectory", &work_.cancel_flag());
   return seq;
 }
 
@@ -1119,25 +1125,40 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* 
                                                          pb::CommandResponse* resp) {
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
-  // Validate and build before anything moves; a rejected request changes nothing.
-  auto c = std::make_unique<Command>();
-  c->kind = CommandKind::kRun;
-  try {
-    auto seq = build_trajectory(*req);
-    c->lead_in_s = seq->main_start_s();
-    c->duration_s = seq->duration_s();
-    c->trajectory = std::move(seq);
-  } catch (const InvalidArgument& e) {
-    return done(ctx, invalid(e.what()));
-  }
-  c->description = req->trajectory_case() == pb::RunTrajectoryRequest::kWaypoints
-                       ? "waypoints: " + std::to_string(req->waypoints().joint_size() + req->waypoints().task_size()) +
-                             " points, repeats " + std::to_string(req->repeats())
-                       : req->ShortDebugString();
-  // The lease id is a secret: keep it out of meta.json.
-  if (const auto at = c->description.find(req->lease_id()); !req->lease_id().empty() && at != std::string::npos)
-    c->description.replace(at, req->lease_id().size(), "(lease)");
-  return command(ctx, req->lease_id(), std::move(c), resp);
+  // Validate and build before anything moves; a rejected request changes nothing. On the worker:
+  // 100 000 waypoints over an hour are ~10^6 samples to check, which must not hold a gRPC thread
+  // that a heartbeat needs. req and resp stay valid until r finishes.
+  auto* r = ctx->DefaultReactor();
+  const bool posted = work_.post([this, ctx, req, resp, r](bool cancelled) {
+    if (cancelled) return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
+    auto c = std::make_unique<Command>();
+    c->kind = CommandKind::kRun;
+    try {
+      auto seq = build_trajectory(*req);
+      c->lead_in_s = seq->main_start_s();
+      c->duration_s = seq->duration_s();
+      c->trajectory = std::move(seq);
+    } catch (const InvalidArgument& e) {
+      if (work_.cancel_flag().load()) return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
+      return r->Finish(invalid(e.what()));
+    }
+    c->description = req->trajectory_case() == pb::RunTrajectoryRequest::kWaypoints
+                         ? "waypoints: " + std::to_string(req->waypoints().joint_size() + req->waypoints().task_size()) +
+                               " points, repeats " + std::to_string(req->repeats())
+                         : req->ShortDebugString();
+    // The lease id is a secret: keep it out of meta.json.
+    if (const auto at = c->description.find(req->lease_id()); !req->lease_id().empty() && at != std::string::npos)
+      c->description.replace(at, req->lease_id().size(), "(lease)");
+    // The lease may have changed hands while this was validated.
+    grpc::Status denied_now;
+    if (!may_command(ctx, req->lease_id(), Role::kOperator, denied_now)) return r->Finish(denied_now);
+    submit(r, std::move(c), resp);
+  });
+  if (!posted)
+    r->Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                           "trajectory: " + std::to_string(kMaxPendingValidations) +
+                               " requests are already being validated; retry"));
+  return r;
 }
 
 }  // namespace hasel::service

@@ -142,6 +142,7 @@ int main(int argc, char** argv) {
     int sig = 0;
     sigwait(&sigs, &sig);
     spdlog::info("signal {}: ramping down", sig);
+    service.stop_work();       // abandons a validation in flight; queued requests answer UNAVAILABLE
     runtime.stop();            // ramps HV down through the loop, then stops it
     service.finish_streams();  // every stream ends with a status
     server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));

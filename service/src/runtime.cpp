@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <numbers>
 #include <thread>
 
 #include <nlohmann/json.hpp>
@@ -61,7 +62,9 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
         q, [this] { return std::chrono::nanoseconds(rig_now_ns_.load(std::memory_order_acquire)); });
     mocap = qtm_.get();
   }
-  loop_ = std::make_unique<rig::RigLoop>(rig_->daq(), *mocap, rig_->amplifiers(), *supervisor_, p.loop);
+  auto loop_cfg = p.loop;
+  loop_cfg.reference_limits = {cfg.motion_limits.max_speed_mm_per_s, cfg.motion_limits.max_accel_mm_per_s2};
+  loop_ = std::make_unique<rig::RigLoop>(rig_->daq(), *mocap, rig_->amplifiers(), *supervisor_, loop_cfg);
   fe_ = std::make_unique<estimation::LockInFrontEnd>(estimation::LockInConfig{}, params.sensing.sample_rate_Hz,
                                                      p.loop.tick_s, rig_->daq().block_size());
   settings_.feedback = cfg.feedback;
@@ -295,10 +298,19 @@ EulerAngles Runtime::current_pose() const {
   else if (s.mocap_valid) p = s.mocap_mm;
   if (p == nullptr) return {};
   auto e = euler_from_tip(Eigen::Vector3d(p[0], p[1], p[2]));
-  const double lim = 0.7;  // rad, inside the 45 deg cone
   if (!std::isfinite(e.phi_rad) || !std::isfinite(e.theta_rad)) return {};
-  e.phi_rad = std::clamp(e.phi_rad, -lim, lim);
-  e.theta_rad = std::clamp(e.theta_rad, -lim, lim);
+  // Into the workspace cone (44 deg from rest, along the same direction), which every pose a run
+  // names must be in: the reference limiter takes the arm there if it is outside.
+  const double lim = control::kWorkspaceConeRad - 1.0 * std::numbers::pi / 180.0;
+  if (control::workspace_angle_rad(e.phi_rad, e.theta_rad) > lim) {
+    double lo = 0.0, hi = 1.0;  // the angle from rest grows with the scale of (phi, theta)
+    for (int i = 0; i < 40; ++i) {
+      const double m = 0.5 * (lo + hi);
+      (control::workspace_angle_rad(m * e.phi_rad, m * e.theta_rad) > lim ? hi : lo) = m;
+    }
+    e.phi_rad *= lo;
+    e.theta_rad *= lo;
+  }
   return e;
 }
 
@@ -367,7 +379,7 @@ std::string Runtime::start_calibration(double duration_s, std::uint64_t seed) {
     traj = control::make_waypoints(l_m_mm(), experiments::live_calibration_waypoints(l_m_mm(), duration_s, seed));
     // Start where the arm is (a 2 s lead-in), like every run.
     traj = std::make_unique<control::Sequenced>(l_m_mm(), current_pose(), std::move(traj), 2.0, 0.0, 1);
-    control::check_motion_limits(*traj, cfg_.motion_limits, "calibration");
+    control::check_motion_limits(*traj, cfg_.motion_limits, cfg_.protocol.loop.tick_s, "calibration");
   } catch (const InvalidArgument& e) {
     cal_busy_ = false;
     return e.what();
@@ -517,6 +529,15 @@ void Runtime::execute(Command& c) {
   switch (c.kind) {
     case CommandKind::kArm:
       r = supervisor_->arm(loop_->feedback() == rig::Feedback::kSelfSensing, true);
+      if (r.ok && c.trajectory) {
+        // Arming never moves the arm. Disarmed has held 0 V, so the arm hangs at rest: Armed holds
+        // the rest pose (c.trajectory, built by the submitter) from a reference at rest, never the
+        // last run's end, and the controller starts afresh. Only a run moves it from here.
+        std::swap(trajectory_, c.trajectory);
+        loop_->set_trajectory(trajectory_.get());
+        loop_->reset_reference(trajectory_->sample(0.0).p_mm);
+        controller_->reset();
+      }
       break;
     case CommandKind::kDisarm:
       if (st == S::kArming || st == S::kArmed || st == S::kRunning) supervisor_->stop();  // a ramp: the arm hangs on gravity

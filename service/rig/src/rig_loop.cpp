@@ -8,7 +8,8 @@ namespace hasel::rig {
 
 RigLoop::RigLoop(drivers::SensingDaq& daq, drivers::MotionCapture& mocap, drivers::AmplifierOutputs& amps,
                  safety::Supervisor& supervisor, const RigLoopConfig& cfg)
-    : daq_(daq), mocap_(mocap), amps_(amps), supervisor_(supervisor), cfg_(cfg) {
+    : daq_(daq), mocap_(mocap), amps_(amps), supervisor_(supervisor), cfg_(cfg),
+      limiter_(cfg.l_m_mm, cfg.tick_s, cfg.reference_limits) {
   daq_.allocate(block_);  // the only allocations: at configure time
   previous_codes_.assign(block_.codes.size(), 0);
 }
@@ -74,18 +75,23 @@ bool RigLoop::tick(TickRecord& out) {
   // last request: one lost block is survivable, and the supervisor counts the failures.
   out.request_kV = daq_ok ? PerChannel{} : last_request_kV_;
   out.t_s = static_cast<double>(traj_tick_) * cfg_.tick_s;
+  out.reference_limited = false;
   if (trajectory_ != nullptr) {
-    const auto ref = trajectory_->sample(out.t_s);
-    out.p_ref_mm = ref.p_mm;
-    out.q_ref_mm = control::tendon_map(ref.p_mm, cfg_.tendon_map);
+    // The last line behind validation: the controller's reference never exceeds the motion limits.
+    out.p_ref_mm = limiter_.step(trajectory_->sample(out.t_s).p_mm);
+    out.reference_limited = limiter_.limiting();
+    if (out.reference_limited) ++limited_ticks_;
+    out.q_ref_mm = control::tendon_map(out.p_ref_mm, cfg_.tendon_map);
     ++traj_tick_;
     if (controller_ != nullptr && daq_ok) {
       control::ControlInput ci;
       ci.t_s = out.t_s;
       ci.q_ref_mm = out.q_ref_mm;
       const double la = controller_->lookahead_s();
-      ci.q_ref_ahead_mm = la > 0.0 ? control::tendon_map(trajectory_->sample(out.t_s + la).p_mm, cfg_.tendon_map)
-                                   : out.q_ref_mm;
+      // While the limiter acts, the trajectory's future is not where the reference goes: no look-ahead.
+      ci.q_ref_ahead_mm = la > 0.0 && !out.reference_limited
+                              ? control::tendon_map(trajectory_->sample(out.t_s + la).p_mm, cfg_.tendon_map)
+                              : out.q_ref_mm;
       const bool ss = feedback_ == Feedback::kSelfSensing;
       // Never close the loop on an extrapolated estimate: outside its training range a polynomial
       // is not a measurement. The controller then holds its integrators and runs on feedforward.

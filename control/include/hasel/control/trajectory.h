@@ -3,7 +3,10 @@
 // the tangent plane at the rest pose (u along +x, v along +y, mm) and projected centrally onto the
 // sphere, so every reference point lies on it exactly.
 #include <Eigen/Core>
+#include <atomic>
 #include <memory>
+#include <numbers>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -24,7 +27,17 @@ class Trajectory {
   /// Reference at time t (clamped to [0, duration]). Allocation-free.
   virtual TrajectoryPoint sample(double t_s) const = 0;
   virtual std::string name() const = 0;
+  /// An upper bound of the tip's speed over the whole trajectory, where the shape gives one in
+  /// closed form (check_motion_limits then checks it as well as the samples).
+  virtual std::optional<double> speed_bound_mm_per_s() const { return std::nullopt; }
 };
+
+/// The workspace: a cone of this half-angle around the rest pose (0, 0, -l_m) ([P] +-40 deg of
+/// travel, with margin). One check for every way of naming a pose: the tip's angle from rest.
+inline constexpr double kWorkspaceConeRad = std::numbers::pi / 4.0;
+/// The tip's angle from the rest pose: acos(cos(phi) cos(theta)), since z = -l c_theta c_phi.
+double workspace_angle_rad(double phi_rad, double theta_rad);
+double workspace_angle_rad(const Eigen::Vector3d& p_mm);
 
 /// The fixed sizes of the evaluation trajectories. The paper does not give them; these use a good
 /// part of the +-40 deg workspace and stay fixed so results stay comparable (docs/EXPERIMENTS.md).
@@ -57,8 +70,9 @@ struct Waypoint {
   double phi_rad = 0.0, theta_rad = 0.0;
 };
 /// Timed joint-space waypoints, interpolated by a C1 cubic Hermite (Catmull-Rom tangents, zero
-/// velocity at both ends). Throws InvalidArgument for fewer than 2 points, non-finite values or time
-/// that is not strictly increasing.
+/// velocity at both ends). Throws InvalidArgument for fewer than 2 points, non-finite values, a pose
+/// outside the workspace cone or time that is not strictly increasing. sample() finds the segment
+/// by binary search: O(log n), so validating n points at the loop's rate is O(samples log n).
 std::unique_ptr<Trajectory> make_waypoints(double l_m_mm, const std::vector<Waypoint>& points);
 
 /// A trajectory that first moves smoothly from `from` to the start of `main` over `lead_in_s`, holds
@@ -72,6 +86,7 @@ class Sequenced final : public Trajectory {
   double duration_s() const override;
   TrajectoryPoint sample(double t_s) const override;
   std::string name() const override { return main_->name(); }
+  std::optional<double> speed_bound_mm_per_s() const override;
   double main_start_s() const { return lead_in_s_ + settle_s_; }
   double measured_start_s() const { return main_start_s() + (repeats_ - 1) * main_->duration_s(); }
   const Trajectory& main() const { return *main_; }
@@ -96,9 +111,20 @@ struct MotionLimits {
   double max_duration_s = 3600.0;       ///< the whole trajectory, repeats included
 };
 
-/// Throws InvalidArgument naming `field`, the time and the value when the trajectory's sampled
-/// speed or windowed acceleration exceeds the limits, or its duration does.
-void check_motion_limits(const Trajectory& t, const MotionLimits& lim, const std::string& field);
+/// Validates what the loop will execute: the reference sampled at the loop's own instants
+/// t = k tick_s (RigLoop samples exactly these), from 0 to the end. Throws InvalidArgument naming
+/// `field`, the time and the value when
+///   - a sample is not finite, or leaves the workspace cone;
+///   - the executed speed (first differences at the loop's rate) or the trajectory's own speed at
+///     a sample (its analytic velocity, so a shape that aliases with the loop's rate cannot hide)
+///     or the shape's closed-form speed bound exceeds max_speed_mm_per_s;
+///   - the executed acceleration (the change of the window-mean velocity) exceeds
+///     max_accel_mm_per_s2;
+///   - the duration is not in (0, max_duration_s].
+/// One pass with a ring buffer: O(samples) time, O(window) memory. `cancelled`, when given, is
+/// polled and aborts the check (shutdown).
+void check_motion_limits(const Trajectory& t, const MotionLimits& lim, double tick_s, const std::string& field,
+                         const std::atomic<bool>* cancelled = nullptr);
 
 /// Point on the sphere from tangent-plane coordinates at the rest pose.
 Eigen::Vector3d project_to_sphere(double u_mm, double v_mm, double l_m_mm);

@@ -16,6 +16,7 @@
 
 #include "hasel/service/auth.h"
 #include "hasel/service/runtime.h"
+#include "hasel/service/work_queue.h"
 #include "hasel/shoulder/v1/shoulder.grpc.pb.h"
 
 namespace hasel::service {
@@ -112,9 +113,18 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   bool may_command(CallbackServerContext* ctx, const std::string& lease_id, Role min, grpc::Status& denied);
   grpc::ServerUnaryReactor* command(CallbackServerContext* ctx, const std::string& lease_id, std::unique_ptr<Command> c,
                                     hasel::shoulder::v1::CommandResponse* resp, Role min = Role::kOperator);
+  /// Hands `c` to the loop; `r` is finished when the loop has run it (or at once, queue full).
+  void submit(grpc::ServerUnaryReactor* r, std::unique_ptr<Command> c, hasel::shoulder::v1::CommandResponse* resp);
   /// The request's trajectory behind its lead-in from the current pose, checked against the
   /// motion limits. Throws InvalidArgument naming the field.
   std::unique_ptr<control::Sequenced> build_trajectory(const hasel::shoulder::v1::RunTrajectoryRequest& req) const;
+ public:
+  /// Stops the validation worker: a trajectory being validated is abandoned, and every request
+  /// still waiting is answered UNAVAILABLE. Before the runtime stops (shutdown).
+  void stop_work() { work_.stop(); }
+  static constexpr std::size_t kMaxPendingValidations = 4;
+
+ private:
   void fanout();
   std::string lease_name(const Identity& id, const std::string& client_name) const;
 
@@ -134,6 +144,7 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   static constexpr std::size_t kMaxPerRound = 4096;
   std::vector<StateSample> new_states_;   // fan-out thread only
   std::thread fanout_;
+  WorkQueue work_{kMaxPendingValidations};  // RunTrajectory's build and validation, off gRPC's threads
 };
 
 /// StateSample -> RigState.

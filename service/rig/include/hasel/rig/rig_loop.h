@@ -8,6 +8,7 @@
 
 #include "hasel/control/controller.h"
 #include "hasel/control/kinematics.h"
+#include "hasel/control/reference_limiter.h"
 #include "hasel/control/trajectory.h"
 #include "hasel/drivers/motion_capture.h"
 #include "hasel/drivers/sensing_daq.h"
@@ -25,6 +26,9 @@ struct RigLoopConfig {
   double l_m_mm = 100.0;
   control::TendonMapParams tendon_map;
   double mocap_stale_s = 0.1;          ///< a frame older than this is not feedback
+  /// The reference the controller gets never moves faster than these, whatever the trajectory
+  /// asks (shoulderd sets them to its motion limits).
+  control::ReferenceLimits reference_limits;
 };
 
 /// Everything one tick saw and did. Plain data, copied out of the loop.
@@ -40,6 +44,7 @@ struct TickRecord {
   PerChannel sensing_V{};              ///< the active front end's output
   PerChannel sensing_aux_V{};          ///< the auxiliary front end's output (calibration)
   bool estimate_valid = false, estimate_in_range = false, mocap_valid = false;
+  bool reference_limited = false;      ///< the limiter changed the trajectory's reference this tick
   safety::SupervisorState state = safety::SupervisorState::kDisarmed;
   drivers::DaqStatus daq = drivers::DaqStatus::kOk;
 };
@@ -53,8 +58,13 @@ class RigLoop {
   void set_aux_front_end(estimation::SensingFrontEnd* fe) { aux_front_end_ = fe; }
   void set_estimator(const estimation::PolynomialModel* model) { model_ = model; }
   void set_controller(control::Controller* c) { controller_ = c; }
-  /// Restarts trajectory time at 0.
+  /// Restarts trajectory time at 0. The reference limiter carries on from where it was, so a
+  /// trajectory that starts elsewhere is reached at the motion limits, never as a step.
   void set_trajectory(const control::Trajectory* t) { trajectory_ = t; traj_tick_ = 0; }
+  /// The reference starts again at rest at p (where the arm is), e.g. on arming.
+  void reset_reference(const Eigen::Vector3d& p_mm) { limiter_.reset(p_mm); }
+  /// Ticks on which the limiter changed the trajectory's reference.
+  std::uint64_t reference_limited_ticks() const { return limited_ticks_; }
   void set_feedback(Feedback f) { feedback_ = f; }
   Feedback feedback() const { return feedback_; }
   /// The independent watchdog gets a heartbeat at the start of every tick.
@@ -89,6 +99,8 @@ class RigLoop {
   const estimation::PolynomialModel* model_ = nullptr;
   control::Controller* controller_ = nullptr;
   const control::Trajectory* trajectory_ = nullptr;
+  control::ReferenceLimiter limiter_;
+  std::uint64_t limited_ticks_ = 0;
   Feedback feedback_ = Feedback::kMocap;
   drivers::SensingBlock block_;
   drivers::MocapFrame frame_;
