@@ -2,6 +2,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <cmath>
 #include <numbers>
 #include <filesystem>
@@ -408,12 +409,10 @@ void ShoulderService::fanout() {
       std::unique_ptr<Command> own(c);  // frees whatever the command replaced, here, not in the loop
       auto* cmp = static_cast<Completion*>(c->completion);
       std::string run_id;
-      if (c->kind == CommandKind::kCancel && c->ok() && rt_.recorder().recording()) cancelled_ = true;
       if (c->kind == CommandKind::kRun && c->ok()) {
-        // The loop is already pushing this run's ticks; the recorder holds them until the file is open.
-        run_id = rt_.recorder().begin_run(rt_.run_meta(c->description), c->lead_in_s);
-        seen_running_ = false;
-        cancelled_ = false;
+        // The loop is already pushing this run's ticks (and may have ended it); the recorder holds
+        // them until the file is open, and closes it on the loop's end marker.
+        run_id = rt_.recorder().begin_run(c->run_number, rt_.run_meta(c->description), c->lead_in_s);
       }
       if (cmp != nullptr && cmp->reactor != nullptr) {
         const std::string msg(c->message_view());
@@ -453,26 +452,14 @@ void ShoulderService::fanout() {
     StateSample ns;
     while (new_states_.size() < kMaxPerRound && rt_.pop_state(ns)) new_states_.push_back(ns);
     f.new_states = &new_states_;
+    // A run ended in these ticks: its file is closed with its status before any client sees the
+    // state that follows (a client that saw Armed finds the run completed in ListRuns).
+    if (std::any_of(new_states_.begin(), new_states_.end(), [](const StateSample& x) { return x.run_end != 0; }))
+      rt_.recorder().drain();
     f.have_state = rt_.latest(f.state, &f.state_version);
     f.last_event = rt_.last_event_sequence();
     f.waveform = nullptr;
     if (rt_.latest_waveform(*wave_, &f.waveform_version)) f.waveform = wave_.get();
-    // A recorded run ends when the rig leaves Running; the file gets the final status.
-    if (f.have_state && rt_.recorder().recording()) {
-      const auto st = f.state.state;
-      if (st == safety::SupervisorState::kRunning) {
-        seen_running_ = true;
-      } else if (seen_running_) {
-        std::string status = cancelled_ ? "cancelled"
-                             : st == safety::SupervisorState::kArmed ? "completed"
-                             : st == safety::SupervisorState::kFault ? "fault: " + std::string(safety::to_string(f.state.latched))
-                             : st == safety::SupervisorState::kEStopped ? "estopped"
-                                                                        : "stopped";
-        rt_.recorder().end_run(status);
-        seen_running_ = false;
-        cancelled_ = false;
-      }
-    }
     // Health follows the latch.
     if (auto* h = health_.load(); h != nullptr && f.have_state) {
       const bool serving = f.state.state != safety::SupervisorState::kFault && f.state.state != safety::SupervisorState::kEStopped;

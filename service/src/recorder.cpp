@@ -23,62 +23,73 @@ void Recorder::start() {
 }
 
 void Recorder::stop() {
-  if (recording()) end_run("interrupted");
-  if (!running_.exchange(false)) return;
-  if (thread_.joinable()) thread_.join();
+  if (running_.exchange(false) && thread_.joinable()) thread_.join();
+  std::lock_guard<std::mutex> lock(mu_);
+  write_pending_locked();
+  for (auto& [n, f] : files_) close_locked(f, "interrupted");
+  files_.clear();
+  current_ = 0;
+}
+
+std::string Recorder::status_of(RunEnd end, std::string_view fault) {
+  switch (end) {
+    case RunEnd::kCompleted: return "completed";
+    case RunEnd::kCancelled: return "cancelled";
+    case RunEnd::kFault: return "fault: " + std::string(fault);
+    case RunEnd::kEStopped: return "estopped";
+    case RunEnd::kStopped: return "stopped";
+    case RunEnd::kNone: break;
+  }
+  return "interrupted";
 }
 
 std::string Recorder::current_dir() const {
   std::lock_guard<std::mutex> lock(mu_);
-  return dir_;
+  const auto it = files_.find(current_);
+  return it == files_.end() ? std::string{} : it->second.dir;
 }
 
-std::string Recorder::begin_run(const std::string& meta, double lead_in_s) {
-  if (recording()) end_run("superseded");
+std::string Recorder::begin_run(std::uint32_t run, const std::string& meta, double lead_in_s) {
   std::lock_guard<std::mutex> lock(mu_);
-  lead_in_s_ = lead_in_s;
-  t_first_ = -1.0;
-  se_ref_ = se_est_ = 0.0;
-  n_measured_ = 0;
+  File f;
+  f.lead_in_s = lead_in_s;
   const std::time_t now = std::time(nullptr);
   char stamp[32];
   std::strftime(stamp, sizeof stamp, "%Y%m%dT%H%M%SZ", std::gmtime(&now));
   std::string id;
   do {  // never reuse a directory (a restart within the same second)
     id = std::string(stamp) + "-" + std::to_string(++runs_);
-    dir_ = runs_dir_ + "/" + id;
-  } while (std::filesystem::exists(dir_));
-  std::filesystem::create_directories(dir_);
-  meta_ = meta;
+    f.dir = runs_dir_ + "/" + id;
+  } while (std::filesystem::exists(f.dir));
+  std::filesystem::create_directories(f.dir);
+  f.meta = meta;
   {
-    std::ofstream m(dir_ + "/meta.json");
-    m << meta_.substr(0, meta_.size() - 1) << ",\n  \"status\": \"running\"\n}\n";
+    std::ofstream m(f.dir + "/meta.json");
+    m << f.meta.substr(0, f.meta.size() - 1) << ",\n  \"status\": \"running\"\n}\n";
   }
-  csv_ = std::fopen((dir_ + "/state.csv").c_str(), "w");
-  if (csv_ == nullptr) throw IoError("cannot create " + dir_ + "/state.csv");
-  std::fprintf(csv_, "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,"
-                     "mocap_z_mm,estimate_in_range,mocap_valid,qr_phi1_mm,qr_phi2_mm,qr_theta1_mm,qr_theta2_mm,"
-                     "qe_phi1_mm,qe_phi2_mm,qe_theta1_mm,qe_theta2_mm,cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,"
-                     "sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n");
-  std::fflush(csv_);
-  recording_.store(true, std::memory_order_release);
+  f.csv = std::fopen((f.dir + "/state.csv").c_str(), "w");
+  if (f.csv == nullptr) throw IoError("cannot create " + f.dir + "/state.csv");
+  std::fprintf(f.csv, "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,"
+                      "mocap_z_mm,estimate_in_range,mocap_valid,qr_phi1_mm,qr_phi2_mm,qr_theta1_mm,qr_theta2_mm,"
+                      "qe_phi1_mm,qe_phi2_mm,qe_theta1_mm,qe_theta2_mm,cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,"
+                      "sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n");
+  std::fflush(f.csv);
+  files_[run] = std::move(f);
+  // Rows of this run may be waiting in the queue already: write them now.
+  write_pending_locked();
   return id;
 }
 
-void Recorder::end_run(const std::string& status) {
-  recording_.store(false, std::memory_order_release);
-  std::lock_guard<std::mutex> lock(mu_);
-  if (csv_ == nullptr) return;
-  // The loop stopped pushing when the run left Running: write out everything still queued.
-  write_pending_locked();
-  std::fclose(csv_);
-  csv_ = nullptr;
-  std::ofstream m(dir_ + "/meta.json");
-  const double n = static_cast<double>(n_measured_);
-  m << meta_.substr(0, meta_.size() - 1) << ",\n  \"status\": \"" << status << "\",\n  \"dropped_samples\": "
-    << dropped_.load() << ",\n  \"measured_from_s\": " << lead_in_s_ << ",\n  \"measured_samples\": " << n_measured_
-    << ",\n  \"rmse_vs_mocap_mm\": " << (n_measured_ > 0 ? std::sqrt(se_ref_ / n) : -1.0)
-    << ",\n  \"estimate_rmse_vs_mocap_mm\": " << (n_measured_ > 0 ? std::sqrt(se_est_ / n) : -1.0) << "\n}\n";
+void Recorder::close_locked(File& f, const std::string& status) {
+  if (f.csv == nullptr) return;
+  std::fclose(f.csv);
+  f.csv = nullptr;
+  std::ofstream m(f.dir + "/meta.json");
+  const double n = static_cast<double>(f.n_measured);
+  m << f.meta.substr(0, f.meta.size() - 1) << ",\n  \"status\": \"" << status << "\",\n  \"dropped_samples\": "
+    << dropped_.load() << ",\n  \"measured_from_s\": " << f.lead_in_s << ",\n  \"measured_samples\": " << f.n_measured
+    << ",\n  \"rmse_vs_mocap_mm\": " << (f.n_measured > 0 ? std::sqrt(f.se_ref / n) : -1.0)
+    << ",\n  \"estimate_rmse_vs_mocap_mm\": " << (f.n_measured > 0 ? std::sqrt(f.se_est / n) : -1.0) << "\n}\n";
 }
 
 void Recorder::push(const StateSample& s) noexcept {
@@ -87,29 +98,59 @@ void Recorder::push(const StateSample& s) noexcept {
 
 void Recorder::drain() {
   std::lock_guard<std::mutex> lock(mu_);
-  if (csv_ != nullptr) write_pending_locked();
+  write_pending_locked();
+}
+
+void Recorder::write_row_locked(File& f, const StateSample& s) {
+  if (f.t_first < 0.0) f.t_first = s.t_s;
+  if (s.mocap_valid && s.t_s - f.t_first >= f.lead_in_s) {
+    for (int i = 0; i < 3; ++i) {
+      f.se_ref += (s.ref_mm[i] - s.mocap_mm[i]) * (s.ref_mm[i] - s.mocap_mm[i]);
+      f.se_est += (s.est_mm[i] - s.mocap_mm[i]) * (s.est_mm[i] - s.mocap_mm[i]);
+    }
+    ++f.n_measured;
+  }
+  std::fprintf(f.csv, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%d,%d",
+               static_cast<unsigned long long>(s.sequence), s.t_s, safety::to_string(s.state).data(), s.ref_mm[0],
+               s.ref_mm[1], s.ref_mm[2], s.est_mm[0], s.est_mm[1], s.est_mm[2], s.mocap_mm[0], s.mocap_mm[1],
+               s.mocap_mm[2], s.estimate_in_range ? 1 : 0, s.mocap_valid ? 1 : 0);
+  for (const auto* a : {&s.q_ref_mm, &s.q_est_mm, &s.commanded_kV, &s.sensing_V})
+    for (double x : *a) std::fprintf(f.csv, ",%.5f", x);
+  std::fprintf(f.csv, ",%s\n", safety::to_string(s.latched).data());
 }
 
 void Recorder::write_pending_locked() {
-  StateSample s;
-  while (q_->pop(s)) {
-    if (t_first_ < 0.0) t_first_ = s.t_s;
-    if (s.mocap_valid && s.t_s - t_first_ >= lead_in_s_) {
-      for (int i = 0; i < 3; ++i) {
-        se_ref_ += (s.ref_mm[i] - s.mocap_mm[i]) * (s.ref_mm[i] - s.mocap_mm[i]);
-        se_est_ += (s.est_mm[i] - s.mocap_mm[i]) * (s.est_mm[i] - s.mocap_mm[i]);
+  // Rows arrive in run order. A row of a run not begun yet waits at the front of the queue until
+  // begin_run() names it; rows of an older run than any begun (its begin never came) are dropped.
+  while (q_->read_available() > 0) {
+    const StateSample& s = q_->front();
+    const auto it = files_.find(s.run);
+    if (it == files_.end()) {
+      if (!files_.empty() && s.run < files_.begin()->first) {
+        q_->pop();
+        dropped_.fetch_add(1, std::memory_order_relaxed);
+        continue;
       }
-      ++n_measured_;
+      break;  // its begin_run() is still to come
     }
-    std::fprintf(csv_, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%d,%d", static_cast<unsigned long long>(s.sequence),
-                 s.t_s, safety::to_string(s.state).data(), s.ref_mm[0], s.ref_mm[1], s.ref_mm[2], s.est_mm[0],
-                 s.est_mm[1], s.est_mm[2], s.mocap_mm[0], s.mocap_mm[1], s.mocap_mm[2], s.estimate_in_range ? 1 : 0,
-                 s.mocap_valid ? 1 : 0);
-    for (const auto* a : {&s.q_ref_mm, &s.q_est_mm, &s.commanded_kV, &s.sensing_V})
-      for (double x : *a) std::fprintf(csv_, ",%.5f", x);
-    std::fprintf(csv_, ",%s\n", safety::to_string(s.latched).data());
+    File& f = it->second;
+    // An older run still open here lost its end marker (a full queue): it ends now.
+    for (auto o = files_.begin(); o != it;) {
+      close_locked(o->second, "interrupted");
+      o = files_.erase(o);
+    }
+    current_ = s.run;
+    if (s.run_end != 0) {
+      close_locked(f, status_of(static_cast<RunEnd>(s.run_end), safety::to_string(s.latched)));
+      files_.erase(s.run);
+      current_ = 0;
+    } else {
+      write_row_locked(f, s);
+    }
+    q_->pop();
   }
-  std::fflush(csv_);  // to the kernel: survives a kill -9 of this process
+  for (auto& [n, f] : files_)
+    if (f.csv != nullptr) std::fflush(f.csv);  // to the kernel: survives a kill -9 of this process
 }
 
 void Recorder::run() {

@@ -417,7 +417,7 @@ std::string Runtime::start_calibration(double duration_s, std::uint64_t seed) {
       cal_busy_ = false;
       return;
     }
-    recorder_->begin_run(run_meta(c->description), 2.0);  // a calibration is a recorded run too
+    recorder_->begin_run(c->run_number, run_meta(c->description), 2.0);  // a calibration is a recorded run too
     calibration_worker(duration_s, seed);
     cal_busy_ = false;
   });
@@ -557,6 +557,10 @@ void Runtime::execute(Command& c) {
       }
       controller_->reset();
       r = supervisor_->start_running();
+      if (r.ok) {
+        c.run_number = active_run_ = ++run_seq_;
+        run_cancelled_ = false;
+      }
       break;
     case CommandKind::kCancel:
       if (st != S::kRunning) {
@@ -566,6 +570,7 @@ void Runtime::execute(Command& c) {
       std::swap(trajectory_, c.trajectory);
       loop_->set_trajectory(trajectory_.get());
       supervisor_->finish_running();  // hold where it is
+      run_cancelled_ = true;
       break;
     case CommandKind::kReset:
       r = supervisor_->reset(c.reason);
@@ -698,11 +703,29 @@ void Runtime::tick(bool missed) {
   s.compute_s = runner_->last_compute_s();
   s.published_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
                        std::chrono::steady_clock::now().time_since_epoch()).count();
+  // Recording: every Running tick, tagged with its run; the tick the run ends, an end marker that
+  // says how. The recorder routes rows by these, never by a later look at the state. Tagged before
+  // publishing, so the fan-out thread sees the end too.
+  const bool recorded = active_run_ != 0;
+  if (recorded) {
+    s.run = active_run_;
+    if (s.state != safety::SupervisorState::kRunning) {
+      using S = safety::SupervisorState;
+      const RunEnd end = run_cancelled_ ? RunEnd::kCancelled
+                         : s.state == S::kArmed    ? RunEnd::kCompleted
+                         : s.state == S::kFault    ? RunEnd::kFault
+                         : s.state == S::kEStopped ? RunEnd::kEStopped
+                                                   : RunEnd::kStopped;
+      s.run_end = static_cast<std::uint8_t>(end);
+      active_run_ = 0;
+    }
+  }
   slot_.publish(s);
   state_q_->push(s);  // wait-free; full means the fan-out thread is behind: subscribers see a gap
   // Wake the fan-out thread: a futex wake at most, never a wait (released only when taken).
   if (!signalled_.exchange(true, std::memory_order_acq_rel)) published_.release();
-  if (s.state == safety::SupervisorState::kRunning) recorder_->push(s);  // wait-free
+  if (recorded) recorder_->push(s);  // wait-free
+
 
   if (wave_subs_.load(std::memory_order_relaxed) > 0) {
     const auto& b = loop_->last_block();

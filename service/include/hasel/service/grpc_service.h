@@ -136,8 +136,6 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   mutable std::mutex subs_mu_;
   std::unordered_set<Subscriber*> subs_;
   std::atomic<bool> running_{false};
-  bool seen_running_ = false;  // fan-out thread only: the open recording has reached Running
-  bool cancelled_ = false;     // fan-out thread only: the open recording was cancelled
   std::atomic<grpc::HealthCheckServiceInterface*> health_{nullptr};
   int health_serving_ = -1;    // fan-out thread only: last status set
   std::unique_ptr<WaveformSample> wave_;  // fan-out thread only

@@ -4,54 +4,75 @@
 // runs/<time>-<id>/state.csv and flushes at least every 50 ms, so after a kill -9 the file reads
 // back whole but for at most its last 100 ms. meta.json is written when a run starts and
 // rewritten with the final status when it ends.
+//
+// Which run a row belongs to, and how the run ended, come from the loop itself: every row carries
+// the loop's run number, and the tick on which the rig leaves Running pushes an end marker with
+// the outcome. So a run that faults on its first ticks is closed with its own fault, and one file
+// never holds two runs, however late the service gets round to begin_run().
 #include <atomic>
 #include <boost/lockfree/spsc_queue.hpp>
+#include <cstdint>
 #include <cstdio>
+#include <map>
 #include <memory>
 #include <mutex>
 #include <string>
+#include <string_view>
 #include <thread>
 
 namespace hasel::service {
 
 struct StateSample;
 
+/// How a run ended, as the loop saw it on the tick the rig left Running.
+enum class RunEnd : std::uint8_t { kNone, kCompleted, kCancelled, kFault, kEStopped, kStopped };
+
 class Recorder {
  public:
   explicit Recorder(std::string runs_dir);
   ~Recorder();
   void start();
+  /// Writes out what is queued; a run still open ends "interrupted".
   void stop();
 
-  /// Non-loop thread: opens a new run directory and writes meta.json (status "running").
-  /// Returns the run id ("<UTC time>-<n>").
-  /// The run's RMSE (reference and estimate against mocap) is accumulated over the rows from
-  /// `lead_in_s` after its first and written into meta.json at the end.
-  std::string begin_run(const std::string& meta_json_without_status, double lead_in_s = 0.0);
-  /// Non-loop thread: drains, closes, rewrites meta.json with the final status.
-  void end_run(const std::string& final_status);
+  /// Non-loop thread: opens the directory of the loop's run `run` and writes meta.json (status
+  /// "running"). Returns the run id ("<UTC time>-<n>"). The run's rows, queued since it started,
+  /// are written from then on; its end marker closes it. The run's RMSE (reference and estimate
+  /// against mocap) is accumulated over the rows from `lead_in_s` after its first and written
+  /// into meta.json at the end.
+  std::string begin_run(std::uint32_t run, const std::string& meta_json_without_status, double lead_in_s = 0.0);
 
-  /// Loop thread: wait-free. The loop pushes every tick while Running; samples wait in the queue
-  /// until begin_run() has opened the file, so none of the run's first ticks is lost.
+  /// Loop thread: wait-free. The loop pushes every tick while Running (s.run set) and one end
+  /// marker (s.run_end) on the tick the run ends.
   void push(const StateSample& s) noexcept;
-  bool recording() const noexcept { return recording_.load(std::memory_order_acquire); }
   std::uint64_t dropped() const noexcept { return dropped_.load(); }
+  /// Non-loop thread: writes out what is queued now (the recorder's thread does every 50 ms), and
+  /// closes a run whose end marker is among it.
+  void drain();
+  /// The directory of the run being written, or "".
   std::string current_dir() const;
+  /// The status the recorder gives `end` ("fault: <code>" takes the latched code).
+  static std::string status_of(RunEnd end, std::string_view fault);
 
  private:
+  struct File {
+    std::string dir, meta;
+    std::FILE* csv = nullptr;
+    double lead_in_s = 0.0, t_first = -1.0, se_ref = 0.0, se_est = 0.0;
+    std::uint64_t n_measured = 0;
+  };
   void run();
-  void drain();
   void write_pending_locked();  // mu_ held: the queue's one consumer at a time
+  void write_row_locked(File& f, const StateSample& s);
+  void close_locked(File& f, const std::string& status);
   std::string runs_dir_;
   std::unique_ptr<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<65536>>> q_;
-  std::atomic<bool> recording_{false}, running_{false};
+  std::atomic<bool> running_{false};
   std::atomic<std::uint64_t> dropped_{0};
   mutable std::mutex mu_;  // file state; never taken by the loop
-  std::FILE* csv_ = nullptr;
-  std::string dir_, meta_;
+  std::map<std::uint32_t, File> files_;  // begun and not yet closed, by the loop's run number
+  std::uint32_t current_ = 0;            // the run being written (0: none)
   int runs_ = 0;
-  double lead_in_s_ = 0.0, t_first_ = -1.0, se_ref_ = 0.0, se_est_ = 0.0;
-  std::uint64_t n_measured_ = 0;
   std::thread thread_;
 };
 

@@ -48,6 +48,10 @@ struct StateSample {
   std::uint64_t overruns = 0;
   /// steady_clock time the loop published this sample (tick-to-client latency), ns since epoch.
   std::int64_t published_ns = 0;
+  /// The loop's number of the run this tick belongs to (0: none), and on the tick the run ends,
+  /// how it ended (a RunEnd; the recorder's end marker).
+  std::uint32_t run = 0;
+  std::uint8_t run_end = 0;
 };
 
 /// One tick's raw sensing block, for the waveform stream. Plain data for the seqlock; copied only
@@ -90,6 +94,7 @@ struct Command {
   std::size_t channel = 0;                           // kLimits
   safety::ChannelLimits limits;                      // kLimits
   double lead_in_s = 0.0, duration_s = 0.0;          // kRun: for the recording and the answer
+  std::uint32_t run_number = 0;                      // kRun/kCalibrate: the loop's number for the run it started
   drivers::sim::FaultScript script;                  // kInjectFault: swapped in; the old one comes back
   std::vector<bool> fired;                           // kInjectFault: one per event
   bool clear_faults = false;                         // kInjectFault
@@ -251,6 +256,9 @@ class Runtime {
   boost::lockfree::queue<Command*, boost::lockfree::capacity<64>> commands_;
   boost::lockfree::queue<Command*, boost::lockfree::capacity<64>> done_;
   rig::TickRecord rec_;
+  // The loop's runs: numbered as they start; the one in progress, and whether it was cancelled.
+  std::uint32_t run_seq_ = 0, active_run_ = 0;
+  bool run_cancelled_ = false;
   std::atomic<bool> log_thread_running_{false};
   std::thread log_thread_;
 

@@ -1,0 +1,77 @@
+"""Issue 11 item 6: every run ends with its own final status, and no state.csv ever holds two
+runs, even when a run faults on its first ticks (before the service has looked at it)."""
+import csv
+import json
+import time
+
+import grpc
+
+from conftest import Holder, code_of, latest, wait_state
+
+
+def channel(d):
+    return grpc.insecure_channel(d.target)
+
+
+def run_files(runs_dir, run_id):
+    d = runs_dir / run_id
+    for _ in range(100):  # the recorder writes meta.json's final status within 50 ms of the end
+        meta = json.loads((d / "meta.json").read_text())
+        if meta["status"] != "running":
+            break
+        time.sleep(0.05)
+    with open(d / "state.csv") as f:
+        rows = list(csv.DictReader(f))
+    return meta, rows
+
+
+def test_a_run_that_faults_at_once_is_closed_with_its_fault_and_keeps_its_own_rows(daemon, stubs):
+    pb, rpc = stubs
+    s = rpc.ShoulderStub(channel(daemon))
+    h = Holder(s, pb, "runs")
+    faulted = []
+    try:
+        for attempt in range(8):
+            st = latest(s, pb)
+            if st.state in (pb.SUPERVISOR_STATE_FAULT, pb.SUPERVISOR_STATE_ESTOPPED):
+                s.InjectFault(pb.InjectFaultRequest(lease_id=h.lease, clear=True, script=""))
+                s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="test: injected fault cleared"))
+            if latest(s, pb).state != pb.SUPERVISOR_STATE_ARMED:
+                h.arm()
+            # The run, and straight behind it a fault one tick later: the run ends on its first ticks.
+            run = s.RunTrajectory.future(pb.RunTrajectoryRequest(lease_id=h.lease, circle=pb.Circle(period_s=4, radius_mm=10)))
+            inject = s.InjectFault.future(pb.InjectFaultRequest(lease_id=h.lease, script="t 0.005 phi1 amp_fault"))
+            inject.result()
+            try:
+                r = run.result()
+            except grpc.RpcError as e:
+                print(f"attempt {attempt}: run refused ({e.details()}); again")
+                wait_state(s, pb, {pb.SUPERVISOR_STATE_FAULT})  # the injected fault fires in any case
+                continue  # the fault came first: the run was refused; try again
+            st = wait_state(s, pb, {pb.SUPERVISOR_STATE_FAULT})
+            assert st.state == pb.SUPERVISOR_STATE_FAULT, st
+            faulted.append(r.run_id)
+            s.InjectFault(pb.InjectFaultRequest(lease_id=h.lease, clear=True, script=""))
+            s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="test: injected fault cleared"))
+            # The next run, to its end.
+            h.arm()
+            nxt = s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=h.lease, circle=pb.Circle(period_s=2, radius_mm=5)))
+            st = wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED, pb.SUPERVISOR_STATE_FAULT}, timeout_s=30)
+            time.sleep(0.3)
+            assert st.state == pb.SUPERVISOR_STATE_ARMED, (st.state, st.latched_fault)
+            m1, rows1 = run_files(daemon.runs_dir, r.run_id)
+            m2, rows2 = run_files(daemon.runs_dir, nxt.run_id)
+            print(f"attempt {attempt}: run {r.run_id} '{m1['status']}' {len(rows1)} rows; "
+                  f"run {nxt.run_id} '{m2['status']}' {len(rows2)} rows")
+            assert m1["status"] == "fault: amplifier_fault", m1["status"]
+            assert m2["status"] == "completed", m2["status"]
+            assert len(rows1) < 100, "the faulted run holds rows of another run"
+            assert rows2 and all(int(a["sequence"]) < int(rows2[0]["sequence"]) for a in rows1)
+            seqs = [int(x["sequence"]) for x in rows2]
+            assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "the second run lost a tick"
+            assert abs(len(rows2) - (2.0 + 2.0) / 0.005) <= 2
+            if len(faulted) == 3:
+                break
+        assert faulted, "no attempt got a run started before its fault"
+    finally:
+        h.close()
