@@ -130,6 +130,10 @@ int main(int argc, char** argv) {
     builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS, 10000);
     builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 5000);
     builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+    // Let clients ping as often as every 5 s (the Python client pings every 10 s) without calls
+    // in flight, so a dead link is noticed before the next command: gRPC's default would answer
+    // such pings with GOAWAY after two.
+    builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 5000);
     auto server = builder.BuildAndStart();
     if (!server || port == 0) throw hasel::IoError("cannot listen on " + listen);
     service.set_health(server->GetHealthCheckService());

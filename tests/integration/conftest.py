@@ -113,14 +113,20 @@ def wait_state(stub, pb, states, timeout_s=15.0):
 class Heartbeat:
     def __init__(self, stub, pb, lease_id, period_s=0.05):
         self.stop = False
+        self.error = None
         self.t = threading.Thread(target=self.run, args=(stub, pb, lease_id, period_s), daemon=True)
         self.t.start()
 
     def run(self, stub, pb, lease_id, period_s):
+        # As the Python client does: a deadline per call and a retry at once on a timeout, so a
+        # busy test machine delays a beat but does not lose the lease; a refusal ends it, and is kept.
         while not self.stop:
             try:
-                stub.Heartbeat(pb.HeartbeatRequest(lease_id=lease_id))
-            except grpc.RpcError:
+                stub.Heartbeat(pb.HeartbeatRequest(lease_id=lease_id), timeout=0.06)
+            except grpc.RpcError as e:
+                if e.code() in (grpc.StatusCode.DEADLINE_EXCEEDED, grpc.StatusCode.UNAVAILABLE):
+                    continue
+                self.error = f"{e.code().name}: {e.details()}"
                 return
             time.sleep(period_s)
 
@@ -136,7 +142,8 @@ class Holder:
     def arm(self):
         self.stub.Arm(self.pb.ArmRequest(lease_id=self.lease))
         st = wait_state(self.stub, self.pb, {self.pb.SUPERVISOR_STATE_ARMED})
-        assert st.state == self.pb.SUPERVISOR_STATE_ARMED, st
+        assert st.state == self.pb.SUPERVISOR_STATE_ARMED, \
+            f"not armed: state {st.state}, fault '{st.latched_fault}', heartbeat: {self.hb.error or 'ok'}"
         return st
 
     def close(self):

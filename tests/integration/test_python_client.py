@@ -153,3 +153,29 @@ def test_paper_experiment_example_runs_the_protocol_through_the_service(daemon, 
     assert "lemniscate self-sensing" in r.stdout and "star       mocap" in r.stdout
     for name in ("lemniscate-mocap", "star-mocap", "lemniscate-self-sensing", "star-self-sensing"):
         assert (tmp_path / f"{name}.png").stat().st_size > 10000 and (tmp_path / f"{name}.csv").exists()
+
+
+def test_a_lost_lease_is_reported_loudly_and_commands_then_raise(start_daemon, pki, tokens_file, stubs, caplog):
+    """Issue 11 item 13: a client whose lease ends (here stolen by an admin) hears of it at once:
+    the on_lease_lost callback, an ERROR log line, and the next command raising PermissionDenied.
+    Its heartbeats carry per-call deadlines and it counts the worst gap between answered beats."""
+    import logging
+    import threading
+    import grpc
+    pb, rpc = stubs
+    d = start_daemon(args=server_args("plaintext", pki, tokens_file))
+    lost = threading.Event()
+    caplog.set_level(logging.ERROR, logger="hasel_shoulder")
+    with hs.Shoulder(d.target, token=TOKENS["operator"]) as sh:
+        ctl = sh.control("lab script", on_lease_lost=lambda e: lost.set())
+        with ctl:
+            time.sleep(0.5)
+            assert ctl.beats >= 3, f"{ctl.beats} heartbeats answered in 0.5 s"
+            admin = rpc.ShoulderStub(grpc.insecure_channel(d.target))
+            admin.StealLease(pb.StealLeaseRequest(reason="test: take over", client_name="admin"),
+                             metadata=(("authorization", "Bearer " + TOKENS["admin"]),))
+            assert lost.wait(5.0), "the client was not told it lost the lease"
+            assert any("lease" in r.getMessage() and "lost" in r.getMessage() for r in caplog.records), caplog.text
+            with pytest.raises(hs.PermissionDenied):
+                ctl.arm()
+            print(f"heartbeats: {ctl.beats}, worst gap between answered beats {1e3 * ctl.worst_gap_s:.0f} ms")

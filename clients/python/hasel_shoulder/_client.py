@@ -1,6 +1,7 @@
 """The client: `Shoulder` (read, stream, record, e-stop) and `Control` (the lease and commands)."""
 from __future__ import annotations
 
+import logging
 import os
 import threading
 import time
@@ -20,6 +21,12 @@ except ImportError as e:  # pragma: no cover - the message is the point
         "(PYTHONPATH=clients/python:build/python)") from e
 
 TOKEN_ENV = "HASEL_SHOULDER_TOKEN"
+log = logging.getLogger("hasel_shoulder")
+
+# Notice a dead connection without waiting for a call to time out: ping every 10 s, give up after
+# 5 s (shoulderd permits pings this often, with or without calls in flight).
+_CHANNEL_OPTIONS = [("grpc.keepalive_time_ms", 10000), ("grpc.keepalive_timeout_ms", 5000),
+                    ("grpc.keepalive_permit_without_calls", 1), ("grpc.http2.max_pings_without_data", 0)]
 
 _STATES = {pb.SUPERVISOR_STATE_DISARMED: "disarmed", pb.SUPERVISOR_STATE_ARMING: "arming",
            pb.SUPERVISOR_STATE_ARMED: "armed", pb.SUPERVISOR_STATE_RUNNING: "running",
@@ -137,9 +144,9 @@ class Shoulder:
             creds = grpc.ssl_channel_credentials(root_certificates=read(tls.ca),
                                                  private_key=read(tls.key) if tls.key else None,
                                                  certificate_chain=read(tls.cert) if tls.cert else None)
-            self._channel = grpc.secure_channel(target, creds)
+            self._channel = grpc.secure_channel(target, creds, options=_CHANNEL_OPTIONS)
         else:
-            self._channel = grpc.insecure_channel(target)
+            self._channel = grpc.insecure_channel(target, options=_CHANNEL_OPTIONS)
         self._stub = rpc.ShoulderStub(self._channel)
 
     # context manager
@@ -268,9 +275,10 @@ class Shoulder:
         """E-stop: any authenticated client, lease or not. Returns the new state."""
         return _STATES[self._call("EStop", pb.EStopRequest(reason=reason)).state]
 
-    def control(self, client_name: str = "hasel_shoulder") -> "Control":
+    def control(self, client_name: str = "hasel_shoulder",
+                on_lease_lost: Optional[Callable[[ShoulderError], None]] = None) -> "Control":
         """The command lease, as a context manager (see `Control`)."""
-        return Control(self, client_name)
+        return Control(self, client_name, on_lease_lost)
 
     def wait_state(self, states, timeout_s: float = 30.0) -> t.State:
         """Blocks until the rig is in one of `states` (names); raises TimeoutError."""
@@ -294,28 +302,53 @@ class Control:
     ...     result = ctl.run(Lemniscate(), wait=True)
     """
 
-    def __init__(self, sh: Shoulder, client_name: str):
+    def __init__(self, sh: Shoulder, client_name: str,
+                 on_lease_lost: Optional[Callable[[ShoulderError], None]] = None):
         self.sh, self.client_name = sh, client_name
         self.lease_id = ""
         self._stop = threading.Event()
         self._thread: Optional[threading.Thread] = None
         self.lost: Optional[ShoulderError] = None
+        self.on_lease_lost = on_lease_lost
+        self.beats = 0
+        self.worst_gap_s = 0.0  # the longest time between two answered heartbeats
 
     def __enter__(self) -> "Control":
         lease = self.sh._call("AcquireLease", pb.AcquireLeaseRequest(client_name=self.client_name))
-        self.lease_id, period = lease.lease_id, max(0.01, lease.deadman_s / 5.0)
-        self._thread = threading.Thread(target=self._beat, args=(period,), daemon=True, name="hasel-heartbeat")
+        self.lease_id, self.deadman_s = lease.lease_id, lease.deadman_s
+        self._thread = threading.Thread(target=self._beat, daemon=True, name="hasel-heartbeat")
         self._thread.start()
         return self
 
-    def _beat(self, period: float) -> None:
+    def _beat(self) -> None:
+        # A beat every fifth of the dead-man time (50 ms of the default 250 ms), each call with a
+        # deadline of a quarter of it, retried at once when it times out or the channel blips: a
+        # busy client has four more tries before the lease expires, and a hung call never holds
+        # the next beat back.
+        period, deadline = max(0.01, self.deadman_s / 5.0), max(0.02, self.deadman_s / 4.0)
+        last_ok = time.monotonic()
         while not self._stop.wait(period):
             try:
-                self.sh._call("Heartbeat", pb.HeartbeatRequest(lease_id=self.lease_id), timeout_s=2.0)
+                self.sh._call("Heartbeat", pb.HeartbeatRequest(lease_id=self.lease_id), timeout_s=deadline)
+                now = time.monotonic()
+                self.worst_gap_s, last_ok = max(self.worst_gap_s, now - last_ok), now
+                self.beats += 1
             except ShoulderError as e:
                 if e.code in ("PERMISSION_DENIED", "UNAUTHENTICATED"):
-                    self.lost = e  # the lease ended (dead-man, steal): commands will say so
+                    self._lose(e)  # the lease ended (dead-man, steal): say so, loudly, once
                     return
+                log.warning("heartbeat: %s (%.0f ms since the last answered one; the dead-man is %.0f ms)",
+                            e.code, 1e3 * (time.monotonic() - last_ok), 1e3 * self.deadman_s)
+
+    def _lose(self, e: ShoulderError) -> None:
+        self.lost = e
+        log.error("the command lease of '%s' was lost: %s. The rig ramps down; commands on this Control "
+                  "raise until a new lease is taken.", self.client_name, e.details)
+        if self.on_lease_lost is not None:
+            try:
+                self.on_lease_lost(e)
+            except Exception:  # a callback's error must not kill the report
+                log.exception("on_lease_lost raised")
 
     def __exit__(self, *exc) -> None:
         try:
