@@ -28,6 +28,15 @@ if(HASEL_SANITIZE)
   target_compile_options(hasel_warnings INTERFACE -fsanitize=${HASEL_SANITIZE} -fno-omit-frame-pointer)
   target_link_options(hasel_warnings INTERFACE -fsanitize=${HASEL_SANITIZE})
 endif()
+# libFuzzer targets (clang only): every project target is instrumented for coverage; the fuzz
+# executables link libFuzzer's main (tests/CMakeLists.txt).
+option(HASEL_FUZZ "Build the libFuzzer targets (needs clang++)" OFF)
+if(HASEL_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "HASEL_FUZZ needs clang++ (configure with -DCMAKE_CXX_COMPILER=clang++)")
+  endif()
+  target_compile_options(hasel_warnings INTERFACE -fsanitize=fuzzer-no-link)
+endif()
 add_library(hasel::warnings ALIAS hasel_warnings)
 
 find_package(Eigen3 3.4 REQUIRED NO_MODULE)

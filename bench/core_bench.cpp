@@ -5,6 +5,7 @@
 #include <type_traits>
 
 #include "hasel/common/rng.h"
+#include "hasel/control/trajectory.h"
 #include "hasel/drivers/sim/sim_rig.h"
 #include "hasel/experiments/protocol.h"
 
@@ -120,5 +121,16 @@ BENCHMARK(BM_FullTick<true>)->Name("BM_FullTick/sim_rig");
 BENCHMARK(BM_FullTick<false>)->Name("BM_FullTick/replayed_block");
 
 }  // namespace
+
+// Issue 11 item 8: validating the largest request, 100 000 joint waypoints over 3 000 s behind a
+// lead-in, at the loop's rate (600 000 executed samples). It was 45.5 s with the linear scan.
+static void BM_ValidateHundredThousandWaypoints(benchmark::State& st) {
+  std::vector<control::Waypoint> w;
+  for (int i = 0; i < 100000; ++i) w.push_back({0.03 * i, 0.2 * std::sin(i * 1e-3), 0.2 * std::cos(i * 1e-3) - 0.2});
+  const double l_m = 100.0;
+  control::Sequenced seq(l_m, {}, control::make_waypoints(l_m, w), 2.0, 0.0, 1);
+  for (auto _ : st) control::check_motion_limits(seq, control::MotionLimits{}, 0.005, "trajectory");
+}
+BENCHMARK(BM_ValidateHundredThousandWaypoints)->Unit(benchmark::kMillisecond);
 
 BENCHMARK_MAIN();

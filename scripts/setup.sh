@@ -9,6 +9,8 @@ PACKAGES=(
   # C++ libraries
   libeigen3-dev libboost-dev libyaml-cpp-dev nlohmann-json3-dev libspdlog-dev libfmt-dev libcli11-dev
   libtinyxml2-dev
+  # clang: the libFuzzer targets and the ASan+UBSan build CI runs (scripts/test.sh --asan)
+  clang libclang-rt-dev
   # gRPC and protobuf (C++ and the code generators)
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   # tests and benchmarks

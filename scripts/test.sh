@@ -2,6 +2,9 @@
 # Installs what is missing, configures, builds and runs every test; prints ctest's summary.
 #   scripts/test.sh             Release build in build/, all tests
 #   scripts/test.sh --sanitize  ASan+UBSan build in build-asan/ (safety tests), TSan in build-tsan/
+#   scripts/test.sh --asan      what CI adds: clang ASan+UBSan build in build-asan/ of the unit and
+#                               safety tests (run) and the service's request fuzzer (run for
+#                               FUZZ_SECONDS)
 # When clang++ is present, the QTM packet parser's libFuzzer target (tests/fuzz) also runs for
 # FUZZ_SECONDS (default 20) from its seed corpus; a crash fails the run.
 set -euo pipefail
@@ -17,6 +20,23 @@ configure_build() {  # dir, extra cmake args...
   cmake -S . -B "$dir" -G Ninja -DHASEL_STRICT=$STRICT -DPython3_EXECUTABLE=/usr/bin/python3 "$@" >/dev/null
   cmake --build "$dir" -j "$JOBS"
 }
+
+if [[ "${1:-}" == "--asan" ]]; then
+  # clang, so the same instrumented libraries serve the gtest binaries and libFuzzer's target.
+  # Warnings as errors stay with the gcc build (clang warns differently).
+  CC=clang CXX=clang++ cmake -S . -B build-asan -G Ninja -DHASEL_STRICT=OFF -DPython3_EXECUTABLE=/usr/bin/python3 \
+    -DCMAKE_BUILD_TYPE=RelWithDebInfo -DHASEL_SANITIZE=address,undefined -DHASEL_FUZZ=ON -DHASEL_BUILD_BENCH=OFF >/dev/null
+  cmake --build build-asan -j "$JOBS" --target unit_tests safety_tests service_unit_tests qtm_unit_tests service_request_fuzz
+  export UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 ASAN_OPTIONS=detect_leaks=1
+  ctest --test-dir build-asan -L 'safety|unit' --output-on-failure -j "$JOBS"
+  rm -rf build-asan/request_corpus && cp -r tests/fuzz/request_corpus build-asan/request_corpus
+  # Leaks are off for the fuzzer: the rig and its server live for the whole process by design.
+  ASAN_OPTIONS=detect_leaks=0 build-asan/bin/service_request_fuzz -max_total_time="${FUZZ_SECONDS:-20}" -timeout=10 \
+    -print_final_stats=1 build-asan/request_corpus >build-asan/request_fuzz.log 2>&1 \
+    || { tail -60 build-asan/request_fuzz.log; echo "fuzz: a request crashed or hung shoulderd's service (build-asan/request_fuzz.log)"; exit 1; }
+  echo "fuzz: $(grep -E '^stat::number_of_executed_units' build-asan/request_fuzz.log | awk '{print $2}') requests through the service in process, no crash"
+  exit 0
+fi
 
 if [[ "${1:-}" == "--sanitize" ]]; then
   configure_build build-asan -DCMAKE_BUILD_TYPE=RelWithDebInfo -DHASEL_SANITIZE=address,undefined -DHASEL_BUILD_BENCH=OFF

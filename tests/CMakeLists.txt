@@ -41,3 +41,10 @@ hasel_test(service_unit_tests unit unit/auth_test.cpp)
 
 set(HASEL_TEST_LIBS hasel::drivers_qtm hasel::drivers_sim)
 hasel_test(qtm_unit_tests unit unit/qtm_protocol_test.cpp unit/qtm_loopback_test.cpp)
+
+# Arbitrary bytes as each RPC's request, through the service in process (tests/fuzz; issue 11).
+if(HASEL_FUZZ)
+  add_executable(service_request_fuzz fuzz/service_request_fuzz.cpp)
+  target_link_libraries(service_request_fuzz PRIVATE hasel::service hasel::warnings)
+  target_link_options(service_request_fuzz PRIVATE -fsanitize=fuzzer)
+endif()
