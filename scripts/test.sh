@@ -28,7 +28,13 @@ if [[ "${1:-}" == "--asan" ]]; then
     -DCMAKE_BUILD_TYPE=RelWithDebInfo -DHASEL_SANITIZE=address,undefined -DHASEL_FUZZ=ON -DHASEL_BUILD_BENCH=OFF >/dev/null
   cmake --build build-asan -j "$JOBS" --target unit_tests safety_tests service_unit_tests qtm_unit_tests service_request_fuzz
   export UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 ASAN_OPTIONS=detect_leaks=1
-  ctest --test-dir build-asan -L 'safety|unit' --output-on-failure -j "$JOBS"
+  # Each binary in one process (ctest would start one per test, and every safety test's process
+  # would calibrate the simulated rig again, which under ASan takes a minute).
+  for t in unit_tests service_unit_tests qtm_unit_tests safety_tests; do
+    build-asan/bin/$t --gtest_brief=1 >build-asan/$t.log 2>&1 \
+      || { tail -80 build-asan/$t.log; echo "asan: $t failed (build-asan/$t.log)"; exit 1; }
+    echo "asan: $(grep -E '^\[  PASSED  \]' build-asan/$t.log) ($t)"
+  done
   rm -rf build-asan/request_corpus && cp -r tests/fuzz/request_corpus build-asan/request_corpus
   # Leaks are off for the fuzzer: the rig and its server live for the whole process by design.
   ASAN_OPTIONS=detect_leaks=0 build-asan/bin/service_request_fuzz -max_total_time="${FUZZ_SECONDS:-20}" -timeout=10 \

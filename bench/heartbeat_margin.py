@@ -1,0 +1,74 @@
+#!/usr/bin/python3
+"""How close a Python client's heartbeats come to the dead-man (issue 11 item 13).
+
+    bench/heartbeat_margin.py build/bin/shoulderd [--seconds 120] [--busy 2]
+
+Starts shoulderd, holds the lease with hasel_shoulder.Control (its heartbeat thread: a beat every
+fifth of the dead-man, a deadline of a quarter, retries), keeps `--busy` CPU-bound processes
+running beside it and the client's own main thread busy building requests, and reports the
+distribution of gaps between answered heartbeats against the dead-man time, and whether the lease
+survived.
+"""
+import argparse
+import json
+import pathlib
+import subprocess
+import sys
+import threading
+import time
+
+sys.path[:0] = [str(pathlib.Path(__file__).resolve().parents[1] / "clients" / "python"),
+                str(pathlib.Path(__file__).resolve().parents[1] / "build" / "python")]
+import hasel_shoulder as hs  # noqa: E402
+from hasel.shoulder.v1 import shoulder_pb2 as pb  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("shoulderd")
+    ap.add_argument("--seconds", type=float, default=120.0)
+    ap.add_argument("--busy", type=int, default=2)
+    a = ap.parse_args()
+    import tempfile
+    d = subprocess.Popen([a.shoulderd, "--listen", "127.0.0.1:0", "--runs-dir", tempfile.mkdtemp(prefix="hasel-hb-")],
+                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    target = next(l.split()[-1] for l in d.stdout if l.startswith("listening on "))
+    busy = [subprocess.Popen(["/usr/bin/python3", "-c", "while True: pass"]) for _ in range(a.busy)]
+    gaps, lost = [], False
+    try:
+        with hs.Shoulder(target) as sh, sh.control("heartbeat-margin") as ctl:
+            # Wrap the heartbeat call to time every answered beat.
+            orig, last = sh._call, [time.monotonic()]
+
+            def timed(name, req, timeout_s=None):
+                r = orig(name, req, timeout_s)
+                if name == "Heartbeat":
+                    now = time.monotonic()
+                    gaps.append(now - last[0])
+                    last[0] = now
+                return r
+            sh._call = timed
+            t_end = time.monotonic() + a.seconds
+            while time.monotonic() < t_end and ctl.lost is None:
+                # The client's own work between calls: build a 20 000-point request (holds the GIL).
+                pb.RunTrajectoryRequest(waypoints=pb.Waypoints(joint=[pb.JointWaypoint(t_s=i) for i in range(20000)]))
+                time.sleep(0.01)
+            lost = ctl.lost is not None
+            deadman = ctl.deadman_s
+    finally:
+        for b in busy:
+            b.kill()
+        d.terminate()
+        d.wait(timeout=30)
+    gaps.sort()
+    q = lambda p: gaps[min(len(gaps) - 1, int(p * len(gaps)))]  # noqa: E731
+    out = {"seconds": a.seconds, "busy_processes": a.busy, "deadman_s": deadman, "beats": len(gaps),
+           "gap_ms": {"p50": round(1e3 * q(0.5), 1), "p99": round(1e3 * q(0.99), 1), "p99.9": round(1e3 * q(0.999), 1),
+                      "max": round(1e3 * gaps[-1], 1)},
+           "margin_to_deadman_ms": round(1e3 * (deadman - gaps[-1]), 1), "lease_lost": lost}
+    print(json.dumps(out, indent=1))
+    sys.exit(1 if lost else 0)
+
+
+if __name__ == "__main__":
+    main()
