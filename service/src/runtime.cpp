@@ -274,8 +274,9 @@ void Runtime::stop() {
   while (commands_.pop(d)) {
     d->result = safety::CommandResult::refused("refused: shoulderd is shutting down");
     d->state_after = supervisor_->state();
+    const bool to_fanout = !d->owned_by_submitter;  // before done: an owner may free it at once
     d->done.store(true, std::memory_order_release);
-    if (!d->owned_by_submitter) done_.push(d);
+    if (to_fanout) done_.push(d);
   }
   watchdog_->stop();
   if (qtm_) qtm_->stop();
@@ -588,8 +589,10 @@ void Runtime::execute(Command& c) {
   }
   c.result = r;
   c.state_after = supervisor_->state();
+  // Read the ownership before done: once done is set, a submitter that owns `c` may free it.
+  const bool to_fanout = !c.owned_by_submitter;
   c.done.store(true, std::memory_order_release);
-  if (!c.owned_by_submitter) done_.push(&c);
+  if (to_fanout) done_.push(&c);
 }
 
 void Runtime::tick(bool missed) {
@@ -680,7 +683,7 @@ void Runtime::tick(bool missed) {
   slot_.publish(s);
   state_q_->push(s);  // wait-free; full means the fan-out thread is behind: subscribers see a gap
   // Wake the fan-out thread: a futex wake at most, never a wait (released only when taken).
-  if (!signalled_.exchange(true, std::memory_order_acq_rel)) published_.release();
+  published_.notify();
   if (s.state == safety::SupervisorState::kRunning) recorder_->push(s);  // wait-free
 
   if (wave_subs_.load(std::memory_order_relaxed) > 0) {

@@ -1,5 +1,8 @@
 #include <gtest/gtest.h>
 
+#include <cerrno>
+#include <cstring>
+
 #include <thread>
 
 #include "hasel/common/error.h"
@@ -71,17 +74,40 @@ TEST(RealtimeRunner, RejectsPeriodsAndScalesOutOfRange) {
   EXPECT_THROW(rig::RealtimeRunner([](bool) {}, c), InvalidArgument);
 }
 
+// The privilege calls are injected: as root the real ones succeed, and a test of the refusal
+// path that relied on them could not fail.
 TEST(RealtimeRunner, WarnsAndCarriesOnWithoutRealtimePrivileges) {
   auto c = config(1ms);
   c.request_fifo = true;
   c.fifo_priority = 99;
   c.lock_memory = true;
+  int asked_priority = -1;
+  c.lock_memory_call = [] { return ENOMEM; };
+  c.set_fifo_call = [&](int priority) {
+    asked_priority = priority;
+    return EPERM;
+  };
   std::atomic<int> n{0};
   rig::RealtimeRunner r([&](bool) { ++n; }, c);
-  const auto warnings = r.start();  // as root both may succeed; unprivileged both warn
-  while (n.load() < 5) std::this_thread::sleep_for(1ms);
+  const auto warnings = r.start();
+  const auto t0 = std::chrono::steady_clock::now();
+  while (n.load() < 5 && std::chrono::steady_clock::now() - t0 < 30s) std::this_thread::sleep_for(1ms);
   r.stop();
-  for (const auto& w : warnings) EXPECT_TRUE(w.find("mlockall") != std::string::npos || w.find("SCHED_FIFO") != std::string::npos) << w;
+  EXPECT_GE(n.load(), 5) << "the loop did not carry on after the refused privileges";
+  EXPECT_EQ(asked_priority, 99);
+  ASSERT_EQ(warnings.size(), 2u);
+  EXPECT_NE(warnings[0].find("mlockall failed (" + std::string(std::strerror(ENOMEM)) + ")"), std::string::npos) << warnings[0];
+  EXPECT_NE(warnings[1].find("SCHED_FIFO refused (" + std::string(std::strerror(EPERM)) + ")"), std::string::npos) << warnings[1];
+}
+
+TEST(RealtimeRunner, NoWarningWhenThePrivilegesAreGranted) {
+  auto c = config(1ms);
+  c.lock_memory_call = [] { return 0; };
+  c.set_fifo_call = [](int) { return 0; };
+  std::atomic<int> n{0};
+  rig::RealtimeRunner r([&](bool) { ++n; }, c);
+  EXPECT_TRUE(r.start().empty());
+  r.stop();
 }
 
 struct Payload {

@@ -116,3 +116,10 @@ TEST(RigConfig, AProfileThatExtendsAMissingFileIsAnError) {
   }
   EXPECT_THROW(hasel::rig::load_rig_config(path), hasel::IoError);
 }
+
+// Issue 11 item 9: the whole-number check ran after the cast to int, so 2.7 loaded as 2.
+TEST(RigConfig, AFractionalCountIsRefusedNotTruncated) {
+  const auto e = error_of("safety: {thresholds: {arming_ticks: 2.7}}");
+  EXPECT_NE(e.find("safety.thresholds.arming_ticks = 2.7: must be a whole number"), std::string::npos) << e;
+  EXPECT_EQ(parse_rig_config("safety: {thresholds: {arming_ticks: 3}}").thresholds.arming_ticks, 3);
+}

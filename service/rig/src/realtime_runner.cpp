@@ -80,12 +80,21 @@ void RealtimeRunner::stop() {
 
 void RealtimeRunner::run() {
   // Privileges first, on this thread, before the first deadline.
-  if (cfg_.lock_memory && mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
-    warnings_.push_back(std::string("mlockall failed (") + std::strerror(errno) + "): pages may fault in the loop");
+  if (cfg_.lock_memory) {
+    const int rc = cfg_.lock_memory_call ? cfg_.lock_memory_call()
+                                         : (mlockall(MCL_CURRENT | MCL_FUTURE) == 0 ? 0 : errno);
+    if (rc != 0) warnings_.push_back(std::string("mlockall failed (") + std::strerror(rc) + "): pages may fault in the loop");
+  }
   if (cfg_.request_fifo) {
-    sched_param sp{};
-    sp.sched_priority = cfg_.fifo_priority;
-    if (const int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp); rc != 0)
+    int rc = 0;
+    if (cfg_.set_fifo_call) {
+      rc = cfg_.set_fifo_call(cfg_.fifo_priority);
+    } else {
+      sched_param sp{};
+      sp.sched_priority = cfg_.fifo_priority;
+      rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp);
+    }
+    if (rc != 0)
       warnings_.push_back(std::string("SCHED_FIFO refused (") + std::strerror(rc) +
                           "): running at normal priority; give the process CAP_SYS_NICE or an rtprio limit");
   }

@@ -122,8 +122,10 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
                        "sensing_model_tolerance_V", "sensing_model_persist_s", "sensing_model_min_kV", "mocap_lost_s",
                        "estimator_range_persist_s", "tracking_error_mm", "tracking_persist_s", "arming_ticks"});
       auto integer = [&](const char* k, int lo, int hi, int& v) {
-        v = static_cast<int>(number(t[k], p + "." + k, lo, hi, v));
-        require(std::floor(v) == v, p + "." + k, v, "must be a whole number");
+        // Check the number before the cast: a cast first would load 2.7 as 2.
+        const double x = number(t[k], p + "." + k, lo, hi, v);
+        require(std::floor(x) == x, p + "." + k, x, "must be a whole number");
+        v = static_cast<int>(x);
       };
       integer("deadline_misses_to_fault", 1, 100, th.deadline_misses_to_fault);
       th.watchdog_stale_s = number(t["watchdog_stale_s"], p + ".watchdog_stale_s", 0.002, 1.0, th.watchdog_stale_s);

@@ -29,6 +29,7 @@
 #include "hasel/experiments/protocol.h"
 #include "hasel/rig/realtime_runner.h"
 #include "hasel/common/seqlock.h"
+#include "hasel/common/wake_signal.h"
 #include "hasel/safety/fault_log.h"
 #include "hasel/service/recorder.h"
 
@@ -158,6 +159,10 @@ class Runtime {
   /// Any thread, never blocks.
   void estop() noexcept { supervisor_->estop(); }
   void deadman_expired() noexcept { supervisor_->deadman_expired(); }
+  /// Any thread: a controlled ramp-down through the loop (a Disarm nobody waits for), or the
+  /// dead-man's ramp when the queue is full. Posts `why` as an event. Used when a run cannot go
+  /// on, e.g. its recording failed.
+  void ramp_down(const std::string& why);
 
   bool latest(StateSample& out, std::uint64_t* version = nullptr) const { return slot_.read(out, version); }
   /// Every tick's sample in order, for the fan-out thread (the one consumer). The loop pushes
@@ -165,11 +170,7 @@ class Runtime {
   bool pop_state(StateSample& out) { return state_q_->pop(out); }
   /// The fan-out thread's wake-up: returns once the loop has published since the last call, or
   /// after `timeout`. The loop's side never blocks (it signals only when the last signal was taken).
-  bool wait_published(std::chrono::microseconds timeout) {
-    const bool got = published_.try_acquire_for(timeout);
-    signalled_.store(false, std::memory_order_release);
-    return got;
-  }
+  bool wait_published(std::chrono::microseconds timeout) { return published_.wait_for(timeout); }
   bool latest_waveform(WaveformSample& out, std::uint64_t* version = nullptr) const {
     return wave_slot_.read(out, version);
   }
@@ -242,8 +243,7 @@ class Runtime {
   std::unique_ptr<safety::FaultLog> log_;
   std::unique_ptr<Recorder> recorder_;
   SeqlockSlot<StateSample> slot_;
-  std::binary_semaphore published_{0};
-  std::atomic<bool> signalled_{false};
+  WakeSignal published_;
   std::unique_ptr<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<4096>>> state_q_;
   SeqlockSlot<WaveformSample> wave_slot_;
   std::unique_ptr<WaveformSample> wave_scratch_;

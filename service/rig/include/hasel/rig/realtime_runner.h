@@ -39,6 +39,10 @@ struct RealtimeConfig {
   bool request_fifo = true;  ///< ask for SCHED_FIFO
   int fifo_priority = 80;
   bool lock_memory = true;   ///< ask for mlockall(MCL_CURRENT | MCL_FUTURE)
+  /// The privilege calls, injectable so a test can refuse them even when it runs as root. Each
+  /// returns 0 or an errno value; empty means the real mlockall / pthread_setschedparam.
+  std::function<int()> lock_memory_call;
+  std::function<int(int priority)> set_fifo_call;
 };
 
 class RealtimeRunner {
