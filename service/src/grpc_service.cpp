@@ -407,13 +407,15 @@ void ShoulderService::fanout() {
       if (c->owned_by_submitter) continue;
       std::unique_ptr<Command> own(c);  // frees whatever the command replaced, here, not in the loop
       auto* cmp = static_cast<Completion*>(c->completion);
-      std::string run_id;
+      std::string run_id, record_error;
       if (c->kind == CommandKind::kCancel && c->ok() && rt_.recorder().recording()) cancelled_ = true;
       if (c->kind == CommandKind::kRun && c->ok()) {
         // The loop is already pushing this run's ticks; the recorder holds them until the file is open.
-        run_id = rt_.recorder().begin_run(rt_.run_meta(c->description), c->lead_in_s);
+        run_id = rt_.recorder().begin_run(rt_.run_meta(c->description), c->lead_in_s, record_error);
         seen_running_ = false;
         cancelled_ = false;
+        // A run that cannot be recorded does not go on: nothing of it would be kept.
+        if (run_id.empty()) rt_.ramp_down("recording failed: " + record_error + "; the run is stopped and the rig ramps down");
       }
       if (cmp != nullptr && cmp->reactor != nullptr) {
         const std::string msg(c->message_view());
@@ -432,7 +434,11 @@ void ShoulderService::fanout() {
           to_proto(c->settings.ff_pi, cmp->configure->mutable_ff_pi_gains());
           to_proto(c->settings.paper, cmp->configure->mutable_paper_gains());
         }
-        cmp->reactor->Finish(c->ok() ? grpc::Status::OK : grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, msg));
+        if (!record_error.empty())
+          cmp->reactor->Finish(grpc::Status(grpc::StatusCode::INTERNAL, "recording failed: " + record_error +
+                                                                            "; the run is stopped and the rig ramps down"));
+        else
+          cmp->reactor->Finish(c->ok() ? grpc::Status::OK : grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, msg));
       }
       delete cmp;
     }
@@ -471,6 +477,19 @@ void ShoulderService::fanout() {
         rt_.recorder().end_run(status);
         seen_running_ = false;
         cancelled_ = false;
+      }
+    }
+    // After a run that could not be recorded: once the rig has left Running, no more of its
+    // samples can come; drop the ones queued so the next run's file holds only the next run.
+    // The sample read first may predate the run (the loop started it before publishing), so
+    // the rig must be out of Running in a sample at least two ticks newer than that one.
+    if (!rt_.recorder().failed()) {
+      discard_after_ = 0;
+    } else if (f.have_state) {
+      if (discard_after_ == 0) discard_after_ = f.state.sequence + 2;
+      else if (f.state.state != safety::SupervisorState::kRunning && f.state.sequence >= discard_after_) {
+        rt_.recorder().discard_pending();
+        discard_after_ = 0;
       }
     }
     // Health follows the latch.

@@ -5,8 +5,15 @@
 #include <grpcpp/security/server_credentials.h>
 #include <spdlog/spdlog.h>
 
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+
 #include <CLI/CLI.hpp>
 #include <algorithm>
+#include <cerrno>
+#include <cstring>
+#include <filesystem>
 #include <csignal>
 #include <cstdio>
 #include <fstream>
@@ -17,10 +24,39 @@
 #include "hasel/common/error.h"
 #include "hasel/rig/rig_config.h"
 #include "hasel/service/grpc_service.h"
+#include "hasel/service/rig_lock.h"
 
 namespace {
+/// Parsed, not matched by prefix: "127.evil.example" is a host name, not 127/8. "localhost", an
+/// IPv4 address in 127.0.0.0/8, ::1, or an IPv4-mapped 127/8 address ([::ffff:127.0.0.1]).
 bool is_loopback(const std::string& host) {
-  return host == "127.0.0.1" || host == "localhost" || host == "[::1]" || host.rfind("127.", 0) == 0;
+  if (host == "localhost") return true;
+  std::string h = host;
+  if (h.size() >= 2 && h.front() == '[' && h.back() == ']') h = h.substr(1, h.size() - 2);
+  in_addr a4{};
+  if (inet_pton(AF_INET, h.c_str(), &a4) == 1) return (ntohl(a4.s_addr) >> 24) == 127;
+  in6_addr a6{};
+  if (inet_pton(AF_INET6, h.c_str(), &a6) == 1) {
+    if (IN6_IS_ADDR_LOOPBACK(&a6)) return true;
+    return IN6_IS_ADDR_V4MAPPED(&a6) && a6.s6_addr[12] == 127;
+  }
+  return false;
+}
+
+/// The runs directory before anything slow: it must exist (or be creatable) and take a file,
+/// else shoulderd stops here with the reason instead of after calibration.
+void check_runs_dir(const std::string& dir) {
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) throw hasel::IoError(hasel::field_message("--runs-dir", dir, "cannot be created: " + ec.message()));
+  if (!std::filesystem::is_directory(dir, ec))
+    throw hasel::IoError(hasel::field_message("--runs-dir", dir, "is not a directory"));
+  const std::string probe = dir + "/.shoulderd-write-test";
+  std::FILE* f = std::fopen(probe.c_str(), "w");
+  const int err = errno;
+  if (f == nullptr || std::fputs("ok\n", f) < 0 || std::fclose(f) != 0)
+    throw hasel::IoError(hasel::field_message("--runs-dir", dir, std::string("is not writable: ") + std::strerror(err)));
+  std::filesystem::remove(probe, ec);
 }
 /// Server reflection on or off. Linking libgrpc++_reflection registers its plugin for every server
 /// at static-initialisation time, so "off" has to take it out again; "on" adds it if it is missing.
@@ -72,6 +108,8 @@ int main(int argc, char** argv) {
 
   // Signals are handled by sigwait on the main thread: block them before any thread starts.
   sigset_t sigs = hasel::block_termination_signals();
+  // Logs go to stderr (docs/SERVICE.md); stdout carries only the "listening on" line.
+  spdlog::set_default_logger(spdlog::stderr_color_mt("shoulderd"));
 
   try {
     const auto colon = listen.rfind(':');
@@ -102,6 +140,10 @@ int main(int argc, char** argv) {
     else if (feedback != "self-sensing")
       throw hasel::InvalidArgument(hasel::field_message("--feedback", feedback, "expected mocap or self-sensing"));
 
+    // Before the slow calibration: the runs directory, then the rig's lock.
+    check_runs_dir(runs_dir);
+    const hasel::service::RigLock rig_lock(rc.lock_file.empty() ? runs_dir + "/rig.lock" : rc.lock_file);
+    spdlog::info("rig lock '{}' held", rig_lock.path());
     spdlog::info("calibrating the simulated rig in virtual time");
     hasel::service::Runtime runtime(cfg);
     for (const auto& w : runtime.start()) spdlog::warn("real-time: {}", w);
@@ -130,8 +172,11 @@ int main(int argc, char** argv) {
     builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIME_MS, 10000);
     builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 5000);
     builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+    // gRPC sets SO_REUSEPORT by default: a second shoulderd on the same port would then share it
+    // and clients would reach either rig at random. A taken port is refused.
+    builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
     auto server = builder.BuildAndStart();
-    if (!server || port == 0) throw hasel::IoError("cannot listen on " + listen);
+    if (!server || port == 0) throw hasel::IoError("cannot listen on " + listen + " (the port is taken, or the address is not local)");
     service.set_health(server->GetHealthCheckService());
     spdlog::info("serving {} ({}{}, {}), reflection {}", listen, tls ? "TLS" : "plaintext",
                  tls_client_ca.empty() ? "" : " + client certificates", tokens.empty() ? "no tokens: local operators" : "tokens",
@@ -147,6 +192,9 @@ int main(int argc, char** argv) {
     server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
     return 0;
   } catch (const hasel::Error& e) {
+    std::cerr << "shoulderd: " << e.what() << '\n';
+    return 2;
+  } catch (const std::exception& e) {  // e.g. std::filesystem_error: a clean exit, never an abort
     std::cerr << "shoulderd: " << e.what() << '\n';
     return 2;
   }

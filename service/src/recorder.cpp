@@ -1,7 +1,9 @@
 #include "hasel/service/recorder.h"
 
 #include <chrono>
+#include <cerrno>
 #include <cmath>
+#include <cstring>
 #include <ctime>
 #include <filesystem>
 #include <fstream>
@@ -33,36 +35,61 @@ std::string Recorder::current_dir() const {
   return dir_;
 }
 
-std::string Recorder::begin_run(const std::string& meta, double lead_in_s) {
+std::string Recorder::begin_run(const std::string& meta, double lead_in_s, std::string& error) noexcept {
   if (recording()) end_run("superseded");
   std::lock_guard<std::mutex> lock(mu_);
   lead_in_s_ = lead_in_s;
   t_first_ = -1.0;
   se_ref_ = se_est_ = 0.0;
   n_measured_ = 0;
-  const std::time_t now = std::time(nullptr);
-  char stamp[32];
-  std::strftime(stamp, sizeof stamp, "%Y%m%dT%H%M%SZ", std::gmtime(&now));
-  std::string id;
-  do {  // never reuse a directory (a restart within the same second)
-    id = std::string(stamp) + "-" + std::to_string(++runs_);
-    dir_ = runs_dir_ + "/" + id;
-  } while (std::filesystem::exists(dir_));
-  std::filesystem::create_directories(dir_);
-  meta_ = meta;
-  {
-    std::ofstream m(dir_ + "/meta.json");
-    m << meta_.substr(0, meta_.size() - 1) << ",\n  \"status\": \"running\"\n}\n";
+  failed_ = false;
+  try {
+    const std::time_t now = std::time(nullptr);
+    char stamp[32];
+    std::strftime(stamp, sizeof stamp, "%Y%m%dT%H%M%SZ", std::gmtime(&now));
+    std::string id;
+    do {  // never reuse a directory (a restart within the same second)
+      id = std::string(stamp) + "-" + std::to_string(++runs_);
+      dir_ = runs_dir_ + "/" + id;
+    } while (std::filesystem::exists(dir_));
+    std::filesystem::create_directories(dir_);
+    meta_ = meta;
+    {
+      std::ofstream m(dir_ + "/meta.json");
+      m << meta_.substr(0, meta_.size() - 1) << ",\n  \"status\": \"running\"\n}\n";
+      m.flush();
+      if (!m) throw IoError("cannot write " + dir_ + "/meta.json");
+    }
+    csv_ = std::fopen((dir_ + "/state.csv").c_str(), "w");
+    if (csv_ == nullptr) throw IoError("cannot create " + dir_ + "/state.csv: " + std::strerror(errno));
+    std::fprintf(csv_, "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,"
+                       "mocap_z_mm,estimate_in_range,mocap_valid,qr_phi1_mm,qr_phi2_mm,qr_theta1_mm,qr_theta2_mm,"
+                       "qe_phi1_mm,qe_phi2_mm,qe_theta1_mm,qe_theta2_mm,cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,"
+                       "sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n");
+    if (std::fflush(csv_) != 0) throw IoError("cannot write " + dir_ + "/state.csv: " + std::strerror(errno));
+    recording_.store(true, std::memory_order_release);
+    return id;
+  } catch (const std::exception& e) {  // filesystem_error, IoError, bad_alloc
+    error = e.what();
   }
-  csv_ = std::fopen((dir_ + "/state.csv").c_str(), "w");
-  if (csv_ == nullptr) throw IoError("cannot create " + dir_ + "/state.csv");
-  std::fprintf(csv_, "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,"
-                     "mocap_z_mm,estimate_in_range,mocap_valid,qr_phi1_mm,qr_phi2_mm,qr_theta1_mm,qr_theta2_mm,"
-                     "qe_phi1_mm,qe_phi2_mm,qe_theta1_mm,qe_theta2_mm,cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,"
-                     "sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n");
-  std::fflush(csv_);
-  recording_.store(true, std::memory_order_release);
-  return id;
+  if (csv_ != nullptr) std::fclose(csv_);
+  csv_ = nullptr;
+  failed_ = true;
+  discard_locked();
+  return "";
+}
+
+void Recorder::discard_pending() noexcept {
+  std::lock_guard<std::mutex> lock(mu_);
+  if (csv_ != nullptr) return;  // a run is being written: its samples are not ours to drop
+  discard_locked();
+  failed_ = false;
+}
+
+void Recorder::discard_locked() noexcept {
+  StateSample s;
+  while (q_->pop(s)) {
+  }
 }
 
 void Recorder::end_run(const std::string& status) {
@@ -88,6 +115,7 @@ void Recorder::push(const StateSample& s) noexcept {
 void Recorder::drain() {
   std::lock_guard<std::mutex> lock(mu_);
   if (csv_ != nullptr) write_pending_locked();
+  else if (failed_) discard_locked();  // a run that could not be recorded: never into the next file
 }
 
 void Recorder::write_pending_locked() {

@@ -90,7 +90,9 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
   rc.period = std::chrono::nanoseconds(static_cast<std::int64_t>(p.loop.tick_s * 1e9));
   rc.time_scale = cfg.time_scale;
   runner_ = std::make_unique<rig::RealtimeRunner>([this](bool missed) { tick(missed); }, rc);
-  std::filesystem::create_directories(cfg.runs_dir);
+  std::error_code ec;
+  std::filesystem::create_directories(cfg.runs_dir, ec);
+  if (ec) throw IoError("--runs-dir: cannot create '" + cfg.runs_dir + "': " + ec.message());
   log_ = std::make_unique<safety::FaultLog>(cfg.runs_dir + "/safety-log.jsonl");
   recorder_ = std::make_unique<Recorder>(cfg.runs_dir);
 }
@@ -316,6 +318,17 @@ void Runtime::completed(const Command& c) {
   // kLoadModel: the model description was updated by the calibration thread after completion.
 }
 
+void Runtime::ramp_down(const std::string& why) {
+  spdlog::error("{}", why);
+  post_event("recording", why);
+  auto* c = new Command;
+  c->kind = CommandKind::kDisarm;  // completion stays null: the fan-out thread only frees it
+  if (!submit(c)) {
+    delete c;
+    deadman_expired();
+  }
+}
+
 void Runtime::post_event(const std::string& kind, const std::string& text) {
   nlohmann::ordered_json j;
   j["kind"] = kind;
@@ -406,7 +419,13 @@ std::string Runtime::start_calibration(double duration_s, std::uint64_t seed) {
       cal_busy_ = false;
       return;
     }
-    recorder_->begin_run(run_meta(c->description), 2.0);  // a calibration is a recorded run too
+    std::string error;
+    if (recorder_->begin_run(run_meta(c->description), 2.0, error).empty()) {  // a calibration is a recorded run too
+      ramp_down("recording failed: " + error + "; the calibration is stopped and the rig ramps down");
+      set_progress([&](CalibrationProgress& p) { p.phase = "failed"; p.message = "recording failed: " + error; });
+      cal_busy_ = false;
+      return;
+    }
     calibration_worker(duration_s, seed);
     cal_busy_ = false;
   });

@@ -103,7 +103,8 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
   if (!root || root.IsNull()) return c;
   only_keys(root, "", {"rig", "safety", "controller", "sim", "service", "mocap"});
   if (const auto r = root["rig"]) {
-    only_keys(r, "rig", {"l_m_mm", "control_rate_Hz", "tendon_map"});
+    only_keys(r, "rig", {"l_m_mm", "control_rate_Hz", "tendon_map", "lock_file"});
+    c.lock_file = string_at(r["lock_file"], "rig.lock_file", c.lock_file);
     c.l_m_mm = number(r["l_m_mm"], "rig.l_m_mm", 10.0, 1000.0, c.l_m_mm);
     c.control_rate_Hz = number(r["control_rate_Hz"], "rig.control_rate_Hz", 50.0, 1000.0, c.control_rate_Hz);
     if (const auto t = r["tendon_map"]) {

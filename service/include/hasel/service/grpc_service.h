@@ -128,6 +128,7 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   std::atomic<bool> running_{false};
   bool seen_running_ = false;  // fan-out thread only: the open recording has reached Running
   bool cancelled_ = false;     // fan-out thread only: the open recording was cancelled
+  std::uint64_t discard_after_ = 0;  // fan-out thread only: a failed recording's samples go once past this tick
   std::atomic<grpc::HealthCheckServiceInterface*> health_{nullptr};
   int health_serving_ = -1;    // fan-out thread only: last status set
   std::unique_ptr<WaveformSample> wave_;  // fan-out thread only

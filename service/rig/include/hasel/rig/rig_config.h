@@ -51,6 +51,10 @@ struct RigConfig {
   double deadman_s = 0.25;               ///< service.deadman_s: lease heartbeat timeout
   control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts
   MocapConfig mocap;                     ///< mocap: the motion-capture source
+  /// rig.lock_file: the file shoulderd holds an exclusive flock on while it owns the rig, so a
+  /// second service on the same rig refuses to start. Empty: the backend's default (the simulated
+  /// rig's is <runs-dir>/rig.lock: its state, safety log and recordings live there).
+  std::string lock_file;
 };
 
 /// Throws InvalidArgument naming the key; IoError when the file cannot be read or parsed.

@@ -1,0 +1,104 @@
+"""Start-up and ownership of the rig (issue 11, items 9-11): a runs directory that cannot be used
+is refused before calibration; a second shoulderd on the same port or the same rig refuses to
+start; a recording that fails while running stops the run, ramps the rig down and leaves
+shoulderd up; logs go to stderr; loopback is parsed, not matched by prefix."""
+import shutil
+
+import grpc
+
+from conftest import Holder, code_of, latest, wait_state
+
+
+def exit_of(d, timeout=90):
+    rc = d.proc.wait(timeout=timeout)
+    return rc, d.proc.stdout.read(), d.proc.stderr.read()
+
+
+def test_a_runs_directory_that_cannot_be_created_is_refused_before_calibration(start_daemon, tmp_path):
+    parent = tmp_path / "a-file"
+    parent.write_text("not a directory\n")
+    d = start_daemon(runs_dir=parent / "runs", expect_fail=True)
+    rc, out, err = exit_of(d)
+    assert rc == 2, (rc, err)  # before the fix: rc 134 (std::terminate) after calibration
+    assert "--runs-dir" in err and str(parent / "runs") in err and "cannot be created" in err, err
+    assert "calibrating" not in err + out, "the runs directory must be checked before the calibration"
+
+
+def test_a_second_shoulderd_on_the_same_port_refuses_to_start(start_daemon, tmp_path):
+    first = start_daemon()
+    port = first.target.rsplit(":", 1)[1]
+    second = start_daemon(args=["--listen", f"127.0.0.1:{port}"], runs_dir=tmp_path / "other", expect_fail=True)
+    rc, out, err = exit_of(second)
+    assert rc == 2 and "cannot listen on 127.0.0.1:" + port in err, (rc, out, err)
+    # The first one still answers.
+    from hasel.shoulder.v1 import shoulder_pb2 as pb, shoulder_pb2_grpc as rpc
+    assert latest(rpc.ShoulderStub(grpc.insecure_channel(first.target)), pb).state == pb.SUPERVISOR_STATE_DISARMED
+
+
+def test_a_second_shoulderd_on_the_same_rig_refuses_to_start_naming_the_holder(start_daemon, tmp_path):
+    runs = tmp_path / "shared-runs"
+    first = start_daemon(runs_dir=runs)
+    second = start_daemon(runs_dir=runs, expect_fail=True)
+    rc, out, err = exit_of(second)
+    assert rc == 2, (rc, err)
+    assert f"PID {first.proc.pid}" in err and "rig.lock" in err, err
+    assert "calibrating" not in err, "the lock must be taken before the calibration"
+    # The lock goes with its holder, even after kill -9.
+    first.kill()
+    third = start_daemon(runs_dir=runs)
+    assert third.target
+
+
+def test_a_named_lock_file_is_shared_across_runs_directories(start_daemon, tmp_path):
+    cfg = tmp_path / "rig.yaml"
+    lock = tmp_path / "the-rig.lock"
+    cfg.write_text(f"rig: {{lock_file: '{lock}'}}\n")
+    first = start_daemon(args=["--config", str(cfg)])
+    second = start_daemon(args=["--config", str(cfg)], expect_fail=True)
+    rc, out, err = exit_of(second)
+    assert rc == 2 and f"PID {first.proc.pid}" in err and str(lock) in err, (rc, err)
+
+
+def test_a_recording_that_fails_while_running_stops_the_run_and_shoulderd_stays_up(start_daemon, stubs, tmp_path):
+    pb, rpc = stubs
+    runs = tmp_path / "runs"
+    d = start_daemon(runs_dir=runs)
+    stub = rpc.ShoulderStub(grpc.insecure_channel(d.target))
+    h = Holder(stub, pb)
+    try:
+        h.arm()
+        # The runs directory disappears under the running service, and a file takes its place
+        # (root ignores permissions; this fails the same way a full or read-only disk does).
+        shutil.move(str(runs), str(tmp_path / "runs.moved"))
+        runs.write_text("in the way\n")
+        code, details = code_of(lambda: stub.RunTrajectory(pb.RunTrajectoryRequest(lease_id=h.lease, hold=pb.Hold(duration_s=5))))
+        assert code == grpc.StatusCode.INTERNAL and "recording failed" in details, (code, details)
+        st = wait_state(stub, pb, {pb.SUPERVISOR_STATE_DISARMED}, timeout_s=30)
+        assert st.state == pb.SUPERVISOR_STATE_DISARMED, f"the rig did not ramp down: {st}"
+        assert d.proc.poll() is None, "shoulderd died: " + d.proc.stderr.read()
+        # Once the directory is back, the next run records.
+        runs.unlink()
+        shutil.move(str(tmp_path / "runs.moved"), str(runs))
+        h.arm()
+        r = stub.RunTrajectory(pb.RunTrajectoryRequest(lease_id=h.lease, hold=pb.Hold(duration_s=1)))
+        assert r.run_id and (runs / r.run_id / "state.csv").exists()
+    finally:
+        h.close()
+
+
+def test_logs_go_to_stderr_and_stdout_carries_only_the_listening_line(start_daemon):
+    d = start_daemon()
+    rc = d.stop()
+    out, err = d.proc.stdout.read(), d.proc.stderr.read()
+    assert rc == 0, err
+    assert "calibrating the simulated rig" in err and "serving" in err, err
+    assert out.strip() == "", f"stdout after 'listening on' should be empty, got {out!r}"
+
+
+def test_a_host_name_that_starts_with_127_is_not_loopback(start_daemon):
+    d = start_daemon(args=["--listen", "127.0.0.1.example.invalid:0"], expect_fail=True)
+    rc, out, err = exit_of(d)
+    assert rc == 2 and "a non-loopback address needs TLS" in err, (rc, err)
+    # The whole 127/8 block and IPv4-mapped loopback are still local.
+    ok = start_daemon(args=["--listen", "127.0.0.2:0"])
+    assert ok.target
