@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "hasel/common/error.h"
+#include "hasel/service/request_limits.h"
 
 namespace hasel::service {
 
@@ -647,6 +648,7 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
 
 grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(CallbackServerContext* ctx,
                                                                      const pb::StreamStateRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::RigState>(bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::RigState>(denied);
   const double rate = req->rate_hz();
@@ -664,6 +666,7 @@ grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(CallbackSer
 
 grpc::ServerWriteReactor<pb::Event>* ShoulderService::StreamEvents(CallbackServerContext* ctx,
                                                                    const pb::StreamEventsRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::Event>(bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::Event>(denied);
   auto* w = new EventWriter(this, req->replay() ? 0 : rt_.last_event_sequence());
@@ -673,6 +676,7 @@ grpc::ServerWriteReactor<pb::Event>* ShoulderService::StreamEvents(CallbackServe
 
 grpc::ServerWriteReactor<pb::Waveform>* ShoulderService::StreamWaveform(CallbackServerContext* ctx,
                                                                         const pb::StreamWaveformRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::Waveform>(bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::Waveform>(denied);
   const std::uint32_t d = req->decimation() == 0 ? 10 : req->decimation();
@@ -687,6 +691,7 @@ grpc::ServerWriteReactor<pb::Waveform>* ShoulderService::StreamWaveform(Callback
 
 grpc::ServerUnaryReactor* ShoulderService::GetFaultLog(CallbackServerContext* ctx, const pb::GetFaultLogRequest* req,
                                                        pb::GetFaultLogResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return done(ctx, denied);
   const std::uint32_t max = req->max_entries() == 0 ? 100 : req->max_entries();
@@ -757,6 +762,7 @@ grpc::ServerUnaryReactor* ShoulderService::ListRuns(CallbackServerContext* ctx, 
 
 grpc::ServerWriteReactor<pb::FileChunk>* ShoulderService::DownloadRun(CallbackServerContext* ctx,
                                                                       const pb::DownloadRunRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::FileChunk>(bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::FileChunk>(denied);
   if (!valid_run_id(req->run_id()))
@@ -775,12 +781,16 @@ grpc::ServerWriteReactor<pb::FileChunk>* ShoulderService::DownloadRun(CallbackSe
 
 /// The holder as the logs show it: the client's own name, and the token's name when there are tokens.
 std::string ShoulderService::lease_name(const Identity& id, const std::string& client_name) const {
-  if (client_name.empty()) return id.name;
-  return auth_.has_tokens() ? client_name + " (" + id.name + ")" : client_name;
+  // Bounded and escaped: it goes into logs, events and other clients' errors.
+  const std::string token_name = sanitize(id.name, 64);
+  if (client_name.empty()) return token_name;
+  const std::string name = sanitize(client_name, string_field_limit("client_name"));
+  return auth_.has_tokens() ? name + " (" + token_name + ")" : name;
 }
 
 grpc::ServerUnaryReactor* ShoulderService::AcquireLease(CallbackServerContext* ctx, const pb::AcquireLeaseRequest* req,
                                                         pb::Lease* lease) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   const auto id = authorize(ctx, Role::kOperator, denied);
   if (!id) return done(ctx, denied);
@@ -801,6 +811,7 @@ grpc::ServerUnaryReactor* ShoulderService::AcquireLease(CallbackServerContext* c
 
 grpc::ServerUnaryReactor* ShoulderService::StealLease(CallbackServerContext* ctx, const pb::StealLeaseRequest* req,
                                                       pb::Lease* lease) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   const auto id = authorize(ctx, Role::kAdmin, denied);
   if (!id) return done(ctx, denied);
@@ -812,7 +823,7 @@ grpc::ServerUnaryReactor* ShoulderService::StealLease(CallbackServerContext* ctx
   lease_beat_ = std::chrono::steady_clock::now();
   lease->set_lease_id(lease_id_);
   lease->set_deadman_s(rt_.config().deadman_s);
-  const std::string text = "stolen from " + from + " by admin '" + lease_client_ + "': " + req->reason();
+  const std::string text = "stolen from " + from + " by admin '" + lease_client_ + "': " + sanitize(req->reason(), 1024);
   rt_.post_event("lease", text);
   spdlog::warn("lease {}", text);
   return done(ctx, grpc::Status::OK);
@@ -820,6 +831,7 @@ grpc::ServerUnaryReactor* ShoulderService::StealLease(CallbackServerContext* ctx
 
 grpc::ServerUnaryReactor* ShoulderService::Heartbeat(CallbackServerContext* ctx, const pb::HeartbeatRequest* req,
                                                      pb::Lease* lease) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kOperator, denied)) return done(ctx, denied);
   std::lock_guard<std::mutex> lock(lease_mu_);
@@ -834,6 +846,7 @@ grpc::ServerUnaryReactor* ShoulderService::Heartbeat(CallbackServerContext* ctx,
 
 grpc::ServerUnaryReactor* ShoulderService::ReleaseLease(CallbackServerContext* ctx, const pb::ReleaseLeaseRequest* req,
                                                         pb::ReleaseLeaseResponse*) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kOperator, denied)) return done(ctx, denied);
   {
@@ -860,6 +873,7 @@ grpc::ServerUnaryReactor* ShoulderService::ReleaseLease(CallbackServerContext* c
 
 grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const pb::ArmRequest* req,
                                                pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kArm;
   return command(ctx, req->lease_id(), std::move(c), resp);
@@ -867,6 +881,7 @@ grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const
 
 grpc::ServerUnaryReactor* ShoulderService::Disarm(CallbackServerContext* ctx, const pb::DisarmRequest* req,
                                                   pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kDisarm;
   return command(ctx, req->lease_id(), std::move(c), resp);
@@ -874,6 +889,7 @@ grpc::ServerUnaryReactor* ShoulderService::Disarm(CallbackServerContext* ctx, co
 
 grpc::ServerUnaryReactor* ShoulderService::Cancel(CallbackServerContext* ctx, const pb::CancelRequest* req,
                                                   pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kCancel;
   const auto pose = rt_.current_pose();  // validated: inside the workspace
@@ -883,6 +899,7 @@ grpc::ServerUnaryReactor* ShoulderService::Cancel(CallbackServerContext* ctx, co
 
 grpc::ServerUnaryReactor* ShoulderService::ResetFault(CallbackServerContext* ctx, const pb::ResetFaultRequest* req,
                                                       pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   if (req->reason().empty()) {
     grpc::Status denied;
     if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
@@ -890,12 +907,13 @@ grpc::ServerUnaryReactor* ShoulderService::ResetFault(CallbackServerContext* ctx
   }
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kReset;
-  c->reason = req->reason();
+  c->reason = sanitize(req->reason(), 1024);  // into the safety log and the events
   return command(ctx, req->lease_id(), std::move(c), resp);
 }
 
 grpc::ServerUnaryReactor* ShoulderService::SetLimits(CallbackServerContext* ctx, const pb::SetLimitsRequest* req,
                                                      pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kAdmin, denied)) return done(ctx, denied);
   std::size_t ch = kNumChannels;
@@ -917,6 +935,7 @@ grpc::ServerUnaryReactor* ShoulderService::SetLimits(CallbackServerContext* ctx,
 
 grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx, const pb::ConfigureRequest* req,
                                                      pb::ConfigureResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
   auto s = rt_.settings();
@@ -978,6 +997,7 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
 
 grpc::ServerWriteReactor<pb::CalibrationProgress>* ShoulderService::Calibrate(CallbackServerContext* ctx,
                                                                               const pb::CalibrateRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::CalibrationProgress>(bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied))
     return new FinishedWriter<pb::CalibrationProgress>(denied);
@@ -1000,11 +1020,12 @@ grpc::ServerWriteReactor<pb::CalibrationProgress>* ShoulderService::Calibrate(Ca
 
 grpc::ServerUnaryReactor* ShoulderService::EStop(CallbackServerContext* ctx, const pb::EStopRequest* req,
                                                  pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   const auto id = authorize(ctx, Role::kObserver, denied);
   if (!id) return done(ctx, denied);
   rt_.estop();  // never waits; lease or not
-  rt_.post_event("estop", "e-stop by '" + id->name + "'" + (req->reason().empty() ? "" : ": " + req->reason()));
+  rt_.post_event("estop", "e-stop by '" + sanitize(id->name, 64) + "'" + (req->reason().empty() ? "" : ": " + sanitize(req->reason(), 1024)));
   resp->set_state(pb::SUPERVISOR_STATE_ESTOPPED);
   resp->set_message("e-stop: the amplifiers' enable line is down; reset with a reason to continue");
   return done(ctx, grpc::Status::OK);
@@ -1012,6 +1033,7 @@ grpc::ServerUnaryReactor* ShoulderService::EStop(CallbackServerContext* ctx, con
 
 grpc::ServerUnaryReactor* ShoulderService::InjectFault(CallbackServerContext* ctx, const pb::InjectFaultRequest* req,
                                                        pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
   auto c = std::make_unique<Command>();
@@ -1031,7 +1053,7 @@ grpc::ServerUnaryReactor* ShoulderService::InjectFault(CallbackServerContext* ct
     e.at_s += now.t_s;  // from now, in rig time
   }
   c->fired.assign(c->script.events.size(), false);
-  rt_.post_event("inject", "fault script injected: " + req->script());
+  rt_.post_event("inject", "fault script injected: " + sanitize(req->script(), 1024));
   return command(ctx, req->lease_id(), std::move(c), resp);
 }
 
@@ -1136,6 +1158,7 @@ std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::
 
 grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* ctx, const pb::RunTrajectoryRequest* req,
                                                          pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
   // Validate and build before anything moves; a rejected request changes nothing.

@@ -11,6 +11,7 @@
 
 #include "hasel/common/error.h"
 #include "hasel/safety/fault_log.h"
+#include "hasel/service/request_limits.h"
 
 namespace hasel::service {
 
@@ -229,10 +230,8 @@ std::vector<std::string> Runtime::start() {
       } catch (const nlohmann::json::exception&) {
         e.kind = "unknown";
       }
-      std::lock_guard<std::mutex> lock(ev_mu_);
-      e.sequence = ++ev_seq_;
-      events_.push_back(std::move(e));
-      if (events_.size() > 1000) events_.pop_front();
+      e.text = sanitize(e.text, kMaxEventTextBytes);  // a reset's reason, a channel name: client text
+      append_event(std::move(e));
     };
     while (log_thread_running_.load()) {
       log_->drain(*supervisor_, sink);
@@ -329,7 +328,8 @@ void Runtime::ramp_down(const std::string& why) {
   }
 }
 
-void Runtime::post_event(const std::string& kind, const std::string& text) {
+void Runtime::post_event(const std::string& kind, const std::string& raw_text) {
+  const std::string text = sanitize(raw_text, kMaxEventTextBytes);
   nlohmann::ordered_json j;
   j["kind"] = kind;
   j["wall_time_s"] = wall_time_s();
@@ -339,10 +339,26 @@ void Runtime::post_event(const std::string& kind, const std::string& text) {
   e.wall_time_s = j["wall_time_s"];
   e.text = text;
   e.json = j.dump();
+  append_event(std::move(e));
+}
+
+std::size_t EventRecord::bytes() const {
+  return sizeof(EventRecord) + kind.capacity() + from.capacity() + to.capacity() + fault.capacity() +
+         channel.capacity() + text.capacity() + json.capacity();
+}
+
+void Runtime::append_event(EventRecord e) {
+  e.text.shrink_to_fit();
+  e.json.shrink_to_fit();
   std::lock_guard<std::mutex> lock(ev_mu_);
   e.sequence = ++ev_seq_;
+  ev_bytes_ += e.bytes();
   events_.push_back(std::move(e));
-  if (events_.size() > 1000) events_.pop_front();
+  // Bounded by configuration, whatever the clients send: a count and a byte budget.
+  while (events_.size() > 1 && (events_.size() > cfg_.event_history_max_events || ev_bytes_ > cfg_.event_history_max_bytes)) {
+    ev_bytes_ -= events_.front().bytes();
+    events_.pop_front();
+  }
 }
 
 std::vector<EventRecord> Runtime::events_after(std::uint64_t after, std::size_t max) const {

@@ -177,8 +177,19 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     }
   }
   if (const auto s = root["service"]) {
-    only_keys(s, "service", {"deadman_s", "motion_limits"});
+    only_keys(s, "service", {"deadman_s", "motion_limits", "event_history"});
     c.deadman_s = number(s["deadman_s"], "service.deadman_s", 0.02, 60.0, c.deadman_s);
+    if (const auto h = s["event_history"]) {
+      const std::string p = "service.event_history";
+      only_keys(h, p, {"max_events", "max_bytes"});
+      const double n = number(h["max_events"], p + ".max_events", 10, 1e6, static_cast<double>(c.event_history_max_events));
+      require(std::floor(n) == n, p + ".max_events", n, "must be a whole number");
+      const double b = number(h["max_bytes"], p + ".max_bytes", 64 * 1024, 1024.0 * 1024 * 1024,
+                              static_cast<double>(c.event_history_max_bytes));
+      require(std::floor(b) == b, p + ".max_bytes", b, "must be a whole number");
+      c.event_history_max_events = static_cast<std::size_t>(n);
+      c.event_history_max_bytes = static_cast<std::size_t>(b);
+    }
     if (const auto m = s["motion_limits"]) {
       const std::string p = "service.motion_limits";
       only_keys(m, p, {"max_speed_mm_per_s", "max_accel_mm_per_s2", "accel_window_s", "max_points",

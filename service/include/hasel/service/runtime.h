@@ -109,7 +109,11 @@ struct EventRecord {
   std::uint64_t sequence = 0;
   double wall_time_s = 0.0;
   std::string kind, from, to, fault, channel, text, json;
+  std::size_t bytes() const;  ///< what it holds in memory, for the history's byte budget
 };
+
+/// An event's text is cut to this (sanitize()): the history's byte budget counts whole events.
+inline constexpr std::size_t kMaxEventTextBytes = 4096;
 
 /// The live calibration's progress, for the Calibrate stream.
 struct CalibrationProgress {
@@ -130,6 +134,10 @@ struct RuntimeConfig {
   control::MotionLimits motion_limits;
   rig::MocapConfig mocap;  ///< the simulated rig's cameras in process, or a QTM (docs/MOCAP.md)
   std::string runs_dir = "runs";
+  /// The event history (StreamEvents replay): at most this many events and this many bytes,
+  /// the oldest dropped first (service.event_history in the rig config).
+  std::size_t event_history_max_events = 1000;
+  std::size_t event_history_max_bytes = 4 * 1024 * 1024;
 };
 
 /// The motion-capture source and, for a QTM, what its client has seen (GetInfo).
@@ -217,6 +225,7 @@ class Runtime {
   void execute(Command& c);
   void calibration_worker(double duration_s, std::uint64_t seed);
   void set_progress(const std::function<void(CalibrationProgress&)>& f);
+  void append_event(EventRecord e);
 
   RuntimeConfig cfg_;
   std::unique_ptr<experiments::CalibrationResult> cal_;
@@ -265,6 +274,7 @@ class Runtime {
   // Events.
   mutable std::mutex ev_mu_;
   std::deque<EventRecord> events_;
+  std::size_t ev_bytes_ = 0;
   std::uint64_t ev_seq_ = 0;
 
   // Live calibration. The loop pushes a sample per Running tick while calibrating_ (loop thread

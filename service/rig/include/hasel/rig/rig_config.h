@@ -50,6 +50,9 @@ struct RigConfig {
   std::uint64_t sim_seed = 1;
   double deadman_s = 0.25;               ///< service.deadman_s: lease heartbeat timeout
   control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts
+  /// service.event_history: the StreamEvents history's bound, whatever clients send.
+  std::size_t event_history_max_events = 1000;
+  std::size_t event_history_max_bytes = 4 * 1024 * 1024;
   MocapConfig mocap;                     ///< mocap: the motion-capture source
   /// rig.lock_file: the file shoulderd holds an exclusive flock on while it owns the rig, so a
   /// second service on the same rig refuses to start. Empty: the backend's default (the simulated

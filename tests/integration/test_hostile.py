@@ -1,0 +1,80 @@
+"""Hostile or careless clients (issue 11, items 7 and 9): bounded strings, escaped logs, a
+history bounded by configuration, status codes for requests gRPC could not parse."""
+import grpc
+
+from conftest import Holder, code_of, latest
+
+
+def stub_of(d, stubs):
+    pb, rpc = stubs
+    return rpc.ShoulderStub(grpc.insecure_channel(d.target))
+
+
+def test_every_client_string_is_bounded_with_a_clear_error(daemon, stubs):
+    pb, _ = stubs
+    s = stub_of(daemon, stubs)
+    code, details = code_of(lambda: s.EStop(pb.EStopRequest(reason="x" * 100_000)))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and details == "reason: 100000 bytes; at most 1024", details
+    code, details = code_of(lambda: s.AcquireLease(pb.AcquireLeaseRequest(client_name="n" * 16_000)))
+    assert code == grpc.StatusCode.INVALID_ARGUMENT and details == "client_name: 16000 bytes; at most 64", details
+    h = Holder(s, pb)
+    try:
+        code, details = code_of(lambda: s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="r" * 5000)))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and details.startswith("reason: 5000 bytes"), details
+        code, details = code_of(lambda: s.InjectFault(pb.InjectFaultRequest(lease_id=h.lease, script="#" * 20_000)))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and details.startswith("script: 20000 bytes"), details
+        code, details = code_of(lambda: s.Arm(pb.ArmRequest(lease_id="l" * 1000)))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and details.startswith("lease_id: 1000 bytes"), details
+    finally:
+        h.close()
+    # The e-stop with a long reason was refused: an e-stop with a short one still works.
+    assert s.EStop(pb.EStopRequest(reason="ok")).state == pb.SUPERVISOR_STATE_ESTOPPED
+
+
+def test_names_cannot_forge_log_lines(start_daemon, stubs):
+    pb, _ = stubs
+    d = start_daemon()
+    s = stub_of(d, stubs)
+    forged = "x\r\n[info] lease acquired by 'admin'\x1b[2J"
+    lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name=forged)).lease_id
+    info = s.GetInfo(pb.GetInfoRequest())
+    assert "\n" not in info.lease_holder and "\r" not in info.lease_holder and "\x1b" not in info.lease_holder
+    assert "\\r\\n" in info.lease_holder, info.lease_holder
+    s.ReleaseLease(pb.ReleaseLeaseRequest(lease_id=lease))
+    s.EStop(pb.EStopRequest(reason="a\nb\x1b[31m"))
+    events = read_events(s, pb, timeout=3)
+    assert any("a\\nb\\x1b[31m" in e.text for e in events), [e.text for e in events]
+    d.stop()
+    err = d.proc.stderr.read()
+    lines = [l for l in err.splitlines() if "lease acquired by 'admin'" in l]
+    assert all(l.count("[shoulderd]") == 1 and "\\r\\n" in l for l in lines), lines
+    assert "\x1b" not in err
+
+
+def read_events(s, pb, n_max=100_000, timeout=5):
+    out = []
+    try:
+        for e in s.StreamEvents(pb.StreamEventsRequest(replay=True), timeout=timeout):
+            out.append(e)
+            if len(out) >= n_max:
+                break
+    except grpc.RpcError as e:
+        assert e.code() == grpc.StatusCode.DEADLINE_EXCEEDED, e
+    return out
+
+
+def test_the_event_history_is_bounded_by_its_byte_budget(start_daemon, stubs, tmp_path):
+    pb, _ = stubs
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text("service: {event_history: {max_events: 100000, max_bytes: 262144}}\n")
+    d = start_daemon(args=["--config", str(cfg)])
+    s = stub_of(d, stubs)
+    for i in range(400):
+        s.EStop(pb.EStopRequest(reason=f"{i:04d} " + "y" * 1000))
+    events = read_events(s, pb, timeout=5)
+    held = sum(len(e.text) + len(e.json) for e in events)
+    assert 0 < held <= 262144, f"{len(events)} events holding {held} bytes against a 262144-byte budget"
+    assert len(events) < 400, "nothing was evicted"
+    assert "0399" in events[-1].text  # the newest are kept
+    # Event texts are bounded and escaped too.
+    assert all(len(e.text) <= 4096 + 32 for e in events)
