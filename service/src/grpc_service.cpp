@@ -517,6 +517,19 @@ std::optional<Identity> ShoulderService::authorize(CallbackServerContext* ctx, R
   const auto& md = ctx->client_metadata();
   const auto it = md.find("authorization");
   const std::string_view value = it == md.end() ? std::string_view{} : std::string_view(it->second.data(), it->second.size());
+  if (auth_.has_tokens()) {
+    // Exactly one credential, of a bounded size: which of two tokens counts must never be a guess.
+    if (const auto n = md.count("authorization"); n > 1) {
+      denied = grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
+                            "authorization: " + std::to_string(n) + " headers; send exactly one");
+      return std::nullopt;
+    }
+    if (value.size() > kMaxAuthorizationBytes) {
+      denied = grpc::Status(grpc::StatusCode::UNAUTHENTICATED, "authorization: " + std::to_string(value.size()) +
+                                                                   " bytes; at most " + std::to_string(kMaxAuthorizationBytes));
+      return std::nullopt;
+    }
+  }
   auto id = auth_.authenticate(value, ctx->peer());
   if (!id) {
     denied = grpc::Status(grpc::StatusCode::UNAUTHENTICATED,

@@ -24,6 +24,7 @@
 #include "hasel/common/error.h"
 #include "hasel/rig/rig_config.h"
 #include "hasel/service/grpc_service.h"
+#include "hasel/service/parse_errors.h"
 #include "hasel/service/rig_lock.h"
 
 namespace {
@@ -110,6 +111,7 @@ int main(int argc, char** argv) {
   sigset_t sigs = hasel::block_termination_signals();
   // Logs go to stderr (docs/SERVICE.md); stdout carries only the "listening on" line.
   spdlog::set_default_logger(spdlog::stderr_color_mt("shoulderd"));
+  hasel::service::install_protobuf_log_handler();  // rate-limited: clients can trigger these
 
   try {
     const auto colon = listen.rfind(':');
@@ -177,6 +179,15 @@ int main(int argc, char** argv) {
     // gRPC sets SO_REUSEPORT by default: a second shoulderd on the same port would then share it
     // and clients would reach either rig at random. A taken port is refused.
     builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+    // gRPC's default 8 KiB metadata limit answered a longer token by dropping the connection;
+    // up to 64 KiB reaches authorize(), which refuses a token over 4 KiB with UNAUTHENTICATED.
+    builder.AddChannelArgument(GRPC_ARG_MAX_METADATA_SIZE, 64 * 1024);
+    // A request that does not parse: INVALID_ARGUMENT with a message (parse_errors.h).
+    {
+      std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;
+      interceptors.push_back(hasel::service::make_parse_error_interceptor_factory());
+      builder.experimental().SetInterceptorCreators(std::move(interceptors));
+    }
     auto server = builder.BuildAndStart();
     if (!server || port == 0) throw hasel::IoError("cannot listen on " + listen + " (the port is taken, or the address is not local)");
     service.set_health(server->GetHealthCheckService());

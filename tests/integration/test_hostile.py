@@ -78,3 +78,43 @@ def test_the_event_history_is_bounded_by_its_byte_budget(start_daemon, stubs, tm
     assert "0399" in events[-1].text  # the newest are kept
     # Event texts are bounded and escaped too.
     assert all(len(e.text) <= 4096 + 32 for e in events)
+
+
+def test_an_unparseable_request_is_invalid_argument_with_a_message(daemon, stubs):
+    ch = grpc.insecure_channel(daemon.target)
+    arm = ch.unary_unary("/hasel.shoulder.v1.Shoulder/Arm", request_serializer=None, response_deserializer=None)
+    for body in (b"\xff\xff\xff", b"\x0a\x02\xff\xfe"):  # not protobuf; lease_id not UTF-8
+        code, details = code_of(lambda: arm(body))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "cannot be parsed" in details, (body, code, details)
+    # A method the service does not have stays UNIMPLEMENTED.
+    nope = ch.unary_unary("/hasel.shoulder.v1.Shoulder/Nope", request_serializer=None, response_deserializer=None)
+    assert code_of(lambda: nope(b""))[0] == grpc.StatusCode.UNIMPLEMENTED
+
+
+def test_invalid_utf8_cannot_flood_the_log(start_daemon):
+    d = start_daemon()
+    arm = grpc.insecure_channel(d.target).unary_unary("/hasel.shoulder.v1.Shoulder/Arm", request_serializer=None,
+                                                     response_deserializer=None)
+    for _ in range(200):
+        code_of(lambda: arm(b"\x0a\x02\xff\xfe"))
+    d.stop()
+    lines = [l for l in d.proc.stderr.read().splitlines() if "UTF-8" in l]
+    assert 1 <= len(lines) <= 2, f"{len(lines)} log lines for 200 bad requests"
+
+
+TOKEN = "operator-token-0123456789"
+
+
+def test_authorization_headers_two_or_oversized_get_unauthenticated(start_daemon, stubs, tmp_path):
+    pb, rpc = stubs
+    tokens = tmp_path / "tokens.yaml"
+    tokens.write_text(f'tokens:\n  - {{name: otto, role: operator, token: "{TOKEN}"}}\n')
+    d = start_daemon(args=["--tokens", str(tokens)])
+    s = rpc.ShoulderStub(grpc.insecure_channel(d.target))
+    good = (("authorization", "Bearer " + TOKEN),)
+    code, details = code_of(lambda: s.GetInfo(pb.GetInfoRequest(), metadata=good + (("authorization", "Bearer other"),)))
+    assert code == grpc.StatusCode.UNAUTHENTICATED and details == "authorization: 2 headers; send exactly one", details
+    code, details = code_of(lambda: s.GetInfo(pb.GetInfoRequest(), metadata=(("authorization", "Bearer " + "a" * 10_000),)))
+    assert code == grpc.StatusCode.UNAUTHENTICATED and details == "authorization: 10007 bytes; at most 4096", details
+    # The connection survived it (before: gRPC's 8 KiB metadata limit closed the socket).
+    assert s.GetInfo(pb.GetInfoRequest(), metadata=good).caller_role == pb.ROLE_OPERATOR

@@ -103,6 +103,8 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   /// are kMaxSubscribers already.
   void add_subscriber(Subscriber* s);
   static constexpr std::size_t kMaxSubscribers = 1000;
+  /// The longest `authorization` header value accepted (the server's metadata limit is 64 KiB).
+  static constexpr std::size_t kMaxAuthorizationBytes = 4096;
   Runtime& runtime() { return rt_; }
 
  private:
