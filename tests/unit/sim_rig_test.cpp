@@ -129,4 +129,26 @@ TEST(SimRig, RejectsASampleRateThatIsNotAWholeMultiple) {
   EXPECT_THROW(SimRig{p}, InvalidArgument);
 }
 
+// Issue 11 item 9: the rig converts times to int64 nanoseconds; 't 9.3e9' overflowed (fired at
+// once) and 'for 1e10' ended at once. The parser bounds them, naming the line and the field.
+TEST(FaultScript, TimesThatWouldOverflowTheRigsClockAreRefused) {
+  auto error_of = [](const std::string& script) -> std::string {
+    try {
+      FaultScript::parse(script);
+    } catch (const InvalidArgument& e) {
+      return e.what();
+    }
+    return "no throw";
+  };
+  EXPECT_NE(error_of("t 9.3e9 - daq_timeout").find("fault script line 1: t = 9.3e9: must be <= 1e6 s"), std::string::npos)
+      << error_of("t 9.3e9 - daq_timeout");
+  EXPECT_NE(error_of("t 1 - daq_timeout for 1e10").find("fault script line 1: for = 1e10"), std::string::npos);
+  EXPECT_NE(error_of("t 1 - loop_stall ms 1e12").find("fault script line 1: ms = 1e12"), std::string::npos);
+  EXPECT_NE(error_of("tick 1e19 - daq_timeout").find("fault script line 1: tick = 1e19"), std::string::npos);
+  EXPECT_NE(error_of("tick 2.5 - daq_timeout").find("whole number"), std::string::npos);
+  const auto ok = FaultScript::parse("t 1e6 - daq_timeout for 1e6\ntick 1000000000000 - mocap_loss");
+  ASSERT_EQ(ok.events.size(), 2u);
+  EXPECT_DOUBLE_EQ(ok.events[0].duration_s, 1e6);
+}
+
 }  // namespace

@@ -24,6 +24,12 @@ constexpr std::array<std::pair<InjectedFault, std::string_view>, 10> kNames = {{
     {InjectedFault::kLoopStall, "loop_stall"},
 }};
 
+// Bounds that keep every time an int64 count of nanoseconds can hold, with room for the rig's
+// clock (the service adds the current rig time to a 't' of InjectFault).
+constexpr double kMaxTime_s = 1e6;
+constexpr double kMaxTicks = 1e12;
+constexpr double kMaxStall_ms = 10000.0;
+
 double parse_number(const std::string& tok, const std::string& field) {
   std::size_t used = 0;
   double v = 0;
@@ -65,9 +71,13 @@ FaultScript FaultScript::parse(const std::string& text) {
     require(tok.size() >= 4, where, line, "expected '<tick N|t S> <channel|-> <fault> [for S] [ms MS]'");
     FaultEvent e;
     if (tok[0] == "tick") {
-      e.at_tick = static_cast<std::uint64_t>(parse_number(tok[1], where + ": tick"));
+      const double n = parse_number(tok[1], where + ": tick");
+      require(n <= kMaxTicks && std::floor(n) == n, where + ": tick", tok[1], "must be a whole number <= 1e12");
+      e.at_tick = static_cast<std::uint64_t>(n);
     } else if (tok[0] == "t") {
       e.at_s = parse_number(tok[1], where + ": t");
+      // The rig converts to int64 nanoseconds (9.2e9 s): 9.3e9 overflowed and fired at once.
+      require(e.at_s <= kMaxTime_s, where + ": t", tok[1], "must be <= 1e6 s");
     } else {
       throw InvalidArgument(field_message(where + ": when", tok[0], "expected 'tick' or 't'"));
     }
@@ -87,8 +97,13 @@ FaultScript FaultScript::parse(const std::string& text) {
     require(!per_channel || e.channel >= 0, where + ": channel", tok[2], "this fault needs a channel");
     for (std::size_t i = 4; i < tok.size(); i += 2) {
       require(i + 1 < tok.size(), where, tok[i], "needs a value");
-      if (tok[i] == "for") e.duration_s = parse_number(tok[i + 1], where + ": for");
-      else if (tok[i] == "ms") e.stall_ms = parse_number(tok[i + 1], where + ": ms");
+      if (tok[i] == "for") {
+        e.duration_s = parse_number(tok[i + 1], where + ": for");
+        require(e.duration_s <= kMaxTime_s, where + ": for", tok[i + 1], "must be <= 1e6 s (without 'for' a fault stays)");
+      } else if (tok[i] == "ms") {
+        e.stall_ms = parse_number(tok[i + 1], where + ": ms");
+        require(e.stall_ms <= kMaxStall_ms, where + ": ms", tok[i + 1], "must be <= 10000 ms");
+      }
       else throw InvalidArgument(field_message(where, tok[i], "expected 'for' or 'ms'"));
     }
     s.events.push_back(e);
