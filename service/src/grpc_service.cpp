@@ -374,6 +374,9 @@ void ShoulderService::finish_streams() {
     for (auto* w : subs_) w->finish(grpc::Status::OK);
   }
   if (running_.exchange(false) && fanout_.joinable()) fanout_.join();
+  std::lock_guard<std::mutex> lock(estop_mu_);  // the fan-out thread has stopped: answer what waits
+  for (auto& e : estops_) e.reactor->Finish(grpc::Status::OK);
+  estops_.clear();
 }
 
 std::size_t ShoulderService::subscribers() const {
@@ -493,6 +496,20 @@ void ShoulderService::fanout() {
         discard_after_ = 0;
       }
     }
+    // E-stop answers, once the latch is visible (EStop).
+    {
+      std::lock_guard<std::mutex> lock(estop_mu_);
+      for (auto it = estops_.begin(); it != estops_.end();) {
+        const bool latched = f.have_state && f.state.state == safety::SupervisorState::kEStopped &&
+                             f.state.sequence > it->after_sequence;
+        if (!latched && f.now < it->deadline) {
+          ++it;
+          continue;
+        }
+        it->reactor->Finish(grpc::Status::OK);
+        it = estops_.erase(it);
+      }
+    }
     // Health follows the latch.
     if (auto* h = health_.load(); h != nullptr && f.have_state) {
       const bool serving = f.state.state != safety::SupervisorState::kFault && f.state.state != safety::SupervisorState::kEStopped;
@@ -547,7 +564,8 @@ std::optional<Identity> ShoulderService::authorize(CallbackServerContext* ctx, R
 }
 
 bool ShoulderService::may_command(CallbackServerContext* ctx, const std::string& lease_id, Role min, grpc::Status& denied) {
-  if (!authorize(ctx, min, denied)) return false;
+  const auto id = authorize(ctx, min, denied);
+  if (!id) return false;
   std::lock_guard<std::mutex> lock(lease_mu_);
   if (lease_id_.empty() || !constant_time_equal(lease_id, lease_id_)) {
     denied = grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
@@ -556,7 +574,17 @@ bool ShoulderService::may_command(CallbackServerContext* ctx, const std::string&
                                                   lease_client_ + "')");
     return false;
   }
-  return true;
+  return lease_bound_to_locked(*id, denied);
+}
+
+bool ShoulderService::lease_bound_to_locked(const Identity& id, grpc::Status& denied) const {
+  // With tokens, a lease works only for the identity whose token acquired it: an id that leaked
+  // to another operator is not a key. Without tokens every local client is the same operator.
+  if (!auth_.has_tokens() || id.name == lease_owner_) return true;
+  denied = grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                        "lease_id: the lease belongs to another identity (held by '" + lease_client_ +
+                            "'); a lease works only with the token that acquired it");
+  return false;
 }
 
 grpc::ServerUnaryReactor* ShoulderService::command(CallbackServerContext* ctx, const std::string& lease_id,
@@ -814,6 +842,7 @@ grpc::ServerUnaryReactor* ShoulderService::AcquireLease(CallbackServerContext* c
                                   "(an admin may StealLease)"));
   lease_id_ = new_lease_id();
   lease_client_ = lease_name(*id, req->client_name());
+  lease_owner_ = id->name;
   lease_beat_ = std::chrono::steady_clock::now();
   lease->set_lease_id(lease_id_);
   lease->set_deadman_s(rt_.config().deadman_s);
@@ -833,6 +862,7 @@ grpc::ServerUnaryReactor* ShoulderService::StealLease(CallbackServerContext* ctx
   const std::string from = lease_client_.empty() ? "nobody" : "'" + lease_client_ + "'";
   lease_id_ = new_lease_id();
   lease_client_ = lease_name(*id, req->client_name());
+  lease_owner_ = id->name;
   lease_beat_ = std::chrono::steady_clock::now();
   lease->set_lease_id(lease_id_);
   lease->set_deadman_s(rt_.config().deadman_s);
@@ -846,11 +876,13 @@ grpc::ServerUnaryReactor* ShoulderService::Heartbeat(CallbackServerContext* ctx,
                                                      pb::Lease* lease) {
   if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
-  if (!authorize(ctx, Role::kOperator, denied)) return done(ctx, denied);
+  const auto id = authorize(ctx, Role::kOperator, denied);
+  if (!id) return done(ctx, denied);
   std::lock_guard<std::mutex> lock(lease_mu_);
   if (lease_id_.empty() || !constant_time_equal(req->lease_id(), lease_id_))
     return done(ctx, grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
                                   "lease_id: not the current lease (expired, stolen or never held)"));
+  if (!lease_bound_to_locked(*id, denied)) return done(ctx, denied);
   lease_beat_ = std::chrono::steady_clock::now();
   lease->set_lease_id(lease_id_);
   lease->set_deadman_s(rt_.config().deadman_s);
@@ -861,11 +893,13 @@ grpc::ServerUnaryReactor* ShoulderService::ReleaseLease(CallbackServerContext* c
                                                         pb::ReleaseLeaseResponse*) {
   if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
-  if (!authorize(ctx, Role::kOperator, denied)) return done(ctx, denied);
+  const auto id = authorize(ctx, Role::kOperator, denied);
+  if (!id) return done(ctx, denied);
   {
     std::lock_guard<std::mutex> lock(lease_mu_);
     if (lease_id_.empty() || !constant_time_equal(req->lease_id(), lease_id_))
       return done(ctx, grpc::Status(grpc::StatusCode::PERMISSION_DENIED, "lease_id: not the current lease"));
+    if (!lease_bound_to_locked(*id, denied)) return done(ctx, denied);
     rt_.post_event("lease", "released by '" + lease_client_ + "'");
     lease_id_.clear();
     lease_client_.clear();
@@ -966,12 +1000,12 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
     require(std::isfinite(v) && v >= 0.0 && v <= hi, field, v, "must be in [0, " + std::to_string(hi) + "]");
   };
   try {
+    // Gains are proto3 `optional`: a field the request does not set stays as it is.
     if (req->has_ff_pi_gains()) {
       const auto& g = req->ff_pi_gains();
-      gain("ff_pi_gains.kp_kV_per_mm", g.kp_kv_per_mm(), 20.0);
-      gain("ff_pi_gains.ki_kV_per_mm_s", g.ki_kv_per_mm_s(), 200.0);
-      gain("ff_pi_gains.lookahead_s", g.lookahead_s(), 0.5);
-      s.ff_pi = {g.kp_kv_per_mm(), g.ki_kv_per_mm_s(), g.lookahead_s()};
+      if (g.has_kp_kv_per_mm()) gain("ff_pi_gains.kp_kV_per_mm", s.ff_pi.kp_kV_per_mm = g.kp_kv_per_mm(), 20.0);
+      if (g.has_ki_kv_per_mm_s()) gain("ff_pi_gains.ki_kV_per_mm_s", s.ff_pi.ki_kV_per_mm_s = g.ki_kv_per_mm_s(), 200.0);
+      if (g.has_lookahead_s()) gain("ff_pi_gains.lookahead_s", s.ff_pi.lookahead_s = g.lookahead_s(), 0.5);
     }
     if (req->has_paper_gains()) {
       const auto& g = req->paper_gains();
@@ -979,11 +1013,11 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
               "must have 4 entries (phi1, phi2, theta1, theta2)");
       for (int i = 0; i < g.channel_size(); ++i) {
         const std::string f = "paper_gains.channel[" + std::to_string(i) + "]";
-        gain(f + ".kp_V_per_mm", g.channel(i).kp_v_per_mm(), 100.0);
-        gain(f + ".ki_V_per_mm_tick", g.channel(i).ki_v_per_mm_tick(), 10.0);
-        gain(f + ".kd_V_tick_per_mm", g.channel(i).kd_v_tick_per_mm(), 1000.0);
-        s.paper.gains[static_cast<std::size_t>(i)] = {g.channel(i).kp_v_per_mm(), g.channel(i).ki_v_per_mm_tick(),
-                                                      g.channel(i).kd_v_tick_per_mm()};
+        const auto& c = g.channel(i);
+        auto& to = s.paper.gains[static_cast<std::size_t>(i)];
+        if (c.has_kp_v_per_mm()) gain(f + ".kp_V_per_mm", to.kp_V_per_mm = c.kp_v_per_mm(), 100.0);
+        if (c.has_ki_v_per_mm_tick()) gain(f + ".ki_V_per_mm_tick", to.ki_V_per_mm_tick = c.ki_v_per_mm_tick(), 10.0);
+        if (c.has_kd_v_tick_per_mm()) gain(f + ".kd_V_tick_per_mm", to.kd_V_tick_per_mm = c.kd_v_tick_per_mm(), 1000.0);
       }
     }
   } catch (const InvalidArgument& e) {
@@ -1037,11 +1071,26 @@ grpc::ServerUnaryReactor* ShoulderService::EStop(CallbackServerContext* ctx, con
   grpc::Status denied;
   const auto id = authorize(ctx, Role::kObserver, denied);
   if (!id) return done(ctx, denied);
-  rt_.estop();  // never waits; lease or not
+  StateSample before;
+  const bool have = rt_.latest(before);
+  rt_.estop();  // never waits; lease or not: the amplifiers are zeroed here
   rt_.post_event("estop", "e-stop by '" + sanitize(id->name, 64) + "'" + (req->reason().empty() ? "" : ": " + sanitize(req->reason(), 1024)));
   resp->set_state(pb::SUPERVISOR_STATE_ESTOPPED);
   resp->set_message("e-stop: the amplifiers' enable line is down; reset with a reason to continue");
-  return done(ctx, grpc::Status::OK);
+  // The supervisor latches the e-stop at its next tick. The answer waits for it (the fan-out
+  // thread finishes it once a later tick shows EStopped), so a call made after EStop returns
+  // -- a ResetFault, an Arm -- sees the e-stop. If the loop does not tick (stopped), the answer
+  // goes after kEStopAnswerTimeout anyway: the outputs are already zero.
+  auto* r = ctx->DefaultReactor();
+  {
+    std::lock_guard<std::mutex> lock(estop_mu_);
+    if (estops_.size() < kMaxPendingEStops) {
+      estops_.push_back({r, have ? before.sequence : 0, std::chrono::steady_clock::now() + kEStopAnswerTimeout});
+      return r;
+    }
+  }
+  r->Finish(grpc::Status::OK);  // a flood of e-stops: the flag is set all the same
+  return r;
 }
 
 grpc::ServerUnaryReactor* ShoulderService::InjectFault(CallbackServerContext* ctx, const pb::InjectFaultRequest* req,

@@ -124,6 +124,18 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   Authenticator auth_;
   std::mutex lease_mu_;
   std::string lease_id_, lease_client_;
+  std::string lease_owner_;  // the identity (token name) that acquired the lease
+  bool lease_bound_to_locked(const Identity& id, grpc::Status& denied) const;  // lease_mu_ held
+  // EStop answers waiting for the latch (fan-out thread finishes them).
+  struct PendingEStop {
+    grpc::ServerUnaryReactor* reactor;
+    std::uint64_t after_sequence;
+    std::chrono::steady_clock::time_point deadline;
+  };
+  static constexpr std::size_t kMaxPendingEStops = 1000;
+  static constexpr std::chrono::seconds kEStopAnswerTimeout{1};
+  std::mutex estop_mu_;
+  std::vector<PendingEStop> estops_;
   std::chrono::steady_clock::time_point lease_beat_{};
   mutable std::mutex subs_mu_;
   std::unordered_set<Subscriber*> subs_;
