@@ -41,3 +41,7 @@ hasel_test(service_unit_tests unit unit/auth_test.cpp unit/recorder_test.cpp uni
 
 set(HASEL_TEST_LIBS hasel::drivers_qtm hasel::drivers_sim)
 hasel_test(qtm_unit_tests unit unit/qtm_protocol_test.cpp unit/qtm_loopback_test.cpp)
+
+# The tick never allocates: a binary of its own, since it replaces the global operator new.
+set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim)
+hasel_test(tick_allocation_tests safety safety/tick_allocation_test.cpp)

@@ -1,0 +1,115 @@
+// The tick never allocates (docs/SAFETY.md, "the tick"): every global operator new in this
+// binary is counted while a flag is set on the ticking thread, around the rig loop's tick (the
+// simulated DAQ and plant, the lock-in front end, the estimator, the controller, the supervisor
+// and the amplifier writes) in the steady state of a run, and in a fault and its ramp-down.
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <cstdlib>
+#include <new>
+
+#include "hasel/drivers/sim/sim_rig.h"
+#include "hasel/experiments/protocol.h"
+
+namespace {
+thread_local bool g_counting = false;
+std::atomic<long> g_allocations{0};
+
+void* counted(std::size_t n) {
+  if (g_counting) g_allocations.fetch_add(1, std::memory_order_relaxed);
+  if (void* p = std::malloc(n == 0 ? 1 : n)) return p;
+  throw std::bad_alloc();
+}
+void* counted_aligned(std::size_t n, std::align_val_t a) {
+  if (g_counting) g_allocations.fetch_add(1, std::memory_order_relaxed);
+  const auto al = static_cast<std::size_t>(a);
+  if (void* p = std::aligned_alloc(al, (n + al - 1) / al * al)) return p;
+  throw std::bad_alloc();
+}
+}  // namespace
+
+void* operator new(std::size_t n) { return counted(n); }
+void* operator new[](std::size_t n) { return counted(n); }
+void* operator new(std::size_t n, const std::nothrow_t&) noexcept {
+  try { return counted(n); } catch (...) { return nullptr; }
+}
+void* operator new[](std::size_t n, const std::nothrow_t&) noexcept {
+  try { return counted(n); } catch (...) { return nullptr; }
+}
+void* operator new(std::size_t n, std::align_val_t a) { return counted_aligned(n, a); }
+void* operator new[](std::size_t n, std::align_val_t a) { return counted_aligned(n, a); }
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete[](void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+void operator delete(void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::align_val_t) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t, std::align_val_t) noexcept { std::free(p); }
+
+namespace {
+using namespace hasel;
+using safety::SupervisorState;
+
+struct Counting {
+  Counting() {
+    g_allocations = 0;
+    g_counting = true;
+  }
+  ~Counting() { g_counting = false; }
+  long count() const { return g_allocations.load(); }
+};
+
+TEST(TickAllocation, TheCounterSeesAnAllocation) {
+  Counting c;
+  auto* p = new int(3);
+  const long n = c.count();
+  delete p;
+  EXPECT_EQ(n, 1);  // the test below would be empty if the override were not in effect
+}
+
+TEST(TickAllocation, SteadyStateTicksAllocateNothing) {
+  const auto cfg = experiments::default_protocol_config(1);
+  const auto cal = experiments::run_calibration(cfg);
+  auto params = cfg.rig;
+  params.run_stream = 901;
+  drivers::sim::SimRig rig(params);
+  safety::Supervisor supervisor(rig.amplifiers(), cfg.supervisor, nullptr);
+  supervisor.set_sensing_expectation(&cal.expectation);
+  rig::RigLoop loop(rig.daq(), rig.mocap(), rig.amplifiers(), supervisor, cfg.loop);
+  estimation::LockInFrontEnd fe({}, cfg.rig.sensing.sample_rate_Hz, cfg.loop.tick_s, rig.daq().block_size());
+  control::FfPiController ctl(cal.inverse, cfg.ff_pi, {5.5, 5.5, 5.5, 5.5}, cfg.loop.tick_s);
+  auto traj = control::make_lemniscate(cfg.loop.l_m_mm, {});
+  loop.set_front_end(&fe);
+  loop.set_estimator(&cal.lockin_model);
+  loop.set_feedback(rig::Feedback::kSelfSensing);
+  loop.set_controller(&ctl);
+  loop.set_trajectory(traj.get());
+  rig::TickRecord rec;
+  ASSERT_TRUE(supervisor.arm(true, true).ok);
+  for (int k = 0; k < 1000 && supervisor.state() == SupervisorState::kArming; ++k) loop.tick(rec);
+  ASSERT_EQ(supervisor.state(), SupervisorState::kArmed);
+  ASSERT_TRUE(supervisor.start_running().ok);
+  for (int k = 0; k < 400; ++k) loop.tick(rec);  // warm-up: 2 s of rig time
+  ASSERT_EQ(supervisor.state(), SupervisorState::kRunning) << safety::to_string(supervisor.latched().code);
+  long steady = 0;
+  {
+    Counting c;
+    for (int k = 0; k < 4000; ++k) loop.tick(rec);  // 20 s of a lemniscate on self-sensing feedback
+    steady = c.count();
+  }
+  EXPECT_EQ(supervisor.state(), SupervisorState::kRunning) << safety::to_string(supervisor.latched().code);
+  EXPECT_EQ(steady, 0) << steady << " allocations in 4000 ticks of Running";
+  // A fault latched in the tick, and the ramp-down after it, allocate nothing either.
+  long fault = 0;
+  {
+    Counting c;
+    supervisor.estop();
+    for (int k = 0; k < 400; ++k) loop.tick(rec);
+    fault = c.count();
+  }
+  EXPECT_EQ(supervisor.state(), SupervisorState::kEStopped);
+  EXPECT_EQ(fault, 0) << fault << " allocations while the e-stop latched and the outputs went to 0";
+}
+
+}  // namespace
