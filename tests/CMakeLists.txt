@@ -17,7 +17,8 @@ hasel_test(unit_tests unit
   unit/output_stage_test.cpp
   unit/sim_rig_test.cpp
   unit/rig_config_test.cpp
-  unit/realtime_test.cpp)
+  unit/realtime_test.cpp
+  unit/wake_signal_test.cpp)
 target_compile_definitions(unit_tests PRIVATE HASEL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 # The paper's protocol end to end, and the same seed giving byte-identical JSON.
@@ -37,10 +38,14 @@ set_tests_properties(integration.shoulderd PROPERTIES LABELS integration TIMEOUT
   ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/clients/python:${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
 
 set(HASEL_TEST_LIBS hasel::service)
-hasel_test(service_unit_tests unit unit/auth_test.cpp)
+hasel_test(service_unit_tests unit unit/auth_test.cpp unit/recorder_test.cpp unit/request_limits_test.cpp)
 
 set(HASEL_TEST_LIBS hasel::drivers_qtm hasel::drivers_sim)
 hasel_test(qtm_unit_tests unit unit/qtm_protocol_test.cpp unit/qtm_loopback_test.cpp)
+
+# The tick never allocates: a binary of its own, since it replaces the global operator new.
+set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim)
+hasel_test(tick_allocation_tests safety safety/tick_allocation_test.cpp)
 
 # Arbitrary bytes as each RPC's request, through the service in process (tests/fuzz; issue 11).
 if(HASEL_FUZZ)

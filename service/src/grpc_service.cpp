@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "hasel/common/error.h"
+#include "hasel/service/request_limits.h"
 
 namespace hasel::service {
 
@@ -374,6 +375,9 @@ void ShoulderService::finish_streams() {
     for (auto* w : subs_) w->finish(grpc::Status::OK);
   }
   if (running_.exchange(false) && fanout_.joinable()) fanout_.join();
+  std::lock_guard<std::mutex> lock(estop_mu_);  // the fan-out thread has stopped: answer what waits
+  for (auto& e : estops_) e.reactor->Finish(grpc::Status::OK);
+  estops_.clear();
 }
 
 std::size_t ShoulderService::subscribers() const {
@@ -408,11 +412,13 @@ void ShoulderService::fanout() {
       if (c->owned_by_submitter) continue;
       std::unique_ptr<Command> own(c);  // frees whatever the command replaced, here, not in the loop
       auto* cmp = static_cast<Completion*>(c->completion);
-      std::string run_id;
+      std::string run_id, record_error;
       if (c->kind == CommandKind::kRun && c->ok()) {
         // The loop is already pushing this run's ticks (and may have ended it); the recorder holds
         // them until the file is open, and closes it on the loop's end marker.
-        run_id = rt_.recorder().begin_run(c->run_number, rt_.run_meta(c->description), c->lead_in_s);
+        run_id = rt_.recorder().begin_run(c->run_number, rt_.run_meta(c->description), c->lead_in_s, record_error);
+        // A run that cannot be recorded does not go on: nothing of it would be kept.
+        if (run_id.empty()) rt_.ramp_down("recording failed: " + record_error + "; the run is stopped and the rig ramps down");
       }
       if (cmp != nullptr && cmp->reactor != nullptr) {
         const std::string msg(c->message_view());
@@ -431,7 +437,11 @@ void ShoulderService::fanout() {
           to_proto(c->settings.ff_pi, cmp->configure->mutable_ff_pi_gains());
           to_proto(c->settings.paper, cmp->configure->mutable_paper_gains());
         }
-        cmp->reactor->Finish(c->ok() ? grpc::Status::OK : grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, msg));
+        if (!record_error.empty())
+          cmp->reactor->Finish(grpc::Status(grpc::StatusCode::INTERNAL, "recording failed: " + record_error +
+                                                                            "; the run is stopped and the rig ramps down"));
+        else
+          cmp->reactor->Finish(c->ok() ? grpc::Status::OK : grpc::Status(grpc::StatusCode::FAILED_PRECONDITION, msg));
       }
       delete cmp;
     }
@@ -460,6 +470,20 @@ void ShoulderService::fanout() {
     f.last_event = rt_.last_event_sequence();
     f.waveform = nullptr;
     if (rt_.latest_waveform(*wave_, &f.waveform_version)) f.waveform = wave_.get();
+    // E-stop answers, once the latch is visible (EStop).
+    {
+      std::lock_guard<std::mutex> lock(estop_mu_);
+      for (auto it = estops_.begin(); it != estops_.end();) {
+        const bool latched = f.have_state && f.state.state == safety::SupervisorState::kEStopped &&
+                             f.state.sequence > it->after_sequence;
+        if (!latched && f.now < it->deadline) {
+          ++it;
+          continue;
+        }
+        it->reactor->Finish(grpc::Status::OK);
+        it = estops_.erase(it);
+      }
+    }
     // Health follows the latch.
     if (auto* h = health_.load(); h != nullptr && f.have_state) {
       const bool serving = f.state.state != safety::SupervisorState::kFault && f.state.state != safety::SupervisorState::kEStopped;
@@ -484,6 +508,19 @@ std::optional<Identity> ShoulderService::authorize(CallbackServerContext* ctx, R
   const auto& md = ctx->client_metadata();
   const auto it = md.find("authorization");
   const std::string_view value = it == md.end() ? std::string_view{} : std::string_view(it->second.data(), it->second.size());
+  if (auth_.has_tokens()) {
+    // Exactly one credential, of a bounded size: which of two tokens counts must never be a guess.
+    if (const auto n = md.count("authorization"); n > 1) {
+      denied = grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
+                            "authorization: " + std::to_string(n) + " headers; send exactly one");
+      return std::nullopt;
+    }
+    if (value.size() > kMaxAuthorizationBytes) {
+      denied = grpc::Status(grpc::StatusCode::UNAUTHENTICATED, "authorization: " + std::to_string(value.size()) +
+                                                                   " bytes; at most " + std::to_string(kMaxAuthorizationBytes));
+      return std::nullopt;
+    }
+  }
   auto id = auth_.authenticate(value, ctx->peer());
   if (!id) {
     denied = grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
@@ -501,7 +538,8 @@ std::optional<Identity> ShoulderService::authorize(CallbackServerContext* ctx, R
 }
 
 bool ShoulderService::may_command(CallbackServerContext* ctx, const std::string& lease_id, Role min, grpc::Status& denied) {
-  if (!authorize(ctx, min, denied)) return false;
+  const auto id = authorize(ctx, min, denied);
+  if (!id) return false;
   std::lock_guard<std::mutex> lock(lease_mu_);
   if (lease_id_.empty() || !constant_time_equal(lease_id, lease_id_)) {
     denied = grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
@@ -510,7 +548,17 @@ bool ShoulderService::may_command(CallbackServerContext* ctx, const std::string&
                                                   lease_client_ + "')");
     return false;
   }
-  return true;
+  return lease_bound_to_locked(*id, denied);
+}
+
+bool ShoulderService::lease_bound_to_locked(const Identity& id, grpc::Status& denied) const {
+  // With tokens, a lease works only for the identity whose token acquired it: an id that leaked
+  // to another operator is not a key. Without tokens every local client is the same operator.
+  if (!auth_.has_tokens() || id.name == lease_owner_) return true;
+  denied = grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                        "lease_id: the lease belongs to another identity (held by '" + lease_client_ +
+                            "'); a lease works only with the token that acquired it");
+  return false;
 }
 
 grpc::ServerUnaryReactor* ShoulderService::command(CallbackServerContext* ctx, const std::string& lease_id,
@@ -619,6 +667,7 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
 
 grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(CallbackServerContext* ctx,
                                                                      const pb::StreamStateRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::RigState>(bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::RigState>(denied);
   const double rate = req->rate_hz();
@@ -636,6 +685,7 @@ grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(CallbackSer
 
 grpc::ServerWriteReactor<pb::Event>* ShoulderService::StreamEvents(CallbackServerContext* ctx,
                                                                    const pb::StreamEventsRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::Event>(bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::Event>(denied);
   auto* w = new EventWriter(this, req->replay() ? 0 : rt_.last_event_sequence());
@@ -645,6 +695,7 @@ grpc::ServerWriteReactor<pb::Event>* ShoulderService::StreamEvents(CallbackServe
 
 grpc::ServerWriteReactor<pb::Waveform>* ShoulderService::StreamWaveform(CallbackServerContext* ctx,
                                                                         const pb::StreamWaveformRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::Waveform>(bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::Waveform>(denied);
   const std::uint32_t d = req->decimation() == 0 ? 10 : req->decimation();
@@ -659,6 +710,7 @@ grpc::ServerWriteReactor<pb::Waveform>* ShoulderService::StreamWaveform(Callback
 
 grpc::ServerUnaryReactor* ShoulderService::GetFaultLog(CallbackServerContext* ctx, const pb::GetFaultLogRequest* req,
                                                        pb::GetFaultLogResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return done(ctx, denied);
   const std::uint32_t max = req->max_entries() == 0 ? 100 : req->max_entries();
@@ -729,6 +781,7 @@ grpc::ServerUnaryReactor* ShoulderService::ListRuns(CallbackServerContext* ctx, 
 
 grpc::ServerWriteReactor<pb::FileChunk>* ShoulderService::DownloadRun(CallbackServerContext* ctx,
                                                                       const pb::DownloadRunRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::FileChunk>(bad);
   grpc::Status denied;
   if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::FileChunk>(denied);
   if (!valid_run_id(req->run_id()))
@@ -747,12 +800,16 @@ grpc::ServerWriteReactor<pb::FileChunk>* ShoulderService::DownloadRun(CallbackSe
 
 /// The holder as the logs show it: the client's own name, and the token's name when there are tokens.
 std::string ShoulderService::lease_name(const Identity& id, const std::string& client_name) const {
-  if (client_name.empty()) return id.name;
-  return auth_.has_tokens() ? client_name + " (" + id.name + ")" : client_name;
+  // Bounded and escaped: it goes into logs, events and other clients' errors.
+  const std::string token_name = sanitize(id.name, 64);
+  if (client_name.empty()) return token_name;
+  const std::string name = sanitize(client_name, string_field_limit("client_name"));
+  return auth_.has_tokens() ? name + " (" + token_name + ")" : name;
 }
 
 grpc::ServerUnaryReactor* ShoulderService::AcquireLease(CallbackServerContext* ctx, const pb::AcquireLeaseRequest* req,
                                                         pb::Lease* lease) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   const auto id = authorize(ctx, Role::kOperator, denied);
   if (!id) return done(ctx, denied);
@@ -763,6 +820,7 @@ grpc::ServerUnaryReactor* ShoulderService::AcquireLease(CallbackServerContext* c
                                   "(an admin may StealLease)"));
   lease_id_ = new_lease_id();
   lease_client_ = lease_name(*id, req->client_name());
+  lease_owner_ = id->name;
   lease_beat_ = std::chrono::steady_clock::now();
   lease->set_lease_id(lease_id_);
   lease->set_deadman_s(rt_.config().deadman_s);
@@ -773,6 +831,7 @@ grpc::ServerUnaryReactor* ShoulderService::AcquireLease(CallbackServerContext* c
 
 grpc::ServerUnaryReactor* ShoulderService::StealLease(CallbackServerContext* ctx, const pb::StealLeaseRequest* req,
                                                       pb::Lease* lease) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   const auto id = authorize(ctx, Role::kAdmin, denied);
   if (!id) return done(ctx, denied);
@@ -781,10 +840,11 @@ grpc::ServerUnaryReactor* ShoulderService::StealLease(CallbackServerContext* ctx
   const std::string from = lease_client_.empty() ? "nobody" : "'" + lease_client_ + "'";
   lease_id_ = new_lease_id();
   lease_client_ = lease_name(*id, req->client_name());
+  lease_owner_ = id->name;
   lease_beat_ = std::chrono::steady_clock::now();
   lease->set_lease_id(lease_id_);
   lease->set_deadman_s(rt_.config().deadman_s);
-  const std::string text = "stolen from " + from + " by admin '" + lease_client_ + "': " + req->reason();
+  const std::string text = "stolen from " + from + " by admin '" + lease_client_ + "': " + sanitize(req->reason(), 1024);
   rt_.post_event("lease", text);
   spdlog::warn("lease {}", text);
   return done(ctx, grpc::Status::OK);
@@ -792,12 +852,15 @@ grpc::ServerUnaryReactor* ShoulderService::StealLease(CallbackServerContext* ctx
 
 grpc::ServerUnaryReactor* ShoulderService::Heartbeat(CallbackServerContext* ctx, const pb::HeartbeatRequest* req,
                                                      pb::Lease* lease) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
-  if (!authorize(ctx, Role::kOperator, denied)) return done(ctx, denied);
+  const auto id = authorize(ctx, Role::kOperator, denied);
+  if (!id) return done(ctx, denied);
   std::lock_guard<std::mutex> lock(lease_mu_);
   if (lease_id_.empty() || !constant_time_equal(req->lease_id(), lease_id_))
     return done(ctx, grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
                                   "lease_id: not the current lease (expired, stolen or never held)"));
+  if (!lease_bound_to_locked(*id, denied)) return done(ctx, denied);
   lease_beat_ = std::chrono::steady_clock::now();
   lease->set_lease_id(lease_id_);
   lease->set_deadman_s(rt_.config().deadman_s);
@@ -806,12 +869,15 @@ grpc::ServerUnaryReactor* ShoulderService::Heartbeat(CallbackServerContext* ctx,
 
 grpc::ServerUnaryReactor* ShoulderService::ReleaseLease(CallbackServerContext* ctx, const pb::ReleaseLeaseRequest* req,
                                                         pb::ReleaseLeaseResponse*) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
-  if (!authorize(ctx, Role::kOperator, denied)) return done(ctx, denied);
+  const auto id = authorize(ctx, Role::kOperator, denied);
+  if (!id) return done(ctx, denied);
   {
     std::lock_guard<std::mutex> lock(lease_mu_);
     if (lease_id_.empty() || !constant_time_equal(req->lease_id(), lease_id_))
       return done(ctx, grpc::Status(grpc::StatusCode::PERMISSION_DENIED, "lease_id: not the current lease"));
+    if (!lease_bound_to_locked(*id, denied)) return done(ctx, denied);
     rt_.post_event("lease", "released by '" + lease_client_ + "'");
     lease_id_.clear();
     lease_client_.clear();
@@ -832,6 +898,7 @@ grpc::ServerUnaryReactor* ShoulderService::ReleaseLease(CallbackServerContext* c
 
 grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const pb::ArmRequest* req,
                                                pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kArm;
   // Armed holds the rest pose, where the arm hangs at 0 V: arming never moves the arm.
@@ -841,6 +908,7 @@ grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const
 
 grpc::ServerUnaryReactor* ShoulderService::Disarm(CallbackServerContext* ctx, const pb::DisarmRequest* req,
                                                   pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kDisarm;
   return command(ctx, req->lease_id(), std::move(c), resp);
@@ -848,6 +916,7 @@ grpc::ServerUnaryReactor* ShoulderService::Disarm(CallbackServerContext* ctx, co
 
 grpc::ServerUnaryReactor* ShoulderService::Cancel(CallbackServerContext* ctx, const pb::CancelRequest* req,
                                                   pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kCancel;
   const auto pose = rt_.current_pose();  // validated: inside the workspace
@@ -857,6 +926,7 @@ grpc::ServerUnaryReactor* ShoulderService::Cancel(CallbackServerContext* ctx, co
 
 grpc::ServerUnaryReactor* ShoulderService::ResetFault(CallbackServerContext* ctx, const pb::ResetFaultRequest* req,
                                                       pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   if (req->reason().empty()) {
     grpc::Status denied;
     if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
@@ -864,12 +934,13 @@ grpc::ServerUnaryReactor* ShoulderService::ResetFault(CallbackServerContext* ctx
   }
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kReset;
-  c->reason = req->reason();
+  c->reason = sanitize(req->reason(), 1024);  // into the safety log and the events
   return command(ctx, req->lease_id(), std::move(c), resp);
 }
 
 grpc::ServerUnaryReactor* ShoulderService::SetLimits(CallbackServerContext* ctx, const pb::SetLimitsRequest* req,
                                                      pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kAdmin, denied)) return done(ctx, denied);
   std::size_t ch = kNumChannels;
@@ -891,6 +962,7 @@ grpc::ServerUnaryReactor* ShoulderService::SetLimits(CallbackServerContext* ctx,
 
 grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx, const pb::ConfigureRequest* req,
                                                      pb::ConfigureResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
   auto s = rt_.settings();
@@ -908,12 +980,12 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
     require(std::isfinite(v) && v >= 0.0 && v <= hi, field, v, "must be in [0, " + std::to_string(hi) + "]");
   };
   try {
+    // Gains are proto3 `optional`: a field the request does not set stays as it is.
     if (req->has_ff_pi_gains()) {
       const auto& g = req->ff_pi_gains();
-      gain("ff_pi_gains.kp_kV_per_mm", g.kp_kv_per_mm(), 20.0);
-      gain("ff_pi_gains.ki_kV_per_mm_s", g.ki_kv_per_mm_s(), 200.0);
-      gain("ff_pi_gains.lookahead_s", g.lookahead_s(), 0.5);
-      s.ff_pi = {g.kp_kv_per_mm(), g.ki_kv_per_mm_s(), g.lookahead_s()};
+      if (g.has_kp_kv_per_mm()) gain("ff_pi_gains.kp_kV_per_mm", s.ff_pi.kp_kV_per_mm = g.kp_kv_per_mm(), 20.0);
+      if (g.has_ki_kv_per_mm_s()) gain("ff_pi_gains.ki_kV_per_mm_s", s.ff_pi.ki_kV_per_mm_s = g.ki_kv_per_mm_s(), 200.0);
+      if (g.has_lookahead_s()) gain("ff_pi_gains.lookahead_s", s.ff_pi.lookahead_s = g.lookahead_s(), 0.5);
     }
     if (req->has_paper_gains()) {
       const auto& g = req->paper_gains();
@@ -921,11 +993,11 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
               "must have 4 entries (phi1, phi2, theta1, theta2)");
       for (int i = 0; i < g.channel_size(); ++i) {
         const std::string f = "paper_gains.channel[" + std::to_string(i) + "]";
-        gain(f + ".kp_V_per_mm", g.channel(i).kp_v_per_mm(), 100.0);
-        gain(f + ".ki_V_per_mm_tick", g.channel(i).ki_v_per_mm_tick(), 10.0);
-        gain(f + ".kd_V_tick_per_mm", g.channel(i).kd_v_tick_per_mm(), 1000.0);
-        s.paper.gains[static_cast<std::size_t>(i)] = {g.channel(i).kp_v_per_mm(), g.channel(i).ki_v_per_mm_tick(),
-                                                      g.channel(i).kd_v_tick_per_mm()};
+        const auto& c = g.channel(i);
+        auto& to = s.paper.gains[static_cast<std::size_t>(i)];
+        if (c.has_kp_v_per_mm()) gain(f + ".kp_V_per_mm", to.kp_V_per_mm = c.kp_v_per_mm(), 100.0);
+        if (c.has_ki_v_per_mm_tick()) gain(f + ".ki_V_per_mm_tick", to.ki_V_per_mm_tick = c.ki_v_per_mm_tick(), 10.0);
+        if (c.has_kd_v_tick_per_mm()) gain(f + ".kd_V_tick_per_mm", to.kd_V_tick_per_mm = c.kd_v_tick_per_mm(), 1000.0);
       }
     }
   } catch (const InvalidArgument& e) {
@@ -952,6 +1024,7 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
 
 grpc::ServerWriteReactor<pb::CalibrationProgress>* ShoulderService::Calibrate(CallbackServerContext* ctx,
                                                                               const pb::CalibrateRequest* req) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::CalibrationProgress>(bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied))
     return new FinishedWriter<pb::CalibrationProgress>(denied);
@@ -974,18 +1047,35 @@ grpc::ServerWriteReactor<pb::CalibrationProgress>* ShoulderService::Calibrate(Ca
 
 grpc::ServerUnaryReactor* ShoulderService::EStop(CallbackServerContext* ctx, const pb::EStopRequest* req,
                                                  pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   const auto id = authorize(ctx, Role::kObserver, denied);
   if (!id) return done(ctx, denied);
-  rt_.estop();  // never waits; lease or not
-  rt_.post_event("estop", "e-stop by '" + id->name + "'" + (req->reason().empty() ? "" : ": " + req->reason()));
+  StateSample before;
+  const bool have = rt_.latest(before);
+  rt_.estop();  // never waits; lease or not: the amplifiers are zeroed here
+  rt_.post_event("estop", "e-stop by '" + sanitize(id->name, 64) + "'" + (req->reason().empty() ? "" : ": " + sanitize(req->reason(), 1024)));
   resp->set_state(pb::SUPERVISOR_STATE_ESTOPPED);
   resp->set_message("e-stop: the amplifiers' enable line is down; reset with a reason to continue");
-  return done(ctx, grpc::Status::OK);
+  // The supervisor latches the e-stop at its next tick. The answer waits for it (the fan-out
+  // thread finishes it once a later tick shows EStopped), so a call made after EStop returns
+  // -- a ResetFault, an Arm -- sees the e-stop. If the loop does not tick (stopped), the answer
+  // goes after kEStopAnswerTimeout anyway: the outputs are already zero.
+  auto* r = ctx->DefaultReactor();
+  {
+    std::lock_guard<std::mutex> lock(estop_mu_);
+    if (estops_.size() < kMaxPendingEStops) {
+      estops_.push_back({r, have ? before.sequence : 0, std::chrono::steady_clock::now() + kEStopAnswerTimeout});
+      return r;
+    }
+  }
+  r->Finish(grpc::Status::OK);  // a flood of e-stops: the flag is set all the same
+  return r;
 }
 
 grpc::ServerUnaryReactor* ShoulderService::InjectFault(CallbackServerContext* ctx, const pb::InjectFaultRequest* req,
                                                        pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
   auto c = std::make_unique<Command>();
@@ -1005,7 +1095,7 @@ grpc::ServerUnaryReactor* ShoulderService::InjectFault(CallbackServerContext* ct
     e.at_s += now.t_s;  // from now, in rig time
   }
   c->fired.assign(c->script.events.size(), false);
-  rt_.post_event("inject", "fault script injected: " + req->script());
+  rt_.post_event("inject", "fault script injected: " + sanitize(req->script(), 1024));
   return command(ctx, req->lease_id(), std::move(c), resp);
 }
 
@@ -1110,6 +1200,7 @@ std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::
 
 grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* ctx, const pb::RunTrajectoryRequest* req,
                                                          pb::CommandResponse* resp) {
+  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
   // Validate and build before anything moves; a rejected request changes nothing. On the worker:

@@ -1,6 +1,9 @@
 #include "hasel/service/recorder.h"
 
+#include <algorithm>
+#include <cerrno>
 #include <chrono>
+#include <cstring>
 #include <cmath>
 #include <ctime>
 #include <filesystem>
@@ -49,35 +52,46 @@ std::string Recorder::current_dir() const {
   return it == files_.end() ? std::string{} : it->second.dir;
 }
 
-std::string Recorder::begin_run(std::uint32_t run, const std::string& meta, double lead_in_s) {
+std::string Recorder::begin_run(std::uint32_t run, const std::string& meta, double lead_in_s,
+                                std::string& error) noexcept {
   std::lock_guard<std::mutex> lock(mu_);
   File f;
   f.lead_in_s = lead_in_s;
-  const std::time_t now = std::time(nullptr);
-  char stamp[32];
-  std::strftime(stamp, sizeof stamp, "%Y%m%dT%H%M%SZ", std::gmtime(&now));
-  std::string id;
-  do {  // never reuse a directory (a restart within the same second)
-    id = std::string(stamp) + "-" + std::to_string(++runs_);
-    f.dir = runs_dir_ + "/" + id;
-  } while (std::filesystem::exists(f.dir));
-  std::filesystem::create_directories(f.dir);
-  f.meta = meta;
-  {
-    std::ofstream m(f.dir + "/meta.json");
-    m << f.meta.substr(0, f.meta.size() - 1) << ",\n  \"status\": \"running\"\n}\n";
+  try {
+    const std::time_t now = std::time(nullptr);
+    char stamp[32];
+    std::strftime(stamp, sizeof stamp, "%Y%m%dT%H%M%SZ", std::gmtime(&now));
+    std::string id;
+    do {  // never reuse a directory (a restart within the same second)
+      id = std::string(stamp) + "-" + std::to_string(++runs_);
+      f.dir = runs_dir_ + "/" + id;
+    } while (std::filesystem::exists(f.dir));
+    std::filesystem::create_directories(f.dir);
+    f.meta = meta;
+    {
+      std::ofstream m(f.dir + "/meta.json");
+      m << f.meta.substr(0, f.meta.size() - 1) << ",\n  \"status\": \"running\"\n}\n";
+      m.flush();
+      if (!m) throw IoError("cannot write " + f.dir + "/meta.json");
+    }
+    f.csv = std::fopen((f.dir + "/state.csv").c_str(), "w");
+    if (f.csv == nullptr) throw IoError("cannot create " + f.dir + "/state.csv: " + std::strerror(errno));
+    std::fprintf(f.csv, "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,"
+                        "mocap_z_mm,estimate_in_range,mocap_valid,qr_phi1_mm,qr_phi2_mm,qr_theta1_mm,qr_theta2_mm,"
+                        "qe_phi1_mm,qe_phi2_mm,qe_theta1_mm,qe_theta2_mm,cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,"
+                        "sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n");
+    if (std::fflush(f.csv) != 0) throw IoError("cannot write " + f.dir + "/state.csv: " + std::strerror(errno));
+    files_[run] = std::move(f);
+    // Rows of this run may be waiting in the queue already: write them now.
+    write_pending_locked();
+    return id;
+  } catch (const std::exception& e) {  // filesystem_error, IoError, bad_alloc
+    error = e.what();
   }
-  f.csv = std::fopen((f.dir + "/state.csv").c_str(), "w");
-  if (f.csv == nullptr) throw IoError("cannot create " + f.dir + "/state.csv");
-  std::fprintf(f.csv, "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,"
-                      "mocap_z_mm,estimate_in_range,mocap_valid,qr_phi1_mm,qr_phi2_mm,qr_theta1_mm,qr_theta2_mm,"
-                      "qe_phi1_mm,qe_phi2_mm,qe_theta1_mm,qe_theta2_mm,cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,"
-                      "sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n");
-  std::fflush(f.csv);
-  files_[run] = std::move(f);
-  // Rows of this run may be waiting in the queue already: write them now.
-  write_pending_locked();
-  return id;
+  if (f.csv != nullptr) std::fclose(f.csv);
+  failed_up_to_ = std::max(failed_up_to_, run);
+  write_pending_locked();  // drops what of it is queued
+  return "";
 }
 
 void Recorder::close_locked(File& f, const std::string& status) {
@@ -125,6 +139,11 @@ void Recorder::write_pending_locked() {
   while (q_->read_available() > 0) {
     const StateSample& s = q_->front();
     const auto it = files_.find(s.run);
+    if (it == files_.end() && s.run <= failed_up_to_) {  // a run that could not be recorded
+      q_->pop();
+      dropped_.fetch_add(1, std::memory_order_relaxed);
+      continue;
+    }
     if (it == files_.end()) {
       if (!files_.empty() && s.run < files_.begin()->first) {
         q_->pop();

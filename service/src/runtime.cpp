@@ -12,6 +12,7 @@
 
 #include "hasel/common/error.h"
 #include "hasel/safety/fault_log.h"
+#include "hasel/service/request_limits.h"
 
 namespace hasel::service {
 
@@ -93,7 +94,9 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
   rc.period = std::chrono::nanoseconds(static_cast<std::int64_t>(p.loop.tick_s * 1e9));
   rc.time_scale = cfg.time_scale;
   runner_ = std::make_unique<rig::RealtimeRunner>([this](bool missed) { tick(missed); }, rc);
-  std::filesystem::create_directories(cfg.runs_dir);
+  std::error_code ec;
+  std::filesystem::create_directories(cfg.runs_dir, ec);
+  if (ec) throw IoError("--runs-dir: cannot create '" + cfg.runs_dir + "': " + ec.message());
   log_ = std::make_unique<safety::FaultLog>(cfg.runs_dir + "/safety-log.jsonl");
   recorder_ = std::make_unique<Recorder>(cfg.runs_dir);
 }
@@ -230,10 +233,8 @@ std::vector<std::string> Runtime::start() {
       } catch (const nlohmann::json::exception&) {
         e.kind = "unknown";
       }
-      std::lock_guard<std::mutex> lock(ev_mu_);
-      e.sequence = ++ev_seq_;
-      events_.push_back(std::move(e));
-      if (events_.size() > 1000) events_.pop_front();
+      e.text = sanitize(e.text, kMaxEventTextBytes);  // a reset's reason, a channel name: client text
+      append_event(std::move(e));
     };
     while (log_thread_running_.load()) {
       log_->drain(*supervisor_, sink);
@@ -277,8 +278,9 @@ void Runtime::stop() {
   while (commands_.pop(d)) {
     d->result = safety::CommandResult::refused("refused: shoulderd is shutting down");
     d->state_after = supervisor_->state();
+    const bool to_fanout = !d->owned_by_submitter;  // before done: an owner may free it at once
     d->done.store(true, std::memory_order_release);
-    if (!d->owned_by_submitter) done_.push(d);
+    if (to_fanout) done_.push(d);
   }
   watchdog_->stop();
   if (qtm_) qtm_->stop();
@@ -327,7 +329,19 @@ void Runtime::completed(const Command& c) {
   // kLoadModel: the model description was updated by the calibration thread after completion.
 }
 
-void Runtime::post_event(const std::string& kind, const std::string& text) {
+void Runtime::ramp_down(const std::string& why) {
+  spdlog::error("{}", why);
+  post_event("recording", why);
+  auto* c = new Command;
+  c->kind = CommandKind::kDisarm;  // completion stays null: the fan-out thread only frees it
+  if (!submit(c)) {
+    delete c;
+    deadman_expired();
+  }
+}
+
+void Runtime::post_event(const std::string& kind, const std::string& raw_text) {
+  const std::string text = sanitize(raw_text, kMaxEventTextBytes);
   nlohmann::ordered_json j;
   j["kind"] = kind;
   j["wall_time_s"] = wall_time_s();
@@ -337,10 +351,26 @@ void Runtime::post_event(const std::string& kind, const std::string& text) {
   e.wall_time_s = j["wall_time_s"];
   e.text = text;
   e.json = j.dump();
+  append_event(std::move(e));
+}
+
+std::size_t EventRecord::bytes() const {
+  return sizeof(EventRecord) + kind.capacity() + from.capacity() + to.capacity() + fault.capacity() +
+         channel.capacity() + text.capacity() + json.capacity();
+}
+
+void Runtime::append_event(EventRecord e) {
+  e.text.shrink_to_fit();
+  e.json.shrink_to_fit();
   std::lock_guard<std::mutex> lock(ev_mu_);
   e.sequence = ++ev_seq_;
+  ev_bytes_ += e.bytes();
   events_.push_back(std::move(e));
-  if (events_.size() > 1000) events_.pop_front();
+  // Bounded by configuration, whatever the clients send: a count and a byte budget.
+  while (events_.size() > 1 && (events_.size() > cfg_.event_history_max_events || ev_bytes_ > cfg_.event_history_max_bytes)) {
+    ev_bytes_ -= events_.front().bytes();
+    events_.pop_front();
+  }
 }
 
 std::vector<EventRecord> Runtime::events_after(std::uint64_t after, std::size_t max) const {
@@ -417,7 +447,13 @@ std::string Runtime::start_calibration(double duration_s, std::uint64_t seed) {
       cal_busy_ = false;
       return;
     }
-    recorder_->begin_run(c->run_number, run_meta(c->description), 2.0);  // a calibration is a recorded run too
+    std::string error;
+    if (recorder_->begin_run(c->run_number, run_meta(c->description), 2.0, error).empty()) {  // a calibration is a recorded run too
+      ramp_down("recording failed: " + error + "; the calibration is stopped and the rig ramps down");
+      set_progress([&](CalibrationProgress& p) { p.phase = "failed"; p.message = "recording failed: " + error; });
+      cal_busy_ = false;
+      return;
+    }
     calibration_worker(duration_s, seed);
     cal_busy_ = false;
   });
@@ -614,8 +650,10 @@ void Runtime::execute(Command& c) {
   }
   c.result = r;
   c.state_after = supervisor_->state();
+  // Read the ownership before done: once done is set, a submitter that owns `c` may free it.
+  const bool to_fanout = !c.owned_by_submitter;
   c.done.store(true, std::memory_order_release);
-  if (!c.owned_by_submitter) done_.push(&c);
+  if (to_fanout) done_.push(&c);
 }
 
 void Runtime::tick(bool missed) {
@@ -723,9 +761,8 @@ void Runtime::tick(bool missed) {
   slot_.publish(s);
   state_q_->push(s);  // wait-free; full means the fan-out thread is behind: subscribers see a gap
   // Wake the fan-out thread: a futex wake at most, never a wait (released only when taken).
-  if (!signalled_.exchange(true, std::memory_order_acq_rel)) published_.release();
+  published_.notify();
   if (recorded) recorder_->push(s);  // wait-free
-
 
   if (wave_subs_.load(std::memory_order_relaxed) > 0) {
     const auto& b = loop_->last_block();

@@ -103,7 +103,8 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
   if (!root || root.IsNull()) return c;
   only_keys(root, "", {"rig", "safety", "controller", "sim", "service", "mocap"});
   if (const auto r = root["rig"]) {
-    only_keys(r, "rig", {"l_m_mm", "control_rate_Hz", "tendon_map"});
+    only_keys(r, "rig", {"l_m_mm", "control_rate_Hz", "tendon_map", "lock_file"});
+    c.lock_file = string_at(r["lock_file"], "rig.lock_file", c.lock_file);
     c.l_m_mm = number(r["l_m_mm"], "rig.l_m_mm", 10.0, 1000.0, c.l_m_mm);
     c.control_rate_Hz = number(r["control_rate_Hz"], "rig.control_rate_Hz", 50.0, 1000.0, c.control_rate_Hz);
     if (const auto t = r["tendon_map"]) {
@@ -122,8 +123,10 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
                        "sensing_model_tolerance_V", "sensing_model_persist_s", "sensing_model_min_kV", "mocap_lost_s",
                        "estimator_range_persist_s", "tracking_error_mm", "tracking_persist_s", "arming_ticks"});
       auto integer = [&](const char* k, int lo, int hi, int& v) {
-        v = static_cast<int>(number(t[k], p + "." + k, lo, hi, v));
-        require(std::floor(v) == v, p + "." + k, v, "must be a whole number");
+        // Check the number before the cast: a cast first would load 2.7 as 2.
+        const double x = number(t[k], p + "." + k, lo, hi, v);
+        require(std::floor(x) == x, p + "." + k, x, "must be a whole number");
+        v = static_cast<int>(x);
       };
       integer("deadline_misses_to_fault", 1, 100, th.deadline_misses_to_fault);
       th.watchdog_stale_s = number(t["watchdog_stale_s"], p + ".watchdog_stale_s", 0.002, 1.0, th.watchdog_stale_s);
@@ -174,8 +177,19 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     }
   }
   if (const auto s = root["service"]) {
-    only_keys(s, "service", {"deadman_s", "motion_limits"});
+    only_keys(s, "service", {"deadman_s", "motion_limits", "event_history"});
     c.deadman_s = number(s["deadman_s"], "service.deadman_s", 0.02, 60.0, c.deadman_s);
+    if (const auto h = s["event_history"]) {
+      const std::string p = "service.event_history";
+      only_keys(h, p, {"max_events", "max_bytes"});
+      const double n = number(h["max_events"], p + ".max_events", 10, 1e6, static_cast<double>(c.event_history_max_events));
+      require(std::floor(n) == n, p + ".max_events", n, "must be a whole number");
+      const double b = number(h["max_bytes"], p + ".max_bytes", 64 * 1024, 1024.0 * 1024 * 1024,
+                              static_cast<double>(c.event_history_max_bytes));
+      require(std::floor(b) == b, p + ".max_bytes", b, "must be a whole number");
+      c.event_history_max_events = static_cast<std::size_t>(n);
+      c.event_history_max_bytes = static_cast<std::size_t>(b);
+    }
     if (const auto m = s["motion_limits"]) {
       const std::string p = "service.motion_limits";
       only_keys(m, p, {"max_speed_mm_per_s", "max_accel_mm_per_s2", "accel_window_s", "max_points",

@@ -40,7 +40,12 @@ class Recorder {
   /// are written from then on; its end marker closes it. The run's RMSE (reference and estimate
   /// against mocap) is accumulated over the rows from `lead_in_s` after its first and written
   /// into meta.json at the end.
-  std::string begin_run(std::uint32_t run, const std::string& meta_json_without_status, double lead_in_s = 0.0);
+  /// Returns "" when the run cannot be recorded (full disk, runs directory gone or unwritable);
+  /// then `error` says why, nothing is left open, and that run's rows are discarded as they come
+  /// (never written into another run's file). Never throws: it runs on the fan-out and
+  /// calibration threads, where an exception would end the process.
+  std::string begin_run(std::uint32_t run, const std::string& meta_json_without_status, double lead_in_s,
+                        std::string& error) noexcept;
 
   /// Loop thread: wait-free. The loop pushes every tick while Running (s.run set) and one end
   /// marker (s.run_end) on the tick the run ends.
@@ -71,6 +76,7 @@ class Recorder {
   std::atomic<std::uint64_t> dropped_{0};
   mutable std::mutex mu_;  // file state; never taken by the loop
   std::map<std::uint32_t, File> files_;  // begun and not yet closed, by the loop's run number
+  std::uint32_t failed_up_to_ = 0;       // runs up to this one that could not be begun: their rows are dropped
   std::uint32_t current_ = 0;            // the run being written (0: none)
   int runs_ = 0;
   std::thread thread_;

@@ -29,6 +29,7 @@
 #include "hasel/experiments/protocol.h"
 #include "hasel/rig/realtime_runner.h"
 #include "hasel/common/seqlock.h"
+#include "hasel/common/wake_signal.h"
 #include "hasel/safety/fault_log.h"
 #include "hasel/service/recorder.h"
 
@@ -113,7 +114,11 @@ struct EventRecord {
   std::uint64_t sequence = 0;
   double wall_time_s = 0.0;
   std::string kind, from, to, fault, channel, text, json;
+  std::size_t bytes() const;  ///< what it holds in memory, for the history's byte budget
 };
+
+/// An event's text is cut to this (sanitize()): the history's byte budget counts whole events.
+inline constexpr std::size_t kMaxEventTextBytes = 4096;
 
 /// The live calibration's progress, for the Calibrate stream.
 struct CalibrationProgress {
@@ -134,6 +139,10 @@ struct RuntimeConfig {
   control::MotionLimits motion_limits;
   rig::MocapConfig mocap;  ///< the simulated rig's cameras in process, or a QTM (docs/MOCAP.md)
   std::string runs_dir = "runs";
+  /// The event history (StreamEvents replay): at most this many events and this many bytes,
+  /// the oldest dropped first (service.event_history in the rig config).
+  std::size_t event_history_max_events = 1000;
+  std::size_t event_history_max_bytes = 4 * 1024 * 1024;
 };
 
 /// The motion-capture source and, for a QTM, what its client has seen (GetInfo).
@@ -163,6 +172,10 @@ class Runtime {
   /// Any thread, never blocks.
   void estop() noexcept { supervisor_->estop(); }
   void deadman_expired() noexcept { supervisor_->deadman_expired(); }
+  /// Any thread: a controlled ramp-down through the loop (a Disarm nobody waits for), or the
+  /// dead-man's ramp when the queue is full. Posts `why` as an event. Used when a run cannot go
+  /// on, e.g. its recording failed.
+  void ramp_down(const std::string& why);
 
   bool latest(StateSample& out, std::uint64_t* version = nullptr) const { return slot_.read(out, version); }
   /// Every tick's sample in order, for the fan-out thread (the one consumer). The loop pushes
@@ -170,11 +183,7 @@ class Runtime {
   bool pop_state(StateSample& out) { return state_q_->pop(out); }
   /// The fan-out thread's wake-up: returns once the loop has published since the last call, or
   /// after `timeout`. The loop's side never blocks (it signals only when the last signal was taken).
-  bool wait_published(std::chrono::microseconds timeout) {
-    const bool got = published_.try_acquire_for(timeout);
-    signalled_.store(false, std::memory_order_release);
-    return got;
-  }
+  bool wait_published(std::chrono::microseconds timeout) { return published_.wait_for(timeout); }
   bool latest_waveform(WaveformSample& out, std::uint64_t* version = nullptr) const {
     return wave_slot_.read(out, version);
   }
@@ -221,6 +230,7 @@ class Runtime {
   void execute(Command& c);
   void calibration_worker(double duration_s, std::uint64_t seed);
   void set_progress(const std::function<void(CalibrationProgress&)>& f);
+  void append_event(EventRecord e);
 
   RuntimeConfig cfg_;
   std::unique_ptr<experiments::CalibrationResult> cal_;
@@ -247,8 +257,7 @@ class Runtime {
   std::unique_ptr<safety::FaultLog> log_;
   std::unique_ptr<Recorder> recorder_;
   SeqlockSlot<StateSample> slot_;
-  std::binary_semaphore published_{0};
-  std::atomic<bool> signalled_{false};
+  WakeSignal published_;
   std::unique_ptr<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<4096>>> state_q_;
   SeqlockSlot<WaveformSample> wave_slot_;
   std::unique_ptr<WaveformSample> wave_scratch_;
@@ -273,6 +282,7 @@ class Runtime {
   // Events.
   mutable std::mutex ev_mu_;
   std::deque<EventRecord> events_;
+  std::size_t ev_bytes_ = 0;
   std::uint64_t ev_seq_ = 0;
 
   // Live calibration. The loop pushes a sample per Running tick while calibrating_ (loop thread

@@ -50,7 +50,14 @@ struct RigConfig {
   std::uint64_t sim_seed = 1;
   double deadman_s = 0.25;               ///< service.deadman_s: lease heartbeat timeout
   control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts
+  /// service.event_history: the StreamEvents history's bound, whatever clients send.
+  std::size_t event_history_max_events = 1000;
+  std::size_t event_history_max_bytes = 4 * 1024 * 1024;
   MocapConfig mocap;                     ///< mocap: the motion-capture source
+  /// rig.lock_file: the file shoulderd holds an exclusive flock on while it owns the rig, so a
+  /// second service on the same rig refuses to start. Empty: the backend's default (the simulated
+  /// rig's is <runs-dir>/rig.lock: its state, safety log and recordings live there).
+  std::string lock_file;
 };
 
 /// Throws InvalidArgument naming the key; IoError when the file cannot be read or parsed.
