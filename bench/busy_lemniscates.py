@@ -1,0 +1,63 @@
+#!/usr/bin/python3
+"""N consecutive 25 s lemniscate runs at time scale 1 beside `--busy` CPU-bound processes
+(issue 11's acceptance figure for timing faults on a stock kernel).
+
+    bench/busy_lemniscates.py build/bin/shoulderd [--runs 20] [--busy 2] [-- extra shoulderd args]
+
+Prints each run's final status and the loop's timing counters, and exits 1 if any run did not
+complete.
+"""
+import argparse
+import json
+import pathlib
+import subprocess
+import sys
+import tempfile
+import time
+
+sys.path[:0] = [str(pathlib.Path(__file__).resolve().parents[1] / "clients" / "python"),
+                str(pathlib.Path(__file__).resolve().parents[1] / "build" / "python")]
+import hasel_shoulder as hs  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("shoulderd")
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--busy", type=int, default=2)
+    ap.add_argument("extra", nargs="*")
+    a = ap.parse_args()
+    d = subprocess.Popen([a.shoulderd, "--listen", "127.0.0.1:0", "--runs-dir", tempfile.mkdtemp(prefix="hasel-busy-"), *a.extra],
+                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    target = next(l.split()[-1] for l in d.stdout if l.startswith("listening on "))
+    busy = [subprocess.Popen(["/usr/bin/python3", "-c", "while True: pass"]) for _ in range(a.busy)]
+    results = []
+    try:
+        with hs.Shoulder(target) as sh:
+            for i in range(a.runs):
+                with sh.control(f"busy-lemniscate-{i}") as ctl:
+                    st = sh.state()
+                    if st.state in ("fault", "estopped"):
+                        ctl.reset("bench: recorded, continuing")
+                    t0 = time.time()
+                    try:
+                        ctl.arm()
+                        status = ctl.run(hs.Lemniscate(), wait=True).status
+                    except hs.ShoulderError as e:
+                        status = f"error: {e}"
+                    st = sh.state()
+                    results.append({"run": i, "status": status, "wall_s": round(time.time() - t0, 1),
+                                    "latched": st.latched_fault, "overruns": st.overruns})
+                    print(json.dumps(results[-1]), flush=True)
+    finally:
+        for b in busy:
+            b.kill()
+        d.terminate()
+        d.wait(timeout=30)
+    ok = sum(1 for r in results if r["status"] == "completed")
+    print(f"{ok} of {len(results)} runs completed with {a.busy} busy processes beside shoulderd")
+    sys.exit(0 if ok == len(results) == a.runs else 1)
+
+
+if __name__ == "__main__":
+    main()
