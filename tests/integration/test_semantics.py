@@ -75,12 +75,12 @@ def test_estop_then_reset_from_the_same_client_sees_the_estop(start_daemon, stub
 
 def test_the_deadman_runs_on_wall_time_under_time_scale(start_daemon, stubs):
     """docs/SERVICE.md: the dead-man measures the client's silence in wall time. At --time-scale 20
-    a heartbeat every 0.1 s of wall time is 2 s of rig time, eight dead-man periods: a dead-man on
+    a heartbeat every 0.1 s of wall time is 2 s of rig time, four dead-man periods: a dead-man on
     rig time would expire, this one keeps the lease. When the heartbeats stop, it expires."""
     pb, rpc = stubs
     d = start_daemon(time_scale=20.0)
     s = rpc.ShoulderStub(grpc.insecure_channel(d.target))
-    assert s.GetInfo(pb.GetInfoRequest()).deadman_s == 0.25
+    assert s.GetInfo(pb.GetInfoRequest()).deadman_s == 0.5
     lease = s.AcquireLease(pb.AcquireLeaseRequest(client_name="slow")).lease_id
     hb = Heartbeat(s, pb, lease, period_s=0.1)
     s.Arm(pb.ArmRequest(lease_id=lease))

@@ -292,7 +292,7 @@ def test_killing_the_holders_process_ramps_the_rig_down(daemon, stubs):
         holder.send_signal(sig.SIGKILL)
         t0 = time.time()
         st = wait_state(obs, pb, {pb.SUPERVISOR_STATE_FAULT})
-        print(f"holder killed: deadman latched after {time.time() - t0:.3f} s wall (configured 0.25 s)")
+        print(f"holder killed: deadman latched after {time.time() - t0:.3f} s wall (configured 0.5 s)")
         assert st.latched_fault == "deadman"
         t0 = time.time()
         while max(latest(obs, pb).commanded_kV) > 0.0 and time.time() - t0 < 10:

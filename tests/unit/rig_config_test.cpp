@@ -44,11 +44,11 @@ TEST(RigConfig, UnknownKeysAndWrongTypesAreErrors) {
 
 TEST(RigConfig, TheServiceSectionSetsTheDeadmanAndTheMotionLimits) {
   const auto c = hasel::rig::load_rig_config(HASEL_SOURCE_DIR "/config/sim-rig.yaml");
-  EXPECT_DOUBLE_EQ(c.deadman_s, 0.25);
+  EXPECT_DOUBLE_EQ(c.deadman_s, 0.5);
   EXPECT_DOUBLE_EQ(c.motion_limits.max_speed_mm_per_s, 100.0);
   EXPECT_EQ(c.motion_limits.max_points, 100000u);
-  const auto d = parse_rig_config("service: {deadman_s: 0.5, motion_limits: {max_points: 10, sphere_tolerance_mm: 2}}");
-  EXPECT_DOUBLE_EQ(d.deadman_s, 0.5);
+  const auto d = parse_rig_config("service: {deadman_s: 0.75, motion_limits: {max_points: 10, sphere_tolerance_mm: 2}}");
+  EXPECT_DOUBLE_EQ(d.deadman_s, 0.75);
   EXPECT_EQ(d.motion_limits.max_points, 10u);
   EXPECT_DOUBLE_EQ(d.motion_limits.sphere_tolerance_mm, 2.0);
   EXPECT_NE(error_of("service: {deadman_s: 0}").find("service.deadman_s = 0"), std::string::npos);

@@ -134,7 +134,7 @@ struct CalibrationProgress {
 struct RuntimeConfig {
   experiments::ProtocolConfig protocol;   // rig, supervisor, loop, gains
   double time_scale = 1.0;
-  double deadman_s = 0.25;
+  double deadman_s = 0.5;
   rig::Feedback feedback = rig::Feedback::kSelfSensing;
   control::MotionLimits motion_limits;
   rig::MocapConfig mocap;  ///< the simulated rig's cameras in process, or a QTM (docs/MOCAP.md)

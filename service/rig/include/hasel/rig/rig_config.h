@@ -48,7 +48,7 @@ struct RigConfig {
   double paper_self_sensing_control_lowpass_tau_s = 0.01;
   safety::SafetyThresholds thresholds;
   std::uint64_t sim_seed = 1;
-  double deadman_s = 0.25;               ///< service.deadman_s: lease heartbeat timeout
+  double deadman_s = 0.5;                ///< service.deadman_s: lease heartbeat timeout (docs/SAFETY.md)
   control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts
   /// service.event_history: the StreamEvents history's bound, whatever clients send.
   std::size_t event_history_max_events = 1000;
