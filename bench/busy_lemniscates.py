@@ -9,14 +9,10 @@ complete.
 """
 import argparse
 import json
-import pathlib
-import subprocess
 import sys
-import tempfile
 import time
 
-sys.path[:0] = [str(pathlib.Path(__file__).resolve().parents[1] / "clients" / "python"),
-                str(pathlib.Path(__file__).resolve().parents[1] / "build" / "python")]
+from benchlib import busy_processes, start_shoulderd
 import hasel_shoulder as hs  # noqa: E402
 
 
@@ -27,10 +23,8 @@ def main():
     ap.add_argument("--busy", type=int, default=2)
     ap.add_argument("extra", nargs="*")
     a = ap.parse_args()
-    d = subprocess.Popen([a.shoulderd, "--listen", "127.0.0.1:0", "--runs-dir", tempfile.mkdtemp(prefix="hasel-busy-"), *a.extra],
-                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    target = next(l.split()[-1] for l in d.stdout if l.startswith("listening on "))
-    busy = [subprocess.Popen(["/usr/bin/python3", "-c", "while True: pass"]) for _ in range(a.busy)]
+    d, target = start_shoulderd(a.shoulderd, *a.extra, prefix="hasel-busy-")
+    busy = busy_processes(a.busy)
     results = []
     try:
         with hs.Shoulder(target) as sh:

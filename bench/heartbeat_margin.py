@@ -11,14 +11,10 @@ survived.
 """
 import argparse
 import json
-import pathlib
-import subprocess
 import sys
-import threading
 import time
 
-sys.path[:0] = [str(pathlib.Path(__file__).resolve().parents[1] / "clients" / "python"),
-                str(pathlib.Path(__file__).resolve().parents[1] / "build" / "python")]
+from benchlib import busy_processes, start_shoulderd
 import hasel_shoulder as hs  # noqa: E402
 from hasel.shoulder.v1 import shoulder_pb2 as pb  # noqa: E402
 
@@ -29,11 +25,8 @@ def main():
     ap.add_argument("--seconds", type=float, default=120.0)
     ap.add_argument("--busy", type=int, default=2)
     a = ap.parse_args()
-    import tempfile
-    d = subprocess.Popen([a.shoulderd, "--listen", "127.0.0.1:0", "--runs-dir", tempfile.mkdtemp(prefix="hasel-hb-")],
-                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    target = next(l.split()[-1] for l in d.stdout if l.startswith("listening on "))
-    busy = [subprocess.Popen(["/usr/bin/python3", "-c", "while True: pass"]) for _ in range(a.busy)]
+    d, target = start_shoulderd(a.shoulderd, prefix="hasel-hb-")
+    busy = busy_processes(a.busy)
     gaps, lost = [], False
     try:
         with hs.Shoulder(target) as sh, sh.control("heartbeat-margin") as ctl:
