@@ -29,6 +29,11 @@ safety:
     estimator_range_persist_s: 0.5
     tracking_error_mm: 40.0         # a runaway, not a slow controller
     tracking_persist_s: 2.0
+    oscillation_window_s: 1.0       # limit cycles, which reset the check above every swing:
+    oscillation_swing_mm: 15.0      #   the tracking error's standard deviation over the window
+    saturation_fraction: 0.95       #   a channel at >= 0.95 x its limit is "at the limit" ...
+    saturation_window_s: 1.0        #   ... and antagonists trading places there
+    saturation_alternations: 3      #   this many times within the window
     arming_ticks: 10                # consecutive clean self-test ticks before Armed
 controller:
   ff_pi:                        # ours: inverse-model feedforward + PI in tendon space

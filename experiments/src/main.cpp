@@ -28,6 +28,7 @@ struct Options {
   std::string out = "runs";
   std::string trajectory = "lemniscate", feedback = "self-sensing", controller = "ff-pi";
   std::string script;
+  double extra_lag_ms = 0.0;
 };
 
 nlohmann::ordered_json table1_json(const std::vector<ex::Table1Result>& t) {
@@ -56,6 +57,8 @@ nlohmann::ordered_json track_json(const ex::TrackResult& r) {
   if (r.paper_rmse_mm > 0) j["paper_rmse_mm"] = r.paper_rmse_mm;
   if (!r.csv_path.empty()) j["csv"] = r.csv_path;
   j["fault"] = r.fault;
+  j["peak_window_swing_mm"] = r.peak_window_swing_mm;
+  j["peak_alternations"] = r.peak_alternations;
   return j;
 }
 
@@ -110,6 +113,8 @@ int run(const std::string& cmd, const Options& o) {
   if (cmd == "calibrate" || cmd == "track" || cmd == "paper") {
     auto cal = ex::run_calibration(cfg);
     sim_s += cal.simulated_s;
+    // A perturbed plant (docs/SIMULATED_RIG.md): the HASELs got slower after the calibration.
+    for (auto& h : cfg.rig.hasel) h.extra_lag_s = o.extra_lag_ms * 1e-3;
     j["estimator"] = model_json(cal.lockin_model);
     if (!o.json)
       std::printf("Estimator (calibration only, chunked 80/20 split): lock-in test RMSE phi %.3f theta %.3f deg, "
@@ -230,6 +235,9 @@ int main(int argc, char** argv) {
   track->add_option("--trajectory", o.trajectory, "lemniscate | star");
   track->add_option("--feedback", o.feedback, "mocap | self-sensing");
   track->add_option("--controller", o.controller, "paper | ff-pi");
+  track->add_option("--extra-lag-ms", o.extra_lag_ms,
+                    "perturb the plant: a second hydraulic lag of this many ms in every HASEL (0: the paper's plant)")
+      ->check(CLI::Range(0.0, 1000.0));
   app.add_subcommand("paper", "the whole protocol");
   auto* fault = app.add_subcommand("fault", "inject a fault script into a running rig and measure the response");
   fault->add_option("--script", o.script, "fault script (see drivers/sim/fault_script.h)")->required()->check(CLI::ExistingFile);

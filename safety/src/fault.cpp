@@ -27,6 +27,8 @@ std::string_view to_string(FaultCode c) {
     case FaultCode::kDeadman: return "deadman";
     case FaultCode::kInterlockOpen: return "interlock_open";
     case FaultCode::kEStop: return "estop";
+    case FaultCode::kOscillation: return "oscillation";
+    case FaultCode::kSaturation: return "saturation";
   }
   return "unknown";
 }
@@ -41,6 +43,10 @@ FaultResponse response_of(FaultCode c) {
     case FaultCode::kInterlockOpen:
     case FaultCode::kEStop:
     case FaultCode::kAmplifierFault:
+    // A limit cycle: the antagonist is already near 0 V when one side is at the limit, so a ramp
+    // would keep pulling the arm to that side for the ramp's duration. Dropping lets it hang.
+    case FaultCode::kOscillation:
+    case FaultCode::kSaturation:
       return FaultResponse::kImmediate;
     // Everything else, including a breakdown (sensing vs model): ramp all channels down together,
     // so the arm hangs on gravity rather than swinging to one side.

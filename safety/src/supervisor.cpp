@@ -32,6 +32,7 @@ Supervisor::Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& 
     : cfg_(cfg),
       out_(amps, cfg.output),
       watchdog_(watchdog),
+      err_ring_(std::make_unique<std::array<double, kMaxWindowTicks>>()),
       ring_(std::make_unique<std::array<BlackBoxEntry, kBlackBoxTicks>>()),
       pool_(std::make_unique<std::array<FaultRecord, kPool>>()) {
   require(cfg.discharge_rate_kV_per_s > 0.0 && std::isfinite(cfg.discharge_rate_kV_per_s), "discharge_rate_kV_per_s",
@@ -44,6 +45,21 @@ Supervisor::Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& 
           t.sensing_open_fraction, "must be in (0.5, 1)");
   require(t.mocap_lost_s > 0.0, "thresholds.mocap_lost_s", t.mocap_lost_s, "must be positive");
   require(t.arming_ticks >= 1, "thresholds.arming_ticks", t.arming_ticks, "must be >= 1");
+  const double tick_s = cfg.output.tick_s;
+  const double max_window_s = static_cast<double>(kMaxWindowTicks) * tick_s;
+  require(std::isfinite(t.oscillation_window_s) && t.oscillation_window_s >= 10.0 * tick_s &&
+              t.oscillation_window_s <= max_window_s,
+          "thresholds.oscillation_window_s", t.oscillation_window_s,
+          "must be between 10 ticks and " + std::to_string(max_window_s) + " s");
+  require(std::isfinite(t.oscillation_swing_mm) && t.oscillation_swing_mm > 0.0, "thresholds.oscillation_swing_mm",
+          t.oscillation_swing_mm, "must be positive");
+  require(t.saturation_fraction > 0.5 && t.saturation_fraction <= 1.0, "thresholds.saturation_fraction",
+          t.saturation_fraction, "must be in (0.5, 1]");
+  require(std::isfinite(t.saturation_window_s) && t.saturation_window_s > 0.0 && t.saturation_window_s <= 10.0,
+          "thresholds.saturation_window_s", t.saturation_window_s, "must be in (0, 10] s");
+  require(t.saturation_alternations >= 2 && t.saturation_alternations <= kMaxAlternations,
+          "thresholds.saturation_alternations", t.saturation_alternations,
+          "must be 2.." + std::to_string(kMaxAlternations));
   // On process start: Disarmed and 0 V, whatever the hardware held before (OutputStage wrote 0).
   amps.release_emergency();
 }
@@ -127,6 +143,7 @@ CommandResult Supervisor::reset(const std::string& reason) {
   out_.amplifiers().release_emergency();
   latched_ = FaultInfo{};
   for (auto& c : counters_) c.fill(0);
+  reset_limit_cycle_checks();
   SafetyEvent e;
   e.kind = SafetyEvent::Kind::kReset;
   e.tick = tick_;
@@ -159,6 +176,12 @@ CommandResult Supervisor::set_limits(std::size_t ch, const ChannelLimits& l) {
   out_.set_limits(ch, l);
   emit(e);
   return CommandResult::accepted();
+}
+
+void Supervisor::reset_limit_cycle_checks() {
+  err_head_ = err_len_ = 0;
+  err_sum_ = err2_sum_ = 0.0;
+  pairs_ = {};
 }
 
 bool Supervisor::persistent(std::size_t code, int channel, bool condition, int ticks_needed, bool relevant) {
@@ -283,6 +306,79 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
                  state_ == SupervisorState::kRunning && in.tracking_active && in.tracking_error_mm > t.tracking_error_mm,
                  per_s(t.tracking_persist_s)))
     latch(FaultCode::kTrackingError, -1, in.tracking_error_mm, t.tracking_error_mm, in);
+  // Limit cycles: the check above wants 2 s in a row and an oscillation resets it every swing.
+  // (1) How much the tracking error swings: its standard deviation over a sliding window, while
+  // Running and tracking. A steady error has none (the check above owns that); a limit cycle
+  // swings the error between ~0 and its amplitude on every half period. The window restarts
+  // whenever tracking stops, so a run's start is never judged on the previous one. An estimate
+  // outside its training range is not a measurement: its ticks are left out (estimator_range
+  // covers them), and so are non-finite errors.
+  const bool tracking = state_ == SupervisorState::kRunning && in.tracking_active;
+  const bool measured = std::isfinite(in.tracking_error_mm) && (!in.estimator_in_use || in.estimate_in_range);
+  if (!tracking) {
+    err_head_ = err_len_ = 0;
+    err_sum_ = err2_sum_ = 0.0;
+  } else if (measured) {
+    const std::size_t window = std::min(kMaxWindowTicks, static_cast<std::size_t>(per_s(t.oscillation_window_s)));
+    auto& ring = *err_ring_;
+    if (err_len_ == window) {
+      const double old = ring[(err_head_ + kMaxWindowTicks - window) % kMaxWindowTicks];
+      err_sum_ -= old;
+      err2_sum_ -= old * old;
+      --err_len_;
+    }
+    const double e = in.tracking_error_mm;
+    ring[err_head_] = e;
+    err_head_ = (err_head_ + 1) % kMaxWindowTicks;
+    ++err_len_;
+    err_sum_ += e;
+    err2_sum_ += e * e;
+    if (err_len_ == window) {  // judged on a full window only
+      const double n = static_cast<double>(window), mean = err_sum_ / n;
+      const double swing = std::sqrt(std::max(0.0, err2_sum_ / n - mean * mean));
+      peaks_.window_swing_mm = std::max(peaks_.window_swing_mm, swing);
+      if (swing > t.oscillation_swing_mm) {
+        active_.set(idx(FaultCode::kOscillation));
+        latch(FaultCode::kOscillation, -1, swing, t.oscillation_swing_mm, in);
+      }
+    }
+  }
+  // (2) Antagonists trading places at the limit: one of a pair at the limit, then the other, N
+  // times within the window. The commands are this supervisor's own (last tick's output).
+  if (hv) {
+    const std::uint64_t window_ticks = static_cast<std::uint64_t>(std::max(1, per_s(t.saturation_window_s)));
+    for (std::size_t p = 0; p < pairs_.size(); ++p) {
+      const std::size_t a = 2 * p, b = 2 * p + 1;
+      const auto& lim = out_.config().channel;
+      const bool a_at = out_.commanded_kV()[a] >= t.saturation_fraction * lim[a].limit_kV;
+      const bool b_at = out_.commanded_kV()[b] >= t.saturation_fraction * lim[b].limit_kV;
+      const int side = a_at && !b_at ? 1 : (b_at && !a_at ? -1 : 0);
+      auto& pr = pairs_[p];
+      if (side != 0 && side != pr.side) {
+        if (pr.side != 0) {
+          pr.flips[pr.head] = in.tick;
+          pr.head = (pr.head + 1) % kMaxAlternations;
+          pr.count = std::min<std::size_t>(pr.count + 1, kMaxAlternations);
+        }
+        pr.side = side;
+      }
+      std::size_t in_window = 0;  // alternations within the window, newest first
+      while (in_window < pr.count &&
+             in.tick - pr.flips[(pr.head + kMaxAlternations - 1 - in_window) % kMaxAlternations] < window_ticks)
+        ++in_window;
+      peaks_.alternations = std::max(peaks_.alternations, static_cast<int>(in_window));
+      const auto n = static_cast<std::size_t>(t.saturation_alternations);
+      if (pr.count >= n) {
+        const std::uint64_t nth = pr.flips[(pr.head + kMaxAlternations - n) % kMaxAlternations];
+        if (in.tick - nth < window_ticks) {
+          active_.set(idx(FaultCode::kSaturation));
+          latch(FaultCode::kSaturation, static_cast<int>(a), static_cast<double>(n), t.saturation_window_s, in);
+        }
+      }
+    }
+  } else {
+    pairs_ = {};
+  }
   for (std::size_t c = 0; c < kNumChannels; ++c)
     if (persistent(idx(FaultCode::kAmplifierFault), static_cast<int>(c), in.amplifier_fault[c], 1))
       latch(FaultCode::kAmplifierFault, static_cast<int>(c), 1.0, 0.0, in);

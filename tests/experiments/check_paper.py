@@ -58,6 +58,16 @@ def main(binary):
     check(os_s <= 1.7, f"ours, star, self-sensing: {os_s:.3f} mm (<= 1.7)")
     check(os_l / om_l <= 1.15, f"ours, lemniscate: self-sensing / mocap = {os_l / om_l:.3f} (<= 1.15)")
     check(os_s / om_s <= 1.15, f"ours, star: self-sensing / mocap = {os_s / om_s:.3f} (<= 1.15)")
+    # The limit-cycle checks (issue 11, item 4) must never trip on the paper's normal runs; their
+    # peaks against the bounds of config/sim-rig.yaml show the margin.
+    for r in d["tracking"]:
+        name = f"{r['trajectory']}, {r['feedback']}, {r['controller']}"
+        check(r["fault"] == "none", f"{name}: no fault latched ({r['fault']})")
+        check(r["peak_window_swing_mm"] < 15.0,
+              f"{name}: peak 1 s standard deviation of the tracking error {r['peak_window_swing_mm']:.2f} mm "
+              "(< 15, oscillation_swing_mm)")
+        check(r["peak_alternations"] < 3,
+              f"{name}: antagonist alternations at the limit in 1 s: {r['peak_alternations']} (< 3)")
     print(f"{len(failures) == 0 and 'all' or 'some'} checks: {len(failures)} failed")
     return 1 if failures else 0
 

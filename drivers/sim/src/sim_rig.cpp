@@ -110,6 +110,8 @@ SimRig::SimRig(const SimRigParams& params)
           s.sample_rate_Hz, "must be a whole multiple of control_rate_Hz");
   require(p_.substeps_per_tick >= 1 && static_cast<long>(std::lround(block)) % p_.substeps_per_tick == 0,
           "substeps_per_tick", p_.substeps_per_tick, "must divide the block size");
+  for (const auto& h : p_.hasel)
+    require(std::isfinite(h.extra_lag_s) && h.extra_lag_s >= 0.0, "hasel.extra_lag_s", h.extra_lag_s, "must be >= 0");
   require(s.adc_bits >= 8 && s.adc_bits <= 16, "sensing.adc_bits", s.adc_bits, "must be 8..16");
 
   const auto& j = p_.joint;

@@ -120,7 +120,9 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
       only_keys(t, p, {"deadline_misses_to_fault", "watchdog_stale_s", "daq_failures_to_fault", "daq_stale_ticks",
                        "sensing_open_fraction", "sensing_rail_V", "sensing_short_V", "sensing_persist_ticks",
                        "sensing_model_tolerance_V", "sensing_model_persist_s", "sensing_model_min_kV", "mocap_lost_s",
-                       "estimator_range_persist_s", "tracking_error_mm", "tracking_persist_s", "arming_ticks"});
+                       "estimator_range_persist_s", "tracking_error_mm", "tracking_persist_s", "arming_ticks",
+                       "oscillation_window_s", "oscillation_swing_mm", "saturation_fraction", "saturation_window_s",
+                       "saturation_alternations"});
       auto integer = [&](const char* k, int lo, int hi, int& v) {
         v = static_cast<int>(number(t[k], p + "." + k, lo, hi, v));
         require(std::floor(v) == v, p + "." + k, v, "must be a whole number");
@@ -141,6 +143,12 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
       th.tracking_error_mm = number(t["tracking_error_mm"], p + ".tracking_error_mm", 0.1, 500.0, th.tracking_error_mm);
       th.tracking_persist_s = number(t["tracking_persist_s"], p + ".tracking_persist_s", 0.005, 60.0, th.tracking_persist_s);
       integer("arming_ticks", 1, 10000, th.arming_ticks);
+      // The limit-cycle checks (the supervisor validates them again against its own bounds).
+      th.oscillation_window_s = number(t["oscillation_window_s"], p + ".oscillation_window_s", 0.05, 10.0, th.oscillation_window_s);
+      th.oscillation_swing_mm = number(t["oscillation_swing_mm"], p + ".oscillation_swing_mm", 0.1, 500.0, th.oscillation_swing_mm);
+      th.saturation_fraction = number(t["saturation_fraction"], p + ".saturation_fraction", 0.51, 1.0, th.saturation_fraction);
+      th.saturation_window_s = number(t["saturation_window_s"], p + ".saturation_window_s", 0.05, 10.0, th.saturation_window_s);
+      integer("saturation_alternations", 2, 32, th.saturation_alternations);
     }
     c.discharge_rate_kV_per_s = number(s["discharge_rate_kV_per_s"], "safety.discharge_rate_kV_per_s", 0.1, 1000.0,
                                        c.discharge_rate_kV_per_s);

@@ -102,6 +102,8 @@ struct TrackResult {
   std::string csv_path;
   std::string fault = "none";   ///< the supervisor's latched fault at the end, if any
   double fault_t_s = 0;
+  double peak_window_swing_mm = 0;  ///< the oscillation check's peak: the error's standard deviation over a window
+  int peak_alternations = 0;      ///< the saturation check's most alternations in one window
 };
 /// Runs one combination. With `log`, appends (paper front-end features, mocap angles) of every tick.
 TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, const std::string& trajectory,

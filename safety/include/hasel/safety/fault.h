@@ -33,8 +33,10 @@ enum class FaultCode : std::uint8_t {
   kDeadman,            ///< the command lease's heartbeat was missed
   kInterlockOpen,      ///< the HV interlock opened while HV was allowed
   kEStop,              ///< an emergency stop
+  kOscillation,        ///< RMS tracking error over a window above its bound: a limit cycle
+  kSaturation,         ///< antagonists alternating at the output limit: a bang-bang limit cycle
 };
-inline constexpr std::size_t kNumFaultCodes = 23;
+inline constexpr std::size_t kNumFaultCodes = 25;
 
 std::string_view to_string(FaultCode c);
 

@@ -40,6 +40,12 @@ struct SafetyThresholds {
   double estimator_range_persist_s = 0.5; ///< estimator inputs out of range this long
   double tracking_error_mm = 40.0;        ///< tracking error above this (a runaway, not a slow controller) ...
   double tracking_persist_s = 2.0;        ///< ... for this long
+  /// The tracking check above resets on every swing of a limit cycle; these two do not.
+  double oscillation_window_s = 1.0;      ///< the tracking error's standard deviation over this window ...
+  double oscillation_swing_mm = 15.0;     ///< ... above this, while Running: a limit cycle
+  double saturation_fraction = 0.95;      ///< a channel "at the limit": command >= this x its limit_kV
+  double saturation_window_s = 1.0;       ///< antagonists trading places at the limit ...
+  int saturation_alternations = 3;        ///< ... this many times within the window (3 Hz: 6 a second)
   int arming_ticks = 10;                  ///< Arming: consecutive good ticks before Armed
 };
 
@@ -129,6 +135,12 @@ class Supervisor {
   /// Conditions true on the last tick.
   const std::bitset<kNumFaultCodes>& active_conditions() const { return active_; }
   const SupervisorConfig& config() const { return cfg_; }
+  /// The limit-cycle checks' peaks since construction (how close a run came to their bounds).
+  struct LimitCyclePeaks {
+    double window_swing_mm = 0.0;  ///< highest full-window standard deviation of the tracking error
+    int alternations = 0;        ///< most antagonist alternations at the limit within one window
+  };
+  const LimitCyclePeaks& limit_cycle_peaks() const { return peaks_; }
 
   /// Consumer side (a non-real-time thread): fault records and events, oldest first.
   bool pop_fault(FaultRecord& out);
@@ -160,6 +172,22 @@ class Supervisor {
   std::uint64_t last_first_sample_ = 0;
   PerChannel lagged_cmd_kV_{};
   std::uint64_t tick_ = 0;
+  // The oscillation check's window of tracking errors, preallocated (kMaxWindowTicks).
+  static constexpr std::size_t kMaxWindowTicks = 2000;  ///< 10 s at 200 Hz
+  std::unique_ptr<std::array<double, kMaxWindowTicks>> err_ring_;
+  std::size_t err_head_ = 0, err_len_ = 0;
+  double err_sum_ = 0.0, err2_sum_ = 0.0;
+  // The saturation check: per antagonist pair, which side was last at the limit and the ticks of
+  // its last side changes (a ring of kMaxAlternations).
+  static constexpr int kMaxAlternations = 32;
+  struct PairAtLimit {
+    int side = 0;  ///< +1: the first of the pair at the limit, -1: the second, 0: neither yet
+    std::array<std::uint64_t, kMaxAlternations> flips{};
+    std::size_t head = 0, count = 0;
+  };
+  std::array<PairAtLimit, 2> pairs_{};
+  LimitCyclePeaks peaks_;
+  void reset_limit_cycle_checks();
   // Black box ring, preallocated.
   std::unique_ptr<std::array<BlackBoxEntry, kBlackBoxTicks>> ring_;
   std::size_t ring_head_ = 0, ring_len_ = 0;

@@ -33,6 +33,11 @@ class HaselActuator {
 
   /// Advances the zipping state toward the applied voltage (exact first-order discretization).
   void step(double applied_kV, double dt_s) {
+    // An injected extra hydraulic lag (HaselParams::extra_lag_s) filters the voltage first.
+    if (p_.extra_lag_s > 0.0) {
+      V_slow_kV_ = applied_kV + (V_slow_kV_ - applied_kV) * std::exp(-dt_s / p_.extra_lag_s);
+      applied_kV = V_slow_kV_;
+    }
     const double a = std::exp(-dt_s / p_.tau_s);
     V_eff_kV_ = applied_kV + (V_eff_kV_ - applied_kV) * a;
     const double target = p_.retention_fraction * std::min(1.0, std::max(0.0, V_eff_kV_) / 5.0);
@@ -46,11 +51,12 @@ class HaselActuator {
   double zip_fraction() const { return q_free_mm(drive_kV()) / (p_.q_free_5kV_mm * 1.25); }
 
   const HaselParams& params() const { return p_; }
-  void reset() { V_eff_kV_ = 0.0; retention_ = 0.0; }
+  void reset() { V_eff_kV_ = 0.0; V_slow_kV_ = 0.0; retention_ = 0.0; }
 
  private:
   HaselParams p_;
   double V_eff_kV_ = 0.0;
+  double V_slow_kV_ = 0.0;  ///< the extra lag's state (unused when extra_lag_s is 0)
   double retention_ = 0.0;
 };
 

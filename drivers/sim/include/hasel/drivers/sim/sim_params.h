@@ -35,6 +35,10 @@ struct HaselParams {
   double V_half_kV = 2.5;        ///< [A] q_free(V) ~ V^2/(V^2+V_half^2): zipping saturates near 5 kV
   double tau_s = 0.010;          ///< [A] hydraulic (oil flow) first-order lag of the zipping state
                                  ///<     (Peano-HASELs respond within tens of ms)
+  double extra_lag_s = 0.0;      ///< [A] a perturbation, not the paper's plant (0 there): a second
+                                 ///<     first-order hydraulic lag in series, a slower but still
+                                 ///<     plausible HASEL (thicker oil, narrower channels). The
+                                 ///<     oscillation check's test injects 25 ms (issue 11, item 4)
   double k_stretch_N_per_mm = 40.0;  ///< [A] stiffness past the flat state (BOPP film + tendon)
   double damping_N_s_per_mm = 0.004; ///< [A] viscous loss of the oil moving between pouches
   double active_length_mm = 130.0;   ///< [P] "System Design": 6 pouches; 8.45 mm / 0.065 = 130 mm

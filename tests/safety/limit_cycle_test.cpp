@@ -1,0 +1,152 @@
+// Limit cycles (issue 11, item 4). With a 25 ms hydraulic lag added to every HASEL, our controller
+// on mocap falls into a large limit cycle. The tracking check (40 mm for 2 s in a row) resets on
+// every swing; the oscillation check (the error's standard deviation over a window) and the
+// saturation check (antagonists trading places at the limit) must latch it within 1 s. All in
+// virtual time.
+#include <gtest/gtest.h>
+
+#include <array>
+#include <cmath>
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <numbers>
+
+#include "hasel/common/error.h"
+#include "hasel/experiments/protocol.h"
+#include "hasel/safety/supervisor.h"
+#include "support/fake_amplifiers.h"
+
+namespace {
+using namespace hasel;
+using safety::FaultCode;
+using safety::SupervisorState;
+
+struct Rig {
+  Rig() : sup(amps, [] { safety::SupervisorConfig c; for (auto& ch : c.output.channel) ch = {5.5, 1000.0}; return c; }()) {}
+  safety::TickInputs healthy() {
+    safety::TickInputs in;
+    in.tick = t;
+    in.t_s = 0.005 * static_cast<double>(t);
+    in.first_sample = 1000 * t;
+    in.num_samples = in.expected_samples = 1000;
+    in.sensing_V = {3, 3, 3, 3};
+    in.tracking_active = true;
+    return in;
+  }
+  void tick(const PerChannel& req, const safety::TickInputs& in) { sup.tick(req, in); ++t; }
+  void run() {
+    ASSERT_TRUE(sup.arm(false, false).ok);
+    while (sup.state() == SupervisorState::kArming) tick({}, healthy());
+    ASSERT_TRUE(sup.start_running().ok);
+  }
+  test_support::FakeAmplifiers amps;
+  safety::Supervisor sup;
+  std::uint64_t t = 0;
+};
+
+TEST(LimitCycle, SwingingTrackingErrorLatchesOscillationWithinOneSecond) {
+  // A 3 Hz swing of 0..100 mm: above 40 mm for a quarter second at a time, so the 2 s tracking check
+  // never trips; its standard deviation over 1 s is ~31 mm.
+  Rig r;
+  r.run();
+  int ticks = 0;
+  for (; ticks < 2000 && r.sup.state() == SupervisorState::kRunning; ++ticks) {
+    auto in = r.healthy();
+    in.tracking_error_mm = 100.0 * std::abs(std::sin(std::numbers::pi * 3.0 * 0.005 * ticks));
+    r.tick({2, 2, 2, 2}, in);
+  }
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kOscillation) << "state " << to_string(r.sup.state()) << " after "
+                                                            << ticks << " ticks";
+  EXPECT_LE(ticks, 200) << "latched after " << ticks * 0.005 << " s";
+  EXPECT_GT(r.sup.latched().value, r.sup.config().thresholds.oscillation_swing_mm);
+  // The cause is gone once the run is (state Fault: nothing tracks), so a reset is accepted.
+  r.tick({}, r.healthy());
+  EXPECT_TRUE(r.sup.reset("test").ok);
+}
+
+TEST(LimitCycle, SteadyErrorAndAShortTransientDoNotLatch) {
+  Rig r;
+  r.run();
+  for (int k = 0; k < 2000; ++k) {
+    auto in = r.healthy();
+    // 30 mm steady (the tracking check's business, below its bound), plus one 0.1 s excursion to
+    // 70 mm: the standard deviation over 1 s peaks at 12 mm.
+    in.tracking_error_mm = (k > 1000 && k < 1020) ? 70.0 : 30.0;
+    r.tick({2, 2, 2, 2}, in);
+  }
+  EXPECT_EQ(r.sup.state(), SupervisorState::kRunning) << to_string(r.sup.latched().code);
+}
+
+TEST(LimitCycle, AntagonistsAlternatingAtTheLimitLatchSaturationWithinOneSecond) {
+  Rig r;
+  r.run();
+  int ticks = 0;
+  for (; ticks < 2000 && r.sup.state() == SupervisorState::kRunning; ++ticks) {
+    const bool first = std::sin(2.0 * std::numbers::pi * 3.0 * 0.005 * ticks) > 0.0;  // 3 Hz bang-bang
+    auto in = r.healthy();
+    r.tick(first ? PerChannel{5.5, 0, 2, 2} : PerChannel{0, 5.5, 2, 2}, in);
+  }
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kSaturation) << "state " << to_string(r.sup.state());
+  EXPECT_EQ(r.sup.latched().channel, 0);  // the phi pair
+  EXPECT_LE(ticks, 200) << "latched after " << ticks * 0.005 << " s";
+}
+
+TEST(LimitCycle, OneSideHeldAtTheLimitIsNotAnAlternation) {
+  Rig r;
+  r.run();
+  for (int k = 0; k < 1000; ++k) r.tick({5.5, 0, 2, 2}, r.healthy());
+  EXPECT_EQ(r.sup.state(), SupervisorState::kRunning) << to_string(r.sup.latched().code);
+}
+
+TEST(LimitCycle, ThresholdsAreValidatedAtConfiguration) {
+  test_support::FakeAmplifiers amps;
+  auto bad = [&](auto edit) {
+    safety::SupervisorConfig c;
+    edit(c.thresholds);
+    EXPECT_THROW(safety::Supervisor(amps, c), InvalidArgument);
+  };
+  bad([](safety::SafetyThresholds& t) { t.oscillation_window_s = 0.0; });
+  bad([](safety::SafetyThresholds& t) { t.oscillation_window_s = 60.0; });
+  bad([](safety::SafetyThresholds& t) { t.oscillation_swing_mm = -1.0; });
+  bad([](safety::SafetyThresholds& t) { t.oscillation_swing_mm = std::nan(""); });
+  bad([](safety::SafetyThresholds& t) { t.saturation_fraction = 1.5; });
+  bad([](safety::SafetyThresholds& t) { t.saturation_window_s = 0.0; });
+  bad([](safety::SafetyThresholds& t) { t.saturation_alternations = 1; });
+  bad([](safety::SafetyThresholds& t) { t.saturation_alternations = 1000; });
+}
+
+// The loop in virtual time on the perturbed plant: calibrated on the paper's plant, then run on
+// HASELs that got slower, with a 25 ms extra hydraulic lag (drivers/sim HaselParams::extra_lag_s),
+// ff-pi on mocap, the lemniscate. The
+// onset is the first tick whose true tip error exceeds the tracking check's 40 mm (from the CSV).
+TEST(LimitCycle, LaggedPlantLimitCycleLatchesWithinOneSecondOfItsOnset) {
+  auto cfg = experiments::default_protocol_config(1);
+  const auto cal = experiments::run_calibration(cfg);
+  for (auto& h : cfg.rig.hasel) h.extra_lag_s = 0.025;
+  cfg.out_dir = ::testing::TempDir() + "limit_cycle_run";
+  const auto r = experiments::run_track(cfg, cal, "lemniscate", rig::Feedback::kMocap, experiments::ControllerKind::kFfPi, 300);
+  ASSERT_TRUE(r.fault == "oscillation" || r.fault == "saturation")
+      << "latched " << r.fault << " at " << r.fault_t_s << " s; RMSE " << r.rmse_mm << " mm, max error " << r.max_error_mm
+      << " mm";
+  std::ifstream csv(r.csv_path);
+  ASSERT_TRUE(csv) << r.csv_path;
+  std::string line;
+  std::getline(csv, line);  // header: t_s, measured, ref xyz, est xyz, true xyz, ...
+  double first_t = 0, onset_t = 0;
+  bool first = true, onset = false;
+  while (std::getline(csv, line) && !onset) {
+    std::array<double, 11> v{};
+    std::stringstream ss(line);
+    for (auto& x : v) { ss >> x; ss.ignore(1); }
+    if (first) first_t = v[0], first = false;
+    const double e = std::hypot(v[2] - v[8], v[3] - v[9], v[4] - v[10]);
+    if (e > cfg.supervisor.thresholds.tracking_error_mm) onset_t = v[0], onset = true;
+  }
+  ASSERT_TRUE(onset) << "the true error never exceeded the bound";
+  const double latch_t = r.fault_t_s + first_t;  // the CSV's time is trajectory time less the measured start
+  EXPECT_GE(latch_t, onset_t) << "latched before the arm left the bound: a false trip";
+  EXPECT_LE(latch_t - onset_t, 1.0) << "onset at " << onset_t << " s, latched at " << latch_t << " s";
+}
+
+}  // namespace
