@@ -226,6 +226,8 @@ OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   return res;
 }
 
+constexpr double kRestPhase_s = 3.0;  // calibration phase R: the rest pose at 0 V
+
 CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   CalibrationResult res;
   const double tick = cfg.loop.tick_s, l_m = cfg.loop.l_m_mm;
@@ -306,6 +308,29 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     const auto traj = control::make_waypoints(l_m, w);
     run(s, *traj, ff, nullptr);
   }
+  // R: the rest pose at 0 V, the arm hanging on slack tendons. Every fault ends here and every
+  // run starts here, so the lock-in model's valid region must include it (issue 11, item 5):
+  // outside its training range the estimate at rest would be flagged out of range for good.
+  std::vector<estimation::Sample> rest_samples;
+  {
+    Stack s(cfg, 204);
+    OpenLoopController zero([](double) { return PerChannel{}; });
+    const auto hold = control::make_hold(l_m, 0, 0, kRestPhase_s);
+    s.loop.set_front_end(&s.paper_fe);
+    s.loop.set_aux_front_end(&s.lockin_fe);
+    s.loop.set_feedback(rig::Feedback::kMocap);
+    s.arm_and_start(false, false);
+    s.loop.set_trajectory(hold.get());
+    s.loop.set_controller(&zero);
+    rig::TickRecord rec;
+    const std::size_t n = ticks_for(kRestPhase_s, tick);
+    for (std::size_t k = 0; k < n; ++k) {
+      s.loop.tick(rec);
+      if (static_cast<double>(k) * tick >= 0.2 && rec.mocap_valid)
+        rest_samples.push_back({rec.sensing_aux_V, rec.phi_mocap_rad, rec.theta_mocap_rad});
+    }
+    res.simulated_s += static_cast<double>(n) * tick;
+  }
   // Phase A is open loop (nullptr too) but drives muscles in ways no controller does; keep the
   // expectation to the closed-loop phases C and D, recorded after A and B.
   expectation_samples.erase(expectation_samples.begin(),
@@ -314,12 +339,13 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   paper_samples.resize(paper_count);  // the paper's model: A and B only
   res.paper_training = paper_samples;
   lockin_samples.erase(lockin_samples.begin(), lockin_samples.begin() + static_cast<long>(paper_count));  // ours: C, D
+  lockin_samples.insert(lockin_samples.end(), rest_samples.begin(), rest_samples.end());  // and R
 
   estimation::FitOptions opt;
   opt.sample_period_s = tick;
   opt.seed = cfg.rig.seed;
   estimation::Provenance prov{"shoulder-sim calibrate", "paper", "paper model: A open-loop raised cosines 40 s + B PID spiral 40 s; "
-                              "lock-in model: C ff-pi random waypoints 62 s + D ff-pi spiral 40 s and 40 random hops 4 s apart 164 s", res.simulated_s, cfg.rig.seed, cfg.software_version};
+                              "lock-in model: C ff-pi random waypoints 62 s + D ff-pi spiral 40 s and 40 random hops 4 s apart 164 s + R rest at 0 V 3 s", res.simulated_s, cfg.rig.seed, cfg.software_version};
   res.paper_model = estimation::PolynomialModel::fit(paper_samples, opt, prov);
   prov.front_end = "lock-in";
   // Ours inverts eq. 1 before the polynomial; V_AC is the rig's excitation, as RMS.

@@ -299,7 +299,12 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
   const bool mocap_lost = in.mocap_in_use && in.mocap_age_s > t.mocap_lost_s;
   if (persistent(idx(FaultCode::kMocapLost), -1, mocap_lost, 1, hv || state_ == SupervisorState::kArming))
     latch(FaultCode::kMocapLost, -1, in.mocap_age_s, t.mocap_lost_s, in);
-  const bool out_of_range = in.estimator_in_use && !in.estimate_in_range;
+  // The estimator's range only matters while HV is on: at 0 V nothing moves, and an estimate
+  // outside its range at rest (a model trained without the rest pose) must not keep the fault
+  // from being reset into a state the rig can be armed from. So the condition is evaluated only
+  // while a channel is commanded above 0 V (a reset waits for the ramp-down to finish).
+  const bool hv_on = std::any_of(out_.commanded_kV().begin(), out_.commanded_kV().end(), [](double v) { return v > 0.0; });
+  const bool out_of_range = in.estimator_in_use && !in.estimate_in_range && hv_on;
   if (persistent(idx(FaultCode::kEstimatorRange), -1, out_of_range, per_s(t.estimator_range_persist_s), hv))
     latch(FaultCode::kEstimatorRange, -1, 0.0, t.estimator_range_persist_s, in);
   if (persistent(idx(FaultCode::kTrackingError), -1,
