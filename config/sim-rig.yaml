@@ -13,9 +13,12 @@ safety:
     phi2:   {limit_kV: 5.5, slew_kV_per_s: 100}
     theta1: {limit_kV: 5.5, slew_kV_per_s: 100}
     theta2: {limit_kV: 5.5, slew_kV_per_s: 100}
+  timing_profile: standard      # standard (stock kernel) | strict (PREEMPT_RT host): the late-tick
+                                #   budget and the watchdog's freeze bound (docs/SAFETY.md). standard:
+                                #   10 late ticks in a row or 40 in 1 s fault, 50 ms freeze bound;
+                                #   strict: 3, 10 and 20 ms. Keys below override the profile's:
   thresholds:                   # docs/SAFETY.md: every check, its response and its test
-    deadline_misses_to_fault: 3     # one missed tick: hold and count; 3 in a row: fault
-    watchdog_stale_s: 0.020         # independent watchdog: heartbeat age that zeroes the outputs
+    # deadline_misses_to_fault, deadline_window_s, deadline_misses_in_window, watchdog_stale_s
     daq_failures_to_fault: 2        # read errors or timeouts in a row (one: hold the last request)
     daq_stale_ticks: 2              # the sample counter may stand still this many ticks
     sensing_open_fraction: 0.95     # V_H above this fraction of V_AC (rms): open circuit

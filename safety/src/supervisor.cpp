@@ -15,6 +15,21 @@ constexpr std::size_t idx(FaultCode c) { return static_cast<std::size_t>(c); }
 constexpr int kNoChannel = static_cast<int>(kNumChannels);  // counter slot for rig-wide checks
 }  // namespace
 
+std::string_view to_string(TimingProfile p) { return p == TimingProfile::kStrict ? "strict" : "standard"; }
+
+void apply_timing_profile(SafetyThresholds& t, TimingProfile p) {
+  t.deadline_window_s = 1.0;
+  if (p == TimingProfile::kStrict) {
+    t.deadline_misses_to_fault = 3;
+    t.deadline_misses_in_window = 10;
+    t.watchdog_stale_s = 0.020;
+  } else {
+    t.deadline_misses_to_fault = 10;
+    t.deadline_misses_in_window = 40;
+    t.watchdog_stale_s = 0.050;
+  }
+}
+
 std::string_view to_string(SupervisorState s) {
   switch (s) {
     case SupervisorState::kDisarmed: return "disarmed";
@@ -39,6 +54,13 @@ Supervisor::Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& 
           cfg.discharge_rate_kV_per_s, "must be positive");
   const auto& t = cfg.thresholds;
   require(t.deadline_misses_to_fault >= 1, "thresholds.deadline_misses_to_fault", t.deadline_misses_to_fault, "must be >= 1");
+  require(std::isfinite(t.deadline_window_s) && t.deadline_window_s > 0.0 && t.deadline_window_s <= 10.0,
+          "thresholds.deadline_window_s", t.deadline_window_s, "must be in (0, 10] s");
+  require(t.deadline_misses_in_window >= 1 && t.deadline_misses_in_window <= kMaxLateInWindow,
+          "thresholds.deadline_misses_in_window", t.deadline_misses_in_window,
+          "must be 1.." + std::to_string(kMaxLateInWindow));
+  require(std::isfinite(t.watchdog_stale_s) && t.watchdog_stale_s > 0.0, "thresholds.watchdog_stale_s",
+          t.watchdog_stale_s, "must be positive");
   require(t.daq_failures_to_fault >= 1, "thresholds.daq_failures_to_fault", t.daq_failures_to_fault, "must be >= 1");
   require(t.sensing_persist_ticks >= 1, "thresholds.sensing_persist_ticks", t.sensing_persist_ticks, "must be >= 1");
   require(t.sensing_open_fraction > 0.5 && t.sensing_open_fraction < 1.0, "thresholds.sensing_open_fraction",
@@ -144,6 +166,7 @@ CommandResult Supervisor::reset(const std::string& reason) {
   latched_ = FaultInfo{};
   for (auto& c : counters_) c.fill(0);
   reset_limit_cycle_checks();
+  late_count_ = 0;
   SafetyEvent e;
   e.kind = SafetyEvent::Kind::kReset;
   e.tick = tick_;
@@ -231,13 +254,38 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
   const auto per_s = [&](double s) { return std::max(1, static_cast<int>(std::ceil(s / in.tick_s - 1e-9))); };
 
   // The independent watchdog already zeroed the outputs; make it a latched fault.
+  const bool at_rest = state_ == SupervisorState::kDisarmed &&
+                       std::all_of(out_.commanded_kV().begin(), out_.commanded_kV().end(), [](double v) { return v == 0.0; });
   if (watchdog_ != nullptr && watchdog_->tripped()) {
-    active_.set(idx(FaultCode::kWatchdog));
-    latch(FaultCode::kWatchdog, -1, std::chrono::duration<double>(watchdog_->trip_age()).count(), t.watchdog_stale_s, in);
+    if (at_rest) {
+      // Disarmed at 0 V a stall puts nothing at risk: count it, rearm the watchdog and lift the
+      // enable line it dropped (the outputs are 0 and Disarmed keeps them there). Graded, not latched.
+      ++timing_.watchdog_trips_at_rest;
+      watchdog_->rearm();
+      out_.amplifiers().release_emergency();
+    } else {
+      active_.set(idx(FaultCode::kWatchdog));
+      latch(FaultCode::kWatchdog, -1, std::chrono::duration<double>(watchdog_->trip_age()).count(), t.watchdog_stale_s, in);
+    }
   }
-  // Loop deadline: one miss holds; N in a row fault.
+  // Loop deadline, graded: a late tick holds its outputs (tick()) and is counted; the fault comes
+  // from the budget: N late ticks in a row, or M within the window. Counted only with HV on.
+  if (in.deadline_missed) ++timing_.late_ticks;
   if (persistent(idx(FaultCode::kLoopDeadline), -1, in.deadline_missed, t.deadline_misses_to_fault, hv))
     latch(FaultCode::kLoopDeadline, -1, counters_[idx(FaultCode::kLoopDeadline)][kNoChannel], t.deadline_misses_to_fault, in);
+  if (!hv) {
+    late_count_ = 0;
+  } else if (in.deadline_missed) {
+    late_ticks_[late_head_] = in.tick;
+    late_head_ = (late_head_ + 1) % kMaxLateInWindow;
+    late_count_ = std::min<std::size_t>(late_count_ + 1, kMaxLateInWindow);
+    const auto m = static_cast<std::size_t>(t.deadline_misses_in_window);
+    const auto window_ticks = static_cast<std::uint64_t>(per_s(t.deadline_window_s));
+    if (late_count_ >= m && in.tick - late_ticks_[(late_head_ + kMaxLateInWindow - m) % kMaxLateInWindow] < window_ticks) {
+      active_.set(idx(FaultCode::kLoopDeadline));
+      latch(FaultCode::kLoopDeadline, -1, static_cast<double>(m), t.deadline_window_s, in);
+    }
+  }
   // DAQ.
   if (persistent(idx(FaultCode::kDaqError), -1, in.daq == drivers::DaqStatus::kError, t.daq_failures_to_fault))
     latch(FaultCode::kDaqError, -1, t.daq_failures_to_fault, t.daq_failures_to_fault, in);
@@ -433,8 +481,11 @@ OutputReport Supervisor::tick(const PerChannel& request_kV, const TickInputs& in
   OutputReport rep;
   switch (state_) {
     case SupervisorState::kArmed:
-    case SupervisorState::kRunning:
-      rep = out_.apply(request_kV, true);
+    case SupervisorState::kRunning: {
+      // A late tick holds the outputs: the controller's request was computed off its period,
+      // and the held value is inside every limit. The budget above decides when it is a fault.
+      const PerChannel held = out_.commanded_kV();
+      rep = out_.apply(in.deadline_missed ? held : request_kV, true);
       if (rep.any_fault()) {
         for (std::size_t c = 0; c < kNumChannels; ++c) {
           if (rep.non_finite[c]) latch(FaultCode::kNonFiniteRequest, static_cast<int>(c), request_kV[c], 0.0, in);
@@ -445,6 +496,7 @@ OutputReport Supervisor::tick(const PerChannel& request_kV, const TickInputs& in
         rep = out_.apply(PerChannel{}, false);
       }
       break;
+    }
     case SupervisorState::kStopping: {
       rep = out_.ramp_down(cfg_.discharge_rate_kV_per_s);
       if (std::all_of(out_.commanded_kV().begin(), out_.commanded_kV().end(), [](double v) { return v == 0.0; }))

@@ -113,11 +113,18 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     }
   }
   if (const auto s = root["safety"]) {
-    only_keys(s, "safety", {"discharge_rate_kV_per_s", "channels", "thresholds"});
+    only_keys(s, "safety", {"discharge_rate_kV_per_s", "channels", "thresholds", "timing_profile"});
+    if (const auto tp = s["timing_profile"]) {
+      const auto name = string_at(tp, "safety.timing_profile", "standard");
+      if (name == "strict") c.timing_profile = safety::TimingProfile::kStrict;
+      else if (name == "standard") c.timing_profile = safety::TimingProfile::kStandard;
+      else throw InvalidArgument(field_message("safety.timing_profile", name, "expected standard or strict"));
+      safety::apply_timing_profile(c.thresholds, c.timing_profile);  // explicit keys below override
+    }
     if (const auto t = s["thresholds"]) {
       auto& th = c.thresholds;
       const std::string p = "safety.thresholds";
-      only_keys(t, p, {"deadline_misses_to_fault", "watchdog_stale_s", "daq_failures_to_fault", "daq_stale_ticks",
+      only_keys(t, p, {"deadline_misses_to_fault", "deadline_window_s", "deadline_misses_in_window", "watchdog_stale_s", "daq_failures_to_fault", "daq_stale_ticks",
                        "sensing_open_fraction", "sensing_rail_V", "sensing_short_V", "sensing_persist_ticks",
                        "sensing_model_tolerance_V", "sensing_model_persist_s", "sensing_model_min_kV", "mocap_lost_s",
                        "estimator_range_persist_s", "tracking_error_mm", "tracking_persist_s", "arming_ticks",
@@ -129,6 +136,8 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
       };
       integer("deadline_misses_to_fault", 1, 100, th.deadline_misses_to_fault);
       th.watchdog_stale_s = number(t["watchdog_stale_s"], p + ".watchdog_stale_s", 0.002, 1.0, th.watchdog_stale_s);
+      th.deadline_window_s = number(t["deadline_window_s"], p + ".deadline_window_s", 0.01, 10.0, th.deadline_window_s);
+      integer("deadline_misses_in_window", 1, 200, th.deadline_misses_in_window);
       integer("daq_failures_to_fault", 1, 100, th.daq_failures_to_fault);
       integer("daq_stale_ticks", 1, 100, th.daq_stale_ticks);
       th.sensing_open_fraction = number(t["sensing_open_fraction"], p + ".sensing_open_fraction", 0.51, 0.999, th.sensing_open_fraction);

@@ -23,10 +23,19 @@ namespace hasel::safety {
 enum class SupervisorState : std::uint8_t { kDisarmed, kArming, kArmed, kRunning, kStopping, kFault, kEStopped };
 std::string_view to_string(SupervisorState s);
 
-/// Each check's threshold. docs/SAFETY.md gives the response and the test of each.
+/// The timing bounds as a stated profile (docs/SAFETY.md says why each is safe).
+///   strict:   a PREEMPT_RT host: 3 late ticks in a row or 10 in 1 s fault; 20 ms hard freeze bound.
+///   standard: a stock kernel (the rig config's default): 10 in a row or 40 in 1 s; 50 ms freeze bound.
+enum class TimingProfile : std::uint8_t { kStrict, kStandard };
+std::string_view to_string(TimingProfile p);
+
+/// Each check's threshold. docs/SAFETY.md gives the response and the test of each. The timing
+/// defaults here are the strict profile's; `apply_timing_profile` sets either.
 struct SafetyThresholds {
-  int deadline_misses_to_fault = 3;       ///< one missed tick: hold and count; N in a row: fault
-  double watchdog_stale_s = 0.020;        ///< heartbeat age that trips the independent watchdog
+  int deadline_misses_to_fault = 3;       ///< one late tick: hold and count; N in a row: fault
+  double deadline_window_s = 1.0;         ///< ... or this many late ticks within this window:
+  int deadline_misses_in_window = 10;     ///<     a host that keeps the loop late, stall after stall
+  double watchdog_stale_s = 0.020;        ///< heartbeat age that trips the independent watchdog (the hard freeze bound)
   int daq_failures_to_fault = 2;          ///< consecutive read errors or timeouts (one: hold)
   int daq_stale_ticks = 2;                ///< ticks the sample counter may stand still
   double sensing_open_fraction = 0.95;    ///< V_H above this fraction of V_AC (rms): open
@@ -47,6 +56,15 @@ struct SafetyThresholds {
   double saturation_window_s = 1.0;       ///< antagonists trading places at the limit ...
   int saturation_alternations = 3;        ///< ... this many times within the window (3 Hz: 6 a second)
   int arming_ticks = 10;                  ///< Arming: consecutive good ticks before Armed
+};
+
+/// Sets the timing keys (deadline_*, watchdog_stale_s) of `t` to the profile's values.
+void apply_timing_profile(SafetyThresholds& t, TimingProfile p);
+
+/// Graded timing: what the loop's lateness cost without a fault (for GetInfo and the logs).
+struct TimingCounters {
+  std::uint64_t late_ticks = 0;               ///< ticks reported late (each held its outputs)
+  std::uint64_t watchdog_trips_at_rest = 0;   ///< watchdog trips while Disarmed at 0 V: counted, not latched
 };
 
 struct SupervisorConfig {
@@ -141,6 +159,8 @@ class Supervisor {
     int alternations = 0;        ///< most antagonist alternations at the limit within one window
   };
   const LimitCyclePeaks& limit_cycle_peaks() const { return peaks_; }
+  /// Late ticks and at-rest watchdog trips so far. Loop thread; copy out through the tick record.
+  const TimingCounters& timing_counters() const { return timing_; }
 
   /// Consumer side (a non-real-time thread): fault records and events, oldest first.
   bool pop_fault(FaultRecord& out);
@@ -187,6 +207,11 @@ class Supervisor {
   };
   std::array<PairAtLimit, 2> pairs_{};
   LimitCyclePeaks peaks_;
+  TimingCounters timing_;
+  // The late-tick budget: the ticks of the last late ticks (a ring of kMaxLateInWindow).
+  static constexpr int kMaxLateInWindow = 200;
+  std::array<std::uint64_t, kMaxLateInWindow> late_ticks_{};
+  std::size_t late_head_ = 0, late_count_ = 0;
   void reset_limit_cycle_checks();
   // Black box ring, preallocated.
   std::unique_ptr<std::array<BlackBoxEntry, kBlackBoxTicks>> ring_;

@@ -46,7 +46,14 @@ struct RigConfig {
   std::array<ChannelConfig, kNumChannels> channels{};
   control::FfPiGains ff_pi;
   double paper_self_sensing_control_lowpass_tau_s = 0.01;
-  safety::SafetyThresholds thresholds;
+  /// safety.timing_profile: the timing bounds' profile, standard (a stock kernel) by default;
+  /// explicit safety.thresholds keys override its values.
+  safety::TimingProfile timing_profile = safety::TimingProfile::kStandard;
+  safety::SafetyThresholds thresholds = [] {
+    safety::SafetyThresholds t;
+    safety::apply_timing_profile(t, safety::TimingProfile::kStandard);
+    return t;
+  }();
   std::uint64_t sim_seed = 1;
   double deadman_s = 0.25;               ///< service.deadman_s: lease heartbeat timeout
   control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts

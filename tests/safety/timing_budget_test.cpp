@@ -1,0 +1,166 @@
+// Graded timing (issue 11, item 12): a late tick holds its outputs and is counted; the fault comes
+// from a budget (late ticks in a row, late ticks within a window) that a profile states; the
+// independent watchdog keeps the hard freeze bound, and a trip while Disarmed at 0 V is counted,
+// not latched. Supervisor-level, tick by tick; the one real thread (the watchdog) is waited on
+// with a bounded wait for its condition, never timed.
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <thread>
+
+#include "hasel/common/error.h"
+#include "hasel/rig/rig_config.h"
+#include "hasel/safety/supervisor.h"
+#include "hasel/safety/watchdog.h"
+#include "support/fake_amplifiers.h"
+
+namespace {
+using namespace hasel;
+using safety::FaultCode;
+using safety::SupervisorState;
+using safety::TimingProfile;
+
+safety::SupervisorConfig config(TimingProfile p) {
+  safety::SupervisorConfig c;
+  for (auto& ch : c.output.channel) ch = {5.5, 1000.0};
+  safety::apply_timing_profile(c.thresholds, p);
+  return c;
+}
+
+struct Rig {
+  explicit Rig(TimingProfile p, safety::Watchdog* wd = nullptr) : sup(amps, config(p), wd) {}
+  safety::TickInputs in(bool late = false) {
+    safety::TickInputs i;
+    i.tick = t;
+    i.t_s = 0.005 * static_cast<double>(t);
+    i.first_sample = 1000 * t;
+    i.num_samples = i.expected_samples = 1000;
+    i.sensing_V = {3, 3, 3, 3};
+    i.deadline_missed = late;
+    return i;
+  }
+  void tick(const PerChannel& req, bool late = false) { sup.tick(req, in(late)); ++t; }
+  void run() {
+    ASSERT_TRUE(sup.arm(false, false).ok);
+    while (sup.state() == SupervisorState::kArming) tick({});
+    ASSERT_TRUE(sup.start_running().ok);
+    for (int k = 0; k < 20; ++k) tick({2, 2, 2, 2});
+  }
+  test_support::FakeAmplifiers amps;
+  safety::Supervisor sup;
+  std::uint64_t t = 0;
+};
+
+TEST(TimingBudget, ALateTickHoldsItsOutputsAndIsCounted) {
+  Rig r(TimingProfile::kStandard);
+  r.run();
+  ASSERT_DOUBLE_EQ(r.sup.commanded_kV()[0], 2.0);
+  r.tick({4, 4, 4, 4}, true);
+  EXPECT_DOUBLE_EQ(r.sup.commanded_kV()[0], 2.0) << "a late tick moved the outputs";
+  EXPECT_EQ(r.sup.timing_counters().late_ticks, 1u);
+  EXPECT_EQ(r.sup.state(), SupervisorState::kRunning);
+  r.tick({4, 4, 4, 4});
+  EXPECT_GT(r.sup.commanded_kV()[0], 2.0);  // on time again: the request goes through
+}
+
+TEST(TimingBudget, StandardProfileRidesOutAThirtyMillisecondStallAndFaultsAtTen) {
+  Rig r(TimingProfile::kStandard);
+  r.run();
+  for (int k = 0; k < 6; ++k) r.tick({2, 2, 2, 2}, true);  // 6 late ticks in a row: a 30 ms stall
+  r.tick({2, 2, 2, 2});
+  EXPECT_EQ(r.sup.state(), SupervisorState::kRunning) << to_string(r.sup.latched().code);
+  for (int k = 0; k < 10; ++k) r.tick({2, 2, 2, 2}, true);
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kLoopDeadline);
+}
+
+TEST(TimingBudget, StrictProfileFaultsAtThreeInARow) {
+  Rig r(TimingProfile::kStrict);
+  r.run();
+  for (int k = 0; k < 2; ++k) r.tick({2, 2, 2, 2}, true);
+  EXPECT_EQ(r.sup.state(), SupervisorState::kRunning);
+  r.tick({2, 2, 2, 2}, true);
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kLoopDeadline);
+}
+
+TEST(TimingBudget, IsolatedLateTicksFaultOnceTheWindowsBudgetIsSpent) {
+  // Never two in a row, so the in-a-row count never trips; strict allows 10 within 1 s.
+  Rig r(TimingProfile::kStrict);
+  r.run();
+  int late = 0;
+  for (int k = 0; k < 40 && r.sup.state() == SupervisorState::kRunning; ++k) {
+    const bool l = k % 2 == 0;
+    late += l ? 1 : 0;
+    r.tick({2, 2, 2, 2}, l);
+  }
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kLoopDeadline);
+  EXPECT_EQ(late, 10);
+  // Spread out (one late tick every 0.2 s) the same number never faults.
+  Rig q(TimingProfile::kStrict);
+  q.run();
+  for (int k = 0; k < 2000; ++k) q.tick({2, 2, 2, 2}, k % 40 == 0);
+  EXPECT_EQ(q.sup.state(), SupervisorState::kRunning) << to_string(q.sup.latched().code);
+  EXPECT_EQ(q.sup.timing_counters().late_ticks, 50u);
+}
+
+void wait_tripped(const safety::Watchdog& wd) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+  while (!wd.tripped() && std::chrono::steady_clock::now() < end) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  ASSERT_TRUE(wd.tripped()) << "the watchdog never tripped on a stale heartbeat";
+}
+
+TEST(TimingBudget, AWatchdogTripWhileDisarmedAtRestIsCountedNotLatched) {
+  test_support::FakeAmplifiers amps;
+  safety::Watchdog wd(amps, std::chrono::milliseconds(20));
+  safety::Supervisor sup(amps, config(TimingProfile::kStandard), &wd);
+  wd.start();
+  wait_tripped(wd);  // no heartbeats: an idle, stalled loop
+  EXPECT_TRUE(amps.emergency);  // the watchdog still zeroes first
+  safety::TickInputs in;
+  in.num_samples = in.expected_samples = 1000;
+  in.sensing_V = {3, 3, 3, 3};
+  sup.tick({}, in);
+  EXPECT_EQ(sup.state(), SupervisorState::kDisarmed) << "latched " << to_string(sup.latched().code);
+  EXPECT_EQ(sup.timing_counters().watchdog_trips_at_rest, 1u);
+  EXPECT_FALSE(wd.tripped());
+  EXPECT_FALSE(amps.emergency);
+  EXPECT_TRUE(sup.arm(false, false).ok);
+  wd.stop();
+}
+
+TEST(TimingBudget, AWatchdogTripWithHvAllowedStillLatches) {
+  test_support::FakeAmplifiers amps;
+  safety::Watchdog wd(amps, std::chrono::milliseconds(20));
+  Rig r(TimingProfile::kStandard, &wd);
+  r.run();
+  wd.start();
+  wait_tripped(wd);
+  r.tick({2, 2, 2, 2});
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kWatchdog);
+  EXPECT_TRUE(amps.emergency);                    // the watchdog's own path
+  EXPECT_EQ(r.sup.commanded_kV(), PerChannel{});  // and the supervisor drops at once
+  wd.stop();
+}
+
+TEST(TimingBudget, ProfilesComeFromTheRigConfigAndStandardIsTheDefault) {
+  const auto def = rig::parse_rig_config("rig: {l_m_mm: 100}");
+  EXPECT_EQ(def.timing_profile, TimingProfile::kStandard);
+  EXPECT_DOUBLE_EQ(def.thresholds.watchdog_stale_s, 0.050);
+  EXPECT_EQ(def.thresholds.deadline_misses_to_fault, 10);
+  const auto strict = rig::parse_rig_config("safety: {timing_profile: strict}");
+  EXPECT_DOUBLE_EQ(strict.thresholds.watchdog_stale_s, 0.020);
+  EXPECT_EQ(strict.thresholds.deadline_misses_to_fault, 3);
+  const auto over = rig::parse_rig_config("safety: {timing_profile: strict, thresholds: {watchdog_stale_s: 0.03}}");
+  EXPECT_DOUBLE_EQ(over.thresholds.watchdog_stale_s, 0.03);
+  try {
+    rig::parse_rig_config("safety: {timing_profile: fast}");
+    ADD_FAILURE() << "an unknown profile was accepted";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("safety.timing_profile"), std::string::npos) << e.what();
+  }
+  test_support::FakeAmplifiers amps;
+  auto bad = config(TimingProfile::kStandard);
+  bad.thresholds.deadline_misses_in_window = 0;
+  EXPECT_THROW(safety::Supervisor(amps, bad), InvalidArgument);
+}
+
+}  // namespace
