@@ -189,8 +189,15 @@ OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   // [P] "Ball Joint Design": 5.5 kV, 3 Hz sinusoid on a pair with half a period phase shift.
   OpenLoopResult res;
   const double f_Hz = 3.0, V = safety::kHardCeiling_kV, duration_s = 4.0, measure_from_s = 2.0;
+  // This test is a limit cycle by design: antagonists alternating at the limit at 3 Hz, the arm
+  // swinging +-40 deg about a hold at 0. The limit-cycle checks (oscillation, saturation) exist to
+  // stop exactly that under a controller, so this characterisation runs with them at their
+  // loosest bounds; every other check stays on (docs/SAFETY.md).
+  auto loose = cfg;
+  loose.supervisor.thresholds.oscillation_swing_mm = 1e6;
+  loose.supervisor.thresholds.saturation_alternations = 32;  // the most; 3 Hz gives 6 per 1 s window
   for (int pair = 0; pair < 2; ++pair) {
-    Stack s(cfg, 100 + static_cast<std::uint64_t>(pair));
+    Stack s(loose, 100 + static_cast<std::uint64_t>(pair));
     OpenLoopController ol([pair, f_Hz, V](double t) {
       PerChannel v{};
       const double x = std::sin(2.0 * std::numbers::pi * f_Hz * t);
@@ -218,6 +225,8 @@ OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   }
   return res;
 }
+
+constexpr double kRestPhase_s = 3.0;  // calibration phase R: the rest pose at 0 V
 
 CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   CalibrationResult res;
@@ -299,6 +308,29 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     const auto traj = control::make_waypoints(l_m, w);
     run(s, *traj, ff, nullptr);
   }
+  // R: the rest pose at 0 V, the arm hanging on slack tendons. Every fault ends here and every
+  // run starts here, so the lock-in model's valid region must include it (issue 11, item 5):
+  // outside its training range the estimate at rest would be flagged out of range for good.
+  std::vector<estimation::Sample> rest_samples;
+  {
+    Stack s(cfg, 204);
+    OpenLoopController zero([](double) { return PerChannel{}; });
+    const auto hold = control::make_hold(l_m, 0, 0, kRestPhase_s);
+    s.loop.set_front_end(&s.paper_fe);
+    s.loop.set_aux_front_end(&s.lockin_fe);
+    s.loop.set_feedback(rig::Feedback::kMocap);
+    s.arm_and_start(false, false);
+    s.loop.set_trajectory(hold.get());
+    s.loop.set_controller(&zero);
+    rig::TickRecord rec;
+    const std::size_t n = ticks_for(kRestPhase_s, tick);
+    for (std::size_t k = 0; k < n; ++k) {
+      s.loop.tick(rec);
+      if (static_cast<double>(k) * tick >= 0.2 && rec.mocap_valid)
+        rest_samples.push_back({rec.sensing_aux_V, rec.phi_mocap_rad, rec.theta_mocap_rad});
+    }
+    res.simulated_s += static_cast<double>(n) * tick;
+  }
   // Phase A is open loop (nullptr too) but drives muscles in ways no controller does; keep the
   // expectation to the closed-loop phases C and D, recorded after A and B.
   expectation_samples.erase(expectation_samples.begin(),
@@ -307,12 +339,13 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   paper_samples.resize(paper_count);  // the paper's model: A and B only
   res.paper_training = paper_samples;
   lockin_samples.erase(lockin_samples.begin(), lockin_samples.begin() + static_cast<long>(paper_count));  // ours: C, D
+  lockin_samples.insert(lockin_samples.end(), rest_samples.begin(), rest_samples.end());  // and R
 
   estimation::FitOptions opt;
   opt.sample_period_s = tick;
   opt.seed = cfg.rig.seed;
   estimation::Provenance prov{"shoulder-sim calibrate", "paper", "paper model: A open-loop raised cosines 40 s + B PID spiral 40 s; "
-                              "lock-in model: C ff-pi random waypoints 62 s + D ff-pi spiral 40 s and 40 random hops 4 s apart 164 s", res.simulated_s, cfg.rig.seed, cfg.software_version};
+                              "lock-in model: C ff-pi random waypoints 62 s + D ff-pi spiral 40 s and 40 random hops 4 s apart 164 s + R rest at 0 V 3 s", res.simulated_s, cfg.rig.seed, cfg.software_version};
   res.paper_model = estimation::PolynomialModel::fit(paper_samples, opt, prov);
   prov.front_end = "lock-in";
   // Ours inverts eq. 1 before the polynomial; V_AC is the rig's excitation, as RMS.
@@ -450,6 +483,8 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
   }
   res.fault = std::string(safety::to_string(s.supervisor.latched().code));
   res.fault_t_s = s.supervisor.latched().t_s;
+  res.peak_window_swing_mm = s.supervisor.limit_cycle_peaks().window_swing_mm;
+  res.peak_alternations = s.supervisor.limit_cycle_peaks().alternations;
   s.supervisor.stop();
   res.rmse_mm = std::sqrt(se / static_cast<double>(std::max<std::size_t>(1, n_meas)));
   res.estimate_rmse_mm = std::sqrt(se_est / static_cast<double>(std::max<std::size_t>(1, n_meas)));

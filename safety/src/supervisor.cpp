@@ -15,6 +15,21 @@ constexpr std::size_t idx(FaultCode c) { return static_cast<std::size_t>(c); }
 constexpr int kNoChannel = static_cast<int>(kNumChannels);  // counter slot for rig-wide checks
 }  // namespace
 
+std::string_view to_string(TimingProfile p) { return p == TimingProfile::kStrict ? "strict" : "standard"; }
+
+void apply_timing_profile(SafetyThresholds& t, TimingProfile p) {
+  t.deadline_window_s = 1.0;
+  if (p == TimingProfile::kStrict) {
+    t.deadline_misses_to_fault = 3;
+    t.deadline_misses_in_window = 10;
+    t.watchdog_stale_s = 0.020;
+  } else {
+    t.deadline_misses_to_fault = 10;
+    t.deadline_misses_in_window = 40;
+    t.watchdog_stale_s = 0.050;
+  }
+}
+
 std::string_view to_string(SupervisorState s) {
   switch (s) {
     case SupervisorState::kDisarmed: return "disarmed";
@@ -32,18 +47,41 @@ Supervisor::Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& 
     : cfg_(cfg),
       out_(amps, cfg.output),
       watchdog_(watchdog),
+      err_ring_(std::make_unique<std::array<double, kMaxWindowTicks>>()),
       ring_(std::make_unique<std::array<BlackBoxEntry, kBlackBoxTicks>>()),
       pool_(std::make_unique<std::array<FaultRecord, kPool>>()) {
   require(cfg.discharge_rate_kV_per_s > 0.0 && std::isfinite(cfg.discharge_rate_kV_per_s), "discharge_rate_kV_per_s",
           cfg.discharge_rate_kV_per_s, "must be positive");
   const auto& t = cfg.thresholds;
   require(t.deadline_misses_to_fault >= 1, "thresholds.deadline_misses_to_fault", t.deadline_misses_to_fault, "must be >= 1");
+  require(std::isfinite(t.deadline_window_s) && t.deadline_window_s > 0.0 && t.deadline_window_s <= 10.0,
+          "thresholds.deadline_window_s", t.deadline_window_s, "must be in (0, 10] s");
+  require(t.deadline_misses_in_window >= 1 && t.deadline_misses_in_window <= kMaxLateInWindow,
+          "thresholds.deadline_misses_in_window", t.deadline_misses_in_window,
+          "must be 1.." + std::to_string(kMaxLateInWindow));
+  require(std::isfinite(t.watchdog_stale_s) && t.watchdog_stale_s > 0.0, "thresholds.watchdog_stale_s",
+          t.watchdog_stale_s, "must be positive");
   require(t.daq_failures_to_fault >= 1, "thresholds.daq_failures_to_fault", t.daq_failures_to_fault, "must be >= 1");
   require(t.sensing_persist_ticks >= 1, "thresholds.sensing_persist_ticks", t.sensing_persist_ticks, "must be >= 1");
   require(t.sensing_open_fraction > 0.5 && t.sensing_open_fraction < 1.0, "thresholds.sensing_open_fraction",
           t.sensing_open_fraction, "must be in (0.5, 1)");
   require(t.mocap_lost_s > 0.0, "thresholds.mocap_lost_s", t.mocap_lost_s, "must be positive");
   require(t.arming_ticks >= 1, "thresholds.arming_ticks", t.arming_ticks, "must be >= 1");
+  const double tick_s = cfg.output.tick_s;
+  const double max_window_s = static_cast<double>(kMaxWindowTicks) * tick_s;
+  require(std::isfinite(t.oscillation_window_s) && t.oscillation_window_s >= 10.0 * tick_s &&
+              t.oscillation_window_s <= max_window_s,
+          "thresholds.oscillation_window_s", t.oscillation_window_s,
+          "must be between 10 ticks and " + std::to_string(max_window_s) + " s");
+  require(std::isfinite(t.oscillation_swing_mm) && t.oscillation_swing_mm > 0.0, "thresholds.oscillation_swing_mm",
+          t.oscillation_swing_mm, "must be positive");
+  require(t.saturation_fraction > 0.5 && t.saturation_fraction <= 1.0, "thresholds.saturation_fraction",
+          t.saturation_fraction, "must be in (0.5, 1]");
+  require(std::isfinite(t.saturation_window_s) && t.saturation_window_s > 0.0 && t.saturation_window_s <= 10.0,
+          "thresholds.saturation_window_s", t.saturation_window_s, "must be in (0, 10] s");
+  require(t.saturation_alternations >= 2 && t.saturation_alternations <= kMaxAlternations,
+          "thresholds.saturation_alternations", t.saturation_alternations,
+          "must be 2.." + std::to_string(kMaxAlternations));
   // On process start: Disarmed and 0 V, whatever the hardware held before (OutputStage wrote 0).
   amps.release_emergency();
 }
@@ -127,6 +165,8 @@ CommandResult Supervisor::reset(const std::string& reason) {
   out_.amplifiers().release_emergency();
   latched_ = FaultInfo{};
   for (auto& c : counters_) c.fill(0);
+  reset_limit_cycle_checks();
+  late_count_ = 0;
   SafetyEvent e;
   e.kind = SafetyEvent::Kind::kReset;
   e.tick = tick_;
@@ -159,6 +199,12 @@ CommandResult Supervisor::set_limits(std::size_t ch, const ChannelLimits& l) {
   out_.set_limits(ch, l);
   emit(e);
   return CommandResult::accepted();
+}
+
+void Supervisor::reset_limit_cycle_checks() {
+  err_head_ = err_len_ = 0;
+  err_sum_ = err2_sum_ = 0.0;
+  pairs_ = {};
 }
 
 bool Supervisor::persistent(std::size_t code, int channel, bool condition, int ticks_needed, bool relevant) {
@@ -208,13 +254,38 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
   const auto per_s = [&](double s) { return std::max(1, static_cast<int>(std::ceil(s / in.tick_s - 1e-9))); };
 
   // The independent watchdog already zeroed the outputs; make it a latched fault.
+  const bool at_rest = state_ == SupervisorState::kDisarmed &&
+                       std::all_of(out_.commanded_kV().begin(), out_.commanded_kV().end(), [](double v) { return v == 0.0; });
   if (watchdog_ != nullptr && watchdog_->tripped()) {
-    active_.set(idx(FaultCode::kWatchdog));
-    latch(FaultCode::kWatchdog, -1, std::chrono::duration<double>(watchdog_->trip_age()).count(), t.watchdog_stale_s, in);
+    if (at_rest) {
+      // Disarmed at 0 V a stall puts nothing at risk: count it, rearm the watchdog and lift the
+      // enable line it dropped (the outputs are 0 and Disarmed keeps them there). Graded, not latched.
+      ++timing_.watchdog_trips_at_rest;
+      watchdog_->rearm();
+      out_.amplifiers().release_emergency();
+    } else {
+      active_.set(idx(FaultCode::kWatchdog));
+      latch(FaultCode::kWatchdog, -1, std::chrono::duration<double>(watchdog_->trip_age()).count(), t.watchdog_stale_s, in);
+    }
   }
-  // Loop deadline: one miss holds; N in a row fault.
+  // Loop deadline, graded: a late tick holds its outputs (tick()) and is counted; the fault comes
+  // from the budget: N late ticks in a row, or M within the window. Counted only with HV on.
+  if (in.deadline_missed) ++timing_.late_ticks;
   if (persistent(idx(FaultCode::kLoopDeadline), -1, in.deadline_missed, t.deadline_misses_to_fault, hv))
     latch(FaultCode::kLoopDeadline, -1, counters_[idx(FaultCode::kLoopDeadline)][kNoChannel], t.deadline_misses_to_fault, in);
+  if (!hv) {
+    late_count_ = 0;
+  } else if (in.deadline_missed) {
+    late_ticks_[late_head_] = in.tick;
+    late_head_ = (late_head_ + 1) % kMaxLateInWindow;
+    late_count_ = std::min<std::size_t>(late_count_ + 1, kMaxLateInWindow);
+    const auto m = static_cast<std::size_t>(t.deadline_misses_in_window);
+    const auto window_ticks = static_cast<std::uint64_t>(per_s(t.deadline_window_s));
+    if (late_count_ >= m && in.tick - late_ticks_[(late_head_ + kMaxLateInWindow - m) % kMaxLateInWindow] < window_ticks) {
+      active_.set(idx(FaultCode::kLoopDeadline));
+      latch(FaultCode::kLoopDeadline, -1, static_cast<double>(m), t.deadline_window_s, in);
+    }
+  }
   // DAQ.
   if (persistent(idx(FaultCode::kDaqError), -1, in.daq == drivers::DaqStatus::kError, t.daq_failures_to_fault))
     latch(FaultCode::kDaqError, -1, t.daq_failures_to_fault, t.daq_failures_to_fault, in);
@@ -276,13 +347,91 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
   const bool mocap_lost = in.mocap_in_use && in.mocap_age_s > t.mocap_lost_s;
   if (persistent(idx(FaultCode::kMocapLost), -1, mocap_lost, 1, hv || state_ == SupervisorState::kArming))
     latch(FaultCode::kMocapLost, -1, in.mocap_age_s, t.mocap_lost_s, in);
-  const bool out_of_range = in.estimator_in_use && !in.estimate_in_range;
+  // The estimator's range only matters while HV is on: at 0 V nothing moves, and an estimate
+  // outside its range at rest (a model trained without the rest pose) must not keep the fault
+  // from being reset into a state the rig can be armed from. So the condition is evaluated only
+  // while a channel is commanded above 0 V (a reset waits for the ramp-down to finish).
+  const bool hv_on = std::any_of(out_.commanded_kV().begin(), out_.commanded_kV().end(), [](double v) { return v > 0.0; });
+  const bool out_of_range = in.estimator_in_use && !in.estimate_in_range && hv_on;
   if (persistent(idx(FaultCode::kEstimatorRange), -1, out_of_range, per_s(t.estimator_range_persist_s), hv))
     latch(FaultCode::kEstimatorRange, -1, 0.0, t.estimator_range_persist_s, in);
   if (persistent(idx(FaultCode::kTrackingError), -1,
                  state_ == SupervisorState::kRunning && in.tracking_active && in.tracking_error_mm > t.tracking_error_mm,
                  per_s(t.tracking_persist_s)))
     latch(FaultCode::kTrackingError, -1, in.tracking_error_mm, t.tracking_error_mm, in);
+  // Limit cycles: the check above wants 2 s in a row and an oscillation resets it every swing.
+  // (1) How much the tracking error swings: its standard deviation over a sliding window, while
+  // Running and tracking. A steady error has none (the check above owns that); a limit cycle
+  // swings the error between ~0 and its amplitude on every half period. The window restarts
+  // whenever tracking stops, so a run's start is never judged on the previous one. An estimate
+  // outside its training range is not a measurement: its ticks are left out (estimator_range
+  // covers them), and so are non-finite errors.
+  const bool tracking = state_ == SupervisorState::kRunning && in.tracking_active;
+  const bool measured = std::isfinite(in.tracking_error_mm) && (!in.estimator_in_use || in.estimate_in_range);
+  if (!tracking) {
+    err_head_ = err_len_ = 0;
+    err_sum_ = err2_sum_ = 0.0;
+  } else if (measured) {
+    const std::size_t window = std::min(kMaxWindowTicks, static_cast<std::size_t>(per_s(t.oscillation_window_s)));
+    auto& ring = *err_ring_;
+    if (err_len_ == window) {
+      const double old = ring[(err_head_ + kMaxWindowTicks - window) % kMaxWindowTicks];
+      err_sum_ -= old;
+      err2_sum_ -= old * old;
+      --err_len_;
+    }
+    const double e = in.tracking_error_mm;
+    ring[err_head_] = e;
+    err_head_ = (err_head_ + 1) % kMaxWindowTicks;
+    ++err_len_;
+    err_sum_ += e;
+    err2_sum_ += e * e;
+    if (err_len_ == window) {  // judged on a full window only
+      const double n = static_cast<double>(window), mean = err_sum_ / n;
+      const double swing = std::sqrt(std::max(0.0, err2_sum_ / n - mean * mean));
+      peaks_.window_swing_mm = std::max(peaks_.window_swing_mm, swing);
+      if (swing > t.oscillation_swing_mm) {
+        active_.set(idx(FaultCode::kOscillation));
+        latch(FaultCode::kOscillation, -1, swing, t.oscillation_swing_mm, in);
+      }
+    }
+  }
+  // (2) Antagonists trading places at the limit: one of a pair at the limit, then the other, N
+  // times within the window. The commands are this supervisor's own (last tick's output).
+  if (hv) {
+    const std::uint64_t window_ticks = static_cast<std::uint64_t>(std::max(1, per_s(t.saturation_window_s)));
+    for (std::size_t p = 0; p < pairs_.size(); ++p) {
+      const std::size_t a = 2 * p, b = 2 * p + 1;
+      const auto& lim = out_.config().channel;
+      const bool a_at = out_.commanded_kV()[a] >= t.saturation_fraction * lim[a].limit_kV;
+      const bool b_at = out_.commanded_kV()[b] >= t.saturation_fraction * lim[b].limit_kV;
+      const int side = a_at && !b_at ? 1 : (b_at && !a_at ? -1 : 0);
+      auto& pr = pairs_[p];
+      if (side != 0 && side != pr.side) {
+        if (pr.side != 0) {
+          pr.flips[pr.head] = in.tick;
+          pr.head = (pr.head + 1) % kMaxAlternations;
+          pr.count = std::min<std::size_t>(pr.count + 1, kMaxAlternations);
+        }
+        pr.side = side;
+      }
+      std::size_t in_window = 0;  // alternations within the window, newest first
+      while (in_window < pr.count &&
+             in.tick - pr.flips[(pr.head + kMaxAlternations - 1 - in_window) % kMaxAlternations] < window_ticks)
+        ++in_window;
+      peaks_.alternations = std::max(peaks_.alternations, static_cast<int>(in_window));
+      const auto n = static_cast<std::size_t>(t.saturation_alternations);
+      if (pr.count >= n) {
+        const std::uint64_t nth = pr.flips[(pr.head + kMaxAlternations - n) % kMaxAlternations];
+        if (in.tick - nth < window_ticks) {
+          active_.set(idx(FaultCode::kSaturation));
+          latch(FaultCode::kSaturation, static_cast<int>(a), static_cast<double>(n), t.saturation_window_s, in);
+        }
+      }
+    }
+  } else {
+    pairs_ = {};
+  }
   for (std::size_t c = 0; c < kNumChannels; ++c)
     if (persistent(idx(FaultCode::kAmplifierFault), static_cast<int>(c), in.amplifier_fault[c], 1))
       latch(FaultCode::kAmplifierFault, static_cast<int>(c), 1.0, 0.0, in);
@@ -332,8 +481,11 @@ OutputReport Supervisor::tick(const PerChannel& request_kV, const TickInputs& in
   OutputReport rep;
   switch (state_) {
     case SupervisorState::kArmed:
-    case SupervisorState::kRunning:
-      rep = out_.apply(request_kV, true);
+    case SupervisorState::kRunning: {
+      // A late tick holds the outputs: the controller's request was computed off its period,
+      // and the held value is inside every limit. The budget above decides when it is a fault.
+      const PerChannel held = out_.commanded_kV();
+      rep = out_.apply(in.deadline_missed ? held : request_kV, true);
       if (rep.any_fault()) {
         for (std::size_t c = 0; c < kNumChannels; ++c) {
           if (rep.non_finite[c]) latch(FaultCode::kNonFiniteRequest, static_cast<int>(c), request_kV[c], 0.0, in);
@@ -344,6 +496,7 @@ OutputReport Supervisor::tick(const PerChannel& request_kV, const TickInputs& in
         rep = out_.apply(PerChannel{}, false);
       }
       break;
+    }
     case SupervisorState::kStopping: {
       rep = out_.ramp_down(cfg_.discharge_rate_kV_per_s);
       if (std::all_of(out_.commanded_kV().begin(), out_.commanded_kV().end(), [](double v) { return v == 0.0; }))
