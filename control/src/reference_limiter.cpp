@@ -15,23 +15,39 @@ ReferenceLimiter::ReferenceLimiter(double l_m_mm, double tick_s, const Reference
           limits.max_speed_mm_per_s, "must be positive");
   require(std::isfinite(limits.max_accel_mm_per_s2) && limits.max_accel_mm_per_s2 > 0.0, "max_accel_mm_per_s2",
           limits.max_accel_mm_per_s2, "must be positive");
+  require(std::isfinite(limits.cone_half_angle_rad) && limits.cone_half_angle_rad > 0.0 && limits.cone_half_angle_rad < 1.5,
+          "cone_half_angle_rad", limits.cone_half_angle_rad, "must be in (0, 1.5) rad");
+}
+
+Eigen::Vector3d ReferenceLimiter::into_cone(const Eigen::Vector3d& p) const {
+  // The rest direction is -z; the tip's angle from it is acos(-z / |p|).
+  const double n = p.norm();
+  const Eigen::Vector3d d = p / n;
+  const double c = lim_.cone_half_angle_rad;
+  if (-d.z() >= std::cos(c)) return p;
+  Eigen::Vector3d side(d.x(), d.y(), 0.0);
+  const double s = side.norm();
+  if (s < 1e-12) side = Eigen::Vector3d::UnitX();  // straight up: any side will do
+  else side /= s;
+  return n * (std::sin(c) * side - std::cos(c) * Eigen::Vector3d::UnitZ());
 }
 
 void ReferenceLimiter::reset(const Eigen::Vector3d& p_mm) {
   const double n = p_mm.norm();
-  p_ = n > 0.0 && p_mm.allFinite() ? Eigen::Vector3d(l_m_ * p_mm / n) : Eigen::Vector3d(0.0, 0.0, -l_m_);
+  p_ = n > 0.0 && p_mm.allFinite() ? into_cone(Eigen::Vector3d(l_m_ * p_mm / n)) : Eigen::Vector3d(0.0, 0.0, -l_m_);
   v_.setZero();
   prev_target_ = p_;
   started_ = true;
   limiting_ = false;
 }
 
-const Eigen::Vector3d& ReferenceLimiter::step(const Eigen::Vector3d& target_mm) {
-  if (!target_mm.allFinite()) {  // never follow a non-finite target: hold, and let the caller see it
+const Eigen::Vector3d& ReferenceLimiter::step(const Eigen::Vector3d& target_in_mm) {
+  if (!target_in_mm.allFinite() || target_in_mm.norm() <= 0.0) {  // never follow a non-finite target: hold
     v_.setZero();
     limiting_ = true;
     return p_;
   }
+  const Eigen::Vector3d target_mm = into_cone(target_in_mm);
   if (!started_) {
     reset(target_mm);
     return p_;
@@ -60,9 +76,10 @@ const Eigen::Vector3d& ReferenceLimiter::step(const Eigen::Vector3d& target_mm) 
   v_ += dv;
   if (v_.norm() > v_max) v_ *= v_max / v_.norm();
   Eigen::Vector3d next = p_ + v_ * dt_;
-  // Back onto the sphere (the radial projection only shortens a tangential step).
-  next *= l_m_ / next.norm();
-  limiting_ = (next - target_mm).norm() > 1e-9 * l_m_;
+  // Back onto the sphere (the radial projection only shortens a tangential step), and never past
+  // the cone's edge.
+  next = into_cone(next * (l_m_ / next.norm()));
+  limiting_ = (next - target_in_mm).norm() > 1e-9 * l_m_;
   if (!limiting_) next = target_mm;
   v_ = (next - p_) / dt_;
   p_ = next;

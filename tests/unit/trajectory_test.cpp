@@ -299,3 +299,19 @@ TEST(ReferenceLimiter, AnUnvalidatedShapeCannotDriveTheReferenceFasterThanTheLim
   EXPECT_LE(r.max_accel, 1000.0 * 1.01);
   EXPECT_THROW(ReferenceLimiter(kLm, kTick, {0.0, 1000.0}), hasel::InvalidArgument);
 }
+
+TEST(ReferenceLimiter, TheReferenceNeverLeavesTheWorkspaceCone) {
+  // A target that sweeps out to 70 deg from rest (no validation in front): the reference stops at
+  // the cone's edge on the same side, and comes back with the target.
+  ReferenceLimiter lim(kLm, kTick, {100.0, 1000.0});
+  lim.reset(Eigen::Vector3d(0, 0, -kLm));
+  double worst_deg = 0, at_edge_deg = 0;
+  for (int k = 0; k <= 4000; ++k) {
+    const double a = 1.22 * std::sin(std::numbers::pi * k / 4000.0);
+    const Eigen::Vector3d p = lim.step(tip_position_mm(rotation_from_euler(0.3 * a, a), kLm));
+    worst_deg = std::max(worst_deg, workspace_angle_rad(p) * 180.0 / std::numbers::pi);
+    if (k == 2000) at_edge_deg = workspace_angle_rad(p) * 180.0 / std::numbers::pi;
+  }
+  EXPECT_LE(worst_deg, 45.0 + 1e-6);
+  EXPECT_GT(at_edge_deg, 44.9) << "held at the edge while the target was outside";
+}

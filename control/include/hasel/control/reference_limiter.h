@@ -4,7 +4,8 @@
 // trajectory passes through unchanged (up to a few ticks at a velocity step, such as a star's
 // corner); a reference that jumps (a trajectory swapped in elsewhere than the arm is, a shape that
 // slipped past validation) is followed at no more than max speed and max acceleration, and
-// stopped on it without overshoot. Allocation-free; runs in the tick.
+// stopped on it without overshoot. A target outside the workspace cone is replaced by the cone's
+// edge on the same side. Allocation-free; runs in the tick.
 #include <Eigen/Core>
 
 namespace hasel::control {
@@ -12,6 +13,7 @@ namespace hasel::control {
 struct ReferenceLimits {
   double max_speed_mm_per_s = 100.0;     ///< MotionLimits::max_speed_mm_per_s
   double max_accel_mm_per_s2 = 1000.0;   ///< MotionLimits::max_accel_mm_per_s2
+  double cone_half_angle_rad = 0.7853981633974483;  ///< kWorkspaceConeRad: a target outside is taken to its edge
 };
 
 class ReferenceLimiter {
@@ -32,6 +34,7 @@ class ReferenceLimiter {
   const ReferenceLimits& limits() const { return lim_; }
 
  private:
+  Eigen::Vector3d into_cone(const Eigen::Vector3d& p) const;
   double l_m_, dt_;
   ReferenceLimits lim_;
   bool started_ = false, limiting_ = false;
