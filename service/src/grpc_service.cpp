@@ -593,6 +593,20 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
   lim->set_cone_half_angle_rad(std::numbers::pi / 4.0);
   lim->set_max_duration_s(ml.max_duration_s);
   info->set_deadman_s(cfg.deadman_s);
+  {  // issue 11, item 12: the loop's host and timing bounds
+    const auto& rs = rt_.runner().status();  // written before start() returned
+    const auto& th = p.supervisor.thresholds;
+    auto* ri = info->mutable_realtime();
+    ri->set_preempt_rt(rs.preempt_rt);
+    ri->set_sched_fifo(rs.fifo_granted);
+    ri->set_mlockall(rs.mlock_granted);
+    ri->set_cpu_affinity(rs.affinity);
+    ri->set_pinned(rs.pinned);
+    ri->set_watchdog_stale_s(th.watchdog_stale_s);
+    ri->set_deadline_misses_to_fault(th.deadline_misses_to_fault);
+    ri->set_deadline_misses_in_window(th.deadline_misses_in_window);
+    ri->set_deadline_window_s(th.deadline_window_s);
+  }
   {
     const auto mc = rt_.mocap_status();
     auto* mi = info->mutable_mocap();

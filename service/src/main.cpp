@@ -54,10 +54,13 @@ int main(int argc, char** argv) {
               feedback = "self-sensing";
   std::string tokens, tls_cert, tls_key, tls_client_ca;
   double time_scale = 1.0;
+  int loop_cpu = -1;
   bool insecure = false, reflection = false;
   app.add_option("--config", config, "rig configuration (YAML)")->check(CLI::ExistingFile);
   app.add_option("--listen", listen, "HOST:PORT; port 0 picks a free port and prints it");
   app.add_option("--time-scale", time_scale, "simulated rig only: simulated seconds per wall second (1..1000)");
+  app.add_option("--loop-cpu", loop_cpu, "pin the real-time loop thread to this CPU (-1: no pinning)")
+      ->check(CLI::Range(-1, 1023));
   app.add_option("--runs-dir", runs_dir, "directory for the safety log and recordings");
   app.add_option("--feedback", feedback, "mocap | self-sensing");
   app.add_option("--tokens", tokens, "bearer tokens and roles (YAML); without it local clients are operators")
@@ -94,6 +97,7 @@ int main(int argc, char** argv) {
     hasel::service::RuntimeConfig cfg;
     cfg.protocol = hasel::experiments::protocol_config_from(rc, rc.sim_seed);
     cfg.time_scale = time_scale;
+    cfg.loop_cpu = loop_cpu;
     cfg.runs_dir = runs_dir;
     cfg.deadman_s = rc.deadman_s;
     cfg.motion_limits = rc.motion_limits;

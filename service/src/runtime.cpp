@@ -89,6 +89,7 @@ Runtime::Runtime(const RuntimeConfig& cfg) : cfg_(cfg) {
   rig::RealtimeConfig rc;
   rc.period = std::chrono::nanoseconds(static_cast<std::int64_t>(p.loop.tick_s * 1e9));
   rc.time_scale = cfg.time_scale;
+  rc.cpu = cfg.loop_cpu;
   runner_ = std::make_unique<rig::RealtimeRunner>([this](bool missed) { tick(missed); }, rc);
   std::filesystem::create_directories(cfg.runs_dir);
   log_ = std::make_unique<safety::FaultLog>(cfg.runs_dir + "/safety-log.jsonl");
@@ -199,6 +200,7 @@ std::vector<std::string> Runtime::start() {
   // before its first tick, which can take longer than the watchdog's 20 ms. The watchdog starts
   // once the loop is beating.
   auto w = runner_->start();
+  spdlog::info("real-time loop: {}", runner_->status().summary());  // issue 11, item 12
   while (runner_->ticks() < 2) std::this_thread::sleep_for(std::chrono::microseconds(100));
   // The independent watchdog guards a process whose outputs act in wall time. Under --time-scale
   // the simulated plant advances only inside the tick, so a stalled loop stalls the physics too

@@ -298,3 +298,14 @@ def test_reflection_is_off_by_default_and_on_with_the_flag(daemon, start_daemon)
     assert code == grpc.StatusCode.UNIMPLEMENTED
     on = start_daemon(args=["--reflection"])
     assert b"hasel.shoulder.v1.Shoulder" in reflection_services(on)
+
+
+def test_get_info_reports_the_loops_host_and_its_timing_profile(start_daemon, stubs):
+    """Issue 11, item 12: what the host granted the loop, and the timing bounds it runs under."""
+    pb, rpc = stubs
+    d = start_daemon(args=["--loop-cpu", "0"])
+    rt = rpc.ShoulderStub(channel(d)).GetInfo(pb.GetInfoRequest()).realtime
+    assert rt.pinned and rt.cpu_affinity == "0", rt
+    # The default profile is standard: 10 late ticks in a row or 40 in 1 s, a 50 ms freeze bound.
+    assert rt.watchdog_stale_s == 0.05 and rt.deadline_misses_to_fault == 10, rt
+    assert rt.deadline_misses_in_window == 40 and rt.deadline_window_s == 1.0, rt

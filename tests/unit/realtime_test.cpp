@@ -164,3 +164,28 @@ TEST(RealtimeRunner, ConsecutiveOverrunsLatchTheLoopDeadlineFault) {
 }
 
 }  // namespace
+
+namespace {
+TEST(RealtimeRunner, ReportsWhatTheHostGrantedAndPinsTheLoopWhenAsked) {
+  auto c = config(1ms);
+  c.cpu = 0;  // every host has a CPU 0
+  c.request_fifo = true;
+  c.lock_memory = true;
+  rig::RealtimeRunner r([](bool) {}, c);
+  const auto warnings = r.start();
+  r.stop();
+  const auto& s = r.status();
+  EXPECT_TRUE(s.pinned) << s.summary();
+  EXPECT_EQ(s.affinity, "0") << s.summary();
+  // Each privilege refused is a warning; each granted is not.
+  EXPECT_EQ(warnings.size(), static_cast<std::size_t>((s.fifo_granted ? 0 : 1) + (s.mlock_granted ? 0 : 1)))
+      << s.summary();
+  EXPECT_NE(s.summary().find(s.preempt_rt ? "kernel PREEMPT_RT" : "not PREEMPT_RT"), std::string::npos) << s.summary();
+}
+
+TEST(RealtimeRunner, RejectsACpuNumberOutOfRange) {
+  auto c = config(5ms);
+  c.cpu = -2;
+  EXPECT_THROW(rig::RealtimeRunner([](bool) {}, c), InvalidArgument);
+}
+}  // namespace

@@ -3,12 +3,14 @@
 #include <pthread.h>
 #include <sched.h>
 #include <sys/mman.h>
+#include <sys/utsname.h>
 #include <time.h>
 
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
 #include <cstring>
+#include <fstream>
 
 #include "hasel/common/error.h"
 
@@ -26,7 +28,35 @@ std::int64_t mono_ns() {
   clock_gettime(CLOCK_MONOTONIC, &t);
   return static_cast<std::int64_t>(t.tv_sec) * 1000000000 + t.tv_nsec;
 }
+/// "0-1,3": the CPUs of a set, as ranges.
+std::string cpu_list(const cpu_set_t& set) {
+  std::string out;
+  for (int c = 0; c < CPU_SETSIZE; ++c) {
+    if (!CPU_ISSET(c, &set)) continue;
+    int end = c;
+    while (end + 1 < CPU_SETSIZE && CPU_ISSET(end + 1, &set)) ++end;
+    if (!out.empty()) out += ',';
+    out += std::to_string(c);
+    if (end > c) out += '-' + std::to_string(end);
+    c = end;
+  }
+  return out.empty() ? "?" : out;
+}
 }  // namespace
+
+bool kernel_is_preempt_rt() {
+  std::ifstream rt("/sys/kernel/realtime");  // "1" on a PREEMPT_RT kernel
+  int v = 0;
+  if (rt >> v) return v == 1;
+  utsname u{};
+  return uname(&u) == 0 && std::strstr(u.version, "PREEMPT_RT") != nullptr;
+}
+
+std::string RealtimeStatus::summary() const {
+  return std::string("kernel ") + (preempt_rt ? "PREEMPT_RT" : "not PREEMPT_RT (use the standard timing profile)") +
+         ", SCHED_FIFO " + (fifo_granted ? "granted" : "refused") + ", mlockall " + (mlock_granted ? "granted" : "refused") +
+         ", loop CPUs " + affinity + (pinned ? " (pinned)" : "");
+}
 
 void LatencyHistogram::add(std::chrono::nanoseconds d) noexcept {
   const std::int64_t ns = std::max<std::int64_t>(0, d.count());
@@ -57,6 +87,7 @@ void LatencyHistogram::reset() noexcept {
 RealtimeRunner::RealtimeRunner(std::function<void(bool)> tick, const RealtimeConfig& cfg) : tick_(std::move(tick)), cfg_(cfg) {
   require(cfg.period >= std::chrono::milliseconds(1) && cfg.period <= std::chrono::milliseconds(20), "loop.period",
           cfg.period.count(), "must be 1..20 ms (50 Hz .. 1 kHz), ns given");
+  require(cfg.cpu >= -1 && cfg.cpu < CPU_SETSIZE, "loop.cpu", cfg.cpu, "must be -1 (no pinning) or a CPU number");
   require(std::isfinite(cfg.time_scale) && cfg.time_scale >= 1.0 && cfg.time_scale <= 1000.0, "time_scale",
           cfg.time_scale, "must be in [1, 1000]");
   wall_period_ = std::chrono::nanoseconds(static_cast<std::int64_t>(static_cast<double>(cfg.period.count()) / cfg.time_scale));
@@ -80,15 +111,34 @@ void RealtimeRunner::stop() {
 
 void RealtimeRunner::run() {
   // Privileges first, on this thread, before the first deadline.
-  if (cfg_.lock_memory && mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
-    warnings_.push_back(std::string("mlockall failed (") + std::strerror(errno) + "): pages may fault in the loop");
+  status_ = RealtimeStatus{};
+  status_.preempt_rt = kernel_is_preempt_rt();
+  if (cfg_.lock_memory) {
+    status_.mlock_granted = mlockall(MCL_CURRENT | MCL_FUTURE) == 0;
+    if (!status_.mlock_granted)
+      warnings_.push_back(std::string("mlockall failed (") + std::strerror(errno) + "): pages may fault in the loop");
+  }
   if (cfg_.request_fifo) {
     sched_param sp{};
     sp.sched_priority = cfg_.fifo_priority;
-    if (const int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp); rc != 0)
+    const int rc = pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp);
+    status_.fifo_granted = rc == 0;
+    if (rc != 0)
       warnings_.push_back(std::string("SCHED_FIFO refused (") + std::strerror(rc) +
                           "): running at normal priority; give the process CAP_SYS_NICE or an rtprio limit");
   }
+  if (cfg_.cpu >= 0) {
+    cpu_set_t want;
+    CPU_ZERO(&want);
+    CPU_SET(cfg_.cpu, &want);
+    const int rc = pthread_setaffinity_np(pthread_self(), sizeof(want), &want);
+    status_.pinned = rc == 0;
+    if (rc != 0)
+      warnings_.push_back("pinning the loop to CPU " + std::to_string(cfg_.cpu) + " refused (" + std::strerror(rc) + ")");
+  }
+  cpu_set_t have;
+  CPU_ZERO(&have);
+  status_.affinity = pthread_getaffinity_np(pthread_self(), sizeof(have), &have) == 0 ? cpu_list(have) : "?";
   started_.store(true, std::memory_order_release);
 
   const std::int64_t period = wall_period_.count();

@@ -124,6 +124,7 @@ struct CalibrationProgress {
 struct RuntimeConfig {
   experiments::ProtocolConfig protocol;   // rig, supervisor, loop, gains
   double time_scale = 1.0;
+  int loop_cpu = -1;       ///< --loop-cpu: pin the loop thread to this core (-1: leave it)
   double deadman_s = 0.25;
   rig::Feedback feedback = rig::Feedback::kSelfSensing;
   control::MotionLimits motion_limits;

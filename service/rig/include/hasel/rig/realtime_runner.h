@@ -39,7 +39,20 @@ struct RealtimeConfig {
   bool request_fifo = true;  ///< ask for SCHED_FIFO
   int fifo_priority = 80;
   bool lock_memory = true;   ///< ask for mlockall(MCL_CURRENT | MCL_FUTURE)
+  int cpu = -1;              ///< >= 0: pin the loop thread to this core (sched_setaffinity); -1: leave it
 };
+
+/// What the host granted the loop, as found at start (log it; GetInfo carries it).
+struct RealtimeStatus {
+  bool preempt_rt = false;     ///< the kernel is PREEMPT_RT (/sys/kernel/realtime, or uname -v)
+  bool fifo_granted = false;   ///< SCHED_FIFO took
+  bool mlock_granted = false;  ///< mlockall took
+  bool pinned = false;         ///< the requested core took
+  std::string affinity;        ///< the loop thread's CPUs, e.g. "0-1" or "1"
+  std::string summary() const; ///< one line for the log
+};
+/// True when the running kernel is PREEMPT_RT.
+bool kernel_is_preempt_rt();
 
 class RealtimeRunner {
  public:
@@ -55,6 +68,8 @@ class RealtimeRunner {
   void stop();
   bool running() const { return running_.load(); }
 
+  /// What the host granted, valid once start() has returned.
+  const RealtimeStatus& status() const { return status_; }
   std::uint64_t ticks() const { return ticks_.load(std::memory_order_relaxed); }
   std::uint64_t overruns() const { return overruns_.load(std::memory_order_relaxed); }
   const LatencyHistogram& wake_jitter() const { return jitter_; }
@@ -80,6 +95,7 @@ class RealtimeRunner {
   std::atomic<std::int64_t> last_compute_ns_{0};
   std::thread thread_;
   std::vector<std::string> warnings_;
+  RealtimeStatus status_;
   std::atomic<bool> started_{false};
 };
 
