@@ -29,6 +29,8 @@ def main():
     try:
         with hs.Shoulder(target) as sh:
             for i in range(a.runs):
+                # The last run's exit ramps the rig down: arm only once it is down.
+                sh.wait_state({"disarmed", "fault", "estopped"}, 30.0)
                 with sh.control(f"busy-lemniscate-{i}") as ctl:
                     st = sh.state()
                     if st.state in ("fault", "estopped"):
