@@ -196,6 +196,7 @@ OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   auto loose = cfg;
   loose.supervisor.thresholds.oscillation_swing_mm = 1e6;
   loose.supervisor.thresholds.saturation_alternations = 32;  // the most; 3 Hz gives 6 per 1 s window
+  loose.supervisor.thresholds.workspace_limit_deg = 180.0;  // the range test goes past 80 deg on purpose
   for (int pair = 0; pair < 2; ++pair) {
     Stack s(loose, 100 + static_cast<std::uint64_t>(pair));
     OpenLoopController ol([pair, f_Hz, V](double t) {

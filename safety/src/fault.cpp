@@ -29,6 +29,7 @@ std::string_view to_string(FaultCode c) {
     case FaultCode::kEStop: return "estop";
     case FaultCode::kOscillation: return "oscillation";
     case FaultCode::kSaturation: return "saturation";
+    case FaultCode::kWorkspace: return "workspace";
   }
   return "unknown";
 }
@@ -47,6 +48,7 @@ FaultResponse response_of(FaultCode c) {
     // would keep pulling the arm to that side for the ramp's duration. Dropping lets it hang.
     case FaultCode::kOscillation:
     case FaultCode::kSaturation:
+    case FaultCode::kWorkspace:  // the muscles are what drives it out: let go, it falls back to rest
       return FaultResponse::kImmediate;
     // Everything else, including a breakdown (sensing vs model): ramp all channels down together,
     // so the arm hangs on gravity rather than swinging to one side.

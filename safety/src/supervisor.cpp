@@ -75,6 +75,9 @@ Supervisor::Supervisor(drivers::AmplifierOutputs& amps, const SupervisorConfig& 
           "must be between 10 ticks and " + std::to_string(max_window_s) + " s");
   require(std::isfinite(t.oscillation_swing_mm) && t.oscillation_swing_mm > 0.0, "thresholds.oscillation_swing_mm",
           t.oscillation_swing_mm, "must be positive");
+  require(std::isfinite(t.workspace_limit_deg) && t.workspace_limit_deg >= 45.0 && t.workspace_limit_deg <= 180.0,
+          "thresholds.workspace_limit_deg", t.workspace_limit_deg, "must be in [45, 180] deg (the cone is 45; 180: off)");
+  require(t.workspace_persist_ticks >= 1, "thresholds.workspace_persist_ticks", t.workspace_persist_ticks, "must be >= 1");
   require(t.saturation_fraction > 0.5 && t.saturation_fraction <= 1.0, "thresholds.saturation_fraction",
           t.saturation_fraction, "must be in (0.5, 1]");
   require(std::isfinite(t.saturation_window_s) && t.saturation_window_s > 0.0 && t.saturation_window_s <= 10.0,
@@ -355,18 +358,20 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
   const bool out_of_range = in.estimator_in_use && !in.estimate_in_range && hv_on;
   if (persistent(idx(FaultCode::kEstimatorRange), -1, out_of_range, per_s(t.estimator_range_persist_s), hv))
     latch(FaultCode::kEstimatorRange, -1, 0.0, t.estimator_range_persist_s, in);
+  // Tracking is judged whenever HV is allowed: Armed holds a pose with the same controller, and a
+  // controller that cannot hold it (gains configured while Armed) must not swing the arm unseen.
   if (persistent(idx(FaultCode::kTrackingError), -1,
-                 state_ == SupervisorState::kRunning && in.tracking_active && in.tracking_error_mm > t.tracking_error_mm,
+                 hv && in.tracking_active && in.tracking_error_mm > t.tracking_error_mm,
                  per_s(t.tracking_persist_s)))
     latch(FaultCode::kTrackingError, -1, in.tracking_error_mm, t.tracking_error_mm, in);
   // Limit cycles: the check above wants 2 s in a row and an oscillation resets it every swing.
   // (1) How much the tracking error swings: its standard deviation over a sliding window, while
-  // Running and tracking. A steady error has none (the check above owns that); a limit cycle
+  // HV is allowed and tracking (Armed holding, or Running). A steady error has none (the check above owns that); a limit cycle
   // swings the error between ~0 and its amplitude on every half period. The window restarts
   // whenever tracking stops, so a run's start is never judged on the previous one. An estimate
   // outside its training range is not a measurement: its ticks are left out (estimator_range
   // covers them), and so are non-finite errors.
-  const bool tracking = state_ == SupervisorState::kRunning && in.tracking_active;
+  const bool tracking = hv && in.tracking_active;
   const bool measured = std::isfinite(in.tracking_error_mm) && (!in.estimator_in_use || in.estimate_in_range);
   if (!tracking) {
     err_head_ = err_len_ = 0;
@@ -431,6 +436,19 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
     }
   } else {
     pairs_ = {};
+  }
+  // The arm itself outside the workspace: every reference is inside the 45 deg cone (validation
+  // and the reference limiter), so a measured pose beyond it plus a margin is a controller that
+  // does not hold (gains configured while Armed, a plant slower than modelled). The pose is the
+  // mocap's, else an in-range estimate's.
+  {
+    const bool have_pose = in.mocap_valid || (in.estimator_in_use && in.estimate_in_range);
+    const double phi = in.mocap_valid ? in.phi_mocap_rad : in.phi_est_rad;
+    const double theta = in.mocap_valid ? in.theta_mocap_rad : in.theta_est_rad;
+    const double angle_deg =
+        have_pose ? std::acos(std::clamp(std::cos(phi) * std::cos(theta), -1.0, 1.0)) * 180.0 / 3.14159265358979323846 : 0.0;
+    if (persistent(idx(FaultCode::kWorkspace), -1, have_pose && angle_deg > t.workspace_limit_deg, t.workspace_persist_ticks, hv))
+      latch(FaultCode::kWorkspace, -1, angle_deg, t.workspace_limit_deg, in);
   }
   for (std::size_t c = 0; c < kNumChannels; ++c)
     if (persistent(idx(FaultCode::kAmplifierFault), static_cast<int>(c), in.amplifier_fault[c], 1))

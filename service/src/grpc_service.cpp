@@ -1061,7 +1061,8 @@ grpc::ServerWriteReactor<pb::CalibrationProgress>* ShoulderService::Calibrate(Ca
 
 grpc::ServerUnaryReactor* ShoulderService::EStop(CallbackServerContext* ctx, const pb::EStopRequest* req,
                                                  pb::CommandResponse* resp) {
-  if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
+  // An e-stop is never refused for its words: the reason is cut to its bound and escaped for the
+  // log, after the outputs are down (found by an outside test: a 1025-byte reason left HV on).
   grpc::Status denied;
   const auto id = authorize(ctx, Role::kObserver, denied);
   if (!id) return done(ctx, denied);

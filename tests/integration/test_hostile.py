@@ -13,8 +13,6 @@ def stub_of(d, stubs):
 def test_every_client_string_is_bounded_with_a_clear_error(daemon, stubs):
     pb, _ = stubs
     s = stub_of(daemon, stubs)
-    code, details = code_of(lambda: s.EStop(pb.EStopRequest(reason="x" * 100_000)))
-    assert code == grpc.StatusCode.INVALID_ARGUMENT and details == "reason: 100000 bytes; at most 1024", details
     code, details = code_of(lambda: s.AcquireLease(pb.AcquireLeaseRequest(client_name="n" * 16_000)))
     assert code == grpc.StatusCode.INVALID_ARGUMENT and details == "client_name: 16000 bytes; at most 64", details
     h = Holder(s, pb)
@@ -27,8 +25,12 @@ def test_every_client_string_is_bounded_with_a_clear_error(daemon, stubs):
         assert code == grpc.StatusCode.INVALID_ARGUMENT and details.startswith("lease_id: 1000 bytes"), details
     finally:
         h.close()
-    # The e-stop with a long reason was refused: an e-stop with a short one still works.
-    assert s.EStop(pb.EStopRequest(reason="ok")).state == pb.SUPERVISOR_STATE_ESTOPPED
+    # An e-stop is never refused for its reason (an outside test found a 1025-byte one left HV on):
+    # it takes effect, and the reason is cut to its bound in the history.
+    assert s.EStop(pb.EStopRequest(reason="x" * 100_000)).state == pb.SUPERVISOR_STATE_ESTOPPED
+    assert latest(s, pb).state == pb.SUPERVISOR_STATE_ESTOPPED
+    log = s.GetFaultLog(pb.GetFaultLogRequest())
+    assert all(len(line) < 4096 for line in log.json_lines)
 
 
 def test_names_cannot_forge_log_lines(start_daemon, stubs):

@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 
 #include "hasel/control/controller.h"
 #include "hasel/drivers/sim/sim_rig.h"
@@ -21,13 +22,13 @@ const experiments::CalibrationResult& calibration() {
 }
 
 struct Loop {
-  Loop()
+  explicit Loop(bool start_running = true, control::FfPiGains gains = experiments::default_protocol_config(1).ff_pi)
       : cfg(experiments::default_protocol_config(1)),
         rig([&] { auto p = cfg.rig; p.run_stream = 910; return p; }()),
         supervisor(rig.amplifiers(), cfg.supervisor),
         loop(rig.daq(), rig.mocap(), rig.amplifiers(), supervisor, cfg.loop),
         fe({}, cfg.rig.sensing.sample_rate_Hz, cfg.loop.tick_s, rig.daq().block_size()),
-        ctl(calibration().inverse, cfg.ff_pi, {5.5, 5.5, 5.5, 5.5}, cfg.loop.tick_s),
+        ctl(calibration().inverse, gains, {5.5, 5.5, 5.5, 5.5}, cfg.loop.tick_s),
         hold(control::make_hold(cfg.loop.l_m_mm, 0, 0, 3599.0)) {
     supervisor.set_sensing_expectation(&calibration().expectation);
     loop.set_front_end(&fe);
@@ -37,6 +38,7 @@ struct Loop {
     loop.set_trajectory(hold.get());
     EXPECT_TRUE(supervisor.arm(false, true).ok);
     while (supervisor.state() == SupervisorState::kArming) loop.tick(rec);
+    if (!start_running) return;
     for (int k = 0; k < 200; ++k) loop.tick(rec);  // 1 s holding the rest pose
     EXPECT_EQ(supervisor.state(), SupervisorState::kArmed) << safety::to_string(supervisor.latched().code);
     EXPECT_TRUE(supervisor.start_running().ok);
@@ -107,6 +109,34 @@ TEST(MotionEnvelope, AReferenceThatJumpsIsReachedAtTheLimitsNotAsAStep) {
   // It gets there all the same.
   EXPECT_LT((s.rec.p_ref_mm - far->sample(0).p_mm).norm(), 1e-6);
   EXPECT_EQ(s.supervisor.state(), SupervisorState::kRunning) << safety::to_string(s.supervisor.latched().code);
+}
+
+TEST(MotionEnvelope, AControllerThatCannotHoldWhileArmedLatchesAFault) {
+  // Found by an outside test: gains inside the configurable range (ki 200 kV/(mm s)) put the arm
+  // into a bang-bang swing to 81 deg while Armed, with no run, and nothing latched (the tracking
+  // checks ran only while Running). Armed holds with the same controller; it is judged the same.
+  auto gains = experiments::default_protocol_config(1).ff_pi;
+  gains.ki_kV_per_mm_s = 200.0;
+  Loop s(false, gains);
+  const double l_m = s.cfg.loop.l_m_mm;
+  double worst_deg = 0;
+  int k = 0;
+  for (; k < 2000 && s.supervisor.state() == SupervisorState::kArmed; ++k) {
+    s.loop.tick(s.rec);
+    const Eigen::Vector3d p = tip_position_mm(s.rig.truth().R_RL, l_m);
+    worst_deg = std::max(worst_deg, std::acos(std::clamp(-p.z() / p.norm(), -1.0, 1.0)) * 180.0 / M_PI);
+  }
+  ASSERT_EQ(s.supervisor.state(), SupervisorState::kFault) << "still armed after 10 s; the arm reached " << worst_deg << " deg";
+  const auto code = s.supervisor.latched().code;
+  EXPECT_TRUE(code == safety::FaultCode::kOscillation || code == safety::FaultCode::kSaturation ||
+              code == safety::FaultCode::kTrackingError || code == safety::FaultCode::kWorkspace)
+      << safety::to_string(code);
+  EXPECT_LT(k * s.cfg.loop.tick_s, 2.0) << "s until it latched";
+  // The workspace check (measured pose beyond 50 deg) cuts HV on the first swing out; the arm's
+  // momentum carries it somewhat further before it falls back.
+  EXPECT_LT(worst_deg, 65.0) << "the arm swung this far before the fault";
+  std::printf("ki 200 while Armed: %s after %.3f s, the arm at most %.1f deg from rest\n",
+              safety::to_string(code).data(), k * s.cfg.loop.tick_s, worst_deg);
 }
 
 }  // namespace

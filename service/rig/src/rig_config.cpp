@@ -130,7 +130,7 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
                        "sensing_model_tolerance_V", "sensing_model_persist_s", "sensing_model_min_kV", "mocap_lost_s",
                        "estimator_range_persist_s", "tracking_error_mm", "tracking_persist_s", "arming_ticks",
                        "oscillation_window_s", "oscillation_swing_mm", "saturation_fraction", "saturation_window_s",
-                       "saturation_alternations"});
+                       "saturation_alternations", "workspace_limit_deg", "workspace_persist_ticks"});
       auto integer = [&](const char* k, int lo, int hi, int& v) {
         // Check the number before the cast: a cast first would load 2.7 as 2.
         const double x = number(t[k], p + "." + k, lo, hi, v);
@@ -161,6 +161,8 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
       th.saturation_fraction = number(t["saturation_fraction"], p + ".saturation_fraction", 0.51, 1.0, th.saturation_fraction);
       th.saturation_window_s = number(t["saturation_window_s"], p + ".saturation_window_s", 0.05, 10.0, th.saturation_window_s);
       integer("saturation_alternations", 2, 32, th.saturation_alternations);
+      th.workspace_limit_deg = number(t["workspace_limit_deg"], p + ".workspace_limit_deg", 45.0, 180.0, th.workspace_limit_deg);
+      integer("workspace_persist_ticks", 1, 100, th.workspace_persist_ticks);
     }
     c.discharge_rate_kV_per_s = number(s["discharge_rate_kV_per_s"], "safety.discharge_rate_kV_per_s", 0.1, 1000.0,
                                        c.discharge_rate_kV_per_s);

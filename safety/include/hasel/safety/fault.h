@@ -35,8 +35,9 @@ enum class FaultCode : std::uint8_t {
   kEStop,              ///< an emergency stop
   kOscillation,        ///< RMS tracking error over a window above its bound: a limit cycle
   kSaturation,         ///< antagonists alternating at the output limit: a bang-bang limit cycle
+  kWorkspace,          ///< the measured pose outside the workspace cone (plus margin) with HV allowed
 };
-inline constexpr std::size_t kNumFaultCodes = 25;
+inline constexpr std::size_t kNumFaultCodes = 26;
 
 std::string_view to_string(FaultCode c);
 

@@ -53,6 +53,8 @@ struct SafetyThresholds {
   double oscillation_window_s = 1.0;      ///< the tracking error's standard deviation over this window ...
   double oscillation_swing_mm = 15.0;     ///< ... above this, while Running: a limit cycle
   double saturation_fraction = 0.95;      ///< a channel "at the limit": command >= this x its limit_kV
+  double workspace_limit_deg = 50.0;      ///< measured tip angle from rest above this with HV allowed: fault
+  int workspace_persist_ticks = 2;        ///< ... on this many ticks in a row (one noisy frame is not a pose)
   double saturation_window_s = 1.0;       ///< antagonists trading places at the limit ...
   int saturation_alternations = 3;        ///< ... this many times within the window (3 Hz: 6 a second)
   int arming_ticks = 10;                  ///< Arming: consecutive good ticks before Armed
