@@ -293,13 +293,16 @@ void Runtime::stop() {
 }
 
 EulerAngles Runtime::current_pose() const {
-  // The estimate only inside its training range (at rest and 0 V it is not), else mocap, else
-  // the rest pose; clamped to the workspace so a lead-in always validates.
+  // Where the arm is: mocap when it has a fresh frame (a measurement), else the self-sensing
+  // estimate inside its training range, else the rest pose; clamped to the workspace so a lead-in
+  // always validates. Mocap first: just after arming on self-sensing, the estimate can be inside
+  // its range and still 35 deg off (the muscles still charging), and a lead-in from there drove
+  // the arm out to it (a CI run of paper_experiment.py, with a 40 s live calibration).
   StateSample s;
   if (!slot_.read(s)) return {};
   const double* p = nullptr;
-  if (s.estimate_valid && s.estimate_in_range) p = s.est_mm;
-  else if (s.mocap_valid) p = s.mocap_mm;
+  if (s.mocap_valid) p = s.mocap_mm;
+  else if (s.estimate_valid && s.estimate_in_range) p = s.est_mm;
   if (p == nullptr) return {};
   auto e = euler_from_tip(Eigen::Vector3d(p[0], p[1], p[2]));
   if (!std::isfinite(e.phi_rad) || !std::isfinite(e.theta_rad)) return {};
