@@ -125,11 +125,15 @@ void ShoulderService::fanout() {
     // The operator dead-man: a lease whose heartbeat stopped ends with a controlled ramp-down.
     {
       std::lock_guard<std::mutex> lock(lease_mu_);
-      if (!lease_id_.empty() &&
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - lease_beat_).count() > rt_.config().deadman_s) {
+      const double since_beat_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - lease_beat_).count();
+      if (!lease_id_.empty() && since_beat_s > rt_.config().deadman_s) {
         rt_.deadman_expired();
-        rt_.post_event("lease", "expired: '" + lease_client_ + "' missed its heartbeat; ramping down");
-        spdlog::warn("lease of '{}' expired (no heartbeat for {} s): ramping down", lease_client_, rt_.config().deadman_s);
+        // The measured gap, not only the limit: whoever reads the event log can tell a client that
+        // stopped beating (seconds) from one that was late by a scheduling hiccup (just over).
+        rt_.post_event("lease", fmt::format("expired: '{}' sent no heartbeat for {:.1f} ms (dead-man {:.0f} ms); ramping down",
+                                            lease_client_, 1e3 * since_beat_s, 1e3 * rt_.config().deadman_s));
+        spdlog::warn("lease of '{}' expired (no heartbeat for {:.3f} s, dead-man {} s): ramping down", lease_client_,
+                     since_beat_s, rt_.config().deadman_s);
         lease_id_.clear();
         lease_client_.clear();
       }

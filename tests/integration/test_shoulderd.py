@@ -1,5 +1,6 @@
 """shoulderd end to end over gRPC on loopback: leases, commands, status codes, e-stop, dead-man,
 streaming, tracking, shutdown. Behaviour is asserted; measured times are printed, not asserted."""
+import re
 import threading
 import time
 
@@ -100,6 +101,20 @@ def test_lost_heartbeat_ramps_the_rig_down(daemon, stubs):
     assert max(st.commanded_kV) == 0.0  # ramped down
     code, _ = code_of(lambda: s.Heartbeat(pb.HeartbeatRequest(lease_id=lease.lease_id)))
     assert code == grpc.StatusCode.PERMISSION_DENIED  # the lease ended
+    # The event log says how long the holder was silent, measured, beside the limit: a reader can
+    # tell a client that stopped from one that was late by a hiccup.
+    expired = []
+    try:
+        for e in s.StreamEvents(pb.StreamEventsRequest(replay=True), timeout=2.0):
+            if e.kind == "lease" and "expired" in e.text:
+                expired.append(e.text)
+                break
+    except grpc.RpcError:
+        pass
+    assert expired, "no 'lease expired' event in the history"
+    m = re.search(r"no heartbeat for ([0-9.]+) ms \(dead-man ([0-9.]+) ms\)", expired[0])
+    assert m, f"the expiry event does not name the measured gap: {expired[0]!r}"
+    assert float(m.group(1)) >= float(m.group(2)), expired[0]
 
 
 def shoulder_sim_rmse(request, feedback):
