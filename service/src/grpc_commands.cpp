@@ -165,7 +165,7 @@ grpc::ServerUnaryReactor* ShoulderService::EStop(CallbackServerContext* ctx, con
   StateSample before;
   const bool have = rt_.latest(before);
   rt_.estop();  // never waits; lease or not: the amplifiers are zeroed here
-  rt_.post_event("estop", "e-stop by '" + sanitize(id->name, 64) + "'" + (req->reason().empty() ? "" : ": " + sanitize(req->reason(), 1024)));
+  rt_.post_event(EventKind::kEStop, "e-stop by '" + sanitize(id->name, 64) + "'" + (req->reason().empty() ? "" : ": " + sanitize(req->reason(), 1024)));
   resp->set_state(pb::SUPERVISOR_STATE_ESTOPPED);
   resp->set_message("e-stop: the amplifiers' enable line is down; reset with a reason to continue");
   // The supervisor latches the e-stop at its next tick. The answer waits for it (the fan-out
@@ -210,7 +210,7 @@ grpc::ServerUnaryReactor* ShoulderService::InjectFault(CallbackServerContext* ct
     e.at_s += now.t_s;  // from now, in rig time
   }
   c->fired.assign(c->script.events.size(), false);
-  rt_.post_event("inject", "fault script injected: " + sanitize(req->script(), 1024));
+  rt_.post_event(EventKind::kInject, "fault script injected: " + sanitize(req->script(), 1024));
   return command(ctx, req->lease_id(), std::move(c), resp);
 }
 

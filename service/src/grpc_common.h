@@ -44,12 +44,6 @@ inline void to_proto(const control::PaperGainSet& g, pb::PaperGains* m) {
     x->set_kd_v_tick_per_mm(c.kd_V_tick_per_mm);
   }
 }
-inline pb::SupervisorState state_from_name(const std::string& n) {
-  for (int i = 0; i <= static_cast<int>(safety::SupervisorState::kEStopped); ++i)
-    if (safety::to_string(static_cast<safety::SupervisorState>(i)) == n)
-      return to_proto(static_cast<safety::SupervisorState>(i));
-  return pb::SUPERVISOR_STATE_UNSPECIFIED;
-}
 
 /// What a command's completion needs: the reactor to finish and the response to fill.
 struct Completion final : CommandCompletion {
@@ -209,11 +203,11 @@ class EventWriter final : public PolledWriter<pb::Event> {
     msg_.Clear();
     msg_.set_sequence(e.sequence);
     msg_.set_wall_time_s(e.wall_time_s);
-    msg_.set_kind(e.kind);
-    msg_.set_from(state_from_name(e.from));
-    msg_.set_to(state_from_name(e.to));
-    msg_.set_fault(e.fault);
-    msg_.set_channel(e.channel);
+    msg_.set_kind(std::string(to_string(e.kind)));
+    if (e.from) msg_.set_from(to_proto(*e.from));
+    if (e.to) msg_.set_to(to_proto(*e.to));
+    if (e.fault) msg_.set_fault(std::string(safety::to_string(*e.fault)));
+    if (e.channel >= 0) msg_.set_channel(std::string(kChannelNames[static_cast<std::size_t>(e.channel)]));
     msg_.set_text(e.text);
     msg_.set_json(e.json);
     after_ = e.sequence;

@@ -35,7 +35,7 @@ grpc::ServerUnaryReactor* ShoulderService::AcquireLease(CallbackServerContext* c
                                   "the lease is held by '" + lease_client_ + "'; it must be released or expire first "
                                   "(an admin may StealLease)"));
   grant_lease_locked(*id, req->client_name(), *lease);
-  rt_.post_event("lease", "acquired by '" + lease_client_ + "'");
+  rt_.post_event(EventKind::kLease, "acquired by '" + lease_client_ + "'");
   spdlog::info("lease acquired by '{}'", lease_client_);
   return done(ctx, grpc::Status::OK);
 }
@@ -51,7 +51,7 @@ grpc::ServerUnaryReactor* ShoulderService::StealLease(CallbackServerContext* ctx
   const std::string from = lease_client_.empty() ? "nobody" : "'" + lease_client_ + "'";
   grant_lease_locked(*id, req->client_name(), *lease);
   const std::string text = "stolen from " + from + " by admin '" + lease_client_ + "': " + sanitize(req->reason(), 1024);
-  rt_.post_event("lease", text);
+  rt_.post_event(EventKind::kLease, text);
   spdlog::warn("lease {}", text);
   return done(ctx, grpc::Status::OK);
 }
@@ -84,7 +84,7 @@ grpc::ServerUnaryReactor* ShoulderService::ReleaseLease(CallbackServerContext* c
     if (lease_id_.empty() || !constant_time_equal(req->lease_id(), lease_id_))
       return done(ctx, grpc::Status(grpc::StatusCode::PERMISSION_DENIED, "lease_id: not the current lease"));
     if (!lease_bound_to_locked(*id, denied)) return done(ctx, denied);
-    rt_.post_event("lease", "released by '" + lease_client_ + "'");
+    rt_.post_event(EventKind::kLease, "released by '" + lease_client_ + "'");
     lease_id_.clear();
     lease_client_.clear();
   }

@@ -130,7 +130,7 @@ void ShoulderService::fanout() {
         rt_.deadman_expired();
         // The measured gap, not only the limit: whoever reads the event log can tell a client that
         // stopped beating (seconds) from one that was late by a scheduling hiccup (just over).
-        rt_.post_event("lease", fmt::format("expired: '{}' sent no heartbeat for {:.1f} ms (dead-man {:.0f} ms); ramping down",
+        rt_.post_event(EventKind::kLease, fmt::format("expired: '{}' sent no heartbeat for {:.1f} ms (dead-man {:.0f} ms); ramping down",
                                             lease_client_, 1e3 * since_beat_s, 1e3 * rt_.config().deadman_s));
         spdlog::warn("lease of '{}' expired (no heartbeat for {:.3f} s, dead-man {} s): ramping down", lease_client_,
                      since_beat_s, rt_.config().deadman_s);

@@ -109,7 +109,9 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   rc.period = std::chrono::nanoseconds(static_cast<std::int64_t>(p.loop.tick_s * 1e9));
   rc.time_scale = cfg.time_scale;
   rc.cpu = cfg.loop_cpu;
-  rc.paced_by_tick = backend_->info().pacing == drivers::LoopPacing::kDaqClock;  // the DAQ's clock, not the host's
+  backend_name_ = backend_->info().name;
+  daq_paced_ = backend_->info().pacing == drivers::LoopPacing::kDaqClock;
+  rc.paced_by_tick = daq_paced_;  // the DAQ's clock, not the host's
   runner_ = std::make_unique<rig::RealtimeRunner>([this](std::uint32_t missed) { tick(missed); }, rc);
   std::error_code ec;
   std::filesystem::create_directories(cfg.runs_dir, ec);
@@ -227,6 +229,7 @@ std::vector<std::string> Runtime::start() {
   // The loop first: its thread locks memory (mlockall faults in every page) and takes SCHED_FIFO
   // before its first tick, which can take longer than the watchdog's 20 ms. The watchdog starts
   // once the loop is beating.
+  recovery_thread_ = std::thread([this] { recovery_worker(); });
   auto w = runner_->start();
   spdlog::info("real-time loop: {}", runner_->status().summary());  // issue 11, item 12
   while (runner_->ticks() < 2) std::this_thread::sleep_for(std::chrono::microseconds(100));
@@ -241,17 +244,16 @@ std::vector<std::string> Runtime::start() {
       // Typed from the log, never parsed back from its line.
       EventRecord e;
       e.json = le.json;
-      e.kind = std::string(safety::to_string(le.kind));
+      e.kind = event_kind(le.kind);
       e.wall_time_s = le.wall_time_s;
       if (le.kind == safety::LoggedEntry::Kind::kState || le.kind == safety::LoggedEntry::Kind::kReset) {
-        e.from = std::string(safety::to_string(le.from));
-        e.to = std::string(safety::to_string(le.to));
+        e.from = le.from;
+        e.to = le.to;
       }
-      if (le.channel >= 0 && le.channel < static_cast<int>(kNumChannels))
-        e.channel = std::string(kChannelNames[static_cast<std::size_t>(le.channel)]);
+      if (le.channel >= 0 && le.channel < static_cast<int>(kNumChannels)) e.channel = le.channel;
       if (le.kind == safety::LoggedEntry::Kind::kFault) {
-        e.fault = std::string(safety::to_string(le.code));
-        e.text = e.fault + (le.immediate ? " (immediate)" : " (ramp)");
+        e.fault = le.code;
+        e.text = std::string(safety::to_string(le.code)) + (le.immediate ? " (immediate)" : " (ramp)");
       } else {
         e.text = le.text;
       }
@@ -268,7 +270,7 @@ std::vector<std::string> Runtime::start() {
         const auto text = qtm_was_connected_ ? "QTM connected: " + where : "QTM link lost: " + st.last_error;
         if (qtm_was_connected_) spdlog::info("mocap: {}", text);  // QTMVersion is logged here
         else spdlog::warn("mocap: {}", text);
-        post_event("mocap", text);
+        post_event(EventKind::kMocap, text);
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(10));
     }
@@ -295,6 +297,21 @@ void Runtime::stop() {
     }
   }
   runner_->stop();
+  // The recovery worker: a restart in progress finishes first (the driver call cannot be cut).
+  for (int i = 0; i < 20000 && recovery_.load(std::memory_order_acquire) == kRecoveryRequested; ++i)
+    std::this_thread::sleep_for(std::chrono::microseconds(500));
+  if (pending_reset_ != nullptr) {  // the loop stopped before it could take the answer
+    Command& r = *pending_reset_;
+    pending_reset_ = nullptr;
+    r.result = safety::CommandResult::refused("refused: shoulderd is shutting down");
+    r.state_after = supervisor_->state();
+    const bool to_fanout = r.owner == CommandOwner::kFanout;
+    r.done.store(true, std::memory_order_release);
+    if (to_fanout) done_.push(&r);
+  }
+  recovery_.store(kRecoveryStop, std::memory_order_release);
+  recovery_.notify_one();
+  if (recovery_thread_.joinable()) recovery_thread_.join();
   // The loop has stopped: commands it never ran are answered as refused (the fan-out thread
   // completes them; a submitter waiting on its own sees done).
   Command* d = nullptr;
@@ -365,7 +382,7 @@ void Runtime::completed(const Command& c) {
 
 void Runtime::ramp_down(const std::string& why) {
   spdlog::error("{}", why);
-  post_event("recording", why);
+  post_event(EventKind::kRecording, why);
   auto* c = new Command;
   c->kind = CommandKind::kDisarm;  // completion stays null: the fan-out thread only frees it
   if (!submit(c)) {
@@ -374,10 +391,40 @@ void Runtime::ramp_down(const std::string& why) {
   }
 }
 
-void Runtime::post_event(const std::string& kind, const std::string& raw_text) {
+std::string_view to_string(EventKind k) {
+  switch (k) {
+    case EventKind::kState: return "state";
+    case EventKind::kFault: return "fault";
+    case EventKind::kReset: return "reset";
+    case EventKind::kLimits: return "limits";
+    case EventKind::kRefused: return "refused";
+    case EventKind::kLease: return "lease";
+    case EventKind::kCalibration: return "calibration";
+    case EventKind::kEStop: return "estop";
+    case EventKind::kInject: return "inject";
+    case EventKind::kMocap: return "mocap";
+    case EventKind::kRecording: return "recording";
+    case EventKind::kRecovery: return "recovery";
+  }
+  return "unknown";
+}
+
+EventKind event_kind(safety::LoggedEntry::Kind k) {
+  using L = safety::LoggedEntry::Kind;
+  switch (k) {
+    case L::kState: return EventKind::kState;
+    case L::kFault: return EventKind::kFault;
+    case L::kReset: return EventKind::kReset;
+    case L::kLimits: return EventKind::kLimits;
+    case L::kRefused: return EventKind::kRefused;
+  }
+  return EventKind::kState;
+}
+
+void Runtime::post_event(EventKind kind, const std::string& raw_text) {
   const std::string text = sanitize(raw_text, kMaxEventTextBytes);
   nlohmann::ordered_json j;
-  j["kind"] = kind;
+  j["kind"] = to_string(kind);
   j["wall_time_s"] = wall_time_s();
   j["text"] = text;
   EventRecord e;
@@ -389,8 +436,7 @@ void Runtime::post_event(const std::string& kind, const std::string& raw_text) {
 }
 
 std::size_t EventRecord::bytes() const {
-  return sizeof(EventRecord) + kind.capacity() + from.capacity() + to.capacity() + fault.capacity() +
-         channel.capacity() + text.capacity() + json.capacity();
+  return sizeof(EventRecord) + text.capacity() + json.capacity();
 }
 
 void Runtime::append_event(EventRecord e) {
@@ -492,14 +538,14 @@ CalibrationStart Runtime::start_calibration(double duration_s, std::uint64_t see
     set_progress([](CalibrationProgress& p) { p.phase = CalibrationPhase::kFailed; p.message = "the command queue is full; retry"; });
     return {R::kQueueFull, "the command queue is full; retry"};
   }
-  post_event("calibration", c->description);
+  post_event(EventKind::kCalibration, c->description);
   cal_thread_ = std::thread([this, c, duration_s, seed] {
     std::unique_ptr<Command> own(c);
     // done is set by the loop, or by stop() for a command the loop never ran.
     while (!c->done.load(std::memory_order_acquire)) std::this_thread::sleep_for(std::chrono::milliseconds(1));
     if (!c->ok()) {
       set_progress([&](CalibrationProgress& p) { p.phase = CalibrationPhase::kFailed; p.message = std::string(c->message_view()); });
-      post_event("calibration", "refused: " + std::string(c->message_view()));
+      post_event(EventKind::kCalibration, "refused: " + std::string(c->message_view()));
       cal_busy_ = false;
       return;
     }
@@ -541,7 +587,7 @@ void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
       p.samples = samples.size();
       p.message = "the rig left Running before the calibration path ended (cancel, stop or fault); nothing was loaded";
     });
-    post_event("calibration", "cancelled; nothing loaded");
+    post_event(EventKind::kCalibration, "cancelled; nothing loaded");
     return;
   }
   set_progress([&](CalibrationProgress& p) {
@@ -561,7 +607,7 @@ void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
       p.phase = CalibrationPhase::kFailed;
       p.message = e.what();
     });
-    post_event("calibration", std::string("fit failed: ") + e.what());
+    post_event(EventKind::kCalibration, std::string("fit failed: ") + e.what());
     return;
   }
   const auto metrics = c->fit->model.metrics();
@@ -590,7 +636,7 @@ void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
       p.phase = CalibrationPhase::kFailed;
       p.message = "fitted, but not loaded: " + std::string(c->message_view());
     });
-    post_event("calibration", "fitted, not loaded: " + std::string(c->message_view()));
+    post_event(EventKind::kCalibration, "fitted, not loaded: " + std::string(c->message_view()));
     return;
   }
   {
@@ -607,7 +653,7 @@ void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
   char buf[160];
   std::snprintf(buf, sizeof buf, "loaded: test RMSE phi %.3f deg, theta %.3f deg (%zu samples)", metrics.test_rmse_phi_deg,
                 metrics.test_rmse_theta_deg, samples.size());
-  post_event("calibration", buf);
+  post_event(EventKind::kCalibration, buf);
 }
 
 // ---- the loop thread ----------------------------------------------------------------------------
@@ -696,6 +742,18 @@ void Runtime::execute(Command& c) {
       run_cancelled_ = true;
       break;
     case CommandKind::kReset:
+      if (backend_->needs_recovery() && (st == S::kFault || st == S::kEStopped) && !c.reason.empty()) {
+        // Latched, so the outputs are at 0 V and HV enable is off: the devices can be restarted.
+        // The worker does it; tick() finishes this command once it has answered.
+        if (pending_reset_ != nullptr) {
+          r = safety::CommandResult::refused("refused: a reset is already restarting the DAQ");
+          break;
+        }
+        pending_reset_ = &c;
+        recovery_.store(kRecoveryRequested, std::memory_order_release);
+        recovery_.notify_one();
+        return;
+      }
       r = supervisor_->reset(c.reason);
       break;
     case CommandKind::kConfigure:
@@ -745,6 +803,10 @@ void Runtime::execute(Command& c) {
       sim_->rig().swap_fault_script(c.script, c.fired);  // built off the loop; the old one leaves with c
       break;
   }
+  finish(c, r);
+}
+
+void Runtime::finish(Command& c, const safety::CommandResult& r) {
   if (!r.ok) supervisor_->log_refused(command_name(c.kind), r);  // every refusal is in the safety log
   c.result = r;
   c.state_after = supervisor_->state();
@@ -752,6 +814,53 @@ void Runtime::execute(Command& c) {
   const bool to_fanout = c.owner == CommandOwner::kFanout;
   c.done.store(true, std::memory_order_release);
   if (to_fanout) done_.push(&c);
+}
+
+bool Runtime::reset_recovering() {
+  switch (recovery_.load(std::memory_order_acquire)) {
+    case kRecoveryRequested:
+      // The worker owns the devices. The loop is alive and keeps the watchdog fed; on a DAQ-paced
+      // loop there is no read to wait in, so the slot is slept instead of spun.
+      watchdog_->heartbeat();
+      if (daq_paced_)
+        std::this_thread::sleep_for(std::chrono::nanoseconds(static_cast<std::int64_t>(cfg_.protocol.loop.tick_s * 1e9)));
+      return true;
+    case kRecovered:
+      recovery_.store(kRecoveryIdle, std::memory_order_relaxed);
+      reset_settle_ticks_ = kResetSettleTicks;
+      return false;
+    case kRecoveryFailed: {
+      recovery_.store(kRecoveryIdle, std::memory_order_relaxed);
+      Command& c = *pending_reset_;
+      pending_reset_ = nullptr;
+      finish(c, safety::CommandResult::refused("refused: the %s backend did not restart: %s; the fault stays latched",
+                                               backend_name_.c_str(), recovery_error_.data()));
+      return false;
+    }
+    default: return false;
+  }
+}
+
+void Runtime::recovery_worker() {
+  for (;;) {
+    recovery_.wait(kRecoveryIdle, std::memory_order_acquire);
+    const int rs = recovery_.load(std::memory_order_acquire);
+    if (rs == kRecoveryStop) return;
+    if (rs != kRecoveryRequested) {  // an answer the loop has not taken yet
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+      continue;
+    }
+    spdlog::warn("reset: restarting the {} backend's devices (outputs at 0 V, HV enable off)", backend_name_);
+    const bool ok = backend_->recover();
+    std::string err = ok ? std::string() : backend_->last_error();
+    if (err.empty() && !ok) err = "no error text";
+    std::snprintf(recovery_error_.data(), recovery_error_.size(), "%s", err.c_str());
+    recoveries_.fetch_add(1, std::memory_order_relaxed);
+    if (ok) spdlog::info("reset: the {} backend restarted", backend_name_);
+    else spdlog::error("reset: the {} backend did not restart: {}", backend_name_, err);
+    post_event(EventKind::kRecovery, ok ? "devices restarted for a reset" : "the devices did not restart: " + err);
+    recovery_.store(ok ? kRecovered : kRecoveryFailed, std::memory_order_release);
+  }
 }
 
 void Runtime::tick(std::uint32_t missed_periods) {
@@ -776,6 +885,7 @@ void Runtime::tick(std::uint32_t missed_periods) {
     }
   }
   lockstep_skips_ = 0;
+  if (pending_reset_ != nullptr && reset_recovering()) return;
   // A deadline is physical only in real time. The simulated rig's plant advances inside the tick,
   // so under --time-scale a late tick cannot let HV act unsupervised: misses are then counted by
   // the runner but not reported to the supervisor.
@@ -787,6 +897,11 @@ void Runtime::tick(std::uint32_t missed_periods) {
     execute(*c);
   }
   loop_->tick(rec_);
+  if (pending_reset_ != nullptr && reset_settle_ticks_ > 0 && --reset_settle_ticks_ == 0) {
+    Command& c = *pending_reset_;
+    pending_reset_ = nullptr;
+    finish(c, supervisor_->reset(c.reason));  // on blocks the restarted devices delivered
+  }
   late_held_.store(supervisor_->timing_counters().late_ticks, std::memory_order_relaxed);
   wd_trips_at_rest_.store(supervisor_->timing_counters().watchdog_trips_at_rest, std::memory_order_relaxed);
   rig_now_ns_.store(rig_time().count(), std::memory_order_release);  // the QTM client's clock

@@ -105,10 +105,12 @@ TEST_P(DaqmxErrorTest, EachSwitchGivesItsStatusAndTextThenRecovers) {
   drivers::SensingBlock blk;
   b.daq().allocate(blk);
   ASSERT_EQ(b.daq().read_block(blk), DaqStatus::kOk) << b.last_error();
+  EXPECT_FALSE(b.needs_recovery()) << "freshly started tasks";
   const auto errors_before = b.error_count();
   switches(std::string("free_run\n") + e.switch_line + "\n");
   EXPECT_EQ(b.daq().read_block(blk), e.status);
   EXPECT_GT(b.error_count(), errors_before);
+  EXPECT_TRUE(b.needs_recovery()) << "an error: the reset must restart the tasks";
   EXPECT_EQ(b.last_error_kind(), e.kind) << b.last_error();
   EXPECT_NE(b.last_error().find(e.text), std::string::npos) << b.last_error();
   // The cause persists: recovery cannot bring it back (or its next block fails the same way).
@@ -118,6 +120,7 @@ TEST_P(DaqmxErrorTest, EachSwitchGivesItsStatusAndTextThenRecovers) {
   // The cause gone, recovery restarts the tasks at 0 V with HV off and blocks flow again.
   switches("free_run\n");
   ASSERT_TRUE(b.recover()) << b.last_error();
+  EXPECT_FALSE(b.needs_recovery()) << "restarted";
   EXPECT_TRUE(safe_state());
   const auto before = blk.first_sample;
   ASSERT_EQ(b.daq().read_block(blk), DaqStatus::kOk) << b.last_error();

@@ -10,6 +10,9 @@ real time only.
 - on mocap feedback it arms and a short run completes;
 - the interlock opening latches interlock_open and the fake's HV enable line drops in the tick
   whose block saw it (the fake's line record against the safety log); reset is refused while open;
+- each DAQmx error switch (timeout, overflow, a removed device, invalid tasks) latches its fault at
+  0 V with HV enable off, and a reset restarts the devices (refused, naming why, while a device is
+  still gone);
 - Calibrate fits the estimator on this rig, and a self-sensing lemniscate then tracks within 10 %
   of the simulated backend's (both figures printed; docs/PERFORMANCE.md).
 """
@@ -220,6 +223,66 @@ def test_shoulderd_on_the_fake_daqmx_rig_arms_on_mocap_and_the_interlock_drops_h
         assert fake_rig.lines()["hv_enable"] == 0
         h.arm()  # and it arms again
         assert fake_rig.lines()["hv_enable"] == 1
+    finally:
+        h.close()
+
+
+# The fake's error switches, each with the fault it latches (docs/HARDWARE.md, "Switches").
+DRIVER_ERRORS = [("timeout", "daq_timeout"), ("overflow", "daq_error"), ("remove myDAQ2", "driver_write"),
+                 ("invalidate", "driver_write")]
+
+
+def test_each_driver_error_latches_at_zero_volts_with_hv_off_and_a_reset_restarts_the_devices(
+        fake_rig, start_daemon, stubs, tmp_path):
+    """Issue 12: every DAQmx error latches its fault with the outputs at 0 V and HV enable off;
+    recovery restarts the tasks, and only on an explicit reset. Before the reset path restarted
+    the tasks, a reset after an overflow or an invalid task was refused ("cause still present")
+    for as long as shoulderd ran: the stopped tasks failed every read."""
+    pb, _ = stubs
+    d = start_daemon(time_scale=1.0, args=["--config", str(fake_rig.config)], runs_dir=tmp_path / "runs")
+    s = stub_of(d, stubs)
+    wait_mocap(s, pb)
+    h = Holder(s, pb, "recover")
+    try:
+        assert s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_MOCAP)).feedback == pb.FEEDBACK_MOCAP
+        for switch, fault in DRIVER_ERRORS:
+            h.arm()
+            assert fake_rig.lines()["hv_enable"] == 1, f"{switch}: Armed but the fake's HV enable line is off"
+            fake_rig.switches(f"{switch}\n")
+            st = wait_state(s, pb, {pb.SUPERVISOR_STATE_FAULT}, timeout_s=10)
+            assert st.state == pb.SUPERVISOR_STATE_FAULT and st.latched_fault == fault, \
+                f"{switch}: state {st.state}, fault {st.latched_fault!r}, wanted {fault}"
+            assert wait_for(lambda: fake_rig.lines()["hv_enable"] == 0, 2.0), f"{switch}: HV enable still on"
+            kV = wait_for(lambda: (lambda x: x if max(x.commanded_kV) == 0.0 else None)(latest(s, pb)), 5.0)
+            assert kV, f"{switch}: the outputs did not reach 0 V: {list(latest(s, pb).commanded_kV)}"
+            if switch.startswith("remove"):
+                # Still unplugged: the restart fails; the reset is refused, says why, and the
+                # fault stays latched with HV off. Nothing is left half-started.
+                code, details = code_of(lambda: s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="still unplugged")))
+                assert code == grpc.StatusCode.FAILED_PRECONDITION and "did not restart" in details and \
+                    "myDAQ2" in details, (code, details)
+                assert latest(s, pb).latched_fault == fault
+                assert fake_rig.lines()["hv_enable"] == 0
+            fake_rig.switches("")
+            r = s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason=f"{switch}: cleared on the fake"))
+            st = wait_state(s, pb, {pb.SUPERVISOR_STATE_DISARMED})
+            assert st.state == pb.SUPERVISOR_STATE_DISARMED and st.latched_fault == "none", \
+                f"{switch}: after the reset ({r}): state {st.state}, fault {st.latched_fault}"
+            assert fake_rig.lines()["hv_enable"] == 0
+            print(f"{switch}: latched {fault}, HV enable off, 0 V; reset restarted the devices")
+        # And the restarted rig runs: armed, a short circle to its end.
+        h.arm()
+        rmse, n, r, summary, last = run_and_measure(s, pb, h, {"circle": pb.Circle(period_s=2, radius_mm=8)})
+        assert summary.status == "completed" and last.state == pb.SUPERVISOR_STATE_ARMED, (summary, last.latched_fault)
+        events = []
+        try:
+            for e in s.StreamEvents(pb.StreamEventsRequest(replay=True), timeout=2.0):
+                if e.kind == "recovery":
+                    events.append(e.text)
+        except grpc.RpcError:
+            pass
+        assert sum("restarted" in t for t in events) == len(DRIVER_ERRORS), events
+        assert sum("did not restart" in t for t in events) == 1, events
     finally:
         h.close()
 

@@ -79,6 +79,7 @@ struct DaqmxBackend::Impl {
   mutable std::mutex err_mu;
   ErrorSlot err;
   std::atomic<std::uint64_t> err_count{0};
+  std::atomic<std::uint64_t> err_count_at_start{0};  ///< err_count when the tasks last started
   std::atomic<ErrorKind> err_kind{ErrorKind::kNone};
 
   std::atomic<std::uint64_t> slips{0};

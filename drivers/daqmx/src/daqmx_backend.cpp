@@ -273,6 +273,9 @@ bool DaqmxBackend::Impl::start() noexcept {
     return false;
   }
   active = true;
+  // What went wrong before this start is behind us: the tasks are fresh (needs_recovery()). An
+  // interlock read that fails next counts against them.
+  err_count_at_start.store(err_count.load(std::memory_order_acquire), std::memory_order_release);
   read_interlock();
   return true;
 }
@@ -397,6 +400,9 @@ MotionCapture& DaqmxBackend::mocap() { return impl_->mocap != nullptr ? *impl_->
 InterlockInput& DaqmxBackend::interlock() { return impl_->devices->interlock; }
 HvEnableOutput& DaqmxBackend::hv_enable() { return impl_->devices->hv; }
 const DaqmxConfig& DaqmxBackend::config() const { return impl_->cfg; }
+bool DaqmxBackend::needs_recovery() const noexcept {
+  return impl_->err_count.load(std::memory_order_acquire) != impl_->err_count_at_start.load(std::memory_order_acquire);
+}
 std::uint64_t DaqmxBackend::error_count() const noexcept { return impl_->err_count.load(std::memory_order_acquire); }
 ErrorKind DaqmxBackend::last_error_kind() const noexcept { return impl_->err_kind.load(std::memory_order_acquire); }
 ClockAlignment DaqmxBackend::clock_alignment() const noexcept {

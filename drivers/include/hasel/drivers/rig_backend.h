@@ -50,6 +50,10 @@ class RigBackend {
   /// After a driver error: restart acquisition with the outputs at 0 V and HV enable off. Only on
   /// an explicit reset.
   virtual bool recover() = 0;
+  /// True after a driver error until recover() (or activate()) has restarted the devices: the
+  /// reset of the fault it latched must recover first (any thread, lock-free). A backend whose
+  /// devices never need restarting (the simulated rig) answers false.
+  virtual bool needs_recovery() const noexcept { return false; }
   virtual std::string last_error() const = 0;
 
   virtual SensingDaq& daq() = 0;

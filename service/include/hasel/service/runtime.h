@@ -122,12 +122,24 @@ struct Command {
   std::string_view message_view() const { return result.message(); }
 };
 
-/// One entry of the event history (state changes, faults, resets, limits, refusals, leases,
-/// calibration).
+/// What an event is about. The first five come from the safety log (safety::LoggedEntry::Kind);
+/// the rest from the service. The API names them (to_string); nothing parses them back.
+enum class EventKind : std::uint8_t {
+  kState, kFault, kReset, kLimits, kRefused,  // the supervisor's, through the safety log
+  kLease, kCalibration, kEStop, kInject, kMocap, kRecording, kRecovery,
+};
+std::string_view to_string(EventKind k);
+EventKind event_kind(safety::LoggedEntry::Kind k);
+
+/// One entry of the event history, typed: the edge converts it (StreamEvents).
 struct EventRecord {
   std::uint64_t sequence = 0;
   double wall_time_s = 0.0;
-  std::string kind, from, to, fault, channel, text, json;
+  EventKind kind = EventKind::kState;
+  std::optional<safety::SupervisorState> from, to;  ///< kState and kReset
+  std::optional<safety::FaultCode> fault;           ///< kFault
+  int channel = -1;                                 ///< an index into kChannelNames, or -1
+  std::string text, json;
   std::size_t bytes() const;  ///< what it holds in memory, for the history's byte budget
 };
 
@@ -265,7 +277,7 @@ class Runtime {
   std::unique_ptr<control::Controller> build_controller(const ControllerSettings& s) const;
 
   /// Event history: appends (any thread) and reads the events after `after_sequence`.
-  void post_event(const std::string& kind, const std::string& text);
+  void post_event(EventKind kind, const std::string& text);
   std::vector<EventRecord> events_after(std::uint64_t after_sequence, std::size_t max) const;
   std::uint64_t last_event_sequence() const;
 
@@ -277,6 +289,13 @@ class Runtime {
  private:
   void tick(std::uint32_t missed_periods);
   void execute(Command& c);
+  /// The end of a command on the loop thread: its result, the safety log's refusal line, and the
+  /// hand-back to its owner.
+  void finish(Command& c, const safety::CommandResult& r);
+  /// A reset on a backend whose devices need restarting (a DAQmx error): true while the recovery
+  /// worker owns the devices, and the tick must not touch them (the loop's, each tick).
+  bool reset_recovering();
+  void recovery_worker();
   void calibration_worker(double duration_s, std::uint64_t seed);
   void set_progress(const std::function<void(CalibrationProgress&)>& f);
   void append_event(EventRecord e);
@@ -350,6 +369,23 @@ class Runtime {
   std::atomic<int> cal_end_{0};
   std::atomic<bool> cal_busy_{false};
   std::thread cal_thread_;
+
+  // A reset that must restart the backend's devices first (issue 12: "recovery restarts the tasks
+  // with the outputs at 0 V, and only on an explicit reset"). The restart blocks in the driver,
+  // so it runs on recovery_thread_, never in a tick: the loop hands it over (recovery_ = kRequested,
+  // a futex wake), skips the devices until the worker answers, then lets the loop read a few fresh
+  // blocks (kResetSettleTicks) before the supervisor judges the reset, so "cause still present"
+  // is decided on the restarted devices.
+  enum RecoveryState : int { kRecoveryIdle, kRecoveryRequested, kRecovered, kRecoveryFailed, kRecoveryStop };
+  std::atomic<int> recovery_{kRecoveryIdle};
+  std::array<char, 480> recovery_error_{};  // the worker's, published by the release store of recovery_
+  Command* pending_reset_ = nullptr;        // the loop's
+  int reset_settle_ticks_ = 0;              // the loop's
+  static constexpr int kResetSettleTicks = 4;
+  std::string backend_name_;  // backend_->info().name, kept: info() allocates
+  bool daq_paced_ = false;
+  std::atomic<std::uint64_t> recoveries_{0};
+  std::thread recovery_thread_;
   mutable std::mutex cal_mu_;
   CalibrationProgress progress_;
 };

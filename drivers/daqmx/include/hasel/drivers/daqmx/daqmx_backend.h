@@ -46,6 +46,9 @@ class DaqmxBackend final : public RigBackend {
   /// then activates: outputs at 0 V, HV enable off. Blocks for the driver calls: run it on an
   /// explicit reset, never inside a tick.
   bool recover() override;
+  /// A DAQmx error since the tasks last started: the tasks are suspect (stopped, invalid, a device
+  /// gone) and only a restart is trusted.
+  bool needs_recovery() const noexcept override;
   /// The last DAQmx error: where, the code, what it means and DAQmx's extended error text.
   std::string last_error() const override;
 
