@@ -1,5 +1,9 @@
-# One executable; cli_common.h is private to it.
-add_executable(shoulderctl shoulderctl.cpp cli_common.cpp)
+# One executable; cli_common.h and commands.h are private to it.
+add_executable(shoulderctl
+  shoulderctl.cpp
+  cli_common.cpp
+  commands_read.cpp
+  commands_runs.cpp)
 target_link_libraries(shoulderctl PRIVATE hasel::common hasel::proto gRPC::grpc++ nlohmann_json::nlohmann_json hasel::warnings)
 if(TARGET CLI11::CLI11)
   target_link_libraries(shoulderctl PRIVATE CLI11::CLI11)

@@ -25,6 +25,7 @@
 #include <unistd.h>
 
 #include "cli_common.h"
+#include "commands.h"
 #include "hasel/common/signals.h"
 #include "hasel/shoulder/v1/shoulder.grpc.pb.h"
 
@@ -32,12 +33,6 @@ using namespace hasel::cli;  // this file is the CLI's main()
 using json = nlohmann::ordered_json;
 
 namespace {
-
-std::string vec(const pb::Vector3& v) {
-  char b[64];
-  std::snprintf(b, sizeof b, "%7.2f %7.2f %8.2f", v.x_mm(), v.y_mm(), v.z_mm());
-  return b;
-}
 
 pb::RunSummary find_run(const Client& c, const std::string& id) {
   for (int i = 0; i < 200; ++i) {
@@ -113,13 +108,10 @@ int main(int argc, char** argv) {
   app.add_option("--timeout", o.timeout_s, "seconds per call")->capture_default_str();
   app.add_flag("--json", o.json, "machine-readable output (read commands and results)");
 
-  auto* info = app.add_subcommand("info", "versions, channels, geometry, rates, estimator, controller");
-  auto* status = app.add_subcommand("status", "the newest state");
-  auto* watch = app.add_subcommand("watch", "a live view: state, reference vs estimate vs mocap, kV, faults, timing");
-  double watch_rate = 10;
-  int watch_count = 0;
-  watch->add_option("--rate", watch_rate, "updates per second of rig time")->capture_default_str();
-  watch->add_option("--count", watch_count, "stop after this many updates (0: until Ctrl-C)");
+  WatchOptions watch_o;
+  auto* info = add_info(app);
+  auto* status = add_status(app);
+  auto* watch = add_watch(app, watch_o);
   auto* arm_cmd = app.add_subcommand("arm", "take the lease, arm and hold until Ctrl-C (or --for), then disarm");
   double arm_for = 0;
   arm_cmd->add_option("--for", arm_for, "seconds to stay armed (0: until Ctrl-C)");
@@ -159,27 +151,12 @@ int main(int argc, char** argv) {
   calibrate->add_option("--duration-s", cal_s, "rig seconds of calibration path")->capture_default_str();
   calibrate->add_option("--seed", seed, "of the random waypoints")->capture_default_str();
 
-  auto* stream = app.add_subcommand("stream", "write the state stream to CSV");
-  std::string csv_path;
-  double stream_s = 10, stream_hz = 0;
-  stream->add_option("--csv", csv_path, "output file")->required();
-  stream->add_option("--duration", stream_s, "rig seconds")->capture_default_str();
-  stream->add_option("--rate", stream_hz, "rows per rig second (0: every tick)")->capture_default_str();
-
-  auto* faults = app.add_subcommand("faults", "the safety log (newest last)");
-  std::uint32_t max_entries = 20;
-  bool black_box = false;
-  faults->add_option("--max", max_entries, "entries")->capture_default_str();
-  faults->add_flag("--black-box", black_box, "include the black box of each fault");
-
-  auto* runs = app.add_subcommand("runs", "recorded runs");
-  runs->require_subcommand(1);
-  auto* runs_list = runs->add_subcommand("list", "list the recorded runs");
-  auto* runs_dl = runs->add_subcommand("download", "download one file of a run");
-  std::string run_id, run_file = "state.csv", out_path;
-  runs_dl->add_option("run_id", run_id, "from 'runs list'")->required();
-  runs_dl->add_option("--file", run_file, "state.csv | meta.json")->capture_default_str();
-  runs_dl->add_option("--out", out_path, "output path (default: <run_id>-<file>)");
+  StreamOptions stream_o;
+  FaultsOptions faults_o;
+  RunsDownloadOptions runs_download_o;
+  auto* stream = add_stream(app, stream_o);
+  auto* faults = add_faults(app, faults_o);
+  const auto runs = add_runs(app, runs_download_o);
 
   auto* config = app.add_subcommand("config", "feedback, controller and gains");
   config->require_subcommand(1);
@@ -208,96 +185,13 @@ int main(int argc, char** argv) {
 
   try {
     Client c(o);
+    int rc = kFinished;
     if (info->parsed()) {
-      const auto m = c.call("GetInfo", &pb::Shoulder::Stub::GetInfo, pb::GetInfoRequest());
-      if (o.json) {
-        std::cout << to_json(m) << "\n";
-      } else {
-        std::printf("%s %s, backend %s, time scale %g\n", m.api_version().c_str(), m.software_version().c_str(),
-                    m.backend().c_str(), m.time_scale());
-        std::printf("loop %.0f Hz, sensing %.0f Hz, l_m %.1f mm, dead-man %.3f s\n", m.loop_rate_hz(), m.sensing_rate_hz(),
-                    m.l_m_mm(), m.deadman_s());
-        for (const auto& ch : m.channels())
-          std::printf("  %-7s %-12s gain %6.0f V/V  limit %.2f kV  slew %.0f kV/s\n", ch.name().c_str(),
-                      ch.amplifier().c_str(), ch.amplifier_gain_v_per_v(), ch.limit_kv(), ch.slew_kv_per_s());
-        std::printf("feedback %s, controller %s, estimator test RMSE %.3f / %.3f deg\n", m.feedback().c_str(),
-                    m.controller().c_str(), m.estimator_test_rmse_phi_deg(), m.estimator_test_rmse_theta_deg());
-        const auto& mc = m.mocap();
-        if (mc.source() == "qtm")
-          std::printf("mocap: qtm %s:%u%s, body '%s' over %s, %s; %llu frames, %llu untracked, %llu gaps, %llu lock-step waits%s%s\n",
-                      mc.host().c_str(), mc.port(), mc.simulated_qtm() ? " (the simulated rig's cameras)" : "",
-                      mc.body().c_str(), mc.transport().c_str(), mc.connected() ? "connected" : "NOT CONNECTED",
-                      static_cast<unsigned long long>(mc.frames()), static_cast<unsigned long long>(mc.untracked()),
-                      static_cast<unsigned long long>(mc.gaps()), static_cast<unsigned long long>(mc.lockstep_waits()),
-                      mc.last_error().empty() ? "" : "; last error: ", mc.last_error().c_str());
-        else
-          std::printf("mocap: %s at %.0f Hz\n", mc.source().c_str(), mc.rate_hz());
-        const auto& rt = m.realtime();
-        std::printf("timing: profile %s (%d missed periods in a row or %d in %g s fault, watchdog %.0f ms); %s%s%s, CPUs %s%s\n",
-                    rt.timing_profile().c_str(), rt.deadline_misses_to_fault(), rt.deadline_misses_in_window(),
-                    rt.deadline_window_s(), rt.watchdog_stale_s() * 1e3, rt.preempt_rt() ? "PREEMPT_RT" : "stock kernel",
-                    rt.sched_fifo() ? ", SCHED_FIFO" : ", no SCHED_FIFO", rt.mlockall() ? ", mlockall" : ", no mlockall",
-                    rt.cpu_affinity().c_str(), rt.pinned() ? " (pinned)" : "");
-        std::printf("loop: %llu ticks, %llu late (%llu periods missed, longest %.1f ms), %llu watchdog trips at rest; "
-                    "wake-up p99 %.0f us max %.0f us, compute p99 %.0f us max %.0f us\n",
-                    static_cast<unsigned long long>(rt.ticks()), static_cast<unsigned long long>(rt.late_ticks()),
-                    static_cast<unsigned long long>(rt.missed_periods()), rt.longest_stall_s() * 1e3,
-                    static_cast<unsigned long long>(rt.watchdog_trips_at_rest()), rt.wake_jitter_p99_s() * 1e6,
-                    rt.wake_jitter_max_s() * 1e6, rt.compute_p99_s() * 1e6, rt.compute_max_s() * 1e6);
-        std::printf("lease holder: %s\n", m.lease_holder().empty() ? "(none)" : m.lease_holder().c_str());
-      }
+      rc = cmd_info(c, o);
     } else if (status->parsed()) {
-      const auto s = c.state();
-      if (o.json) {
-        std::cout << to_json(s) << "\n";
-      } else {
-        std::printf("%s  tick %llu  t %.3f s  fault %s%s%s\n", state_name(s.state()),
-                    static_cast<unsigned long long>(s.sequence()), s.t_s(), s.latched_fault().c_str(),
-                    s.latched_fault_channel().empty() ? "" : " on ", s.latched_fault_channel().c_str());
-        std::printf("kV %.3f %.3f %.3f %.3f\n", s.commanded_kv(0), s.commanded_kv(1), s.commanded_kv(2), s.commanded_kv(3));
-      }
+      rc = cmd_status(c, o);
     } else if (watch->parsed()) {
-      grpc::ClientContext ctx;
-      c.prepare(ctx, false);
-      ActiveCall a(&ctx);
-      pb::StreamStateRequest req;
-      req.set_rate_hz(watch_rate);
-      auto r = c.stub().StreamState(&ctx, req);
-      pb::RigState s;
-      int n = 0;
-      const bool tty = isatty(1) != 0;
-      std::uint64_t last = 0, gaps = 0;
-      while (r->Read(&s)) {
-        if (last != 0 && s.sequence() - last > static_cast<std::uint64_t>(std::llround(200.0 / std::max(1.0, watch_rate))) + 1) ++gaps;
-        last = s.sequence();
-        if (o.json) {
-          std::string line;
-          (void)google::protobuf::util::MessageToJsonString(s, &line);
-          std::cout << line << "\n" << std::flush;
-        } else {
-          if (tty) std::printf("\x1b[H\x1b[2J");
-          std::printf("%-9s tick %-9llu t %10.3f s   fault %s %s\n", state_name(s.state()),
-                      static_cast<unsigned long long>(s.sequence()), s.t_s(), s.latched_fault().c_str(),
-                      s.latched_fault_channel().c_str());
-          std::printf("reference %s mm\nestimate  %s mm %s\nmocap     %s mm %s\n", vec(s.reference()).c_str(),
-                      vec(s.estimate()).c_str(), s.estimate_in_range() ? "" : "(out of range)", vec(s.mocap()).c_str(),
-                      s.mocap_valid() ? "" : "(no frame)");
-          std::printf("kV        phi1 %5.2f  phi2 %5.2f  theta1 %5.2f  theta2 %5.2f\n", s.commanded_kv(0), s.commanded_kv(1),
-                      s.commanded_kv(2), s.commanded_kv(3));
-          std::printf("sensing V phi1 %5.3f  phi2 %5.3f  theta1 %5.3f  theta2 %5.3f\n", s.sensing_v(0), s.sensing_v(1),
-                      s.sensing_v(2), s.sensing_v(3));
-          std::printf("tick compute %.0f us, overruns %llu, dropped updates %llu\n", s.tick_compute_s() * 1e6,
-                      static_cast<unsigned long long>(s.overruns()), static_cast<unsigned long long>(gaps));
-          std::fflush(stdout);
-        }
-        if (watch_count > 0 && ++n >= watch_count) {
-          ctx.TryCancel();
-          break;
-        }
-      }
-      const auto st = r->Finish();
-      if (g_interrupted) return kInterrupted;
-      if (!st.ok() && st.error_code() != grpc::StatusCode::CANCELLED) throw RpcFailure{"StreamState", st};
+      rc = cmd_watch(c, o, watch_o);
     } else if (estop->parsed()) {
       pb::EStopRequest r;
       r.set_reason(reason.empty() ? "shoulderctl estop" : reason);
@@ -471,96 +365,13 @@ int main(int argc, char** argv) {
         std::printf("\nloaded: held-out RMSE phi %.3f deg, theta %.3f deg\n", last.test_rmse_phi_deg(), last.test_rmse_theta_deg());
       if (!st.ok()) throw RpcFailure{"Calibrate", st};
     } else if (stream->parsed()) {
-      std::ofstream f(csv_path);
-      if (!f) throw std::runtime_error("--csv: cannot write '" + csv_path + "'");
-      f << "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,mocap_z_mm,"
-           "cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n";
-      grpc::ClientContext ctx;
-      c.prepare(ctx, false);
-      ActiveCall a(&ctx);
-      pb::StreamStateRequest req;
-      req.set_rate_hz(stream_hz);
-      auto r = c.stub().StreamState(&ctx, req);
-      pb::RigState s;
-      double t0 = -1;
-      std::size_t rows = 0;
-      while (r->Read(&s)) {
-        if (t0 < 0) t0 = s.t_s();
-        if (s.t_s() - t0 >= stream_s) {
-          ctx.TryCancel();
-          break;
-        }
-        char line[512];
-        std::snprintf(line, sizeof line, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%s\n",
-                      static_cast<unsigned long long>(s.sequence()), s.t_s(), state_name(s.state()), s.reference().x_mm(),
-                      s.reference().y_mm(), s.reference().z_mm(), s.estimate().x_mm(), s.estimate().y_mm(),
-                      s.estimate().z_mm(), s.mocap().x_mm(), s.mocap().y_mm(), s.mocap().z_mm(), s.commanded_kv(0),
-                      s.commanded_kv(1), s.commanded_kv(2), s.commanded_kv(3), s.sensing_v(0), s.sensing_v(1),
-                      s.sensing_v(2), s.sensing_v(3), s.latched_fault().c_str());
-        f << line;
-        ++rows;
-      }
-      r->Finish();
-      std::printf("%zu rows to %s\n", rows, csv_path.c_str());
-      if (g_interrupted) return kInterrupted;
+      rc = cmd_stream(c, stream_o);
     } else if (faults->parsed()) {
-      pb::GetFaultLogRequest req;
-      req.set_max_entries(max_entries);
-      req.set_include_black_box(black_box);
-      const auto m = c.call("GetFaultLog", &pb::Shoulder::Stub::GetFaultLog, req);
-      if (o.json) {
-        json arr = json::array();
-        for (const auto& l : m.json_lines()) arr.push_back(json::parse(l, nullptr, false));
-        std::cout << json{{"total_entries", m.total_entries()}, {"entries", arr}}.dump(2) << "\n";
-      } else {
-        for (const auto& l : m.json_lines()) {
-          const auto j = json::parse(l, nullptr, false);
-          if (j.is_discarded()) continue;
-          const std::string kind = j.value("kind", "");
-          if (kind == "fault")
-            std::printf("fault   %-18s %-7s value %g threshold %g (%s)\n", j.value("code", "").c_str(),
-                        j["channel"].is_string() ? j["channel"].get<std::string>().c_str() : "-", j.value("value", 0.0),
-                        j.value("threshold", 0.0), j.value("response", "").c_str());
-          else
-            std::printf("%-7s %s%s%s %s\n", kind.c_str(), j.value("from", "").c_str(), j.contains("to") ? " -> " : "",
-                        j.value("to", "").c_str(), j.value("text", "").c_str());
-        }
-        std::printf("(%zu of %llu entries)\n", static_cast<std::size_t>(m.json_lines_size()),
-                    static_cast<unsigned long long>(m.total_entries()));
-      }
-    } else if (runs_list->parsed()) {
-      const auto m = c.call("ListRuns", &pb::Shoulder::Stub::ListRuns, pb::ListRunsRequest());
-      if (o.json) {
-        std::cout << to_json(m) << "\n";
-      } else {
-        for (const auto& r : m.runs())
-          std::printf("%-22s %-14s %9llu B  RMSE %7.3f mm  %s\n", r.run_id().c_str(), r.status().c_str(),
-                      static_cast<unsigned long long>(r.state_csv_bytes()), r.rmse_mm(), r.trajectory().substr(0, 60).c_str());
-      }
-    } else if (runs_dl->parsed()) {
-      const std::string path = out_path.empty() ? run_id + "-" + run_file : out_path;
-      grpc::ClientContext ctx;
-      c.prepare(ctx, false);
-      ActiveCall a(&ctx);
-      pb::DownloadRunRequest req;
-      req.set_run_id(run_id);
-      req.set_file(run_file);
-      auto r = c.stub().DownloadRun(&ctx, req);
-      std::ofstream f(path, std::ios::binary);
-      if (!f) throw std::runtime_error("--out: cannot write '" + path + "'");
-      pb::FileChunk ch;
-      std::uint64_t n = 0;
-      while (r->Read(&ch)) {
-        f.write(ch.data().data(), static_cast<std::streamsize>(ch.data().size()));
-        n += ch.data().size();
-      }
-      const auto st = r->Finish();
-      if (!st.ok()) {
-        f.close();
-        std::remove(path.c_str());
-        throw RpcFailure{"DownloadRun", st};
-      }
-      std::printf("%llu bytes to %s\n", static_cast<unsigned long long>(n), path.c_str());
+      rc = cmd_faults(c, o, faults_o);
+    } else if (runs.list->parsed()) {
+      rc = cmd_runs_list(c, o);
+    } else if (runs.download->parsed()) {
+      rc = cmd_runs_download(c, runs_download_o);
     } else if (config_get->parsed()) {
       const auto m = c.call("GetInfo", &pb::Shoulder::Stub::GetInfo, pb::GetInfoRequest());
       json j{{"feedback", m.feedback()}, {"controller", m.controller()},
@@ -599,6 +410,7 @@ int main(int argc, char** argv) {
                     r.controller() == pb::CONTROLLER_PAPER ? "paper" : "ff-pi", r.ff_pi_gains().kp_kv_per_mm(),
                     r.ff_pi_gains().ki_kv_per_mm_s(), r.ff_pi_gains().lookahead_s());
     }
+    if (rc != kFinished) return rc;
     return g_interrupted ? kInterrupted : kOk;
   } catch (const RpcFailure& f) {
     if (g_interrupted && f.status.error_code() == grpc::StatusCode::CANCELLED) {

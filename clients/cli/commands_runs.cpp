@@ -1,0 +1,108 @@
+// stream, runs list and runs download: recordings, a fresh one from the state stream and the
+// server's recorded runs, with an observer token.
+#include <CLI/CLI.hpp>
+#include <cstdint>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <stdexcept>
+
+#include "commands.h"
+
+namespace hasel::cli {
+
+CLI::App* add_stream(CLI::App& app, StreamOptions& opt) {
+  auto* stream = app.add_subcommand("stream", "write the state stream to CSV");
+  stream->add_option("--csv", opt.csv_path, "output file")->required();
+  stream->add_option("--duration", opt.duration_s, "rig seconds")->capture_default_str();
+  stream->add_option("--rate", opt.rate_hz, "rows per rig second (0: every tick)")->capture_default_str();
+  return stream;
+}
+
+int cmd_stream(const Client& c, const StreamOptions& opt) {
+  std::ofstream f(opt.csv_path);
+  if (!f) throw std::runtime_error("--csv: cannot write '" + opt.csv_path + "'");
+  f << "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,mocap_z_mm,"
+       "cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n";
+  grpc::ClientContext ctx;
+  c.prepare(ctx, false);
+  ActiveCall a(&ctx);
+  pb::StreamStateRequest req;
+  req.set_rate_hz(opt.rate_hz);
+  auto r = c.stub().StreamState(&ctx, req);
+  pb::RigState s;
+  double t0 = -1;
+  std::size_t rows = 0;
+  while (r->Read(&s)) {
+    if (t0 < 0) t0 = s.t_s();
+    if (s.t_s() - t0 >= opt.duration_s) {
+      ctx.TryCancel();
+      break;
+    }
+    char line[512];
+    std::snprintf(line, sizeof line, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%s\n",
+                  static_cast<unsigned long long>(s.sequence()), s.t_s(), state_name(s.state()), s.reference().x_mm(),
+                  s.reference().y_mm(), s.reference().z_mm(), s.estimate().x_mm(), s.estimate().y_mm(),
+                  s.estimate().z_mm(), s.mocap().x_mm(), s.mocap().y_mm(), s.mocap().z_mm(), s.commanded_kv(0),
+                  s.commanded_kv(1), s.commanded_kv(2), s.commanded_kv(3), s.sensing_v(0), s.sensing_v(1),
+                  s.sensing_v(2), s.sensing_v(3), s.latched_fault().c_str());
+    f << line;
+    ++rows;
+  }
+  r->Finish();
+  std::printf("%zu rows to %s\n", rows, opt.csv_path.c_str());
+  if (g_interrupted) return kInterrupted;
+  return kFinished;
+}
+
+RunsCommands add_runs(CLI::App& app, RunsDownloadOptions& opt) {
+  auto* runs = app.add_subcommand("runs", "recorded runs");
+  runs->require_subcommand(1);
+  auto* list = runs->add_subcommand("list", "list the recorded runs");
+  auto* download = runs->add_subcommand("download", "download one file of a run");
+  download->add_option("run_id", opt.run_id, "from 'runs list'")->required();
+  download->add_option("--file", opt.file, "state.csv | meta.json")->capture_default_str();
+  download->add_option("--out", opt.out_path, "output path (default: <run_id>-<file>)");
+  return {list, download};
+}
+
+int cmd_runs_list(const Client& c, const Options& o) {
+  const auto m = c.call("ListRuns", &pb::Shoulder::Stub::ListRuns, pb::ListRunsRequest());
+  if (o.json) {
+    std::cout << to_json(m) << "\n";
+  } else {
+    for (const auto& r : m.runs())
+      std::printf("%-22s %-14s %9llu B  RMSE %7.3f mm  %s\n", r.run_id().c_str(), r.status().c_str(),
+                  static_cast<unsigned long long>(r.state_csv_bytes()), r.rmse_mm(), r.trajectory().substr(0, 60).c_str());
+  }
+  return kFinished;
+}
+
+int cmd_runs_download(const Client& c, const RunsDownloadOptions& opt) {
+  const std::string path = opt.out_path.empty() ? opt.run_id + "-" + opt.file : opt.out_path;
+  grpc::ClientContext ctx;
+  c.prepare(ctx, false);
+  ActiveCall a(&ctx);
+  pb::DownloadRunRequest req;
+  req.set_run_id(opt.run_id);
+  req.set_file(opt.file);
+  auto r = c.stub().DownloadRun(&ctx, req);
+  std::ofstream f(path, std::ios::binary);
+  if (!f) throw std::runtime_error("--out: cannot write '" + path + "'");
+  pb::FileChunk ch;
+  std::uint64_t n = 0;
+  while (r->Read(&ch)) {
+    f.write(ch.data().data(), static_cast<std::streamsize>(ch.data().size()));
+    n += ch.data().size();
+  }
+  const auto st = r->Finish();
+  if (!st.ok()) {
+    f.close();
+    std::remove(path.c_str());
+    throw RpcFailure{"DownloadRun", st};
+  }
+  std::printf("%llu bytes to %s\n", static_cast<unsigned long long>(n), path.c_str());
+  return kFinished;
+}
+
+}  // namespace hasel::cli
