@@ -3,7 +3,10 @@ add_executable(shoulderctl
   shoulderctl.cpp
   cli_common.cpp
   commands_read.cpp
-  commands_runs.cpp)
+  commands_runs.cpp
+  commands_motion.cpp
+  commands_run.cpp
+  commands_config.cpp)
 target_link_libraries(shoulderctl PRIVATE hasel::common hasel::proto gRPC::grpc++ nlohmann_json::nlohmann_json hasel::warnings)
 if(TARGET CLI11::CLI11)
   target_link_libraries(shoulderctl PRIVATE CLI11::CLI11)

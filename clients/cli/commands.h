@@ -56,4 +56,66 @@ RunsCommands add_runs(CLI::App& app, RunsDownloadOptions& opt);
 int cmd_runs_list(const Client& c, const Options& o);
 int cmd_runs_download(const Client& c, const RunsDownloadOptions& opt);
 
+// commands_motion.cpp: the lifecycle (and e-stop, which needs no lease).
+struct ArmOptions {
+  double for_s = 0;
+};
+CLI::App* add_arm(CLI::App& app, ArmOptions& opt);
+int cmd_arm(const Client& c, const ArmOptions& opt);
+CLI::App* add_disarm(CLI::App& app);
+int cmd_disarm(const Client& c);
+
+struct EStopOptions {
+  std::string reason;
+};
+CLI::App* add_estop(CLI::App& app, EStopOptions& opt);
+int cmd_estop(const Client& c, const EStopOptions& opt);
+
+struct ResetOptions {
+  std::string reason;
+};
+CLI::App* add_reset(CLI::App& app, ResetOptions& opt);
+int cmd_reset(const Client& c, const ResetOptions& opt);
+CLI::App* add_cancel(CLI::App& app);
+int cmd_cancel(const Client& c);
+
+struct CalibrateOptions {
+  double duration_s = 120;
+  std::uint64_t seed = 1;
+};
+CLI::App* add_calibrate(CLI::App& app, CalibrateOptions& opt);
+int cmd_calibrate(const Client& c, const Options& o, const CalibrateOptions& opt);
+
+// commands_run.cpp: a trajectory.
+struct RunOptions {
+  std::string shape, file;
+  double period_s = 0, half_width_mm = 0, half_height_mm = 0, outer_mm = 0, inner_mm = 0, radius_mm = 0, phi_rad = 0,
+         theta_rad = 0, duration_s = 0;
+  int repeats = 0;
+  bool wait = false;
+};
+CLI::App* add_run(CLI::App& app, RunOptions& opt);
+int cmd_run(const Client& c, const Options& o, const RunOptions& opt);
+
+// commands_config.cpp: the feedback, the controller and its gains; the simulated rig's faults.
+struct ConfigSetOptions {
+  std::string feedback, controller;
+  std::optional<double> kp, ki, lookahead;
+};
+struct ConfigCommands {
+  CLI::App* get;
+  CLI::App* set;
+};
+/// "config", which needs one of "config get" and "config set".
+ConfigCommands add_config(CLI::App& app, ConfigSetOptions& opt);
+int cmd_config_get(const Client& c, const Options& o);
+int cmd_config_set(const Client& c, const Options& o, const ConfigSetOptions& opt);
+
+struct InjectOptions {
+  std::string script;
+  bool clear = false;
+};
+CLI::App* add_inject(CLI::App& app, InjectOptions& opt);
+int cmd_inject(const Client& c, const InjectOptions& opt);
+
 }  // namespace hasel::cli
