@@ -417,6 +417,16 @@ void refit_paper_model(CalibrationResult& cal, const std::vector<estimation::Sam
   cal.paper_model = estimation::PolynomialModel::fit(all, opt, prov);
 }
 
+std::unique_ptr<control::Controller> make_controller(const ControllerSpec& spec, const ProtocolConfig& cfg) {
+  if (spec.kind == ControllerKind::kPaper) {
+    const double alpha = spec.feedback == rig::Feedback::kSelfSensing
+                             ? 1.0 - std::exp(-cfg.loop.tick_s / cfg.paper_ss_control_lowpass_tau_s)
+                             : 1.0;
+    return std::make_unique<control::PaperController>(spec.paper, spec.amplifier_gain_V_per_V, spec.limit_kV, alpha);
+  }
+  return std::make_unique<control::FfPiController>(spec.inverse, spec.ff_pi, spec.limit_kV, cfg.loop.tick_s);
+}
+
 TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, const std::string& traj_name,
                       rig::Feedback feedback, ControllerKind kind, std::uint64_t run_stream,
                       std::vector<estimation::Sample>* log) {
@@ -427,14 +437,15 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
   estimation::SensingFrontEnd* fe = paper ? static_cast<estimation::SensingFrontEnd*>(&s.paper_fe) : &s.lockin_fe;
   const estimation::PolynomialModel& model = paper ? cal.paper_model : cal.lockin_model;
 
-  std::unique_ptr<control::Controller> controller;
-  if (paper) {
-    const double alpha = ss ? 1.0 - std::exp(-tick / cfg.paper_ss_control_lowpass_tau_s) : 1.0;
-    controller = std::make_unique<control::PaperController>(control::table_ii_gains(paper_run(traj_name, feedback)),
-                                                            amp_gains(cfg), limits(cfg), alpha);
-  } else {
-    controller = std::make_unique<control::FfPiController>(cal.inverse, cfg.ff_pi, limits(cfg), tick);
-  }
+  ControllerSpec spec;
+  spec.kind = kind;
+  spec.feedback = feedback;
+  if (paper) spec.paper = control::table_ii_gains(paper_run(traj_name, feedback));
+  spec.ff_pi = cfg.ff_pi;
+  spec.inverse = cal.inverse;
+  spec.amplifier_gain_V_per_V = amp_gains(cfg);  // the simulated rig's amplifiers
+  spec.limit_kV = limits(cfg);
+  const auto controller = make_controller(spec, cfg);
   control::Sequenced traj(l_m, {0.0, 0.0}, make_evaluation_trajectory(traj_name, l_m), cfg.lead_in_s, cfg.settle_s,
                           cfg.repeats);
 

@@ -39,8 +39,16 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
   info->set_r_t_mm(p.loop.tendon_map.r_t_mm);
   info->set_q_t_mm(p.loop.tendon_map.q_t_mm);
   info->set_loop_rate_hz(1.0 / p.loop.tick_s);
-  info->set_sensing_rate_hz(p.rig.sensing.sample_rate_Hz);
-  info->set_waveform_sample_rate_hz(p.rig.sensing.sample_rate_Hz);
+  info->set_sensing_rate_hz(rt_.sensing_rate_Hz());  // the backend's DAQ, not the simulator's parameters
+  info->set_waveform_sample_rate_hz(rt_.sensing_rate_Hz());
+  if (backend.clock_alignment) {
+    auto* a = info->mutable_clock_alignment();
+    a->set_slips(backend.clock_alignment->slips);
+    a->set_skew_samples(backend.clock_alignment->skew_samples);
+    a->set_peak_skew_samples(backend.clock_alignment->peak_skew_samples);
+    a->set_start_gap_samples(backend.clock_alignment->start_gap_samples);
+  }
+  info->set_device_recoveries(rt_.device_recoveries());
   info->set_time_scale(cfg.time_scale);
   info->set_estimator_loaded(true);
   info->set_estimator_test_rmse_phi_deg(m.test_rmse_phi_deg);

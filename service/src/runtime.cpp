@@ -121,25 +121,22 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
 }
 
 std::unique_ptr<control::Controller> Runtime::build_controller(const ControllerSettings& s) const {
-  const auto& p = cfg_.protocol;
-  PerChannel lim{}, gain{};
-  for (std::size_t i = 0; i < kNumChannels; ++i) {
-    lim[i] = p.supervisor.output.channel[i].limit_kV;
-    gain[i] = p.rig.amplifier[i].gain_V_per_V;
-  }
-  if (s.controller == experiments::ControllerKind::kPaper) {
-    // [P]: self-sensing feedback needed a low-pass on the control output; mocap did not.
-    const double alpha = s.feedback == rig::Feedback::kSelfSensing
-                             ? 1.0 - std::exp(-p.loop.tick_s / p.paper_ss_control_lowpass_tau_s)
-                             : 1.0;
-    return std::make_unique<control::PaperController>(s.paper, gain, lim, alpha);
-  }
-  control::ActuatorInverseModel inv;
+  experiments::ControllerSpec spec;
+  spec.kind = s.controller;
+  spec.feedback = s.feedback;
+  spec.paper = s.paper;
+  spec.ff_pi = s.ff_pi;
   {
     std::lock_guard<std::mutex> lock(settings_mu_);
-    inv = inverse_;
+    spec.inverse = inverse_;
   }
-  return std::make_unique<control::FfPiController>(inv, s.ff_pi, lim, p.loop.tick_s);
+  // The backend's amplifiers: on the paper's rig, its config's gains, which need not be the
+  // simulator's (a lab with another amplifier on a channel).
+  for (std::size_t i = 0; i < kNumChannels; ++i) {
+    spec.limit_kV[i] = cfg_.protocol.supervisor.output.channel[i].limit_kV;
+    spec.amplifier_gain_V_per_V[i] = backend_->amplifiers().info(static_cast<Channel>(i)).gain_V_per_V;
+  }
+  return experiments::make_controller(spec, cfg_.protocol);
 }
 
 ControllerSettings Runtime::settings() const {
@@ -205,7 +202,7 @@ std::string Runtime::run_meta(const std::string& trajectory) const {
   const auto limits = channel_limits();
   for (std::size_t i = 0; i < kNumChannels; ++i)
     ch.push_back({{"name", kChannelNames[i]}, {"limit_kV", limits[i].limit_kV}, {"slew_kV_per_s", limits[i].slew_kV_per_s},
-                  {"amplifier_gain_V_per_V", p.rig.amplifier[i].gain_V_per_V}});
+                  {"amplifier_gain_V_per_V", backend_->amplifiers().info(static_cast<Channel>(i)).gain_V_per_V}});
   j["rig"] = {{"l_m_mm", p.loop.l_m_mm}, {"r_t_mm", p.loop.tendon_map.r_t_mm}, {"q_t_mm", p.loop.tendon_map.q_t_mm},
               {"loop_rate_Hz", 1.0 / p.loop.tick_s}, {"channels", ch}, {"seed", p.rig.seed}};
   const auto m = mocap_status();
@@ -855,7 +852,7 @@ void Runtime::recovery_worker() {
     std::string err = ok ? std::string() : backend_->last_error();
     if (err.empty() && !ok) err = "no error text";
     std::snprintf(recovery_error_.data(), recovery_error_.size(), "%s", err.c_str());
-    recoveries_.fetch_add(1, std::memory_order_relaxed);
+    if (ok) recoveries_.fetch_add(1, std::memory_order_relaxed);
     if (ok) spdlog::info("reset: the {} backend restarted", backend_name_);
     else spdlog::error("reset: the {} backend did not restart: {}", backend_name_, err);
     post_event(EventKind::kRecovery, ok ? "devices restarted for a reset" : "the devices did not restart: " + err);

@@ -97,6 +97,9 @@ def test_bad_input_table(strict_daemon, stubs):
         assert abs(after.reference.x_mm) < 1e-9 and abs(after.reference.y_mm) < 1e-9
         info = s.GetInfo(pb.GetInfoRequest())
         assert info.feedback_mode == pb.FEEDBACK_SELF_SENSING and info.ff_pi_gains.kp_kV_per_mm == 1.0
+        # One DAQ clock on the simulated rig: no alignment to report; the rates are its DAQ's.
+        assert info.backend == "sim" and not info.HasField("clock_alignment"), info.backend
+        assert info.sensing_rate_Hz == 200000.0 and info.device_recoveries == 0
     finally:
         h.close()
 

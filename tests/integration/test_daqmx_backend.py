@@ -173,6 +173,10 @@ def test_shoulderd_on_the_fake_daqmx_rig_arms_on_mocap_and_the_interlock_drops_h
     assert amps == [("phi1", "Trek 20/20C", 2000.0), ("phi2", "Trek 610E", 1000.0),
                     ("theta1", "PolyK PK-HVA10005", 1000.0), ("theta2", "PolyK PK-HVA10005", 1000.0)], amps
     assert not info.estimator_fitted  # the boot calibration fitted the simulator, not this rig
+    assert info.sensing_rate_Hz == 200000.0 and info.waveform_sample_rate_Hz == 200000.0, info.sensing_rate_Hz
+    # Two myDAQs, two sample clocks: how their blocks are kept aligned (docs/HARDWARE.md).
+    assert info.HasField("clock_alignment"), "GetInfo has no clock_alignment on backend daqmx"
+    assert info.clock_alignment.skew_samples >= 0 and info.device_recoveries == 0, info
     m = wait_mocap(s, pb)
     assert (m.source, m.simulated_qtm, m.port, m.body) == ("qtm", False, fake_rig.base + 1, "shoulder"), m
     assert fake_rig.lines()["hv_enable"] == 0
@@ -283,6 +287,7 @@ def test_each_driver_error_latches_at_zero_volts_with_hv_off_and_a_reset_restart
             pass
         assert sum("restarted" in t for t in events) == len(DRIVER_ERRORS), events
         assert sum("did not restart" in t for t in events) == 1, events
+        assert s.GetInfo(pb.GetInfoRequest()).device_recoveries == len(DRIVER_ERRORS)
     finally:
         h.close()
 

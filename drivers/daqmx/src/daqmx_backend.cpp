@@ -434,6 +434,7 @@ BackendInfo DaqmxBackend::info() const {
     i.devices.push_back(std::move(d));
   }
   for (std::size_t c = 0; c < kNumChannels; ++c) i.amplifiers[c] = b.cfg.channel[c].amplifier;
+  if (b.ai.size() > 1) i.clock_alignment = clock_alignment();
   return i;
 }
 

@@ -5,6 +5,8 @@
 // Backends: drivers/sim (the simulated rig, the default) and drivers/daqmx (the paper's rig).
 #include <array>
 #include <chrono>
+#include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -28,11 +30,20 @@ struct DeviceInfo {
   std::string description;  ///< product type, serial, or "simulated"
 };
 
+/// How several DAQ clocks are kept aligned (a backend with one clock has none).
+struct ClockAlignment {
+  std::uint64_t slips = 0;         ///< slipped reads (one extra sample) since the backend was made
+  long skew_samples = 0;           ///< the devices' backlogs' spread at the last block
+  long peak_skew_samples = 0;      ///< the largest spread since the tasks last started
+  long start_gap_samples = 0;      ///< the devices' start offset at the last (re)start
+};
+
 struct BackendInfo {
   std::string name;  ///< "sim" or "daqmx"
   std::vector<DeviceInfo> devices;
   std::array<AmplifierInfo, kNumChannels> amplifiers{};
   LoopPacing pacing = LoopPacing::kHostClock;
+  std::optional<ClockAlignment> clock_alignment;  ///< backends with more than one DAQ clock
 };
 
 /// The lifecycle. Every transition leaves the outputs at 0 V and HV enable off unless it says

@@ -105,6 +105,21 @@ enum class ControllerKind { kPaper, kFfPi };
 std::string to_string(ControllerKind k);
 std::string to_string(rig::Feedback f);
 
+/// What a controller is built from. The amplifier gains are the backend's (the rig's amplifiers,
+/// not the simulator's parameters), the limits the supervisor's.
+struct ControllerSpec {
+  ControllerKind kind = ControllerKind::kFfPi;
+  rig::Feedback feedback = rig::Feedback::kSelfSensing;
+  control::PaperGainSet paper;          ///< kPaper: Table II's set for the run
+  control::FfPiGains ff_pi;             ///< kFfPi
+  control::ActuatorInverseModel inverse;  ///< kFfPi: the calibrated inverse actuator model
+  PerChannel amplifier_gain_V_per_V{};
+  PerChannel limit_kV{};
+};
+/// The one controller factory (shoulder-sim's experiments and shoulderd): the paper's PID with its
+/// output low-pass on self-sensing feedback ([P]: needed there, not on mocap), or our FF+PI.
+std::unique_ptr<control::Controller> make_controller(const ControllerSpec& spec, const ProtocolConfig& cfg);
+
 struct TrackResult {
   std::string trajectory, feedback, controller;
   double rmse_mm = 0;            ///< task space, reference vs true tip, over the measured period

@@ -245,6 +245,10 @@ class Runtime {
   const rig::RealtimeRunner& runner() const { return *runner_; }
   /// The backend's name, devices and amplifiers (GetInfo).
   drivers::BackendInfo backend_info() const { return backend_->info(); }
+  /// The backend's DAQ sample rate (GetInfo: the sensing and waveform rates).
+  double sensing_rate_Hz() const { return backend_->daq().sample_rate_Hz(); }
+  /// Device restarts that resets performed (a hardware backend after a driver error).
+  std::uint64_t device_recoveries() const { return recoveries_.load(std::memory_order_relaxed); }
   /// The simulated rig's extras (fault injection, lock-step) exist only on the simulated backend.
   bool simulated() const { return sim_ != nullptr; }
   /// False until the loaded estimator was fitted on this rig (always true on the simulated rig).

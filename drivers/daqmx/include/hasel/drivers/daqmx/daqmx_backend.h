@@ -18,13 +18,9 @@
 
 namespace hasel::drivers::daqmx {
 
-/// How the two devices' blocks are kept aligned against their clocks' drift (read_block's slips).
-struct ClockAlignment {
-  std::uint64_t slips = 0;         ///< slipped reads (one extra sample) since the backend was made
-  long skew_samples = 0;           ///< the devices' backlogs' spread at the last block
-  long peak_skew_samples = 0;      ///< the largest spread since the tasks last started
-  long start_gap_samples = 0;      ///< the devices' start offset at the last (re)start, read away if past slip_skew_samples
-};
+/// How the two devices' blocks are kept aligned against their clocks' drift (read_block's slips);
+/// the start gap is read away at a (re)start when it is past slip_skew_samples.
+using drivers::ClockAlignment;
 
 class DaqmxBackend final : public RigBackend {
  public:
