@@ -303,6 +303,7 @@ class Runtime {
   void calibration_worker(double duration_s, std::uint64_t seed);
   void set_progress(const std::function<void(CalibrationProgress&)>& f);
   void append_event(EventRecord e);
+  void on_logged(const safety::LoggedEntry& le);  // the log thread's: a safety-log entry as an event
 
   RuntimeConfig cfg_;
   std::unique_ptr<experiments::CalibrationResult> cal_;

@@ -1,0 +1,370 @@
+// The loop thread: the tick (sense -> estimate -> control -> supervisor, then publishing), the
+// commands it executes between ticks, and the reset that restarts a hardware backend's devices.
+#include "hasel/service/runtime.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <numbers>
+#include <thread>
+
+#include <nlohmann/json.hpp>
+#include <spdlog/spdlog.h>
+
+#include "hasel/common/error.h"
+#include "hasel/safety/fault_log.h"
+#include "hasel/service/request_limits.h"
+
+
+namespace hasel::service {
+
+// ---- the loop thread ----------------------------------------------------------------------------
+
+// Runs on the loop thread, between ticks. Allocation-free: every object a command brings in was
+// built by the submitter, and what it replaces goes back in the command.
+namespace {
+std::string_view command_name(CommandKind k) {
+  switch (k) {
+    case CommandKind::kArm: return "arm";
+    case CommandKind::kDisarm: return "disarm";
+    case CommandKind::kRun: return "run";
+    case CommandKind::kCancel: return "cancel";
+    case CommandKind::kReset: return "reset";
+    case CommandKind::kConfigure: return "configure";
+    case CommandKind::kCalibrate: return "calibrate";
+    case CommandKind::kLoadModel: return "load_model";
+    case CommandKind::kLimits: return "set_limits";
+    case CommandKind::kInjectFault: return "inject_fault";
+  }
+  return "command";
+}
+}  // namespace
+
+namespace {
+constexpr const char* kNoRigEstimator =
+    "refused: self-sensing needs an estimator fitted on this rig; run Calibrate (it closes the loop on mocap) first";
+}  // namespace
+
+void Runtime::execute(Command& c) {
+  auto r = safety::CommandResult::accepted();
+  using S = safety::SupervisorState;
+  const S st = supervisor_->state();
+  switch (c.kind) {
+    case CommandKind::kArm:
+      if (loop_->feedback() == rig::Feedback::kSelfSensing && !estimator_fitted_.load(std::memory_order_relaxed)) {
+        r = safety::CommandResult::refused("%s", kNoRigEstimator);
+        break;
+      }
+      r = supervisor_->arm(loop_->feedback() == rig::Feedback::kSelfSensing, true);
+      if (r.ok && c.trajectory) {
+        // Arming never moves the arm. Disarmed has held 0 V, so the arm hangs at rest: Armed holds
+        // the rest pose (c.trajectory, built by the submitter) from a reference at rest, never the
+        // last run's end, and the controller starts afresh. Only a run moves it from here.
+        std::swap(trajectory_, c.trajectory);
+        loop_->set_trajectory(trajectory_.get());
+        loop_->reset_reference(trajectory_->sample(0.0).p_mm);
+        controller_->reset();
+      }
+      break;
+    case CommandKind::kDisarm:
+      if (c.shutdown && st == S::kRunning) run_interrupted_ = true;
+      if (st == S::kArming || st == S::kArmed || st == S::kRunning) supervisor_->stop();  // a ramp: the arm hangs on gravity
+      break;
+    case CommandKind::kRun:
+    case CommandKind::kCalibrate:
+      if (st != S::kArmed) {
+        r = safety::CommandResult::refused("refused: running needs state armed, not %s", safety::to_string(st).data());
+        break;
+      }
+      std::swap(trajectory_, c.trajectory);
+      loop_->set_trajectory(trajectory_.get());
+      if (c.kind == CommandKind::kCalibrate) {
+        feedback_before_cal_ = loop_->feedback();
+        loop_->set_feedback(rig::Feedback::kMocap);  // calibration closes the loop on mocap ([P])
+        calibrating_ = true;
+        cal_rest_from_s_ = c.rest_from_s;
+        cal_resting_ = false;
+      }
+      controller_->reset();
+      r = supervisor_->start_running();
+      if (r.ok) {
+        c.run_number = active_run_ = ++run_seq_;
+        run_cancelled_ = false;
+        run_interrupted_ = false;
+      }
+      break;
+    case CommandKind::kCancel:
+      if (st != S::kRunning) {
+        r = safety::CommandResult::refused("refused: nothing is running (state %s)", safety::to_string(st).data());
+        break;
+      }
+      std::swap(trajectory_, c.trajectory);
+      loop_->set_trajectory(trajectory_.get());
+      supervisor_->finish_running();  // hold where it is
+      run_cancelled_ = true;
+      break;
+    case CommandKind::kReset:
+      if (backend_->needs_recovery() && (st == S::kFault || st == S::kEStopped) && !c.reason.empty()) {
+        // Latched, so the outputs are at 0 V and HV enable is off: the devices can be restarted.
+        // The worker does it; tick() finishes this command once it has answered.
+        if (pending_reset_ != nullptr) {
+          r = safety::CommandResult::refused("refused: a reset is already restarting the DAQ");
+          break;
+        }
+        pending_reset_ = &c;
+        recovery_.store(kRecoveryRequested, std::memory_order_release);
+        recovery_.notify_one();
+        return;
+      }
+      r = supervisor_->reset(c.reason);
+      break;
+    case CommandKind::kConfigure:
+      if (st == S::kArming || st == S::kRunning || st == S::kStopping) {
+        r = safety::CommandResult::refused("refused: configure only while not running (state %s)",
+                                           safety::to_string(st).data());
+        break;
+      }
+      if (c.settings.feedback == rig::Feedback::kSelfSensing && !estimator_fitted_.load(std::memory_order_relaxed) &&
+          st != S::kDisarmed && st != S::kFault && st != S::kEStopped) {
+        r = safety::CommandResult::refused("%s", kNoRigEstimator);
+        break;
+      }
+      loop_->set_feedback(c.settings.feedback);
+      if (c.controller) {
+        std::swap(controller_, c.controller);
+        controller_->reset();
+        loop_->set_controller(controller_.get());
+      }
+      break;
+    case CommandKind::kLoadModel:
+      if (st == S::kRunning || st == S::kArming) {
+        // Between runs only; the calibration thread submits it once the path has ended.
+        r = safety::CommandResult::refused("refused: a model loads only while not running (state %s)",
+                                           safety::to_string(st).data());
+        break;
+      }
+      std::swap(model_, c.fit);
+      loop_->set_estimator(&model_->model);
+      supervisor_->set_sensing_expectation(&model_->expectation);
+      estimator_fitted_.store(true, std::memory_order_release);  // fitted on this rig, live
+      if (c.controller) {
+        std::swap(controller_, c.controller);
+        controller_->reset();
+        loop_->set_controller(controller_.get());
+      }
+      break;
+    case CommandKind::kLimits:
+      r = supervisor_->set_limits(c.channel, c.limits);
+      break;
+    case CommandKind::kInjectFault:
+      if (!sim_) {  // the service refuses it first; a last line
+        r = safety::CommandResult::refused("refused: fault injection exists only on the simulated rig");
+        break;
+      }
+      if (c.clear_faults) sim_->rig().clear_faults();
+      sim_->rig().swap_fault_script(c.script, c.fired);  // built off the loop; the old one leaves with c
+      break;
+  }
+  finish(c, r);
+}
+
+void Runtime::finish(Command& c, const safety::CommandResult& r) {
+  if (!r.ok) supervisor_->log_refused(command_name(c.kind), r);  // every refusal is in the safety log
+  c.result = r;
+  c.state_after = supervisor_->state();
+  // Read the ownership before done: once done is set, a submitter that owns `c` may free it.
+  const bool to_fanout = c.owner == CommandOwner::kFanout;
+  c.done.store(true, std::memory_order_release);
+  if (to_fanout) done_.push(&c);
+}
+
+bool Runtime::reset_recovering() {
+  switch (recovery_.load(std::memory_order_acquire)) {
+    case kRecoveryRequested:
+      // The worker owns the devices. The loop is alive and keeps the watchdog fed; on a DAQ-paced
+      // loop there is no read to wait in, so the slot is slept instead of spun.
+      watchdog_->heartbeat();
+      if (daq_paced_)
+        std::this_thread::sleep_for(std::chrono::nanoseconds(static_cast<std::int64_t>(cfg_.protocol.loop.tick_s * 1e9)));
+      return true;
+    case kRecovered:
+      recovery_.store(kRecoveryIdle, std::memory_order_relaxed);
+      reset_settle_ticks_ = kResetSettleTicks;
+      return false;
+    case kRecoveryFailed: {
+      recovery_.store(kRecoveryIdle, std::memory_order_relaxed);
+      Command& c = *pending_reset_;
+      pending_reset_ = nullptr;
+      finish(c, safety::CommandResult::refused("refused: the %s backend did not restart: %s; the fault stays latched",
+                                               backend_name_.c_str(), recovery_error_.data()));
+      return false;
+    }
+    default: return false;
+  }
+}
+
+void Runtime::recovery_worker() {
+  for (;;) {
+    recovery_.wait(kRecoveryIdle, std::memory_order_acquire);
+    const int rs = recovery_.load(std::memory_order_acquire);
+    if (rs == kRecoveryStop) return;
+    if (rs != kRecoveryRequested) {  // an answer the loop has not taken yet
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+      continue;
+    }
+    spdlog::warn("reset: restarting the {} backend's devices (outputs at 0 V, HV enable off)", backend_name_);
+    const bool ok = backend_->recover();
+    std::string err = ok ? std::string() : backend_->last_error();
+    if (err.empty() && !ok) err = "no error text";
+    std::snprintf(recovery_error_.data(), recovery_error_.size(), "%s", err.c_str());
+    if (ok) recoveries_.fetch_add(1, std::memory_order_relaxed);
+    if (ok) spdlog::info("reset: the {} backend restarted", backend_name_);
+    else spdlog::error("reset: the {} backend did not restart: {}", backend_name_, err);
+    post_event(EventKind::kRecovery, ok ? "devices restarted for a reset" : "the devices did not restart: " + err);
+    recovery_.store(ok ? kRecovered : kRecoveryFailed, std::memory_order_release);
+  }
+}
+
+void Runtime::tick(std::uint32_t missed_periods) {
+  if (lockstep_ && cameras_->last_offered() != 0 && qtm_->connected()) {
+    // Co-simulation under --time-scale: the simulated QTM's frames cross real sockets and threads
+    // in wall time, and at x20 a 5 ms host stall of those threads would be 100 ms of rig time, a
+    // mocap loss that models nothing. So the simulated rig waits for the frames it has handed out:
+    // this tick's slot passes without a tick (plant, loop and supervisor all pause together, as in
+    // a loop stall under --time-scale) until the client has the newest one. Never a wait: at most
+    // kMaxLockstepSkips slots in a row, then the loop goes on and a real loss ages as it should.
+    // A client that stays behind that long (a frozen stream) is left behind: no more waiting
+    // until it has caught up, so the rig never crawls at one tick per kMaxLockstepSkips.
+    drivers::MocapFrame f;
+    const bool caught_up = qtm_->latest(f) && f.frame_number >= cameras_->last_offered();
+    if (caught_up) lockstep_given_up_ = false;
+    if (!caught_up && !lockstep_given_up_) {
+      if (++lockstep_skips_ < kMaxLockstepSkips) {
+        lockstep_waits_.fetch_add(1, std::memory_order_relaxed);
+        return;
+      }
+      lockstep_given_up_ = true;
+    }
+  }
+  lockstep_skips_ = 0;
+  if (pending_reset_ != nullptr && reset_recovering()) return;
+  // A deadline is physical only in real time. The simulated rig's plant advances inside the tick,
+  // so under --time-scale a late tick cannot let HV act unsupervised: misses are then counted by
+  // the runner but not reported to the supervisor.
+  if (missed_periods > 0 && cfg_.time_scale == 1.0) loop_->note_missed_periods(missed_periods);
+  // Commands between sense-to-output passes: a few per tick, never blocking.
+  for (int i = 0; i < 4; ++i) {
+    Command* c = nullptr;
+    if (!commands_.pop(c)) break;
+    execute(*c);
+  }
+  loop_->tick(rec_);
+  if (pending_reset_ != nullptr && reset_settle_ticks_ > 0 && --reset_settle_ticks_ == 0) {
+    Command& c = *pending_reset_;
+    pending_reset_ = nullptr;
+    finish(c, supervisor_->reset(c.reason));  // on blocks the restarted devices delivered
+  }
+  late_held_.store(supervisor_->timing_counters().late_ticks, std::memory_order_relaxed);
+  wd_trips_at_rest_.store(supervisor_->timing_counters().watchdog_trips_at_rest, std::memory_order_relaxed);
+  rig_now_ns_.store(rig_time().count(), std::memory_order_release);  // the QTM client's clock
+  // The cameras' frames of this block go out over the RT protocol as captured (wait-free: a queue
+  // and an eventfd write), and the loop reads them back through qtm_ on a later tick. The
+  // hand-over (to the end of this tick, then the network, then the next tick's read) is the
+  // camera-to-client latency here: 5-10 ms at 200 Hz, where the in-process path models 4 ms plus
+  // the wait for the next tick (docs/MOCAP.md).
+  if (cameras_) cameras_->offer_captures(sim_->rig());  // simulated QTM: the simulated rig only
+  if (supervisor_->state() == safety::SupervisorState::kRunning && trajectory_ && rec_.t_s >= trajectory_->duration_s())
+    supervisor_->finish_running();
+
+  if (calibrating_) {
+    if (rec_.state == safety::SupervisorState::kRunning && !cal_resting_ && rec_.t_s >= cal_rest_from_s_) {
+      loop_->set_controller(&rest_controller_);  // the rest phase: 0 V from the next tick
+      cal_resting_ = true;
+    }
+    if (rec_.state == safety::SupervisorState::kRunning) {
+      experiments::LiveCalibrationSample cs;
+      cs.at_rest = rec_.t_s >= cal_rest_from_s_ + experiments::kLiveCalibrationRestSettle_s;
+      cs.sensing_V = rec_.sensing_V;
+      cs.commanded_kV = rec_.commanded_kV;
+      cs.q_mocap_mm = rec_.q_mocap_mm;
+      cs.phi_mocap_rad = rec_.phi_mocap_rad;
+      cs.theta_mocap_rad = rec_.theta_mocap_rad;
+      cs.mocap_valid = rec_.mocap_valid;
+      cal_q_->push(cs);  // wait-free; the calibration thread drains it every 20 ms
+    }
+    if (supervisor_->state() != safety::SupervisorState::kRunning) {
+      calibrating_ = false;
+      loop_->set_feedback(feedback_before_cal_);
+      if (cal_resting_) {  // Armed holds with the run's controller again, from 0 V and at rest
+        controller_->reset();
+        loop_->set_controller(controller_.get());
+        cal_resting_ = false;
+      }
+      const bool completed = trajectory_ && rec_.t_s >= trajectory_->duration_s() &&
+                             supervisor_->state() == safety::SupervisorState::kArmed;
+      cal_end_.store(completed ? 1 : 2, std::memory_order_release);
+    }
+  }
+
+  StateSample s;
+  s.sequence = rec_.tick;
+  s.t_s = std::chrono::duration<double>(rig_time()).count();
+  s.state = rec_.state;
+  for (int i = 0; i < 3; ++i) {
+    s.ref_mm[i] = rec_.p_ref_mm(i);
+    s.est_mm[i] = rec_.p_est_mm(i);
+    s.mocap_mm[i] = rec_.p_mocap_mm(i);
+  }
+  s.estimate_valid = rec_.estimate_valid;
+  s.estimate_in_range = rec_.estimate_in_range;
+  s.mocap_valid = rec_.mocap_valid;
+  s.q_ref_mm = rec_.q_ref_mm;
+  s.q_est_mm = rec_.q_est_mm;
+  s.commanded_kV = rec_.commanded_kV;
+  s.sensing_V = rec_.sensing_V;
+  s.latched = supervisor_->latched().code;
+  s.latched_channel = supervisor_->latched().channel;
+  s.overruns = runner_->overruns();
+  s.compute_s = runner_->last_compute_s();
+  s.published_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                       std::chrono::steady_clock::now().time_since_epoch()).count();
+  // Recording: every Running tick, tagged with its run; the tick the run ends, an end marker that
+  // says how. The recorder routes rows by these, never by a later look at the state. Tagged before
+  // publishing, so the fan-out thread sees the end too.
+  const bool recorded = active_run_ != 0;
+  if (recorded) {
+    s.run = active_run_;
+    if (s.state != safety::SupervisorState::kRunning) {
+      using S = safety::SupervisorState;
+      const RunEnd end = run_cancelled_      ? RunEnd::kCancelled
+                         : run_interrupted_ ? RunEnd::kInterrupted
+                         : s.state == S::kArmed    ? RunEnd::kCompleted
+                         : s.state == S::kFault    ? RunEnd::kFault
+                         : s.state == S::kEStopped ? RunEnd::kEStopped
+                                                   : RunEnd::kStopped;
+      s.run_end = static_cast<std::uint8_t>(end);
+      active_run_ = 0;
+    }
+  }
+  slot_.publish(s);
+  state_q_->push(s);  // wait-free; full means the fan-out thread is behind: subscribers see a gap
+  // Wake the fan-out thread: a futex wake at most, never a wait (released only when taken).
+  published_.notify();
+  if (recorded) recorder_->push(s);  // wait-free
+
+  if (wave_subs_.load(std::memory_order_relaxed) > 0) {
+    const auto& b = loop_->last_block();
+    auto& w = *wave_scratch_;
+    w.sequence = rec_.tick;
+    w.t_s = s.t_s;
+    w.sample_rate_Hz = b.sample_rate_Hz;
+    w.volts_per_code = b.volts_per_code;
+    const std::size_t n = std::min(b.num_samples, WaveformSample::kMaxCodes / kNumChannels);
+    w.num_samples = static_cast<std::uint32_t>(n);
+    std::copy_n(b.codes.begin(), static_cast<std::ptrdiff_t>(n * kNumChannels), w.codes.begin());
+    wave_slot_.publish(w);
+  }
+}
+
+}  // namespace hasel::service
