@@ -20,7 +20,8 @@ hasel_test(unit_tests unit
   unit/rig_config_test.cpp
   unit/realtime_test.cpp
   unit/wake_signal_test.cpp
-  unit/controller_factory_test.cpp)
+  unit/controller_factory_test.cpp
+  unit/rig_assembly_test.cpp)
 target_compile_definitions(unit_tests PRIVATE HASEL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 # The paper's protocol end to end, and the same seed giving byte-identical JSON.

@@ -12,7 +12,9 @@
 #include "hasel/common/error.h"
 #include "hasel/common/rng.h"
 #include "hasel/control/kinematics.h"
+#include "hasel/drivers/sim/sim_backend.h"
 #include "hasel/drivers/sim/sim_rig.h"
+#include "hasel/rig/rig_assembly.h"
 #include "hasel/drivers/sim/single_hasel_rig.h"
 #include "hasel/safety/fault_log.h"
 #include "hasel/safety/watchdog.h"
@@ -37,11 +39,15 @@ class OpenLoopController final : public control::Controller {
 
 /// One simulated rig with its supervisor and loop, freshly at rest and disarmed.
 struct Stack {
+  // The simulated backend with the safety chain wired as shoulderd wires it (rig::RigAssembly:
+  // HV enable and the interlock included), in virtual time, so no watchdog.
   Stack(const ProtocolConfig& cfg, std::uint64_t run_stream)
       : params(with_stream(cfg.rig, run_stream)),
-        rig(params),
-        supervisor(rig.amplifiers(), cfg.supervisor),
-        loop(rig.daq(), rig.mocap(), rig.amplifiers(), supervisor, cfg.loop),
+        backend(params),
+        assembly(rig::RigDevices::of(backend), {cfg.supervisor, cfg.loop, std::chrono::nanoseconds(0)}),
+        rig(backend.rig()),
+        supervisor(assembly.supervisor()),
+        loop(assembly.loop()),
         paper_fe(estimation::PaperFrontEndConfig{}, params.sensing.sample_rate_Hz, cfg.loop.tick_s),
         lockin_fe(cfg.lockin, params.sensing.sample_rate_Hz, cfg.loop.tick_s, rig.daq().block_size()) {}
   static drivers::sim::SimRigParams with_stream(drivers::sim::SimRigParams p, std::uint64_t s) {
@@ -49,9 +55,11 @@ struct Stack {
     return p;
   }
   drivers::sim::SimRigParams params;
-  drivers::sim::SimRig rig;
-  safety::Supervisor supervisor;
-  rig::RigLoop loop;
+  drivers::sim::SimBackend backend;
+  rig::RigAssembly assembly;
+  drivers::sim::SimRig& rig;
+  safety::Supervisor& supervisor;
+  rig::RigLoop& loop;
   estimation::PaperFrontEnd paper_fe;
   estimation::LockInFrontEnd lockin_fe;
 
@@ -519,19 +527,22 @@ FaultRunResult run_fault_script(const ProtocolConfig& cfg, const CalibrationResu
                                 const drivers::sim::FaultScript& script, rig::Feedback feedback) {
   auto params = cfg.rig;
   params.run_stream = 700;
-  drivers::sim::SimRig rig(params);
-  safety::Watchdog wd(rig.amplifiers(), std::chrono::nanoseconds(static_cast<std::int64_t>(
-                                            cfg.supervisor.thresholds.watchdog_stale_s * 1e9)));
-  safety::Supervisor sup(rig.amplifiers(), cfg.supervisor, &wd);
+  // As shoulderd wires it (rig::RigAssembly), with the watchdog: a script may freeze the loop.
+  drivers::sim::SimBackend backend(params);
+  rig::RigAssembly assembly(rig::RigDevices::of(backend),
+                            {cfg.supervisor, cfg.loop,
+                             std::chrono::nanoseconds(static_cast<std::int64_t>(cfg.supervisor.thresholds.watchdog_stale_s * 1e9))});
+  drivers::sim::SimRig& rig = backend.rig();
+  safety::Watchdog& wd = *assembly.watchdog();
+  safety::Supervisor& sup = assembly.supervisor();
+  rig::RigLoop& loop = assembly.loop();
   sup.set_sensing_expectation(&cal.expectation);
-  rig::RigLoop loop(rig.daq(), rig.mocap(), rig.amplifiers(), sup, cfg.loop);
   estimation::LockInFrontEnd fe(cfg.lockin, params.sensing.sample_rate_Hz, cfg.loop.tick_s, rig.daq().block_size());
   control::FfPiController ctl(cal.inverse, cfg.ff_pi, limits(cfg), cfg.loop.tick_s);
   const auto traj = control::make_circle(cfg.loop.l_m_mm, {20.0, 15.0, 0.0, 0.0});
   loop.set_front_end(&fe);
   loop.set_estimator(&cal.lockin_model);
   loop.set_feedback(feedback);
-  loop.set_watchdog(&wd);
   wd.start();
   const auto a = sup.arm(feedback == rig::Feedback::kSelfSensing, true);
   if (!a.ok) throw Error("arm: " + std::string(a.message()));

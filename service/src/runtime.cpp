@@ -39,14 +39,6 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
     estimator_fitted_.store(false, std::memory_order_release);
   }
   if (!backend_->activate()) throw IoError("backend " + backend_->info().name + ": cannot start: " + backend_->last_error());
-  watchdog_ = std::make_unique<safety::Watchdog>(
-      backend_->amplifiers(), std::chrono::nanoseconds(static_cast<std::int64_t>(
-                                  p.supervisor.thresholds.watchdog_stale_s * 1e9)));  // wall time: it guards the process
-  watchdog_->set_hv_enable(&backend_->hv_enable());
-  supervisor_ = std::make_unique<safety::Supervisor>(backend_->amplifiers(), p.supervisor, watchdog_.get());
-  supervisor_->set_hv_enable(&backend_->hv_enable());
-  // The sensing-model check compares each channel with what this rig's calibration expects.
-  if (sim_) supervisor_->set_sensing_expectation(&model_->expectation);
   drivers::MotionCapture* mocap = &backend_->mocap();
   if (cfg.mocap.source == rig::MocapSource::kQtm) {
     auto q = cfg.mocap.qtm;
@@ -71,10 +63,22 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
         q, [this] { return std::chrono::nanoseconds(rig_now_ns_.load(std::memory_order_acquire)); });
     mocap = qtm_.get();
   }
-  auto loop_cfg = p.loop;
-  loop_cfg.reference_limits = {cfg.motion_limits.max_speed_mm_per_s, cfg.motion_limits.max_accel_mm_per_s2};
-  loop_ = std::make_unique<rig::RigLoop>(backend_->daq(), *mocap, backend_->amplifiers(), *supervisor_, loop_cfg);
-  loop_->set_interlock(&backend_->interlock());
+  // The safety chain on the backend's devices (rig::RigAssembly: the one wiring), with mocap from
+  // the QTM client when the config says so.
+  rig::RigAssemblyConfig ac;
+  ac.supervisor = p.supervisor;
+  ac.loop = p.loop;
+  ac.loop.reference_limits = {cfg.motion_limits.max_speed_mm_per_s, cfg.motion_limits.max_accel_mm_per_s2};
+  ac.watchdog_stale = std::chrono::nanoseconds(static_cast<std::int64_t>(
+      p.supervisor.thresholds.watchdog_stale_s * 1e9));  // wall time: it guards the process
+  const rig::RigDevices devices{backend_->daq(), *mocap, backend_->amplifiers(), &backend_->interlock(),
+                                 &backend_->hv_enable()};
+  assembly_ = std::make_unique<rig::RigAssembly>(devices, ac);
+  watchdog_ = assembly_->watchdog();
+  supervisor_ = &assembly_->supervisor();
+  loop_ = &assembly_->loop();
+  // The sensing-model check compares each channel with what this rig's calibration expects.
+  if (sim_) supervisor_->set_sensing_expectation(&model_->expectation);
   fe_ = std::make_unique<estimation::LockInFrontEnd>(estimation::LockInConfig{}, backend_->daq().sample_rate_Hz(),
                                                      p.loop.tick_s, backend_->daq().block_size());
   settings_.feedback = cfg.feedback;
@@ -91,7 +95,6 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   loop_->set_estimator(&model_->model);
   loop_->set_feedback(cfg.feedback);
   loop_->set_controller(controller_.get());
-  loop_->set_watchdog(watchdog_.get());
   // Armed means "HV allowed, holding": with no trajectory the controller holds the rest pose,
   // co-contracted, which also keeps the self-sensing estimate inside its trained range.
   trajectory_ = control::make_hold(p.loop.l_m_mm, 0.0, 0.0, 3599.0);

@@ -30,6 +30,7 @@
 #include "hasel/drivers/sim/sim_rig.h"
 #include "hasel/experiments/protocol.h"
 #include "hasel/rig/realtime_runner.h"
+#include "hasel/rig/rig_assembly.h"
 #include "hasel/common/seqlock.h"
 #include "hasel/common/wake_signal.h"
 #include "hasel/safety/fault_log.h"
@@ -323,9 +324,10 @@ class Runtime {
   static constexpr int kMaxLockstepSkips = 200;  // x20: 50 ms of wall time
   std::atomic<std::uint64_t> lockstep_waits_{0};
   std::atomic<std::uint64_t> late_held_{0}, wd_trips_at_rest_{0};  // the supervisor's, published per tick
-  std::unique_ptr<safety::Watchdog> watchdog_;
-  std::unique_ptr<safety::Supervisor> supervisor_;
-  std::unique_ptr<rig::RigLoop> loop_;
+  std::unique_ptr<rig::RigAssembly> assembly_;  // the watchdog, the supervisor and the loop, wired
+  safety::Watchdog* watchdog_ = nullptr;
+  safety::Supervisor* supervisor_ = nullptr;
+  rig::RigLoop* loop_ = nullptr;
   std::unique_ptr<estimation::LockInFrontEnd> fe_;
   std::unique_ptr<experiments::LiveCalibrationFit> model_;  // loop-owned after start()
   std::unique_ptr<control::Controller> controller_;        // loop-owned after start()
