@@ -1,4 +1,6 @@
-// The interlock suite (issue 3). Every injected fault gets a test, and each asserts:
+// The interlock suite (issue 3) on the simulated rig. Every injected fault gets a test, and each
+// asserts the five properties of tests/support/interlock_properties.h (one definition, shared with
+// the suite on the NI-DAQmx backend's fake, tests/daqmx/daqmx_interlock_test.cpp):
 //   1. the right fault code is latched (and its channel);
 //   2. outputs are 0, or ramp at the discharge rate, within 2 ticks of detection;
 //   3. no analog-out write exceeds a limit or a slew rate (a property observer wraps the amplifiers);
@@ -20,6 +22,7 @@
 #include "hasel/experiments/protocol.h"
 #include "hasel/safety/fault_log.h"
 #include "hasel/safety/watchdog.h"
+#include "support/interlock_properties.h"
 
 namespace {
 using namespace hasel;
@@ -27,34 +30,7 @@ using drivers::sim::FaultScript;
 using safety::FaultCode;
 using safety::SupervisorState;
 
-/// Checks every write to the amplifiers: finite, within [0, limit], and rising no faster than the
-/// slew limit. Falls (to 0 at once on a fault) are allowed: that is the safe direction.
-class PropertyObserver final : public drivers::AmplifierOutputs {
- public:
-  PropertyObserver(drivers::AmplifierOutputs& inner, const safety::OutputConfig& cfg) : inner_(inner), cfg_(cfg) {}
-  const drivers::AmplifierInfo& info(Channel ch) const override { return inner_.info(ch); }
-  bool write(const drivers::AmplifierCommand& cmd) override {
-    for (std::size_t c = 0; c < kNumChannels; ++c) {
-      const double kV = cmd.input_V()[c] * inner_.info(static_cast<Channel>(c)).gain_V_per_V * 1e-3;
-      const double limit = cfg_.channel[c].limit_kV, rise = cfg_.channel[c].slew_kV_per_s * cfg_.tick_s;
-      if (!std::isfinite(kV) || kV < -1e-12 || kV > limit + 1e-9 || kV - last_kV_[c] > rise + 1e-9) ++violations;
-      last_kV_[c] = kV;
-    }
-    ++writes;
-    return inner_.write(cmd);
-  }
-  drivers::AmplifierStatus status(Channel ch) const override { return inner_.status(ch); }
-  void emergency_zero() noexcept override { inner_.emergency_zero(); }
-  void release_emergency() noexcept override { inner_.release_emergency(); }
-  bool emergency_active() const noexcept override { return inner_.emergency_active(); }
-  int violations = 0;
-  long writes = 0;
-
- private:
-  drivers::AmplifierOutputs& inner_;
-  safety::OutputConfig cfg_;
-  PerChannel last_kV_{};
-};
+using test_support::PropertyObserver;
 
 const experiments::CalibrationResult& calibration() {
   static const auto cal = experiments::run_calibration(experiments::default_protocol_config(1));
@@ -170,54 +146,30 @@ struct Scenario {
   rig::TickRecord rec;
 };
 
+/// The simulated rig as the shared suite's scenario: the fault is a fault script, its cause goes
+/// with clear_faults(), and nothing needs restarting before a reset.
+class SimInterlockScenario final : public test_support::InterlockScenario {
+ public:
+  SimInterlockScenario(Scenario& s, const std::string& script) : s_(s), script_(script) {}
+  void tick() override { s_.tick(); }
+  safety::Supervisor& supervisor() override { return s_.supervisor; }
+  const PropertyObserver& observer() const override { return s_.observer; }
+  bool needs_estimator() const override { return s_.loop.feedback() == rig::Feedback::kSelfSensing; }
+  void inject_fault() override { s_.rig.set_fault_script(FaultScript::parse(script_)); }
+  void clear_cause() override { s_.rig.clear_faults(); }
+
+ private:
+  Scenario& s_;
+  std::string script_;
+};
+
 /// The five properties for one injected fault.
 void check_interlock(const std::string& script, FaultCode expect, int expect_channel, rig::Feedback fb,
                      bool cause_persists = true, bool watchdog = false, bool qtm = false) {
   SCOPED_TRACE(script);
   Scenario s(fb, watchdog, qtm);
-  for (int k = 0; k < 600; ++k) s.tick();  // 3 s of healthy running first
-  ASSERT_EQ(s.supervisor.state(), SupervisorState::kRunning) << safety::to_string(s.supervisor.latched().code);
-  ASSERT_GT(s.max_commanded(), 0.5);
-  s.rig.set_fault_script(FaultScript::parse(script));
-  const PerChannel before = s.supervisor.commanded_kV();
-  s.run_until_fault(2000);
-
-  // 1. The right code, on the right channel.
-  ASSERT_EQ(s.supervisor.state(), SupervisorState::kFault) << "no fault latched";
-  EXPECT_EQ(s.supervisor.latched().code, expect) << safety::to_string(s.supervisor.latched().code);
-  if (expect_channel >= 0) {
-    EXPECT_EQ(s.supervisor.latched().channel, expect_channel);
-  }
-  // 2. Zero, or ramping at the discharge rate, within 2 ticks of detection.
-  const double step = s.cfg.supervisor.discharge_rate_kV_per_s * s.cfg.loop.tick_s;
-  s.tick();
-  for (std::size_t c = 0; c < kNumChannels; ++c) {
-    if (safety::response_of(expect) == safety::FaultResponse::kImmediate) {
-      EXPECT_EQ(s.supervisor.commanded_kV()[c], 0.0);
-    } else {
-      EXPECT_LE(s.supervisor.commanded_kV()[c], std::max(0.0, before[c] + 1.0 - 2 * step) + 1e-9);  // 1 kV: its last rise
-    }
-  }
-  // ... and it reaches 0 at that rate.
-  for (int k = 0; k < 400 && s.max_commanded() > 0; ++k) s.tick();
-  EXPECT_EQ(s.max_commanded(), 0.0);
-  // 3. The property observer saw every write and none broke a limit or a slew rate.
-  EXPECT_EQ(s.observer.violations, 0);
-  EXPECT_GT(s.observer.writes, 600);
-  // 4. It stays latched; a reset is refused while the cause persists, and accepted once it is gone.
-  for (int k = 0; k < 100; ++k) s.tick();
-  EXPECT_EQ(s.supervisor.state(), SupervisorState::kFault);
-  // 5. No arming while latched.
-  EXPECT_FALSE(s.supervisor.arm(false, true).ok);
-  if (cause_persists) {
-    EXPECT_FALSE(s.supervisor.reset("operator checked the rig").ok);
-  }
-  s.rig.clear_faults();
-  for (int k = 0; k < 10; ++k) s.tick();
-  const auto r = s.supervisor.reset("cable reseated");
-  EXPECT_TRUE(r.ok) << r.message();
-  EXPECT_EQ(s.supervisor.state(), SupervisorState::kDisarmed);
-  EXPECT_TRUE(s.supervisor.arm(fb == rig::Feedback::kSelfSensing, true).ok);
+  SimInterlockScenario sim(s, script);
+  test_support::check_interlock(sim, {expect, expect_channel, cause_persists});
 }
 
 constexpr auto kSS = rig::Feedback::kSelfSensing;
