@@ -81,6 +81,7 @@ target_compile_options(fake_nidaqmx PRIVATE -fno-gnu-unique)
 # The NI-DAQmx backend against the fake: label `hardware`.
 set(HASEL_TEST_LIBS hasel::drivers_daqmx hasel::rig yaml-cpp ${CMAKE_DL_LIBS})
 hasel_test(daqmx_tests hardware daqmx/daqmx_backend_test.cpp daqmx/daqmx_config_test.cpp daqmx/daqmx_loop_test.cpp
+  daqmx/daqmx_interlock_test.cpp
   daqmx/daqmx_drift_test.cpp daqmx/daqmx_start_test.cpp)
 add_dependencies(daqmx_tests fake_nidaqmx)
 target_compile_definitions(daqmx_tests PRIVATE FAKE_NIDAQMX_PATH="$<TARGET_FILE:fake_nidaqmx>"
