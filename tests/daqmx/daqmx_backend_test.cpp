@@ -45,6 +45,36 @@ TEST_F(DaqmxBackendTest, EveryLifecycleStepLeavesZeroVoltsAndHvOff) {
   EXPECT_EQ(running_ai_tasks(), 2);
 }
 
+TEST_F(DaqmxBackendTest, AStartWithoutAnErrorReportsNone) {
+  // The first configure() has no tasks to put in the safe state yet. It wrote through the null
+  // handles, and last_error() then reported an "invalid task" on the HV-enable line that never
+  // happened (the text "cannot start" and the interlock suite's failure messages show).
+  DaqmxBackend b(cfg);
+  b.configure();
+  ASSERT_TRUE(b.activate()) << b.last_error();
+  EXPECT_EQ(b.error_count(), 0u) << b.last_error();
+  EXPECT_EQ(b.last_error(), "");
+  EXPECT_TRUE(safe_state());
+}
+
+TEST_F(DaqmxBackendTest, AStartThatFailsStillDrivesOffTheHvEnableAPreviousProcessLeftOn) {
+  // Another process (one that crashed) left HV enable on and 2 V at an amplifier's input; this
+  // one's configure fails on a missing myDAQ2 before its own HV-enable task exists. The lines are
+  // driven off through temporary tasks all the same.
+  DaqmxBackend previous(cfg);
+  previous.configure();
+  ASSERT_TRUE(previous.activate()) << previous.last_error();
+  test_support::Pipeline p(previous.amplifiers());
+  ASSERT_TRUE(previous.hv_enable().set(true));
+  ASSERT_FALSE(p.write_kV(2.0).driver_error);
+  ASSERT_EQ(do_line("myDAQ1/port0/line1"), 1);
+  ASSERT_DOUBLE_EQ(ao_V("myDAQ1/ao1"), 2.0);
+  switches("free_run\nremove myDAQ2\n");
+  DaqmxBackend b(cfg);
+  EXPECT_THROW(b.configure(), IoError);
+  EXPECT_TRUE(safe_state());
+}
+
 TEST_F(DaqmxBackendTest, ReadsOneLoopPeriodPerBlockInTheDevicesOwnScaling) {
   // Two inputs held at known voltages: volts() must give them back through the device's
   // polynomial (the fake's has an offset and a square term per channel).

@@ -227,9 +227,16 @@ void DaqmxBackend::Impl::create_tasks() {
 
 void DaqmxBackend::Impl::clear_tasks() noexcept {
   if (api == nullptr) return;
-  // Safe state first, as far as the handles still reach.
-  write_hv(false);
-  write_zero();
+  // Safe state first, as far as the handles still reach. Before the first create_tasks (or after
+  // one that failed before the HV-enable task) there is no handle to write through: whatever a
+  // previous process left on the lines is driven off through temporary tasks, and no "invalid
+  // task" is recorded for writes that never reached a task.
+  if (do_task.load(std::memory_order_acquire) == nullptr) {
+    rescue_outputs();
+  } else {
+    write_hv(false);
+    write_zero();
+  }
   for (auto& d : ai) {
     if (d.task != nullptr) {
       api->StopTask(d.task);
