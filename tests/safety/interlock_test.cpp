@@ -18,7 +18,9 @@
 
 #include "hasel/drivers/qtm/qtm_client.h"
 #include "hasel/drivers/sim/sim_qtm_cameras.h"
+#include "hasel/drivers/sim/sim_backend.h"
 #include "hasel/drivers/sim/sim_rig.h"
+#include "hasel/rig/rig_assembly.h"
 #include "hasel/experiments/protocol.h"
 #include "hasel/safety/fault_log.h"
 #include "hasel/safety/watchdog.h"
@@ -89,13 +91,19 @@ struct Scenario {
   explicit Scenario(rig::Feedback fb, bool watchdog = false, bool qtm = false)
       : cal(calibration()),  // first: it takes a second, and a streaming QTM client would time out meanwhile
         cfg(experiments::default_protocol_config(1)),
-        rig([&] { auto p = cfg.rig; p.run_stream = 900; return p; }()),
+        backend([&] { auto p = cfg.rig; p.run_stream = 900; return p; }()),
+        rig(backend.rig()),
         qtm_path(qtm ? std::make_unique<QtmPath>(rig) : nullptr),
         observer(rig.amplifiers(), cfg.supervisor.output),
-        wd(observer, std::chrono::milliseconds(20)),
-        supervisor(observer, cfg.supervisor, watchdog ? &wd : nullptr),
-        loop(rig.daq(), qtm_path ? static_cast<drivers::MotionCapture&>(*qtm_path->client) : rig.mocap(), observer,
-             supervisor, cfg.loop),
+        // Wired as shoulderd wires it (rig::RigAssembly): HV enable and the interlock included,
+        // with the property observer between the supervisor and the amplifiers.
+        assembly({rig.daq(), qtm_path ? static_cast<drivers::MotionCapture&>(*qtm_path->client) : rig.mocap(), observer,
+                  &backend.interlock(), &backend.hv_enable()},
+                 {cfg.supervisor, cfg.loop,
+                  watchdog ? std::chrono::nanoseconds(std::chrono::milliseconds(20)) : std::chrono::nanoseconds(0)}),
+        wd(assembly.watchdog()),
+        supervisor(assembly.supervisor()),
+        loop(assembly.loop()),
         fe({}, cfg.rig.sensing.sample_rate_Hz, cfg.loop.tick_s, rig.daq().block_size()),
         ctl(cal.inverse, cfg.ff_pi, {5.5, 5.5, 5.5, 5.5}, cfg.loop.tick_s),
         traj(control::make_circle(cfg.loop.l_m_mm, {20.0, 15.0, 0.0, 0.0})) {
@@ -103,10 +111,7 @@ struct Scenario {
     loop.set_front_end(&fe);
     loop.set_estimator(&calibration().lockin_model);
     loop.set_feedback(fb);
-    if (watchdog) {
-      loop.set_watchdog(&wd);
-      wd.start();
-    }
+    if (watchdog) wd->start();
     EXPECT_TRUE(supervisor.arm(fb == rig::Feedback::kSelfSensing, true).ok);
     while (supervisor.state() == SupervisorState::kArming) tick();
     EXPECT_EQ(supervisor.state(), SupervisorState::kArmed);
@@ -134,12 +139,14 @@ struct Scenario {
 
   const experiments::CalibrationResult& cal;
   experiments::ProtocolConfig cfg;
-  drivers::sim::SimRig rig;
+  drivers::sim::SimBackend backend;
+  drivers::sim::SimRig& rig;
   std::unique_ptr<QtmPath> qtm_path;
   PropertyObserver observer;
-  safety::Watchdog wd;
-  safety::Supervisor supervisor;
-  rig::RigLoop loop;
+  rig::RigAssembly assembly;
+  safety::Watchdog* wd;  // null unless the scenario asked for one
+  safety::Supervisor& supervisor;
+  rig::RigLoop& loop;
   estimation::LockInFrontEnd fe;
   control::FfPiController ctl;
   std::unique_ptr<control::Trajectory> traj;
@@ -157,6 +164,7 @@ class SimInterlockScenario final : public test_support::InterlockScenario {
   bool needs_estimator() const override { return s_.loop.feedback() == rig::Feedback::kSelfSensing; }
   void inject_fault() override { s_.rig.set_fault_script(FaultScript::parse(script_)); }
   void clear_cause() override { s_.rig.clear_faults(); }
+  std::optional<bool> hv_enable_line() const override { return s_.backend.hv_enable().on(); }
 
  private:
   Scenario& s_;
@@ -278,7 +286,7 @@ TEST(Interlock, FrozenLoopIsZeroedByTheWatchdogWhileStillFrozen) {
   while (!s.observer.emergency_active() && std::chrono::steady_clock::now() - t0 < std::chrono::seconds(2))
     std::this_thread::sleep_for(std::chrono::milliseconds(1));
   EXPECT_TRUE(s.observer.emergency_active());
-  EXPECT_TRUE(s.wd.tripped());
+  EXPECT_TRUE(s.wd->tripped());
   // The loop was never ticked meanwhile: the zeroing came from the other thread. The plant's HV
   // follows within its own bandwidth once it advances.
   drivers::SensingBlock b;
