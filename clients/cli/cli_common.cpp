@@ -79,9 +79,10 @@ Client::Client(const Options& o) : o_(o) {
 
 void Client::prepare(grpc::ClientContext& c, bool deadline) const {
   if (!o_.token.empty()) c.AddMetadata("authorization", "Bearer " + o_.token);
+  // timeout_s is finite and in (0, 3600] (main() checks --timeout): the cast is defined.
   if (deadline)
-    c.set_deadline(std::chrono::system_clock::now() +
-                   std::chrono::milliseconds(static_cast<long>(o_.timeout_s * 1000)));
+    c.set_deadline(std::chrono::system_clock::now() + std::chrono::duration_cast<std::chrono::system_clock::duration>(
+                                                          std::chrono::duration<double>(o_.timeout_s)));
 }
 
 pb::RigState Client::state() const {

@@ -156,3 +156,16 @@ def test_calibrate_shows_progress_and_loads(daemon, ctl):
     assert r.returncode == 0, r.stderr
     assert "moving" in r.stdout and "loaded: held-out RMSE" in r.stdout
     assert "shoulderd Calibrate" in json.loads(ctl(daemon, "--json", "info").stdout)["estimator_provenance"]
+
+
+# ---- regression tests for the review of the split CLI ---------------------------------------------
+
+def test_timeout_must_be_finite_positive_and_bounded(daemon, ctl):
+    # nan went through an undefined float->long cast; a negative value set a deadline in the past;
+    # each was an RPC error (exit 3) or, for a huge value, no error at all.
+    for value, reason in [("nan", "is not finite"), ("inf", "is not finite"), ("-1", "must be > 0"),
+                          ("0", "must be > 0"), ("1e9", "must be at most 3600"), ("soon", "is not a number")]:
+        r = ctl(daemon, "--timeout", value, "status")
+        assert r.returncode == 2, (value, r.returncode, r.stdout, r.stderr)
+        assert f"--timeout: '{value}' {reason}" in r.stderr, (value, r.stderr)
+    assert ctl(daemon, "--timeout", "0.5", "status").returncode == 0
