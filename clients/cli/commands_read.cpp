@@ -23,6 +23,22 @@ std::string vec(const pb::Vector3& v) {
   return b;
 }
 
+// A safety-log line's fields as text, "-" when absent or of another type: the log may come from an
+// older shoulderd or a hand, and JSON writes a NaN value as null. (operator[] on a const json with
+// a missing key is undefined behaviour, and value() throws when the key holds another type.)
+std::string text_of(const json& j, const char* key) {
+  const auto it = j.find(key);
+  return it != j.end() && it->is_string() ? it->get<std::string>() : "-";
+}
+
+std::string number_of(const json& j, const char* key) {
+  const auto it = j.find(key);
+  if (it == j.end() || !it->is_number()) return "-";
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", it->get<double>());
+  return b;
+}
+
 }  // namespace
 
 CLI::App* add_info(CLI::App& app) {
@@ -157,15 +173,16 @@ int cmd_faults(const Client& c, const Options& o, const FaultsOptions& opt) {
   }
   for (const auto& l : m.json_lines()) {
     const auto j = json::parse(l, nullptr, false);
-    if (j.is_discarded()) continue;
-    const std::string kind = j.value("kind", "");
+    if (!j.is_object()) continue;  // a torn last line (after a kill), or not an entry at all
+    const std::string kind = text_of(j, "kind");
     if (kind == "fault")
-      std::printf("fault   %-18s %-7s value %g threshold %g (%s)\n", j.value("code", "").c_str(),
-                  j["channel"].is_string() ? j["channel"].get<std::string>().c_str() : "-", j.value("value", 0.0),
-                  j.value("threshold", 0.0), j.value("response", "").c_str());
+      std::printf("fault   %-18s %-7s value %s threshold %s (%s)\n", text_of(j, "code").c_str(),
+                  text_of(j, "channel").c_str(), number_of(j, "value").c_str(), number_of(j, "threshold").c_str(),
+                  text_of(j, "response").c_str());
     else
-      std::printf("%-7s %s%s%s %s\n", kind.c_str(), j.value("from", "").c_str(), j.contains("to") ? " -> " : "",
-                  j.value("to", "").c_str(), j.value("text", "").c_str());
+      std::printf("%-7s %s%s%s %s\n", kind.c_str(), j.contains("from") ? text_of(j, "from").c_str() : "",
+                  j.contains("to") ? " -> " : "", j.contains("to") ? text_of(j, "to").c_str() : "",
+                  j.contains("text") ? text_of(j, "text").c_str() : "");
   }
   std::printf("(%zu of %llu entries)\n", static_cast<std::size_t>(m.json_lines_size()),
               static_cast<unsigned long long>(m.total_entries()));

@@ -3,6 +3,7 @@ tokens, and Ctrl-C during `run --wait` (cancels the run, disarms, releases the l
 import json
 import os
 import pathlib
+import re
 import signal
 import subprocess
 import time
@@ -23,6 +24,21 @@ def ctl(request):
         return subprocess.run([binary, "--target", daemon.target, *args], capture_output=True, text=True, timeout=timeout, env=e)
     run.binary = binary
     return run
+
+
+def wait_until(what, predicate, timeout_s=30.0):
+    """A bounded wait on a condition; the failure says what never happened."""
+    t0 = time.time()
+    while time.time() - t0 < timeout_s:
+        v = predicate()
+        if v:
+            return v
+        time.sleep(0.02)
+    raise AssertionError(f"after {timeout_s} s: {what}")
+
+
+def status(daemon, ctl):
+    return json.loads(ctl(daemon, "--json", "status").stdout)
 
 
 def test_info_status_and_json(daemon, ctl):
@@ -169,3 +185,50 @@ def test_timeout_must_be_finite_positive_and_bounded(daemon, ctl):
         assert r.returncode == 2, (value, r.returncode, r.stdout, r.stderr)
         assert f"--timeout: '{value}' {reason}" in r.stderr, (value, r.stderr)
     assert ctl(daemon, "--timeout", "0.5", "status").returncode == 0
+
+
+SEEDED_LOG = [
+    # What a reader may meet in an older or hand-edited safety log: keys missing, null where a NaN
+    # was written (JSON has none), a wrong type, a line that is not an object, one that is not JSON.
+    {"kind": "fault", "wall_time_s": 1.0, "code": "sensing_open"},
+    {"kind": "fault", "code": "sensing_non_finite", "channel": "theta1", "value": None, "threshold": 0.0,
+     "response": "immediate"},
+    {"kind": "limits", "channel": "phi1", "old_limit_kV": 5.5, "new_limit_kV": 4.0, "text": "seeded limits"},
+    {"kind": "state"},
+    {"kind": "reset", "from": "estopped", "to": "disarmed", "text": "seeded reset"},
+    {"kind": "refused", "text": "seeded refusal"},
+    {"kind": 7, "from": 1, "to": None, "text": ["x"], "code": 3},
+    [1, 2, 3],
+]
+
+
+def test_faults_prints_every_kind_and_lines_with_missing_or_odd_keys(start_daemon, ctl, tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    (runs / "safety-log.jsonl").write_text("".join(json.dumps(e) + "\n" for e in SEEDED_LOG) + "{not json\n")
+    d = start_daemon(runs_dir=runs)
+    # Real entries of every kind the service writes: state changes, an e-stop, a refused command,
+    # a reset, and a fault whose value is NaN (written as null).
+    assert ctl(d, "arm", "--for", "0.1").returncode == 0
+    assert ctl(d, "estop", "--reason", "faults test").returncode == 0
+    assert ctl(d, "arm", "--for", "0.1").returncode == 5  # refused: e-stopped
+    assert ctl(d, "reset", "--reason", "faults test done").returncode == 0
+    r = ctl(d, "inject", "--script", "t 0 theta1 nan")
+    assert r.returncode == 0, r.stderr
+    wait_until("no sensing_non_finite fault latched", lambda: status(d, ctl)["latched_fault"] == "sensing_non_finite")
+    # The service writes compact JSON, the seeded lines have spaces: this is the real fault's line.
+    wait_until("the fault is not in the safety log",
+               lambda: '"code":"sensing_non_finite"' in (runs / "safety-log.jsonl").read_text())
+    r = ctl(d, "faults", "--max", "100")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.split("\n")
+    kinds = {line.split()[0] for line in lines if line.strip() and not line.startswith("(")}
+    assert {"fault", "limits", "state", "reset", "refused"} <= kinds, r.stdout
+    assert any(re.match(r"fault +sensing_open +- +value - threshold - \(-\)$", line) for line in lines), r.stdout
+    assert any(re.match(r"fault +sensing_non_finite +theta1 +value - threshold 0 \(immediate\)$", line)
+               for line in lines), r.stdout
+    assert sum("sensing_non_finite" in line and "theta1" in line for line in lines) >= 2, r.stdout  # seeded + real
+    assert any("seeded refusal" in line for line in lines) and any("estopped -> disarmed seeded reset" in line
+                                                                    for line in lines), r.stdout
+    shown, total = map(int, re.fullmatch(r"\((\d+) of (\d+) entries\)", lines[-2]).groups())
+    assert shown == total > len(SEEDED_LOG) + 1, lines[-2]  # the seeded ones count, shown or not
