@@ -19,7 +19,7 @@ namespace pb = hasel::shoulder::v1;
 // Exit codes (docs/CLI.md).
 enum Exit : int {
   kOk = 0,
-  kRunNotCompleted = 1,   // a run or calibration ended other than completed/loaded
+  kRunNotCompleted = 1,   // a run ended other than completed; disarm or cancel ended in fault or e-stop
   kUsage = 2,             // bad command line or local input (a CSV)
   kUnavailable = 3,       // cannot reach the server (or TLS failed)
   kDenied = 4,            // UNAUTHENTICATED or PERMISSION_DENIED

@@ -14,6 +14,9 @@ namespace hasel::cli {
 
 namespace {
 
+/// disarm and cancel: the rig ends disarmed, or in fault or e-stop when one latched meanwhile
+/// (or was latched already: Disarm leaves a latched fault alone). Then it is not disarmed, and
+/// the exit code says so, as for a run that ended in a fault.
 int disarm_after(const Client& c, bool cancel_first) {
   Lease l(c);
   if (cancel_first) {
@@ -27,6 +30,13 @@ int disarm_after(const Client& c, bool cancel_first) {
   c.call("Disarm", &pb::Shoulder::Stub::Disarm, r);
   const auto s = wait_state(c, {pb::SUPERVISOR_STATE_DISARMED, pb::SUPERVISOR_STATE_FAULT, pb::SUPERVISOR_STATE_ESTOPPED}, 30);
   std::printf("%s\n", state_name(s.state()));
+  if (s.state() != pb::SUPERVISOR_STATE_DISARMED) {
+    std::fflush(stdout);
+    std::fprintf(stderr, "shoulderctl: %s: the rig ended %s, not disarmed (latched %s%s%s); reset it once the cause "
+                 "has cleared\n", cancel_first ? "cancel" : "disarm", state_name(s.state()), s.latched_fault().c_str(),
+                 s.latched_fault_channel().empty() ? "" : " on ", s.latched_fault_channel().c_str());
+    return kRunNotCompleted;
+  }
   return kFinished;
 }
 

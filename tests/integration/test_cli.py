@@ -1,5 +1,7 @@
 """shoulderctl, the real binary against a real shoulderd: outputs, --json, exit codes (docs/CLI.md),
-tokens, and Ctrl-C during `run --wait` (cancels the run, disarms, releases the lease)."""
+tokens, and Ctrl-C during `run --wait` (cancels the run, disarms, releases the lease). The few
+paths a real server reaches only by a race (a refused lease release, a fault during the ramp of
+`cancel`, a stream with a known gap on a loop that is not 200 Hz) run against fake_shoulderd."""
 import json
 import os
 import pathlib
@@ -10,6 +12,7 @@ import time
 
 import pytest
 
+from fake_shoulderd import FakeServer, pb
 from test_security import TOKENS, pki, server_args, tokens_file  # noqa: F401 (fixtures)
 
 
@@ -24,6 +27,13 @@ def ctl(request):
         return subprocess.run([binary, "--target", daemon.target, *args], capture_output=True, text=True, timeout=timeout, env=e)
     run.binary = binary
     return run
+
+
+@pytest.fixture
+def fake():
+    s = FakeServer()
+    yield s
+    s.stop()
 
 
 def wait_until(what, predicate, timeout_s=30.0):
@@ -232,3 +242,28 @@ def test_faults_prints_every_kind_and_lines_with_missing_or_odd_keys(start_daemo
                                                                     for line in lines), r.stdout
     shown, total = map(int, re.fullmatch(r"\((\d+) of (\d+) entries\)", lines[-2]).groups())
     assert shown == total > len(SEEDED_LOG) + 1, lines[-2]  # the seeded ones count, shown or not
+
+
+def test_disarm_exits_nonzero_when_the_rig_ends_estopped_or_faulted(daemon, ctl):
+    assert ctl(daemon, "estop", "--reason", "disarm test").returncode == 0
+    r = ctl(daemon, "disarm")
+    assert r.returncode == 1 and r.stdout.strip() == "estopped", (r.returncode, r.stdout, r.stderr)
+    assert "disarm" in r.stderr and "estopped" in r.stderr, r.stderr
+    assert ctl(daemon, "reset", "--reason", "disarm test done").returncode == 0
+    assert ctl(daemon, "inject", "--script", "t 0 theta1 nan").returncode == 0
+    wait_until("no sensing_non_finite fault latched",
+               lambda: status(daemon, ctl)["latched_fault"] == "sensing_non_finite")
+    r = ctl(daemon, "disarm")
+    assert r.returncode == 1 and r.stdout.strip() == "fault", (r.returncode, r.stdout, r.stderr)
+    assert "fault" in r.stderr and "sensing_non_finite" in r.stderr and "theta1" in r.stderr, r.stderr
+
+
+def test_cancel_exits_nonzero_when_a_fault_latches_during_the_ramp(fake, ctl):
+    rig = fake.shoulder
+    rig.state = pb.SUPERVISOR_STATE_RUNNING
+    rig.state_after = {"Cancel": (pb.SUPERVISOR_STATE_ARMED, "none"),
+                       "Disarm": (pb.SUPERVISOR_STATE_FAULT, "sensing_open")}
+    r = ctl(fake, "cancel")
+    assert rig.calls == ["AcquireLease", "Cancel", "Disarm", "ReleaseLease"], rig.calls
+    assert r.returncode == 1 and r.stdout.split() == ["armed", "fault"], (r.returncode, r.stdout, r.stderr)
+    assert "cancel" in r.stderr and "sensing_open" in r.stderr, r.stderr
