@@ -117,6 +117,16 @@ Lease::Lease(const Client& c, const std::string& name) : c_(c) {
 }
 
 Lease::~Lease() {
+  if (released_) return;
+  try {
+    release();
+  } catch (...) {  // a destructor must not throw; the command's own outcome is what is reported
+  }
+}
+
+void Lease::release() {
+  if (released_) return;
+  released_ = true;
   try {
     const auto st = c_.state().state();
     if (st == pb::SUPERVISOR_STATE_RUNNING) {
@@ -130,7 +140,7 @@ Lease::~Lease() {
   beat_.join();
   pb::ReleaseLeaseRequest r;
   r.set_lease_id(id_);
-  try_call("ReleaseLease", &pb::Shoulder::Stub::ReleaseLease, r);  // ramps down as well
+  c_.call("ReleaseLease", &pb::Shoulder::Stub::ReleaseLease, r);  // ramps down as well
 }
 
 pb::RigState wait_state(const Client& c, std::initializer_list<pb::SupervisorState> want, double timeout_s) {

@@ -95,7 +95,11 @@ class Client {
 class Lease {
  public:
   explicit Lease(const Client& c, const std::string& name = "shoulderctl");
+  /// Releases unless release() did; an error then goes unreported (the command is failing already).
   ~Lease();
+  /// Cancels a run, stops the heartbeat and releases (which ramps down): what leaving does, but a
+  /// refused or failed ReleaseLease throws RpcFailure. Once only; the lease is gone either way.
+  void release();
   const std::string& id() const { return id_; }
   bool lost() const { return lost_; }
 
@@ -110,6 +114,7 @@ class Lease {
   }
   const Client& c_;
   std::string id_;
+  bool released_ = false;
   std::atomic<bool> stop_{false}, lost_{false};
   std::thread beat_;
 };

@@ -58,6 +58,8 @@ int cmd_arm(const Client& c, const ArmOptions& opt) {
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   if (l.lost()) throw RpcFailure{"Heartbeat", grpc::Status(grpc::StatusCode::PERMISSION_DENIED, "the lease was lost")};
   std::printf("disarming\n");
+  std::fflush(stdout);
+  l.release();  // a refusal (a steal since the last beat) or no answer is an error, not "disarming"
   if (g_interrupted) return kInterrupted;
   return kFinished;
 }

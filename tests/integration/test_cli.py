@@ -10,6 +10,7 @@ import signal
 import subprocess
 import time
 
+import grpc
 import pytest
 
 from fake_shoulderd import FakeServer, pb
@@ -267,3 +268,17 @@ def test_cancel_exits_nonzero_when_a_fault_latches_during_the_ramp(fake, ctl):
     assert rig.calls == ["AcquireLease", "Cancel", "Disarm", "ReleaseLease"], rig.calls
     assert r.returncode == 1 and r.stdout.split() == ["armed", "fault"], (r.returncode, r.stdout, r.stderr)
     assert "cancel" in r.stderr and "sensing_open" in r.stderr, r.stderr
+
+
+def test_arm_reports_a_refused_lease_release(fake, ctl):
+    # ~Lease swallowed the ReleaseLease error: "disarming" and exit 0 though the release failed.
+    rig = fake.shoulder
+    rig.state_after = {"Arm": (pb.SUPERVISOR_STATE_ARMED, "none")}
+    rig.release_error = (grpc.StatusCode.PERMISSION_DENIED, "lease_id: not the current lease")
+    r = ctl(fake, "arm", "--for", "0.1")
+    assert rig.calls[-1] == "ReleaseLease", rig.calls
+    assert r.returncode == 4, (r.returncode, r.stdout, r.stderr)
+    assert "ReleaseLease: PERMISSION_DENIED: lease_id: not the current lease" in r.stderr, r.stderr
+    rig.release_error = None
+    r = ctl(fake, "arm", "--for", "0.1")
+    assert r.returncode == 0 and r.stderr == "", (r.returncode, r.stderr)
