@@ -3,11 +3,12 @@
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
-#include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <iostream>
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "commands.h"
 
@@ -37,6 +38,14 @@ std::string number_of(const json& j, const char* key) {
   char b[32];
   std::snprintf(b, sizeof b, "%g", it->get<double>());
   return b;
+}
+
+/// The ticks between two updates of a state stream at rate_hz, as the server decimates
+/// (StreamState: every tick at 0 or at the loop rate and above); 0 if the loop rate is unknown.
+std::uint64_t ticks_per_update(double loop_rate_hz, double rate_hz) {
+  if (!std::isfinite(loop_rate_hz) || loop_rate_hz <= 0) return 0;
+  if (rate_hz <= 0 || rate_hz >= loop_rate_hz) return 1;
+  return static_cast<std::uint64_t>(std::llround(loop_rate_hz / rate_hz));
 }
 
 }  // namespace
@@ -109,6 +118,9 @@ CLI::App* add_watch(CLI::App& app, WatchOptions& opt) {
 }
 
 int cmd_watch(const Client& c, const Options& o, const WatchOptions& opt) {
+  // The loop rate is the server's (rig.control_rate_Hz): the sequence is a tick count.
+  const std::uint64_t every =
+      ticks_per_update(c.call("GetInfo", &pb::Shoulder::Stub::GetInfo, pb::GetInfoRequest()).loop_rate_hz(), opt.rate);
   grpc::ClientContext ctx;
   c.prepare(ctx, false);
   ActiveCall a(&ctx);
@@ -118,9 +130,14 @@ int cmd_watch(const Client& c, const Options& o, const WatchOptions& opt) {
   pb::RigState s;
   int n = 0;
   const bool tty = isatty(1) != 0;
-  std::uint64_t last = 0, gaps = 0;
+  std::uint64_t last = 0, dropped = 0;
   while (r->Read(&s)) {
-    if (last != 0 && s.sequence() - last > static_cast<std::uint64_t>(std::llround(200.0 / std::max(1.0, opt.rate))) + 1) ++gaps;
+    // A slow client loses its oldest pending updates: k update periods since the last one is
+    // k - 1 lost. Rounded down: the server sends the first tick at or after each period's end.
+    if (last != 0 && every != 0 && s.sequence() > last) {
+      const std::uint64_t periods = (s.sequence() - last) / every;
+      if (periods > 1) dropped += periods - 1;
+    }
     last = s.sequence();
     if (o.json) {
       std::string line;
@@ -138,8 +155,9 @@ int cmd_watch(const Client& c, const Options& o, const WatchOptions& opt) {
                   s.commanded_kv(2), s.commanded_kv(3));
       std::printf("sensing V phi1 %5.3f  phi2 %5.3f  theta1 %5.3f  theta2 %5.3f\n", s.sensing_v(0), s.sensing_v(1),
                   s.sensing_v(2), s.sensing_v(3));
-      std::printf("tick compute %.0f us, overruns %llu, dropped updates %llu\n", s.tick_compute_s() * 1e6,
-                  static_cast<unsigned long long>(s.overruns()), static_cast<unsigned long long>(gaps));
+      std::printf("tick compute %.0f us, overruns %llu, dropped updates %s\n", s.tick_compute_s() * 1e6,
+                  static_cast<unsigned long long>(s.overruns()),
+                  every != 0 ? std::to_string(dropped).c_str() : "unknown (no loop rate)");
       std::fflush(stdout);
     }
     if (opt.count > 0 && ++n >= opt.count) {

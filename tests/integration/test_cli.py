@@ -282,3 +282,20 @@ def test_arm_reports_a_refused_lease_release(fake, ctl):
     rig.release_error = None
     r = ctl(fake, "arm", "--for", "0.1")
     assert r.returncode == 0 and r.stderr == "", (r.returncode, r.stderr)
+
+
+@pytest.mark.parametrize("rate, sequences, dropped", [
+    # A 500 Hz loop at 10 Hz: an update every 50 ticks, one lost (150 -> 250). The 200 Hz guess
+    # (one every 20) counted every update after the first as a drop.
+    ("10", [50, 100, 150, 250, 300], [0, 0, 0, 1, 1]),
+    # --rate 0 is every tick: the 200 Hz guess took it for one a second (200 ticks) and saw no gap.
+    ("0", [1, 2, 3, 5, 6], [0, 0, 0, 1, 1]),
+    # Two updates lost in one gap are two dropped updates (it counted gaps).
+    ("10", [50, 100, 250, 300], [0, 0, 2, 2]),
+])
+def test_watch_counts_dropped_updates_at_the_servers_loop_rate(fake, ctl, rate, sequences, dropped):
+    fake.shoulder.loop_rate_hz = 500.0
+    fake.shoulder.watch_sequences = sequences
+    r = ctl(fake, "watch", "--rate", rate, "--count", str(len(sequences)))
+    assert r.returncode == 0, r.stderr
+    assert [int(n) for n in re.findall(r"dropped updates (\d+)", r.stdout)] == dropped, r.stdout
