@@ -3,11 +3,11 @@
 #include <CLI/CLI.hpp>
 #include <cstdint>
 #include <cstdio>
-#include <fstream>
 #include <iostream>
-#include <stdexcept>
+#include <string>
 
 #include "commands.h"
+#include "replace_file.h"
 
 namespace hasel::cli {
 
@@ -20,10 +20,14 @@ CLI::App* add_stream(CLI::App& app, StreamOptions& opt) {
 }
 
 int cmd_stream(const Client& c, const StreamOptions& opt) {
-  std::ofstream f(opt.csv_path);
-  if (!f) throw std::runtime_error("--csv: cannot write '" + opt.csv_path + "'");
-  f << "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,mocap_z_mm,"
-       "cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n";
+  // Into a temporary beside the file, renamed over it at the end (docs/CLI.md): a stream that
+  // never starts (no server, a refused token) leaves the file the user had as it was. Ctrl-C ends
+  // the stream like its duration does, so the rows so far are kept; after a kill they are in
+  // FILE.partial-XXXXXX. Created before connecting: an unwritable place fails at once.
+  ReplaceFile f(opt.csv_path, "--csv", ReplaceFile::OnWriteError::kKeep);
+  f.write("sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,mocap_z_mm,"
+          "cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,"
+          "fault\n");
   grpc::ClientContext ctx;
   c.prepare(ctx, false);
   ActiveCall a(&ctx);
@@ -46,12 +50,19 @@ int cmd_stream(const Client& c, const StreamOptions& opt) {
                   s.estimate().z_mm(), s.mocap().x_mm(), s.mocap().y_mm(), s.mocap().z_mm(), s.commanded_kv(0),
                   s.commanded_kv(1), s.commanded_kv(2), s.commanded_kv(3), s.sensing_v(0), s.sensing_v(1),
                   s.sensing_v(2), s.sensing_v(3), s.latched_fault().c_str());
-    f << line;
+    f.write(line);
     ++rows;
   }
-  r->Finish();
+  const auto st = r->Finish();
+  if (t0 < 0) {  // not one state: nothing recorded, the file stays as it was
+    if (g_interrupted) return kInterrupted;
+    throw RpcFailure{"StreamState", st.ok() ? grpc::Status(grpc::StatusCode::UNKNOWN, "the stream ended before its first state") : st};
+  }
+  f.commit();
   std::printf("%zu rows to %s\n", rows, opt.csv_path.c_str());
   if (g_interrupted) return kInterrupted;
+  // Cut short (CANCELLED is the duration's end): the rows so far are kept, and the exit code says so.
+  if (!st.ok() && st.error_code() != grpc::StatusCode::CANCELLED) throw RpcFailure{"StreamState", st};
   return kFinished;
 }
 
@@ -80,6 +91,9 @@ int cmd_runs_list(const Client& c, const Options& o) {
 
 int cmd_runs_download(const Client& c, const RunsDownloadOptions& opt) {
   const std::string path = opt.out_path.empty() ? opt.run_id + "-" + opt.file : opt.out_path;
+  // Into a temporary beside the file, renamed over it once the whole file has arrived: a failed
+  // download (an unknown run, no server, Ctrl-C) leaves the file the user had as it was.
+  ReplaceFile f(path, "--out");
   grpc::ClientContext ctx;
   c.prepare(ctx, false);
   ActiveCall a(&ctx);
@@ -87,20 +101,15 @@ int cmd_runs_download(const Client& c, const RunsDownloadOptions& opt) {
   req.set_run_id(opt.run_id);
   req.set_file(opt.file);
   auto r = c.stub().DownloadRun(&ctx, req);
-  std::ofstream f(path, std::ios::binary);
-  if (!f) throw std::runtime_error("--out: cannot write '" + path + "'");
   pb::FileChunk ch;
   std::uint64_t n = 0;
   while (r->Read(&ch)) {
-    f.write(ch.data().data(), static_cast<std::streamsize>(ch.data().size()));
+    f.write(ch.data());
     n += ch.data().size();
   }
   const auto st = r->Finish();
-  if (!st.ok()) {
-    f.close();
-    std::remove(path.c_str());
-    throw RpcFailure{"DownloadRun", st};
-  }
+  if (!st.ok()) throw RpcFailure{"DownloadRun", st};  // ~ReplaceFile removes the temporary
+  f.commit();
   std::printf("%llu bytes to %s\n", static_cast<unsigned long long>(n), path.c_str());
   return kFinished;
 }

@@ -72,9 +72,14 @@ def test_run_wait_reports_rmse_and_recording_then_runs_and_download(daemon, ctl,
     assert "completed: RMSE" in r.stdout and "/state.csv" in r.stdout
     runs = json.loads(ctl(daemon, "--json", "runs", "list").stdout)["runs"]
     assert len(runs) == 1 and runs[0]["status"] == "completed" and 0 < runs[0]["rmse_mm"] < 1.5
-    out = tmp_path / "s.csv"
+    (tmp_path / "out").mkdir()
+    out = tmp_path / "out" / "s.csv"
+    out.write_text("an older download\n")
+    out.chmod(0o640)
     r = ctl(daemon, "runs", "download", runs[0]["run_id"], "--out", str(out))
     assert r.returncode == 0 and out.read_bytes() == (daemon.runs_dir / runs[0]["run_id"] / "state.csv").read_bytes()
+    assert os.listdir(tmp_path / "out") == ["s.csv"]  # the temporary was renamed, not left beside it
+    assert out.stat().st_mode & 0o777 == 0o640  # replaced, with the permissions it had
     # After the run the rig is disarmed and the lease is free: nothing was left energized.
     j = json.loads(ctl(daemon, "--json", "status").stdout)
     assert j["state"] in ("SUPERVISOR_STATE_STOPPING", "SUPERVISOR_STATE_DISARMED")
@@ -186,6 +191,51 @@ def test_calibrate_shows_progress_and_loads(daemon, ctl):
 
 
 # ---- regression tests for the review of the split CLI ---------------------------------------------
+
+def test_failed_download_or_stream_keeps_the_file_the_user_had(daemon, ctl, tmp_path):
+    # Both truncated FILE before the RPC (and download deleted it on failure): a typo in the run
+    # id, or a server that is down, destroyed data the user already had.
+    d = tmp_path / "out"
+    d.mkdir()
+    mine = d / "mine.csv"
+    mine.write_text("recorded yesterday\n")
+    r = ctl(daemon, "runs", "download", "no-such-run", "--out", str(mine))
+    assert r.returncode == 6 and "NOT_FOUND" in r.stderr, r.stderr
+    assert mine.read_text() == "recorded yesterday\n", "a failed download destroyed the file"
+    nowhere = [ctl.binary, "--target", "127.0.0.1:1", "--timeout", "2"]
+    r = subprocess.run([*nowhere, "runs", "download", "x", "--out", str(mine)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 3 and "UNAVAILABLE" in r.stderr, r.stderr
+    assert mine.read_text() == "recorded yesterday\n", "a download from no server destroyed the file"
+    r = subprocess.run([*nowhere, "stream", "--csv", str(mine), "--duration", "1"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 3 and "UNAVAILABLE" in r.stderr, (r.returncode, r.stdout, r.stderr)
+    assert mine.read_text() == "recorded yesterday\n", "a stream from no server destroyed the file"
+    assert os.listdir(d) == ["mine.csv"], os.listdir(d)  # no temporary left behind
+
+
+def test_ctrl_c_during_stream_keeps_the_rows_recorded(daemon, ctl, tmp_path):
+    d = tmp_path / "out"
+    d.mkdir()
+    out = d / "live.csv"
+    out.write_text("an older recording\n")
+    p = subprocess.Popen([ctl.binary, "--target", daemon.target, "stream", "--csv", str(out), "--duration", "3600",
+                          "--rate", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # Rows have reached the disk (where they go meanwhile is the CLI's business: docs/CLI.md).
+        wait_until("stream wrote no rows to disk", lambda: any(f.stat().st_size > 4096 for f in d.iterdir()))
+        p.send_signal(signal.SIGINT)
+        rc = p.wait(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    rows = out.read_text().strip().split("\n")
+    assert rc == 130, (rc, p.stderr.read())
+    assert rows[0].startswith("sequence,t_s,state") and len(rows) > 10, rows[:3]
+    seqs = [int(row.split(",")[0]) for row in rows[1:]]
+    assert seqs == sorted(seqs), "rows out of order"
+    assert os.listdir(d) == ["live.csv"], os.listdir(d)
+
 
 def test_timeout_must_be_finite_positive_and_bounded(daemon, ctl):
     # nan went through an undefined float->long cast; a negative value set a deadline in the past;
