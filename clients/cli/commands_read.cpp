@@ -118,9 +118,12 @@ CLI::App* add_watch(CLI::App& app, WatchOptions& opt) {
 }
 
 int cmd_watch(const Client& c, const Options& o, const WatchOptions& opt) {
-  // The loop rate is the server's (rig.control_rate_Hz): the sequence is a tick count.
+  // The loop rate is the server's (rig.control_rate_Hz): the sequence is a tick count. Only the
+  // text view shows dropped updates (--json prints the sequence).
   const std::uint64_t every =
-      ticks_per_update(c.call("GetInfo", &pb::Shoulder::Stub::GetInfo, pb::GetInfoRequest()).loop_rate_hz(), opt.rate);
+      o.json ? 0
+             : ticks_per_update(c.call("GetInfo", &pb::Shoulder::Stub::GetInfo, pb::GetInfoRequest()).loop_rate_hz(),
+                                opt.rate);
   grpc::ClientContext ctx;
   c.prepare(ctx, false);
   ActiveCall a(&ctx);

@@ -56,7 +56,8 @@ int cmd_stream(const Client& c, const StreamOptions& opt) {
   const auto st = r->Finish();
   if (t0 < 0) {  // not one state: nothing recorded, the file stays as it was
     if (g_interrupted) return kInterrupted;
-    throw RpcFailure{"StreamState", st.ok() ? grpc::Status(grpc::StatusCode::UNKNOWN, "the stream ended before its first state") : st};
+    if (st.ok()) throw RpcFailure{"StreamState", grpc::Status(grpc::StatusCode::UNKNOWN, "ended before its first state")};
+    throw RpcFailure{"StreamState", st};
   }
   f.commit();
   std::printf("%zu rows to %s\n", rows, opt.csv_path.c_str());
