@@ -79,9 +79,10 @@ Client::Client(const Options& o) : o_(o) {
 
 void Client::prepare(grpc::ClientContext& c, bool deadline) const {
   if (!o_.token.empty()) c.AddMetadata("authorization", "Bearer " + o_.token);
+  // timeout_s is finite and in (0, 3600] (main() checks --timeout): the cast is defined.
   if (deadline)
-    c.set_deadline(std::chrono::system_clock::now() +
-                   std::chrono::milliseconds(static_cast<long>(o_.timeout_s * 1000)));
+    c.set_deadline(std::chrono::system_clock::now() + std::chrono::duration_cast<std::chrono::system_clock::duration>(
+                                                          std::chrono::duration<double>(o_.timeout_s)));
 }
 
 pb::RigState Client::state() const {
@@ -116,6 +117,16 @@ Lease::Lease(const Client& c, const std::string& name) : c_(c) {
 }
 
 Lease::~Lease() {
+  if (released_) return;
+  try {
+    release();
+  } catch (...) {  // a destructor must not throw; the command's own outcome is what is reported
+  }
+}
+
+void Lease::release() {
+  if (released_) return;
+  released_ = true;
   try {
     const auto st = c_.state().state();
     if (st == pb::SUPERVISOR_STATE_RUNNING) {
@@ -129,7 +140,7 @@ Lease::~Lease() {
   beat_.join();
   pb::ReleaseLeaseRequest r;
   r.set_lease_id(id_);
-  try_call("ReleaseLease", &pb::Shoulder::Stub::ReleaseLease, r);  // ramps down as well
+  c_.call("ReleaseLease", &pb::Shoulder::Stub::ReleaseLease, r);  // ramps down as well
 }
 
 pb::RigState wait_state(const Client& c, std::initializer_list<pb::SupervisorState> want, double timeout_s) {

@@ -3,11 +3,12 @@
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
-#include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <iostream>
 #include <nlohmann/json.hpp>
+#include <string>
 
 #include "commands.h"
 
@@ -21,6 +22,30 @@ std::string vec(const pb::Vector3& v) {
   char b[64];
   std::snprintf(b, sizeof b, "%7.2f %7.2f %8.2f", v.x_mm(), v.y_mm(), v.z_mm());
   return b;
+}
+
+// A safety-log line's fields as text, "-" when absent or of another type: the log may come from an
+// older shoulderd or a hand, and JSON writes a NaN value as null. (operator[] on a const json with
+// a missing key is undefined behaviour, and value() throws when the key holds another type.)
+std::string text_of(const json& j, const char* key) {
+  const auto it = j.find(key);
+  return it != j.end() && it->is_string() ? it->get<std::string>() : "-";
+}
+
+std::string number_of(const json& j, const char* key) {
+  const auto it = j.find(key);
+  if (it == j.end() || !it->is_number()) return "-";
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", it->get<double>());
+  return b;
+}
+
+/// The ticks between two updates of a state stream at rate_hz, as the server decimates
+/// (StreamState: every tick at 0 or at the loop rate and above); 0 if the loop rate is unknown.
+std::uint64_t ticks_per_update(double loop_rate_hz, double rate_hz) {
+  if (!std::isfinite(loop_rate_hz) || loop_rate_hz <= 0) return 0;
+  if (rate_hz <= 0 || rate_hz >= loop_rate_hz) return 1;
+  return static_cast<std::uint64_t>(std::llround(loop_rate_hz / rate_hz));
 }
 
 }  // namespace
@@ -93,6 +118,12 @@ CLI::App* add_watch(CLI::App& app, WatchOptions& opt) {
 }
 
 int cmd_watch(const Client& c, const Options& o, const WatchOptions& opt) {
+  // The loop rate is the server's (rig.control_rate_Hz): the sequence is a tick count. Only the
+  // text view shows dropped updates (--json prints the sequence).
+  const std::uint64_t every =
+      o.json ? 0
+             : ticks_per_update(c.call("GetInfo", &pb::Shoulder::Stub::GetInfo, pb::GetInfoRequest()).loop_rate_hz(),
+                                opt.rate);
   grpc::ClientContext ctx;
   c.prepare(ctx, false);
   ActiveCall a(&ctx);
@@ -102,9 +133,14 @@ int cmd_watch(const Client& c, const Options& o, const WatchOptions& opt) {
   pb::RigState s;
   int n = 0;
   const bool tty = isatty(1) != 0;
-  std::uint64_t last = 0, gaps = 0;
+  std::uint64_t last = 0, dropped = 0;
   while (r->Read(&s)) {
-    if (last != 0 && s.sequence() - last > static_cast<std::uint64_t>(std::llround(200.0 / std::max(1.0, opt.rate))) + 1) ++gaps;
+    // A slow client loses its oldest pending updates: k update periods since the last one is
+    // k - 1 lost. Rounded down: the server sends the first tick at or after each period's end.
+    if (last != 0 && every != 0 && s.sequence() > last) {
+      const std::uint64_t periods = (s.sequence() - last) / every;
+      if (periods > 1) dropped += periods - 1;
+    }
     last = s.sequence();
     if (o.json) {
       std::string line;
@@ -122,8 +158,9 @@ int cmd_watch(const Client& c, const Options& o, const WatchOptions& opt) {
                   s.commanded_kv(2), s.commanded_kv(3));
       std::printf("sensing V phi1 %5.3f  phi2 %5.3f  theta1 %5.3f  theta2 %5.3f\n", s.sensing_v(0), s.sensing_v(1),
                   s.sensing_v(2), s.sensing_v(3));
-      std::printf("tick compute %.0f us, overruns %llu, dropped updates %llu\n", s.tick_compute_s() * 1e6,
-                  static_cast<unsigned long long>(s.overruns()), static_cast<unsigned long long>(gaps));
+      std::printf("tick compute %.0f us, overruns %llu, dropped updates %s\n", s.tick_compute_s() * 1e6,
+                  static_cast<unsigned long long>(s.overruns()),
+                  every != 0 ? std::to_string(dropped).c_str() : "unknown (no loop rate)");
       std::fflush(stdout);
     }
     if (opt.count > 0 && ++n >= opt.count) {
@@ -157,15 +194,16 @@ int cmd_faults(const Client& c, const Options& o, const FaultsOptions& opt) {
   }
   for (const auto& l : m.json_lines()) {
     const auto j = json::parse(l, nullptr, false);
-    if (j.is_discarded()) continue;
-    const std::string kind = j.value("kind", "");
+    if (!j.is_object()) continue;  // a torn last line (after a kill), or not an entry at all
+    const std::string kind = text_of(j, "kind");
     if (kind == "fault")
-      std::printf("fault   %-18s %-7s value %g threshold %g (%s)\n", j.value("code", "").c_str(),
-                  j["channel"].is_string() ? j["channel"].get<std::string>().c_str() : "-", j.value("value", 0.0),
-                  j.value("threshold", 0.0), j.value("response", "").c_str());
+      std::printf("fault   %-18s %-7s value %s threshold %s (%s)\n", text_of(j, "code").c_str(),
+                  text_of(j, "channel").c_str(), number_of(j, "value").c_str(), number_of(j, "threshold").c_str(),
+                  text_of(j, "response").c_str());
     else
-      std::printf("%-7s %s%s%s %s\n", kind.c_str(), j.value("from", "").c_str(), j.contains("to") ? " -> " : "",
-                  j.value("to", "").c_str(), j.value("text", "").c_str());
+      std::printf("%-7s %s%s%s %s\n", kind.c_str(), j.contains("from") ? text_of(j, "from").c_str() : "",
+                  j.contains("to") ? " -> " : "", j.contains("to") ? text_of(j, "to").c_str() : "",
+                  j.contains("text") ? text_of(j, "text").c_str() : "");
   }
   std::printf("(%zu of %llu entries)\n", static_cast<std::size_t>(m.json_lines_size()),
               static_cast<unsigned long long>(m.total_entries()));

@@ -1,14 +1,19 @@
 """shoulderctl, the real binary against a real shoulderd: outputs, --json, exit codes (docs/CLI.md),
-tokens, and Ctrl-C during `run --wait` (cancels the run, disarms, releases the lease)."""
+tokens, and Ctrl-C during `run --wait` (cancels the run, disarms, releases the lease). The few
+paths a real server reaches only by a race (a refused lease release, a fault during the ramp of
+`cancel`, a stream with a known gap on a loop that is not 200 Hz) run against fake_shoulderd."""
 import json
 import os
 import pathlib
+import re
 import signal
 import subprocess
 import time
 
+import grpc
 import pytest
 
+from fake_shoulderd import FakeServer, pb
 from test_security import TOKENS, pki, server_args, tokens_file  # noqa: F401 (fixtures)
 
 
@@ -23,6 +28,28 @@ def ctl(request):
         return subprocess.run([binary, "--target", daemon.target, *args], capture_output=True, text=True, timeout=timeout, env=e)
     run.binary = binary
     return run
+
+
+@pytest.fixture
+def fake():
+    s = FakeServer()
+    yield s
+    s.stop()
+
+
+def wait_until(what, predicate, timeout_s=30.0):
+    """A bounded wait on a condition; the failure says what never happened."""
+    t0 = time.time()
+    while time.time() - t0 < timeout_s:
+        v = predicate()
+        if v:
+            return v
+        time.sleep(0.02)
+    raise AssertionError(f"after {timeout_s} s: {what}")
+
+
+def status(daemon, ctl):
+    return json.loads(ctl(daemon, "--json", "status").stdout)
 
 
 def test_info_status_and_json(daemon, ctl):
@@ -45,9 +72,14 @@ def test_run_wait_reports_rmse_and_recording_then_runs_and_download(daemon, ctl,
     assert "completed: RMSE" in r.stdout and "/state.csv" in r.stdout
     runs = json.loads(ctl(daemon, "--json", "runs", "list").stdout)["runs"]
     assert len(runs) == 1 and runs[0]["status"] == "completed" and 0 < runs[0]["rmse_mm"] < 1.5
-    out = tmp_path / "s.csv"
+    (tmp_path / "out").mkdir()
+    out = tmp_path / "out" / "s.csv"
+    out.write_text("an older download\n")
+    out.chmod(0o640)
     r = ctl(daemon, "runs", "download", runs[0]["run_id"], "--out", str(out))
     assert r.returncode == 0 and out.read_bytes() == (daemon.runs_dir / runs[0]["run_id"] / "state.csv").read_bytes()
+    assert os.listdir(tmp_path / "out") == ["s.csv"]  # the temporary was renamed, not left beside it
+    assert out.stat().st_mode & 0o777 == 0o640  # replaced, with the permissions it had
     # After the run the rig is disarmed and the lease is free: nothing was left energized.
     j = json.loads(ctl(daemon, "--json", "status").stdout)
     assert j["state"] in ("SUPERVISOR_STATE_STOPPING", "SUPERVISOR_STATE_DISARMED")
@@ -156,3 +188,164 @@ def test_calibrate_shows_progress_and_loads(daemon, ctl):
     assert r.returncode == 0, r.stderr
     assert "moving" in r.stdout and "loaded: held-out RMSE" in r.stdout
     assert "shoulderd Calibrate" in json.loads(ctl(daemon, "--json", "info").stdout)["estimator_provenance"]
+
+
+# ---- regression tests for the review of the split CLI ---------------------------------------------
+
+def test_failed_download_or_stream_keeps_the_file_the_user_had(daemon, ctl, tmp_path):
+    # Both truncated FILE before the RPC (and download deleted it on failure): a typo in the run
+    # id, or a server that is down, destroyed data the user already had.
+    d = tmp_path / "out"
+    d.mkdir()
+    mine = d / "mine.csv"
+    mine.write_text("recorded yesterday\n")
+    r = ctl(daemon, "runs", "download", "no-such-run", "--out", str(mine))
+    assert r.returncode == 6 and "NOT_FOUND" in r.stderr, r.stderr
+    assert mine.read_text() == "recorded yesterday\n", "a failed download destroyed the file"
+    nowhere = [ctl.binary, "--target", "127.0.0.1:1", "--timeout", "2"]
+    r = subprocess.run([*nowhere, "runs", "download", "x", "--out", str(mine)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 3 and "UNAVAILABLE" in r.stderr, r.stderr
+    assert mine.read_text() == "recorded yesterday\n", "a download from no server destroyed the file"
+    r = subprocess.run([*nowhere, "stream", "--csv", str(mine), "--duration", "1"], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 3 and "UNAVAILABLE" in r.stderr, (r.returncode, r.stdout, r.stderr)
+    assert mine.read_text() == "recorded yesterday\n", "a stream from no server destroyed the file"
+    assert os.listdir(d) == ["mine.csv"], os.listdir(d)  # no temporary left behind
+
+
+def test_ctrl_c_during_stream_keeps_the_rows_recorded(daemon, ctl, tmp_path):
+    d = tmp_path / "out"
+    d.mkdir()
+    out = d / "live.csv"
+    out.write_text("an older recording\n")
+    p = subprocess.Popen([ctl.binary, "--target", daemon.target, "stream", "--csv", str(out), "--duration", "3600",
+                          "--rate", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        # Rows have reached the disk (where they go meanwhile is the CLI's business: docs/CLI.md).
+        wait_until("stream wrote no rows to disk", lambda: any(f.stat().st_size > 4096 for f in d.iterdir()))
+        p.send_signal(signal.SIGINT)
+        rc = p.wait(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    rows = out.read_text().strip().split("\n")
+    assert rc == 130, (rc, p.stderr.read())
+    assert rows[0].startswith("sequence,t_s,state") and len(rows) > 10, rows[:3]
+    seqs = [int(row.split(",")[0]) for row in rows[1:]]
+    assert seqs == sorted(seqs), "rows out of order"
+    assert os.listdir(d) == ["live.csv"], os.listdir(d)
+
+
+def test_timeout_must_be_finite_positive_and_bounded(daemon, ctl):
+    # nan went through an undefined float->long cast; a negative value set a deadline in the past;
+    # each was an RPC error (exit 3) or, for a huge value, no error at all.
+    for value, reason in [("nan", "is not finite"), ("inf", "is not finite"), ("-1", "must be > 0"),
+                          ("0", "must be > 0"), ("1e9", "must be at most 3600"), ("soon", "is not a number")]:
+        r = ctl(daemon, "--timeout", value, "status")
+        assert r.returncode == 2, (value, r.returncode, r.stdout, r.stderr)
+        assert f"--timeout: '{value}' {reason}" in r.stderr, (value, r.stderr)
+    assert ctl(daemon, "--timeout", "0.5", "status").returncode == 0
+
+
+SEEDED_LOG = [
+    # What a reader may meet in an older or hand-edited safety log: keys missing, null where a NaN
+    # was written (JSON has none), a wrong type, a line that is not an object, one that is not JSON.
+    {"kind": "fault", "wall_time_s": 1.0, "code": "sensing_open"},
+    {"kind": "fault", "code": "sensing_non_finite", "channel": "theta1", "value": None, "threshold": 0.0,
+     "response": "immediate"},
+    {"kind": "limits", "channel": "phi1", "old_limit_kV": 5.5, "new_limit_kV": 4.0, "text": "seeded limits"},
+    {"kind": "state"},
+    {"kind": "reset", "from": "estopped", "to": "disarmed", "text": "seeded reset"},
+    {"kind": "refused", "text": "seeded refusal"},
+    {"kind": 7, "from": 1, "to": None, "text": ["x"], "code": 3},
+    [1, 2, 3],
+]
+
+
+def test_faults_prints_every_kind_and_lines_with_missing_or_odd_keys(start_daemon, ctl, tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    (runs / "safety-log.jsonl").write_text("".join(json.dumps(e) + "\n" for e in SEEDED_LOG) + "{not json\n")
+    d = start_daemon(runs_dir=runs)
+    # Real entries of every kind the service writes: state changes, an e-stop, a refused command,
+    # a reset, and a fault whose value is NaN (written as null).
+    assert ctl(d, "arm", "--for", "0.1").returncode == 0
+    assert ctl(d, "estop", "--reason", "faults test").returncode == 0
+    assert ctl(d, "arm", "--for", "0.1").returncode == 5  # refused: e-stopped
+    assert ctl(d, "reset", "--reason", "faults test done").returncode == 0
+    r = ctl(d, "inject", "--script", "t 0 theta1 nan")
+    assert r.returncode == 0, r.stderr
+    wait_until("no sensing_non_finite fault latched", lambda: status(d, ctl)["latched_fault"] == "sensing_non_finite")
+    # The service writes compact JSON, the seeded lines have spaces: this is the real fault's line.
+    wait_until("the fault is not in the safety log",
+               lambda: '"code":"sensing_non_finite"' in (runs / "safety-log.jsonl").read_text())
+    r = ctl(d, "faults", "--max", "100")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.split("\n")
+    kinds = {line.split()[0] for line in lines if line.strip() and not line.startswith("(")}
+    assert {"fault", "limits", "state", "reset", "refused"} <= kinds, r.stdout
+    assert any(re.match(r"fault +sensing_open +- +value - threshold - \(-\)$", line) for line in lines), r.stdout
+    assert any(re.match(r"fault +sensing_non_finite +theta1 +value - threshold 0 \(immediate\)$", line)
+               for line in lines), r.stdout
+    assert sum("sensing_non_finite" in line and "theta1" in line for line in lines) >= 2, r.stdout  # seeded + real
+    assert any("seeded refusal" in line for line in lines) and any("estopped -> disarmed seeded reset" in line
+                                                                    for line in lines), r.stdout
+    shown, total = map(int, re.fullmatch(r"\((\d+) of (\d+) entries\)", lines[-2]).groups())
+    assert shown == total > len(SEEDED_LOG) + 1, lines[-2]  # the seeded ones count, shown or not
+
+
+def test_disarm_exits_nonzero_when_the_rig_ends_estopped_or_faulted(daemon, ctl):
+    assert ctl(daemon, "estop", "--reason", "disarm test").returncode == 0
+    r = ctl(daemon, "disarm")
+    assert r.returncode == 1 and r.stdout.strip() == "estopped", (r.returncode, r.stdout, r.stderr)
+    assert "disarm" in r.stderr and "estopped" in r.stderr, r.stderr
+    assert ctl(daemon, "reset", "--reason", "disarm test done").returncode == 0
+    assert ctl(daemon, "inject", "--script", "t 0 theta1 nan").returncode == 0
+    wait_until("no sensing_non_finite fault latched",
+               lambda: status(daemon, ctl)["latched_fault"] == "sensing_non_finite")
+    r = ctl(daemon, "disarm")
+    assert r.returncode == 1 and r.stdout.strip() == "fault", (r.returncode, r.stdout, r.stderr)
+    assert "fault" in r.stderr and "sensing_non_finite" in r.stderr and "theta1" in r.stderr, r.stderr
+
+
+def test_cancel_exits_nonzero_when_a_fault_latches_during_the_ramp(fake, ctl):
+    rig = fake.shoulder
+    rig.state = pb.SUPERVISOR_STATE_RUNNING
+    rig.state_after = {"Cancel": (pb.SUPERVISOR_STATE_ARMED, "none"),
+                       "Disarm": (pb.SUPERVISOR_STATE_FAULT, "sensing_open")}
+    r = ctl(fake, "cancel")
+    assert rig.calls == ["AcquireLease", "Cancel", "Disarm", "ReleaseLease"], rig.calls
+    assert r.returncode == 1 and r.stdout.split() == ["armed", "fault"], (r.returncode, r.stdout, r.stderr)
+    assert "cancel" in r.stderr and "sensing_open" in r.stderr, r.stderr
+
+
+def test_arm_reports_a_refused_lease_release(fake, ctl):
+    # ~Lease swallowed the ReleaseLease error: "disarming" and exit 0 though the release failed.
+    rig = fake.shoulder
+    rig.state_after = {"Arm": (pb.SUPERVISOR_STATE_ARMED, "none")}
+    rig.release_error = (grpc.StatusCode.PERMISSION_DENIED, "lease_id: not the current lease")
+    r = ctl(fake, "arm", "--for", "0.1")
+    assert rig.calls[-1] == "ReleaseLease", rig.calls
+    assert r.returncode == 4, (r.returncode, r.stdout, r.stderr)
+    assert "ReleaseLease: PERMISSION_DENIED: lease_id: not the current lease" in r.stderr, r.stderr
+    rig.release_error = None
+    r = ctl(fake, "arm", "--for", "0.1")
+    assert r.returncode == 0 and r.stderr == "", (r.returncode, r.stderr)
+
+
+@pytest.mark.parametrize("rate, sequences, dropped", [
+    # A 500 Hz loop at 10 Hz: an update every 50 ticks, one lost (150 -> 250). The 200 Hz guess
+    # (one every 20) counted every update after the first as a drop.
+    ("10", [50, 100, 150, 250, 300], [0, 0, 0, 1, 1]),
+    # --rate 0 is every tick: the 200 Hz guess took it for one a second (200 ticks) and saw no gap.
+    ("0", [1, 2, 3, 5, 6], [0, 0, 0, 1, 1]),
+    # Two updates lost in one gap are two dropped updates (it counted gaps).
+    ("10", [50, 100, 250, 300], [0, 0, 2, 2]),
+])
+def test_watch_counts_dropped_updates_at_the_servers_loop_rate(fake, ctl, rate, sequences, dropped):
+    fake.shoulder.loop_rate_hz = 500.0
+    fake.shoulder.watch_sequences = sequences
+    r = ctl(fake, "watch", "--rate", rate, "--count", str(len(sequences)))
+    assert r.returncode == 0, r.stderr
+    assert [int(n) for n in re.findall(r"dropped updates (\d+)", r.stdout)] == dropped, r.stdout
