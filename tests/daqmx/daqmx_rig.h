@@ -1,7 +1,7 @@
 #pragma once
 // The supervisor and the rig loop on the NI-DAQmx backend's devices (against the fake library),
-// wired as shoulderd's runtime wires them: the supervisor drives the backend's HV-enable line, the
-// loop reads the backend's interlock after each block. A property observer sits between the
+// wired by rig::RigAssembly as shoulderd's runtime wires them: the supervisor drives the backend's
+// HV-enable line, the loop reads the backend's interlock after each block. A property observer sits between the
 // supervisor and the backend's amplifier outputs. Shared by daqmx_loop_test and
 // daqmx_interlock_test.
 #include <gtest/gtest.h>
@@ -11,6 +11,7 @@
 #include "hasel/control/trajectory.h"
 #include "hasel/drivers/daqmx/daqmx_backend.h"
 #include "hasel/estimation/front_end.h"
+#include "hasel/rig/rig_assembly.h"
 #include "hasel/rig/rig_loop.h"
 #include "hasel/safety/supervisor.h"
 #include "support/interlock_properties.h"
@@ -49,20 +50,23 @@ struct DaqmxRig {
   explicit DaqmxRig(const drivers::daqmx::DaqmxConfig& cfg)
       : backend(cfg, &mocap),
         observer(backend.amplifiers(), safety::SupervisorConfig{}.output),
-        supervisor(observer, safety::SupervisorConfig{}),
-        loop(backend.daq(), backend.mocap(), observer, supervisor, rig::RigLoopConfig{}),
+        // shoulderd's wiring (rig::RigAssembly), with the observer in front of the amplifiers. In
+        // virtual time: no watchdog.
+        assembly({backend.daq(), backend.mocap(), observer, &backend.interlock(), &backend.hv_enable()},
+                 {safety::SupervisorConfig{}, rig::RigLoopConfig{}, std::chrono::nanoseconds(0)}),
+        supervisor(assembly.supervisor()),
+        loop(assembly.loop()),
         fe({}, cfg.sample_rate_Hz, 0.005, cfg.block_size()),
         hold(control::make_hold(100.0, 0.0, 0.0, 1000.0)) {
     mocap.block = &loop.last_block();
     loop.set_front_end(&fe);
     loop.set_feedback(rig::Feedback::kMocap);
-    loop.set_interlock(&backend.interlock());
   }
-  /// Opens and starts the devices, then hands the supervisor the HV-enable line (off).
+  /// Opens and starts the devices (outputs at 0 V, HV enable off), as shoulderd does before its
+  /// first tick.
   ::testing::AssertionResult start() {
     backend.configure();
     if (!backend.activate()) return ::testing::AssertionFailure() << "activate: " << backend.last_error();
-    supervisor.set_hv_enable(&backend.hv_enable());
     return ::testing::AssertionSuccess();
   }
   /// Arms on mocap feedback (ticking Arming through at 0 V), starts running the constant 1 kV.
@@ -93,8 +97,9 @@ struct DaqmxRig {
   RestMocap mocap;
   drivers::daqmx::DaqmxBackend backend;
   PropertyObserver observer;
-  safety::Supervisor supervisor;
-  rig::RigLoop loop;
+  rig::RigAssembly assembly;
+  safety::Supervisor& supervisor;
+  rig::RigLoop& loop;
   estimation::LockInFrontEnd fe;
   ConstantController ctl;
   std::unique_ptr<control::Trajectory> hold;

@@ -4,7 +4,9 @@
 #include <gtest/gtest.h>
 
 #include <dlfcn.h>
+#include <unistd.h>
 
+#include <cstdio>
 #include <cstdlib>
 #include <fstream>
 #include <string>
@@ -21,7 +23,9 @@ class FakeDaqmx : public ::testing::Test {
     std::string name = std::string(info->test_suite_name()) + "_" + info->name();
     for (auto& ch : name)
       if (ch == '/') ch = '_';
-    control_ = ::testing::TempDir() + "fake_nidaqmx_" + name + ".ctl";
+    // Per process too: two runs of the suite on one machine (a CI run beside a developer's) must
+    // not flip each other's switches through a shared /tmp file.
+    control_ = ::testing::TempDir() + "fake_nidaqmx_" + std::to_string(::getpid()) + "_" + name + ".ctl";
     ::setenv("FAKE_NIDAQMX_CONTROL", control_.c_str(), 1);
     switches("free_run\n");
     // The backend dlopen()s the same path, so this is the same instance of the fake.
@@ -39,6 +43,7 @@ class FakeDaqmx : public ::testing::Test {
   void TearDown() override {
     switches("free_run\n");
     if (lib_ != nullptr) dlclose(lib_);
+    std::remove(control_.c_str());  // per-process names: leave none behind
   }
   /// Replaces the fake's switches (the file is the whole state; the fake reads it on each call).
   void switches(const std::string& text) { std::ofstream(control_, std::ios::trunc) << text; }

@@ -7,6 +7,7 @@
 //   4. only an explicit reset clears the fault, and only once the cause is gone;
 //   5. arming is refused while the fault is latched.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <Eigen/Geometry>
 #include <array>
@@ -328,7 +329,7 @@ TEST(Interlock, FaultLogRecordsTheFaultWithTwoSecondsOfBlackBox) {
   for (int k = 0; k < 600; ++k) s.tick();
   s.rig.set_fault_script(FaultScript::parse("t 0 phi2 open"));
   s.run_until_fault(100);
-  const std::string path = testing::TempDir() + "/safety-log.jsonl";
+  const std::string path = testing::TempDir() + "/safety-log-" + std::to_string(::getpid()) + ".jsonl";
   std::remove(path.c_str());
   {
     safety::FaultLog log(path);

@@ -4,6 +4,7 @@
 // saturation check (antagonists trading places at the limit) must latch it within 1 s. All in
 // virtual time.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <array>
 #include <cmath>
@@ -110,7 +111,7 @@ TEST(LimitCycle, LaggedPlantLimitCycleLatchesWithinOneSecondOfItsOnset) {
   auto cfg = experiments::default_protocol_config(1);
   const auto cal = experiments::run_calibration(cfg);
   for (auto& h : cfg.rig.hasel) h.extra_lag_s = 0.025;
-  cfg.out_dir = ::testing::TempDir() + "limit_cycle_run";
+  cfg.out_dir = ::testing::TempDir() + "limit_cycle_run_" + std::to_string(::getpid());
   const auto r = experiments::run_track(cfg, cal, "lemniscate", rig::Feedback::kMocap, experiments::ControllerKind::kFfPi, 300);
   ASSERT_TRUE(r.fault == "oscillation" || r.fault == "saturation")
       << "latched " << r.fault << " at " << r.fault_t_s << " s; RMSE " << r.rmse_mm << " mm, max error " << r.max_error_mm

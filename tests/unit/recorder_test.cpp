@@ -2,6 +2,7 @@
 // (disk full, runs directory gone or replaced) must come back as an error, never an exception
 // (which on those threads is std::terminate), and nothing of that run reaches the next one's file.
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <filesystem>
 #include <fstream>
@@ -15,7 +16,7 @@ namespace {
 namespace fs = std::filesystem;
 
 fs::path fresh_dir(const std::string& name) {
-  const fs::path d = fs::path(testing::TempDir()) / name;
+  const fs::path d = fs::path(testing::TempDir()) / (name + "-" + std::to_string(::getpid()));
   fs::remove_all(d);
   fs::create_directories(d);
   return d;

@@ -1,4 +1,5 @@
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include "hasel/common/error.h"
 #include "hasel/rig/rig_config.h"
@@ -108,7 +109,7 @@ TEST(RigConfig, TheMocapSectionIsValidatedNamingTheKey) {
 }
 
 TEST(RigConfig, AProfileThatExtendsAMissingFileIsAnError) {
-  const std::string path = testing::TempDir() + "/profile.yaml";
+  const std::string path = testing::TempDir() + "/profile-" + std::to_string(::getpid()) + ".yaml";
   {
     std::FILE* f = std::fopen(path.c_str(), "w");
     std::fputs("extends: no-such-base.yaml\nmocap: {source: qtm}\n", f);
