@@ -27,7 +27,8 @@ def test_info_state_and_typed_stream(daemon):
         st = sh.state()
         assert isinstance(st, hs.State) and st.state == "disarmed" and st.commanded_kV == (0.0,) * 4
         seqs = [s.sequence for s in sh.stream(rate_hz=50, max_samples=20)]
-        assert len(seqs) == 20 and all(b - a == 4 for a, b in zip(seqs, seqs[1:]))  # 50 Hz of a 200 Hz loop
+        # 50 Hz of a 200 Hz loop: every 4th tick (a starved client may lose one, never get it late)
+        assert len(seqs) == 20 and all(b > a and (b - a) % 4 == 0 for a, b in zip(seqs, seqs[1:])), seqs
 
 
 def test_record_returns_arrays_with_units_in_their_names(daemon):
@@ -36,10 +37,16 @@ def test_record_returns_arrays_with_units_in_their_names(daemon):
         # (every tick at x20 is 4000/s; a client that falls behind drops, by design).
         d = sh.record(2.0, rate_hz=50, as_dataframe=False)
         n = len(d["t_s"])
-        assert 95 <= n <= 101  # 2 s at 50 Hz: the sample at exactly +2 s falls either side in floating point
+        # 2 s of rig time at 50 Hz is at most 101 samples. A client the machine starves may lose some
+        # (the fan-out drops for a slow subscriber, by design: a CI run once got 74 of them with two
+        # builds beside it), so what is checked is what record() promises: 2 s of rig time, every
+        # sample on the 50 Hz grid, in order, the arrays shaped by their units.
+        assert 10 <= n <= 101, n
+        assert 1.0 < d["t_s"][-1] - d["t_s"][0] < 2.0, (d["t_s"][0], d["t_s"][-1])  # then the next one ended it
         assert d["reference_mm"].shape == (n, 3) and d["commanded_kV"].shape == (n, 4) and d["sensing_V"].shape == (n, 4)
-        assert np.all(np.diff(d["sequence"].astype(np.int64)) == 4)  # every 4th tick, none dropped
-        assert np.allclose(np.diff(d["t_s"]), 0.02)
+        steps = np.diff(d["sequence"].astype(np.int64))
+        assert np.all(steps > 0) and np.all(steps % 4 == 0), steps  # every 4th tick of the 200 Hz loop
+        assert np.allclose(np.diff(d["t_s"]), 0.005 * steps)
         # At rest the tip hangs at (0, 0, -l_m).
         assert np.allclose(d["mocap_mm"][:, 2], -100.0, atol=1.0)
 
