@@ -1,7 +1,8 @@
-# One executable; cli_common.h, commands.h and replace_file.h are private to it.
+# One executable; cli_common.h, commands.h, number_option.h and replace_file.h are private to it.
 add_executable(shoulderctl
   shoulderctl.cpp
   cli_common.cpp
+  number_option.cpp
   replace_file.cpp
   commands_read.cpp
   commands_runs.cpp

@@ -9,6 +9,7 @@
 #include <thread>
 
 #include "commands.h"
+#include "number_option.h"
 
 namespace hasel::cli {
 
@@ -44,7 +45,8 @@ int disarm_after(const Client& c, bool cancel_first) {
 
 CLI::App* add_arm(CLI::App& app, ArmOptions& opt) {
   auto* arm_cmd = app.add_subcommand("arm", "take the lease, arm and hold until Ctrl-C (or --for), then disarm");
-  arm_cmd->add_option("--for", opt.for_s, "seconds to stay armed (0: until Ctrl-C)");
+  arm_cmd->add_option("--for", opt.for_s, "seconds to stay armed, in [0, 604800] (0: until Ctrl-C)")
+      ->check(number_in(kHoldRange, "SECONDS"));
   return arm_cmd;
 }
 
@@ -53,6 +55,7 @@ int cmd_arm(const Client& c, const ArmOptions& opt) {
   arm(c, l);
   std::printf("armed; holding the lease%s\n", opt.for_s > 0 ? "" : " (Ctrl-C disarms and releases)");
   std::fflush(stdout);
+  // for_s is finite and in [0, a week] (--for's check): the cast is defined.
   const auto until = std::chrono::steady_clock::now() + std::chrono::milliseconds(static_cast<long>(opt.for_s * 1000));
   while (!g_interrupted && (opt.for_s <= 0 || std::chrono::steady_clock::now() < until) && !l.lost())
     std::this_thread::sleep_for(std::chrono::milliseconds(20));

@@ -11,6 +11,7 @@
 #include <string>
 
 #include "commands.h"
+#include "number_option.h"
 
 namespace hasel::cli {
 
@@ -45,7 +46,11 @@ std::string number_of(const json& j, const char* key) {
 std::uint64_t ticks_per_update(double loop_rate_hz, double rate_hz) {
   if (!std::isfinite(loop_rate_hz) || loop_rate_hz <= 0) return 0;
   if (rate_hz <= 0 || rate_hz >= loop_rate_hz) return 1;
-  return static_cast<std::uint64_t>(std::llround(loop_rate_hz / rate_hz));
+  // rate_hz is finite (--rate's check), but a tiny one (1e-300) puts the quotient beyond any
+  // integer: llround's result is then unspecified. Such a stream shows no second update anyway.
+  const double ticks = loop_rate_hz / rate_hz;
+  if (!(ticks < 1e18)) return 0;
+  return static_cast<std::uint64_t>(std::llround(ticks));
 }
 
 }  // namespace
@@ -112,7 +117,9 @@ int cmd_status(const Client& c, const Options& o) {
 
 CLI::App* add_watch(CLI::App& app, WatchOptions& opt) {
   auto* watch = app.add_subcommand("watch", "a live view: state, reference vs estimate vs mocap, kV, faults, timing");
-  watch->add_option("--rate", opt.rate, "updates per second of rig time")->capture_default_str();
+  watch->add_option("--rate", opt.rate, "updates per second of rig time, in [0, 10000] (0: every tick)")
+      ->capture_default_str()
+      ->check(number_in(kRateRange, "HZ"));
   watch->add_option("--count", opt.count, "stop after this many updates (0: until Ctrl-C)");
   return watch;
 }

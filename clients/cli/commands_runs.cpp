@@ -7,6 +7,7 @@
 #include <string>
 
 #include "commands.h"
+#include "number_option.h"
 #include "replace_file.h"
 
 namespace hasel::cli {
@@ -14,8 +15,12 @@ namespace hasel::cli {
 CLI::App* add_stream(CLI::App& app, StreamOptions& opt) {
   auto* stream = app.add_subcommand("stream", "write the state stream to CSV");
   stream->add_option("--csv", opt.csv_path, "output file")->required();
-  stream->add_option("--duration", opt.duration_s, "rig seconds")->capture_default_str();
-  stream->add_option("--rate", opt.rate_hz, "rows per rig second (0: every tick)")->capture_default_str();
+  stream->add_option("--duration", opt.duration_s, "rig seconds, in (0, 604800]")
+      ->capture_default_str()
+      ->check(number_in(kDurationRange, "SECONDS"));
+  stream->add_option("--rate", opt.rate_hz, "rows per rig second, in [0, 10000] (0: every tick)")
+      ->capture_default_str()
+      ->check(number_in(kRateRange, "HZ"));
   return stream;
 }
 

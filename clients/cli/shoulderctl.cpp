@@ -7,20 +7,17 @@
 //
 // main() builds the app, registers the subcommands (commands.h), parses and runs the one given.
 #include <CLI/CLI.hpp>
-#include <charconv>
-#include <cmath>
 #include <csignal>
 #include <cstdio>
 #include <cstdlib>
 #include <exception>
 #include <mutex>
 #include <string>
-#include <string_view>
-#include <system_error>
 #include <thread>
 
 #include "commands.h"
 #include "hasel/common/signals.h"
+#include "number_option.h"
 
 using namespace hasel::cli;  // this file is the CLI's main()
 
@@ -38,24 +35,6 @@ void watch_termination_signals() {
   }).detach();
 }
 
-/// --timeout's check: a finite number of seconds in (0, kMaxTimeout_s]. It becomes each call's
-/// deadline (Client::prepare); CLI11's PositiveNumber and Range let NaN through (every comparison
-/// with it is false). CLI11 puts "--timeout: " before the message and exits 2 on it.
-constexpr int kMaxTimeout_s = 3600;  // a call that has not answered in an hour will not
-
-std::string check_timeout(const std::string& text) {
-  std::string_view t(text);
-  if (!t.empty() && t.front() == '+') t.remove_prefix(1);  // CLI11's own conversion took "+5"
-  double v = 0.0;
-  const auto [end, ec] = std::from_chars(t.data(), t.data() + t.size(), v);
-  if (t.empty() || ec != std::errc() || end != t.data() + t.size()) return "'" + text + "' is not a number of seconds";
-  const std::string max = std::to_string(kMaxTimeout_s);
-  if (!std::isfinite(v)) return "'" + text + "' is not finite (seconds in (0, " + max + "])";
-  if (v <= 0.0) return "'" + text + "' must be > 0 seconds";
-  if (v > kMaxTimeout_s) return "'" + text + "' must be at most " + max + " seconds";
-  return "";
-}
-
 void add_global_options(CLI::App& app, Options& o) {
   if (const char* t = std::getenv("HASEL_SHOULDER_TOKEN")) o.token = t;
   app.add_option("--target", o.target, "shoulderd's HOST:PORT")->capture_default_str();
@@ -65,7 +44,7 @@ void add_global_options(CLI::App& app, Options& o) {
   app.add_option("--tls-key", o.tls_key, "mTLS: client key (PEM)")->check(CLI::ExistingFile);
   app.add_option("--timeout", o.timeout_s, "seconds per call, in (0, 3600]")
       ->capture_default_str()
-      ->check(CLI::Validator(check_timeout, "SECONDS", "timeout"));
+      ->check(number_in(kTimeoutRange, "SECONDS"));  // it becomes each call's deadline (Client::prepare)
   app.add_flag("--json", o.json, "machine-readable output (read commands and results)");
 }
 

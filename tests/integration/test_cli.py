@@ -349,3 +349,42 @@ def test_watch_counts_dropped_updates_at_the_servers_loop_rate(fake, ctl, rate, 
     r = ctl(fake, "watch", "--rate", rate, "--count", str(len(sequences)))
     assert r.returncode == 0, r.stderr
     assert [int(n) for n in re.findall(r"dropped updates (\d+)", r.stdout)] == dropped, r.stdout
+
+
+# ---- regression tests for the second review ------------------------------------------------------
+
+@pytest.mark.parametrize("command, option, value, reason", [
+    # arm --for nan went through an undefined float->long cast; -1 held until Ctrl-C.
+    (["arm"], "--for", "nan", "is not finite (seconds in [0, 604800])"),
+    (["arm"], "--for", "inf", "is not finite"),
+    (["arm"], "--for", "-1", "must be >= 0 seconds"),
+    (["arm"], "--for", "1e300", "must be at most 604800 seconds"),
+    (["arm"], "--for", "soon", "is not a number of seconds"),
+    # watch --rate nan: the dropped-update count rounded NaN to an integer.
+    (["watch", "--count", "1"], "--rate", "nan", "is not finite (Hz in [0, 10000])"),
+    (["watch", "--count", "1"], "--rate", "-5", "must be >= 0 Hz"),
+    # stream --duration nan never ended (no row's time is >= NaN); -1 and 0 wrote no rows.
+    (["stream", "--csv", "{csv}"], "--duration", "nan", "is not finite (seconds in (0, 604800])"),
+    (["stream", "--csv", "{csv}"], "--duration", "0", "must be > 0 seconds"),
+    (["stream", "--csv", "{csv}"], "--duration", "-1", "must be > 0 seconds"),
+    (["stream", "--csv", "{csv}", "--duration", "1"], "--rate", "inf", "is not finite (Hz in [0, 10000])"),
+])
+def test_float_options_must_be_finite_and_in_range(fake, ctl, tmp_path, command, option, value, reason):
+    csv = tmp_path / "s.csv"
+    args = [a.replace("{csv}", str(csv)) for a in command]
+    r = ctl(fake, *args, option, value, timeout=30)
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    assert f"{option}: '{value}' {reason}" in r.stderr, r.stderr
+    assert fake.shoulder.calls == [], fake.shoulder.calls  # refused before anything was sent
+    assert not csv.exists() and list(tmp_path.iterdir()) == [], list(tmp_path.iterdir())
+
+
+def test_float_options_in_range_are_taken(fake, ctl, tmp_path):
+    rig = fake.shoulder
+    rig.state_after = {"Arm": (pb.SUPERVISOR_STATE_ARMED, "none")}
+    r = ctl(fake, "arm", "--for", "0.1", timeout=60)
+    assert r.returncode == 0, (r.returncode, r.stderr)
+    assert ctl(fake, "watch", "--rate", "+2.5", "--count", "1", timeout=60).returncode == 0
+    out = tmp_path / "s.csv"
+    r = ctl(fake, "stream", "--csv", str(out), "--duration", "1e-9", "--rate", "0", timeout=60)
+    assert r.returncode == 0 and out.read_text().startswith("sequence,"), (r.returncode, r.stderr)

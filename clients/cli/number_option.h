@@ -1,0 +1,34 @@
+#pragma once
+// Private to shoulderctl: the check of a floating-point option the CLI itself converts or times
+// with (--timeout, arm --for, watch --rate, stream --duration and --rate). CLI11's PositiveNumber
+// and Range let NaN through (every comparison with it is false), and a NaN or huge value then
+// went through an undefined float-to-integer cast or a loop that never ends. Options only sent on
+// to the server (run's shape, calibrate --duration-s, config set's gains) are its to check: it
+// names the field.
+#include <CLI/CLI.hpp>
+
+namespace hasel::cli {
+
+/// The values an option takes: finite, above lo (or at it, when lo_inclusive), at most hi.
+struct NumberRange {
+  double lo;
+  bool lo_inclusive;
+  double hi;
+  const char* unit;  // "seconds", "Hz": goes into the messages
+};
+
+inline constexpr NumberRange kTimeoutRange{0.0, false, 3600.0, "seconds"};  // no call takes an hour
+// A week: far longer than any session needs, far below where seconds * 1000 overflows a long.
+inline constexpr NumberRange kHoldRange{0.0, true, 7 * 24 * 3600.0, "seconds"};       // arm --for (0: Ctrl-C)
+inline constexpr NumberRange kDurationRange{0.0, false, 7 * 24 * 3600.0, "seconds"};  // stream --duration
+// Updates per rig second (0: every tick); the server sends every tick at its loop rate and above.
+inline constexpr NumberRange kRateRange{0.0, true, 10000.0, "Hz"};
+
+/// "'TEXT' REASON" when TEXT is not a number in r, "" when it is. CLI11 puts "--option: " before
+/// the message and exits 2 (kUsage) on it.
+std::string check_number(const std::string& text, const NumberRange& r);
+
+/// check_number as a CLI11 validator; type_name is what --help shows (SECONDS, HZ).
+CLI::Validator number_in(const NumberRange& r, const char* type_name);
+
+}  // namespace hasel::cli
