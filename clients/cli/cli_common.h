@@ -31,7 +31,7 @@ enum Exit : int {
 
 /// Not an exit code: what a command returns when it ran to its end. main() then exits kOk, or
 /// kInterrupted if Ctrl-C came meanwhile, and it looks only after the command has returned, so
-/// a Ctrl-C during the command's lease release (in ~Lease) still counts.
+/// a Ctrl-C during the command's lease release (Lease::release, or ~Lease) still counts.
 inline constexpr int kFinished = -1;
 
 extern std::atomic<bool> g_interrupted;
@@ -92,10 +92,12 @@ class Client {
 };
 
 /// The lease for the duration of one command. Leaving cancels a run, disarms and releases.
+/// A command calls release() at the end of its normal path, so a refused release is reported.
 class Lease {
  public:
   explicit Lease(const Client& c, const std::string& name = "shoulderctl");
-  /// Releases unless release() did; an error then goes unreported (the command is failing already).
+  /// Releases unless release() did; an error then goes unreported (the command is failing, or was
+  /// interrupted, already).
   ~Lease();
   /// Cancels a run, stops the heartbeat and releases (which ramps down): what leaving does, but a
   /// refused or failed ReleaseLease throws RpcFailure. Once only; the lease is gone either way.

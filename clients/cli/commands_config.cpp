@@ -68,6 +68,8 @@ int cmd_config_set(const Client& c, const Options& o, const ConfigSetOptions& op
                 r.feedback() == pb::FEEDBACK_MOCAP ? "mocap" : "self-sensing",
                 r.controller() == pb::CONTROLLER_PAPER ? "paper" : "ff-pi", r.ff_pi_gains().kp_kv_per_mm(),
                 r.ff_pi_gains().ki_kv_per_mm_s(), r.ff_pi_gains().lookahead_s());
+  std::fflush(stdout);
+  l.release();  // a refused or unanswered release is an error (arm)
   return kFinished;
 }
 
@@ -86,6 +88,8 @@ int cmd_inject(const Client& c, const InjectOptions& opt) {
   r.set_clear(opt.clear);
   const auto resp = c.call("InjectFault", &pb::Shoulder::Stub::InjectFault, r);
   std::printf("%s: injected\n", state_name(resp.state()));
+  std::fflush(stdout);
+  l.release();
   return kFinished;
 }
 

@@ -31,6 +31,8 @@ int disarm_after(const Client& c, bool cancel_first) {
   c.call("Disarm", &pb::Shoulder::Stub::Disarm, r);
   const auto s = wait_state(c, {pb::SUPERVISOR_STATE_DISARMED, pb::SUPERVISOR_STATE_FAULT, pb::SUPERVISOR_STATE_ESTOPPED}, 30);
   std::printf("%s\n", state_name(s.state()));
+  std::fflush(stdout);
+  l.release();  // a refused or unanswered release is an error (arm)
   if (s.state() != pb::SUPERVISOR_STATE_DISARMED) {
     std::fflush(stdout);
     std::fprintf(stderr, "shoulderctl: %s: the rig ended %s, not disarmed (latched %s%s%s); reset it once the cause "
@@ -100,6 +102,8 @@ int cmd_reset(const Client& c, const ResetOptions& opt) {
   r.set_reason(opt.reason);
   const auto resp = c.call("ResetFault", &pb::Shoulder::Stub::ResetFault, r);
   std::printf("%s\n", state_name(resp.state()));
+  std::fflush(stdout);
+  l.release();
   return kFinished;
 }
 
@@ -146,6 +150,8 @@ int cmd_calibrate(const Client& c, const Options& o, const CalibrateOptions& opt
   else if (st.ok())
     std::printf("\nloaded: held-out RMSE phi %.3f deg, theta %.3f deg\n", last.test_rmse_phi_deg(), last.test_rmse_theta_deg());
   if (!st.ok()) throw RpcFailure{"Calibrate", st};
+  std::fflush(stdout);
+  l.release();
   return kFinished;
 }
 

@@ -200,6 +200,8 @@ int cmd_run(const Client& c, const Options& o, const RunOptions& opt) {
   } else {
     std::printf("%s\n", r.status().c_str());
   }
+  std::fflush(stdout);
+  l.release();  // the run has ended: this ramps down; a refused or unanswered release is an error (arm)
   return r.status() == "completed" ? kOk : kRunNotCompleted;
 }
 

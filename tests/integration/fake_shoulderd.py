@@ -1,6 +1,6 @@
 """A scripted stand-in for shoulderd, for the CLI paths a real server reaches only by a race: a
 ReleaseLease refused while the heartbeats still pass (a steal between the last beat and the
-release), a fault that latches between Cancel and the end of the ramp, a loop that is not 200 Hz
+release) after each command that holds the lease, a fault that latches between Cancel and the end of the ramp, a loop that is not 200 Hz
 with an exact, known gap in the state stream. Each test sets the few answers it needs; every
 other RPC answers UNIMPLEMENTED, so a CLI that calls something unexpected fails loudly."""
 from concurrent import futures
@@ -21,6 +21,7 @@ class FakeShoulder(pb_grpc.ShoulderServicer):
         self.release_error = None       # (grpc.StatusCode, details) for ReleaseLease
         self.state_after = {}           # RPC name -> the state it leaves the rig in
         self.calls = []                 # names of the RPCs received, in order
+        self.tick = 0                   # the state stream's sequence: one tick further each call
 
     def _did(self, name):
         with self.mu:
@@ -43,7 +44,10 @@ class FakeShoulder(pb_grpc.ShoulderServicer):
             for s in self.watch_sequences:
                 yield self._rig_state(s)
             return
-        yield self._rig_state()
+        with self.mu:
+            self.tick += 1
+            tick = self.tick
+        yield self._rig_state(tick)
 
     def AcquireLease(self, request, context):
         self._did("AcquireLease")
@@ -66,6 +70,29 @@ class FakeShoulder(pb_grpc.ShoulderServicer):
 
     def Cancel(self, request, context):
         return self._did("Cancel")
+
+    def ResetFault(self, request, context):
+        return self._did("ResetFault")
+
+    def InjectFault(self, request, context):
+        return self._did("InjectFault")
+
+    def Configure(self, request, context):
+        self._did("Configure")
+        return pb.ConfigureResponse(feedback=pb.FEEDBACK_MOCAP, controller=pb.CONTROLLER_FF_PI)
+
+    def RunTrajectory(self, request, context):
+        r = self._did("RunTrajectory")
+        r.run_id, r.duration_s = "fake-run", 1.0
+        return r
+
+    def ListRuns(self, request, context):
+        self._did("ListRuns")
+        return pb.ListRunsResponse(runs=[pb.RunSummary(run_id="fake-run", status="completed")])
+
+    def Calibrate(self, request, context):
+        self._did("Calibrate")
+        yield pb.CalibrationProgress(phase="loaded", fraction=1.0)
 
 
 class FakeServer:

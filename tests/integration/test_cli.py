@@ -388,3 +388,36 @@ def test_float_options_in_range_are_taken(fake, ctl, tmp_path):
     out = tmp_path / "s.csv"
     r = ctl(fake, "stream", "--csv", str(out), "--duration", "1e-9", "--rate", "0", timeout=60)
     assert r.returncode == 0 and out.read_text().startswith("sequence,"), (r.returncode, r.stderr)
+
+
+@pytest.mark.parametrize("command, calls", [
+    # ~Lease swallowed the refused ReleaseLease: each of these printed its result and exited 0.
+    # All end in Lease::release(), the path arm takes (test_arm_reports_a_refused_lease_release).
+    (["disarm"], ["AcquireLease", "Disarm", "ReleaseLease"]),
+    (["cancel"], ["AcquireLease", "Cancel", "Disarm", "ReleaseLease"]),
+    (["reset", "--reason", "release test"], ["AcquireLease", "ResetFault", "ReleaseLease"]),
+    (["inject", "--script", "t 0 theta1 open"], ["AcquireLease", "InjectFault", "ReleaseLease"]),
+    (["config", "set", "--kp", "0.5"], ["GetInfo", "AcquireLease", "Configure", "ReleaseLease"]),
+    (["run", "hold", "--duration-s", "1"], ["AcquireLease", "RunTrajectory", "ListRuns", "ReleaseLease"]),
+    (["calibrate", "--duration-s", "20"], ["AcquireLease", "Arm", "Calibrate", "ReleaseLease"]),
+])
+def test_lease_commands_report_a_refused_lease_release(fake, ctl, command, calls):
+    rig = fake.shoulder
+    if command == ["cancel"]:
+        rig.state = pb.SUPERVISOR_STATE_RUNNING
+        rig.state_after = {"Cancel": (pb.SUPERVISOR_STATE_ARMED, "none")}
+    rig.state_after.update({"Arm": (pb.SUPERVISOR_STATE_ARMED, "none"),
+                            "Disarm": (pb.SUPERVISOR_STATE_DISARMED, "none")})
+    rig.release_error = (grpc.StatusCode.PERMISSION_DENIED, "lease_id: not the current lease")
+    r = ctl(fake, *command, timeout=60)
+    assert rig.calls == calls, rig.calls
+    assert r.returncode == 4, (r.returncode, r.stdout, r.stderr)
+    assert "ReleaseLease: PERMISSION_DENIED: lease_id: not the current lease" in r.stderr, r.stderr
+    rig.release_error = None
+    rig.calls = []
+    if command == ["cancel"]:
+        rig.state = pb.SUPERVISOR_STATE_RUNNING
+    elif command[0] == "calibrate":
+        rig.state = pb.SUPERVISOR_STATE_DISARMED
+    r = ctl(fake, *command, timeout=60)
+    assert rig.calls == calls and r.returncode == 0 and r.stderr == "", (rig.calls, r.returncode, r.stderr)
