@@ -32,15 +32,13 @@ int disarm_after(const Client& c, bool cancel_first) {
   const auto s = wait_state(c, {pb::SUPERVISOR_STATE_DISARMED, pb::SUPERVISOR_STATE_FAULT, pb::SUPERVISOR_STATE_ESTOPPED}, 30);
   std::printf("%s\n", state_name(s.state()));
   std::fflush(stdout);
-  l.release();  // a refused or unanswered release is an error (arm)
-  if (s.state() != pb::SUPERVISOR_STATE_DISARMED) {
-    std::fflush(stdout);
+  const bool disarmed = s.state() == pb::SUPERVISOR_STATE_DISARMED;
+  if (!disarmed)
     std::fprintf(stderr, "shoulderctl: %s: the rig ended %s, not disarmed (latched %s%s%s); reset it once the cause "
                  "has cleared\n", cancel_first ? "cancel" : "disarm", state_name(s.state()), s.latched_fault().c_str(),
                  s.latched_fault_channel().empty() ? "" : " on ", s.latched_fault_channel().c_str());
-    return kRunNotCompleted;
-  }
-  return kFinished;
+  l.release();  // a refused or unanswered release is an error (arm), and its exit code wins
+  return disarmed ? kFinished : kRunNotCompleted;
 }
 
 }  // namespace
