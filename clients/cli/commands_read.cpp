@@ -194,9 +194,21 @@ int cmd_faults(const Client& c, const Options& o, const FaultsOptions& opt) {
   req.set_include_black_box(opt.black_box);
   const auto m = c.call("GetFaultLog", &pb::Shoulder::Stub::GetFaultLog, req);
   if (o.json) {
+    // A line that is not JSON (torn by a kill mid-write) parses as "discarded", which dump()
+    // writes as <discarded>: the output would not be JSON. It is left out and counted on stderr.
     json arr = json::array();
-    for (const auto& l : m.json_lines()) arr.push_back(json::parse(l, nullptr, false));
+    std::size_t skipped = 0;
+    for (const auto& l : m.json_lines()) {
+      auto j = json::parse(l, nullptr, false);
+      if (j.is_discarded()) ++skipped;
+      else arr.push_back(std::move(j));
+    }
     std::cout << json{{"total_entries", m.total_entries()}, {"entries", arr}}.dump(2) << "\n";
+    if (skipped != 0) {
+      std::cout.flush();
+      std::fprintf(stderr, "shoulderctl: faults: skipped %zu safety-log line%s that %s not JSON (torn by a kill?)\n",
+                   skipped, skipped == 1 ? "" : "s", skipped == 1 ? "is" : "are");
+    }
     return kFinished;
   }
   for (const auto& l : m.json_lines()) {

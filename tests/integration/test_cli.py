@@ -421,3 +421,22 @@ def test_lease_commands_report_a_refused_lease_release(fake, ctl, command, calls
         rig.state = pb.SUPERVISOR_STATE_DISARMED
     r = ctl(fake, *command, timeout=60)
     assert rig.calls == calls and r.returncode == 0 and r.stderr == "", (rig.calls, r.returncode, r.stderr)
+
+
+def test_faults_json_skips_a_torn_line(start_daemon, ctl, tmp_path):
+    # A kill while writing leaves a torn last line; --json printed it as <discarded>, so the whole
+    # output was not JSON.
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    seeded = [{"kind": "refused", "text": "before the kill"}, [1, 2, 3]]
+    (runs / "safety-log.jsonl").write_text("".join(json.dumps(e) + "\n" for e in seeded) + '{"kind": "fau\n')
+    d = start_daemon(runs_dir=runs)
+    assert ctl(d, "estop", "--reason", "after the restart").returncode == 0
+    wait_until("the e-stop is not in the safety log", lambda: '"to":"estopped"' in (runs / "safety-log.jsonl").read_text())
+    r = ctl(d, "--json", "faults", "--max", "100")
+    assert r.returncode == 0, r.stderr
+    j = json.loads(r.stdout)  # the whole of stdout, one JSON document
+    assert j["entries"][:2] == seeded, j["entries"]
+    assert any(isinstance(e, dict) and e.get("to") == "estopped" for e in j["entries"]), j["entries"]
+    assert len(j["entries"]) == j["total_entries"] - 1, j  # all but the torn line
+    assert "skipped 1 safety-log line that is not JSON" in r.stderr, r.stderr
