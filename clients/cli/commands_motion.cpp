@@ -9,6 +9,7 @@
 #include <thread>
 
 #include "commands.h"
+#include "number_option.h"
 
 namespace hasel::cli {
 
@@ -30,21 +31,22 @@ int disarm_after(const Client& c, bool cancel_first) {
   c.call("Disarm", &pb::Shoulder::Stub::Disarm, r);
   const auto s = wait_state(c, {pb::SUPERVISOR_STATE_DISARMED, pb::SUPERVISOR_STATE_FAULT, pb::SUPERVISOR_STATE_ESTOPPED}, 30);
   std::printf("%s\n", state_name(s.state()));
-  if (s.state() != pb::SUPERVISOR_STATE_DISARMED) {
-    std::fflush(stdout);
+  std::fflush(stdout);
+  const bool disarmed = s.state() == pb::SUPERVISOR_STATE_DISARMED;
+  if (!disarmed)
     std::fprintf(stderr, "shoulderctl: %s: the rig ended %s, not disarmed (latched %s%s%s); reset it once the cause "
                  "has cleared\n", cancel_first ? "cancel" : "disarm", state_name(s.state()), s.latched_fault().c_str(),
                  s.latched_fault_channel().empty() ? "" : " on ", s.latched_fault_channel().c_str());
-    return kRunNotCompleted;
-  }
-  return kFinished;
+  l.release();  // a refused or unanswered release is an error (arm), and its exit code wins
+  return disarmed ? kFinished : kRunNotCompleted;
 }
 
 }  // namespace
 
 CLI::App* add_arm(CLI::App& app, ArmOptions& opt) {
   auto* arm_cmd = app.add_subcommand("arm", "take the lease, arm and hold until Ctrl-C (or --for), then disarm");
-  arm_cmd->add_option("--for", opt.for_s, "seconds to stay armed (0: until Ctrl-C)");
+  arm_cmd->add_option("--for", opt.for_s, "seconds to stay armed, in [0, 604800] (0: until Ctrl-C)")
+      ->check(number_in(kHoldRange, "SECONDS"));
   return arm_cmd;
 }
 
@@ -53,6 +55,7 @@ int cmd_arm(const Client& c, const ArmOptions& opt) {
   arm(c, l);
   std::printf("armed; holding the lease%s\n", opt.for_s > 0 ? "" : " (Ctrl-C disarms and releases)");
   std::fflush(stdout);
+  // for_s is finite and in [0, a week] (--for's check): the cast is defined.
   const auto until = std::chrono::steady_clock::now() + std::chrono::milliseconds(static_cast<long>(opt.for_s * 1000));
   while (!g_interrupted && (opt.for_s <= 0 || std::chrono::steady_clock::now() < until) && !l.lost())
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
@@ -97,6 +100,8 @@ int cmd_reset(const Client& c, const ResetOptions& opt) {
   r.set_reason(opt.reason);
   const auto resp = c.call("ResetFault", &pb::Shoulder::Stub::ResetFault, r);
   std::printf("%s\n", state_name(resp.state()));
+  std::fflush(stdout);
+  l.release();
   return kFinished;
 }
 
@@ -143,6 +148,8 @@ int cmd_calibrate(const Client& c, const Options& o, const CalibrateOptions& opt
   else if (st.ok())
     std::printf("\nloaded: held-out RMSE phi %.3f deg, theta %.3f deg\n", last.test_rmse_phi_deg(), last.test_rmse_theta_deg());
   if (!st.ok()) throw RpcFailure{"Calibrate", st};
+  std::fflush(stdout);
+  l.release();
   return kFinished;
 }
 

@@ -349,3 +349,94 @@ def test_watch_counts_dropped_updates_at_the_servers_loop_rate(fake, ctl, rate, 
     r = ctl(fake, "watch", "--rate", rate, "--count", str(len(sequences)))
     assert r.returncode == 0, r.stderr
     assert [int(n) for n in re.findall(r"dropped updates (\d+)", r.stdout)] == dropped, r.stdout
+
+
+# ---- regression tests for the second review ------------------------------------------------------
+
+@pytest.mark.parametrize("command, option, value, reason", [
+    # arm --for nan went through an undefined float->long cast; -1 held until Ctrl-C.
+    (["arm"], "--for", "nan", "is not finite (seconds in [0, 604800])"),
+    (["arm"], "--for", "inf", "is not finite"),
+    (["arm"], "--for", "-1", "must be >= 0 seconds"),
+    (["arm"], "--for", "1e300", "must be at most 604800 seconds"),
+    (["arm"], "--for", "soon", "is not a number of seconds"),
+    # watch --rate nan: the dropped-update count rounded NaN to an integer.
+    (["watch", "--count", "1"], "--rate", "nan", "is not finite (Hz in [0, 10000])"),
+    (["watch", "--count", "1"], "--rate", "-5", "must be >= 0 Hz"),
+    # stream --duration nan never ended (no row's time is >= NaN); -1 and 0 wrote no rows.
+    (["stream", "--csv", "{csv}"], "--duration", "nan", "is not finite (seconds in (0, 604800])"),
+    (["stream", "--csv", "{csv}"], "--duration", "0", "must be > 0 seconds"),
+    (["stream", "--csv", "{csv}"], "--duration", "-1", "must be > 0 seconds"),
+    (["stream", "--csv", "{csv}", "--duration", "1"], "--rate", "inf", "is not finite (Hz in [0, 10000])"),
+])
+def test_float_options_must_be_finite_and_in_range(fake, ctl, tmp_path, command, option, value, reason):
+    csv = tmp_path / "s.csv"
+    args = [a.replace("{csv}", str(csv)) for a in command]
+    r = ctl(fake, *args, option, value, timeout=30)
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    assert f"{option}: '{value}' {reason}" in r.stderr, r.stderr
+    assert fake.shoulder.calls == [], fake.shoulder.calls  # refused before anything was sent
+    assert not csv.exists() and list(tmp_path.iterdir()) == [], list(tmp_path.iterdir())
+
+
+def test_float_options_in_range_are_taken(fake, ctl, tmp_path):
+    rig = fake.shoulder
+    rig.state_after = {"Arm": (pb.SUPERVISOR_STATE_ARMED, "none")}
+    r = ctl(fake, "arm", "--for", "0.1", timeout=60)
+    assert r.returncode == 0, (r.returncode, r.stderr)
+    assert ctl(fake, "watch", "--rate", "+2.5", "--count", "1", timeout=60).returncode == 0
+    out = tmp_path / "s.csv"
+    r = ctl(fake, "stream", "--csv", str(out), "--duration", "1e-9", "--rate", "0", timeout=60)
+    assert r.returncode == 0 and out.read_text().startswith("sequence,"), (r.returncode, r.stderr)
+
+
+@pytest.mark.parametrize("command, calls", [
+    # ~Lease swallowed the refused ReleaseLease: each of these printed its result and exited 0.
+    # All end in Lease::release(), the path arm takes (test_arm_reports_a_refused_lease_release).
+    (["disarm"], ["AcquireLease", "Disarm", "ReleaseLease"]),
+    (["cancel"], ["AcquireLease", "Cancel", "Disarm", "ReleaseLease"]),
+    (["reset", "--reason", "release test"], ["AcquireLease", "ResetFault", "ReleaseLease"]),
+    (["inject", "--script", "t 0 theta1 open"], ["AcquireLease", "InjectFault", "ReleaseLease"]),
+    (["config", "set", "--kp", "0.5"], ["GetInfo", "AcquireLease", "Configure", "ReleaseLease"]),
+    (["run", "hold", "--duration-s", "1"], ["AcquireLease", "RunTrajectory", "ListRuns", "ReleaseLease"]),
+    (["calibrate", "--duration-s", "20"], ["AcquireLease", "Arm", "Calibrate", "ReleaseLease"]),
+])
+def test_lease_commands_report_a_refused_lease_release(fake, ctl, command, calls):
+    rig = fake.shoulder
+    if command == ["cancel"]:
+        rig.state = pb.SUPERVISOR_STATE_RUNNING
+        rig.state_after = {"Cancel": (pb.SUPERVISOR_STATE_ARMED, "none")}
+    rig.state_after.update({"Arm": (pb.SUPERVISOR_STATE_ARMED, "none"),
+                            "Disarm": (pb.SUPERVISOR_STATE_DISARMED, "none")})
+    rig.release_error = (grpc.StatusCode.PERMISSION_DENIED, "lease_id: not the current lease")
+    r = ctl(fake, *command, timeout=60)
+    assert rig.calls == calls, rig.calls
+    assert r.returncode == 4, (r.returncode, r.stdout, r.stderr)
+    assert "ReleaseLease: PERMISSION_DENIED: lease_id: not the current lease" in r.stderr, r.stderr
+    rig.release_error = None
+    rig.calls = []
+    if command == ["cancel"]:
+        rig.state = pb.SUPERVISOR_STATE_RUNNING
+    elif command[0] == "calibrate":
+        rig.state = pb.SUPERVISOR_STATE_DISARMED
+    r = ctl(fake, *command, timeout=60)
+    assert rig.calls == calls and r.returncode == 0 and r.stderr == "", (rig.calls, r.returncode, r.stderr)
+
+
+def test_faults_json_skips_a_torn_line(start_daemon, ctl, tmp_path):
+    # A kill while writing leaves a torn last line; --json printed it as <discarded>, so the whole
+    # output was not JSON.
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    seeded = [{"kind": "refused", "text": "before the kill"}, [1, 2, 3]]
+    (runs / "safety-log.jsonl").write_text("".join(json.dumps(e) + "\n" for e in seeded) + '{"kind": "fau\n')
+    d = start_daemon(runs_dir=runs)
+    assert ctl(d, "estop", "--reason", "after the restart").returncode == 0
+    wait_until("the e-stop is not in the safety log", lambda: '"to":"estopped"' in (runs / "safety-log.jsonl").read_text())
+    r = ctl(d, "--json", "faults", "--max", "100")
+    assert r.returncode == 0, r.stderr
+    j = json.loads(r.stdout)  # the whole of stdout, one JSON document
+    assert j["entries"][:2] == seeded, j["entries"]
+    assert any(isinstance(e, dict) and e.get("to") == "estopped" for e in j["entries"]), j["entries"]
+    assert len(j["entries"]) == j["total_entries"] - 1, j  # all but the torn line
+    assert "skipped 1 safety-log line that is not JSON" in r.stderr, r.stderr
