@@ -61,6 +61,9 @@ inline std::string new_lease_id() {
   return os.str();
 }
 
+/// StreamState's lowest non-zero rate: one state per 1000 s of rig time.
+inline constexpr double kMinStreamRate_Hz = 0.001;
+
 inline grpc::Status invalid(const std::string& what) { return {grpc::StatusCode::INVALID_ARGUMENT, what}; }
 
 /// A unary reactor finished at once.

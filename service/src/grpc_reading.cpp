@@ -142,6 +142,11 @@ grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(CallbackSer
   const double rate = req->rate_hz();
   if (!std::isfinite(rate) || rate < 0.0)
     return new FinishedWriter<pb::RigState>(invalid(field_message("rate_Hz", rate, "must be finite and >= 0 (0: every tick)")));
+  // Below this the tick interval would not fit an integer (1e-300 Hz once gave an unspecified
+  // llround): a stream that would never send is refused, not left open.
+  if (rate > 0.0 && rate < kMinStreamRate_Hz)
+    return new FinishedWriter<pb::RigState>(
+        invalid(field_message("rate_Hz", rate, "must be 0 (every tick) or at least 0.001 Hz (one state per 1000 s)")));
   // In rig time: rate_Hz = 50 on the 200 Hz loop is every 4th tick (under --time-scale the wall
   // rate is that times the scale).
   const double loop_hz = 1.0 / rt_.config().protocol.loop.tick_s;

@@ -77,6 +77,9 @@ def test_bad_input_table(strict_daemon, stubs):
             ("calibration duration", lambda: list(s.Calibrate(pb.CalibrateRequest(lease_id=lease, duration_s=5))), grpc.StatusCode.INVALID_ARGUMENT, ["duration_s = 5"]),
             ("limit above the ceiling", lambda: s.SetLimits(pb.SetLimitsRequest(lease_id=lease, channel="phi1", limit_kV=6, slew_kV_per_s=1)), grpc.StatusCode.PERMISSION_DENIED, ["admin"]),
             ("stream rate", lambda: next(iter(s.StreamState(pb.StreamStateRequest(rate_Hz=-1)))), grpc.StatusCode.INVALID_ARGUMENT, ["rate_Hz = -1"]),
+            # A tick interval that fits no integer: once accepted, a stream that never sent.
+            ("tiny stream rate", lambda: next(iter(s.StreamState(pb.StreamStateRequest(rate_Hz=1e-300), timeout=3.0))),
+             grpc.StatusCode.INVALID_ARGUMENT, ["rate_Hz = 1e-300", "0.001 Hz"]),
             ("waveform decimation", lambda: next(iter(s.StreamWaveform(pb.StreamWaveformRequest(decimation=5000)))), grpc.StatusCode.INVALID_ARGUMENT, ["decimation = 5000"]),
             ("fault log size", lambda: s.GetFaultLog(pb.GetFaultLogRequest(max_entries=20000)), grpc.StatusCode.INVALID_ARGUMENT, ["max_entries = 20000"]),
             ("run id", lambda: list(s.DownloadRun(pb.DownloadRunRequest(run_id="../etc", file="state.csv"))), grpc.StatusCode.INVALID_ARGUMENT, ["run_id = ../etc"]),
