@@ -275,14 +275,11 @@ void Runtime::stop() {
   // The recovery worker: a restart in progress finishes first (the driver call cannot be cut).
   for (int i = 0; i < 20000 && recovery_.load(std::memory_order_acquire) == kRecoveryRequested; ++i)
     std::this_thread::sleep_for(std::chrono::microseconds(500));
+  const auto shutting_down = safety::CommandResult::refused("refused: shoulderd is shutting down");
   if (pending_reset_ != nullptr) {  // the loop stopped before it could take the answer
     Command& r = *pending_reset_;
     pending_reset_ = nullptr;
-    r.result = safety::CommandResult::refused("refused: shoulderd is shutting down");
-    r.state_after = supervisor_->state();
-    const bool to_fanout = r.owner == CommandOwner::kFanout;
-    r.done.store(true, std::memory_order_release);
-    if (to_fanout) done_.push(&r);
+    hand_back(r, shutting_down);
   }
   recovery_.store(kRecoveryStop, std::memory_order_release);
   recovery_.notify_one();
@@ -290,13 +287,7 @@ void Runtime::stop() {
   // The loop has stopped: commands it never ran are answered as refused (the fan-out thread
   // completes them; a submitter waiting on its own sees done).
   Command* d = nullptr;
-  while (commands_.pop(d)) {
-    d->result = safety::CommandResult::refused("refused: shoulderd is shutting down");
-    d->state_after = supervisor_->state();
-    const bool to_fanout = d->owner == CommandOwner::kFanout;  // before done: an owner may free it at once
-    d->done.store(true, std::memory_order_release);
-    if (to_fanout) done_.push(d);
-  }
+  while (commands_.pop(d)) hand_back(*d, shutting_down);
   watchdog_->stop();
   backend_->deactivate();  // outputs at 0 V, HV enable off, acquisition stopped
   if (qtm_) qtm_->stop();

@@ -171,6 +171,10 @@ void Runtime::execute(Command& c) {
 
 void Runtime::finish(Command& c, const safety::CommandResult& r) {
   if (!r.ok) supervisor_->log_refused(command_name(c.kind), r);  // every refusal is in the safety log
+  hand_back(c, r);
+}
+
+void Runtime::hand_back(Command& c, const safety::CommandResult& r) {
   c.result = r;
   c.state_after = supervisor_->state();
   // Read the ownership before done: once done is set, a submitter that owns `c` may free it.

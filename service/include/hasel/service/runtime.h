@@ -297,6 +297,9 @@ class Runtime {
   /// The end of a command on the loop thread: its result, the safety log's refusal line, and the
   /// hand-back to its owner.
   void finish(Command& c, const safety::CommandResult& r);
+  /// The hand-back alone: the result, the state after, done, and the fan-out's queue when it owns
+  /// `c` (also after the loop has stopped, from stop()).
+  void hand_back(Command& c, const safety::CommandResult& r);
   /// A reset on a backend whose devices need restarting (a DAQmx error): true while the recovery
   /// worker owns the devices, and the tick must not touch them (the loop's, each tick).
   bool reset_recovering();
