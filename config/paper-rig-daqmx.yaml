@@ -28,6 +28,19 @@ safety:
     phi2:   {limit_kV: 5.5, slew_kV_per_s: 100}
     theta1: {limit_kV: 5.5, slew_kV_per_s: 100}
     theta2: {limit_kV: 5.5, slew_kV_per_s: 100}
+mocap:                     # the lab's Qualisys QTM (docs/MOCAP.md): Calibrate and mocap feedback need it
+  source: qtm
+  qtm:
+    host: qtm.lab            # placeholder: the QTM PC's address
+    base_port: 22222         # QTM's default RT base port
+    body: shoulder           # placeholder: the 6DOF body on the arm's tip, as named in QTM
+    rate_Hz: 150             # [P] Qualisys at 150 Hz
+    transport: tcp
+    # QTM's frame -> the rig's. Placeholder (identity): measure it on the rig at rest with
+    #   build/bin/qtm-probe --host qtm.lab --port 22222 --rest-pose --l-m-mm 100
+    # and paste the R_RM and p_RM_mm it prints (docs/HARDWARE.md, bring-up step 4).
+    R_RM: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    p_RM_mm: [0, 0, 0]
 daqmx:
   library: libnidaqmx.so.1     # NI-DAQmx's C library; tests point this at build/lib/libfake_nidaqmx.so
   sample_rate_Hz: 200000       # [P] myDAQ at 200 kS/s, hardware timed: the loop runs on this clock

@@ -72,8 +72,20 @@ int cmd_info(const Client& c, const Options& o) {
   for (const auto& ch : m.channels())
     std::printf("  %-7s %-12s gain %6.0f V/V  limit %.2f kV  slew %.0f kV/s\n", ch.name().c_str(),
                 ch.amplifier().c_str(), ch.amplifier_gain_v_per_v(), ch.limit_kv(), ch.slew_kv_per_s());
-  std::printf("feedback %s, controller %s, estimator test RMSE %.3f / %.3f deg\n", m.feedback().c_str(),
-              m.controller().c_str(), m.estimator_test_rmse_phi_deg(), m.estimator_test_rmse_theta_deg());
+  for (const auto& d : m.devices())
+    std::printf("  device %-8s %s: %s\n", d.name().c_str(), d.description().c_str(), d.role().c_str());
+  std::printf("pacing: %s", m.daq_paced() ? "the DAQ's sample clock" : "the host clock");
+  if (m.has_clock_alignment()) {
+    const auto& a = m.clock_alignment();
+    std::printf("; clocks: skew %lld samples (peak %lld, start gap %lld), %llu slips",
+                static_cast<long long>(a.skew_samples()), static_cast<long long>(a.peak_skew_samples()),
+                static_cast<long long>(a.start_gap_samples()), static_cast<unsigned long long>(a.slips()));
+  }
+  std::printf("; %llu device restarts by a reset; fault injection %s\n",
+              static_cast<unsigned long long>(m.device_recoveries()), m.fault_injection() ? "available" : "not available");
+  std::printf("feedback %s, controller %s, estimator %s, test RMSE %.3f / %.3f deg\n", m.feedback().c_str(),
+              m.controller().c_str(), m.estimator_fitted() ? "fitted on this rig" : "NOT fitted on this rig (Calibrate)",
+              m.estimator_test_rmse_phi_deg(), m.estimator_test_rmse_theta_deg());
   const auto& mc = m.mocap();
   if (mc.source() == "qtm")
     std::printf("mocap: qtm %s:%u%s, body '%s' over %s, %s; %llu frames, %llu untracked, %llu gaps, %llu lock-step waits%s%s\n",

@@ -1,5 +1,7 @@
 #include "hasel/rig/realtime_runner.h"
 
+#include "hasel/common/thread_name.h"
+
 #include <pthread.h>
 #include <sched.h>
 #include <sys/mman.h>
@@ -100,7 +102,10 @@ std::vector<std::string> RealtimeRunner::start() {
   if (running_.exchange(true)) return {};
   warnings_.clear();
   started_ = false;
-  thread_ = std::thread([this] { run(); });
+  thread_ = std::thread([this] {
+    name_this_thread("hasel-loop");
+    run();
+  });
   while (!started_.load(std::memory_order_acquire)) std::this_thread::yield();
   return warnings_;
 }

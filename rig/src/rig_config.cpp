@@ -280,6 +280,11 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     }
     require(c.mocap.source != MocapSource::kQtm || !c.mocap.simulated_qtm, "mocap.qtm.simulated", "true",
             "serves the simulated rig's cameras; backend daqmx needs a real QTM");
+    // mocap.source defaults to sim: the simulated rig's cameras, which see a simulated arm. On the
+    // real rig they see nothing, and arming on mocap latched mocap_lost with no word of why.
+    require(c.mocap.source == MocapSource::kQtm, "mocap.source", "sim",
+            "the simulated cameras see the simulated rig, not this one; backend daqmx needs mocap.source: qtm "
+            "with the lab's QTM (docs/MOCAP.md; qtm-probe --rest-pose gives the frame transform)");
   }
   return c;
 }

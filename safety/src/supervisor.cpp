@@ -187,7 +187,10 @@ CommandResult Supervisor::reset(const std::string& reason) {
   } else if (code != FaultCode::kEStop && code != FaultCode::kDeadman && active_.test(idx(code))) {
     return CommandResult::refused("refused: the cause is still present (%s)", to_string(code).data());
   }
-  if (watchdog_ != nullptr && watchdog_->tripped()) return CommandResult::refused("refused: the watchdog is still tripped");
+  // A trip while latched for another cause (a stall after the fault) is stale as well: this reset
+  // runs on the loop, so the loop runs again; the trip zeroed the outputs and Disarmed keeps them
+  // at 0 V. Left tripped, it refused every reset for as long as the process ran.
+  if (watchdog_ != nullptr && watchdog_->tripped()) watchdog_->rearm();
   // Another cause that latches in any state (HV or not) would latch again on the next tick: a
   // reset answered "ok" would be a lie. Refuse it and name the cause (the latched one is above).
   for (const FaultCode other : kLatchesInAnyState)

@@ -1,5 +1,7 @@
 #include "hasel/safety/watchdog.h"
 
+#include "hasel/common/thread_name.h"
+
 namespace hasel::safety {
 
 namespace {
@@ -16,7 +18,10 @@ Watchdog::~Watchdog() { stop(); }
 void Watchdog::start() {
   if (running_.exchange(true)) return;
   heartbeat();
-  thread_ = std::thread([this] { run(); });
+  thread_ = std::thread([this] {
+    name_this_thread("hasel-watchdog");
+    run();
+  });
 }
 
 void Watchdog::stop() {

@@ -1,5 +1,7 @@
 #include "grpc_common.h"
 
+#include "hasel/common/thread_name.h"
+
 namespace hasel::service {
 
 void to_proto(const StateSample& s, pb::RigState& m) {
@@ -43,7 +45,10 @@ ShoulderService::~ShoulderService() { finish_streams(); }
 
 void ShoulderService::start_fanout() {
   if (running_.exchange(true)) return;
-  fanout_ = std::thread([this] { fanout(); });
+  fanout_ = std::thread([this] {
+    name_this_thread("hasel-fanout");
+    fanout();
+  });
 }
 
 void ShoulderService::finish_streams() {

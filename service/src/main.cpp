@@ -219,7 +219,8 @@ int main(int argc, char** argv) {
     auto server = builder.BuildAndStart();
     if (!server || port == 0) throw hasel::IoError("cannot listen on " + listen + " (the port is taken, or the address is not local)");
     service.set_health(server->GetHealthCheckService());
-    spdlog::info("serving {} ({}{}, {}), reflection {}", listen, tls ? "TLS" : "plaintext",
+    // The bound address (port 0 picks one): the log must say where shoulderd actually listens.
+    spdlog::info("serving {}:{} ({}{}, {}), reflection {}", host, port, tls ? "TLS" : "plaintext",
                  tls_client_ca.empty() ? "" : " + client certificates", tokens.empty() ? "no tokens: local operators" : "tokens",
                  reflection ? "on" : "off");
     std::printf("listening on %s:%d\n", host.c_str(), port);

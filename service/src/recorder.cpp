@@ -10,6 +10,7 @@
 #include <fstream>
 
 #include "hasel/common/error.h"
+#include "hasel/common/thread_name.h"
 #include "hasel/service/runtime.h"
 
 namespace hasel::service {
@@ -22,7 +23,10 @@ Recorder::~Recorder() { stop(); }
 
 void Recorder::start() {
   if (running_.exchange(true)) return;
-  thread_ = std::thread([this] { run(); });
+  thread_ = std::thread([this] {
+    name_this_thread("hasel-recorder");
+    run();
+  });
 }
 
 void Recorder::stop() {

@@ -11,6 +11,7 @@
 #include <spdlog/spdlog.h>
 
 #include "hasel/common/error.h"
+#include "hasel/common/thread_name.h"
 #include "hasel/safety/fault_log.h"
 #include "hasel/service/request_limits.h"
 
@@ -223,7 +224,10 @@ std::vector<std::string> Runtime::start() {
   // The loop first: its thread locks memory (mlockall faults in every page) and takes SCHED_FIFO
   // before its first tick, which can take longer than the watchdog's 20 ms. The watchdog starts
   // once the loop is beating.
-  recovery_thread_ = std::thread([this] { recovery_worker(); });
+  recovery_thread_ = std::thread([this] {
+    name_this_thread("hasel-recovery");
+    recovery_worker();
+  });
   auto w = runner_->start();
   spdlog::info("real-time loop: {}", runner_->status().summary());  // issue 11, item 12
   while (runner_->ticks() < 2) std::this_thread::sleep_for(std::chrono::microseconds(100));
@@ -234,6 +238,7 @@ std::vector<std::string> Runtime::start() {
   if (cfg_.time_scale == 1.0) watchdog_->start();
   log_thread_running_ = true;
   log_thread_ = std::thread([this] {
+    name_this_thread("hasel-events");
     auto sink = [this](const safety::LoggedEntry& le) { on_logged(le); };
     while (log_thread_running_.load()) {
       log_->drain(*supervisor_, sink);

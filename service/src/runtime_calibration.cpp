@@ -14,6 +14,7 @@
 #include <spdlog/spdlog.h>
 
 #include "hasel/common/error.h"
+#include "hasel/common/thread_name.h"
 #include "hasel/safety/fault_log.h"
 #include "hasel/service/request_limits.h"
 
@@ -91,6 +92,7 @@ CalibrationStart Runtime::start_calibration(double duration_s, std::uint64_t see
   }
   post_event(EventKind::kCalibration, c->description);
   cal_thread_ = std::thread([this, c, duration_s, seed] {
+    name_this_thread("hasel-calibrate");
     std::unique_ptr<Command> own(c);
     // done is set by the loop, or by stop() for a command the loop never ran.
     while (!c->done.load(std::memory_order_acquire)) std::this_thread::sleep_for(std::chrono::milliseconds(1));

@@ -217,7 +217,11 @@ void Runtime::recovery_worker() {
       std::this_thread::sleep_for(std::chrono::milliseconds(1));
       continue;
     }
-    spdlog::warn("reset: restarting the {} backend's devices (outputs at 0 V, HV enable off)", backend_name_);
+    // The driver error that left the devices needing a restart, named in the event (the event log
+    // is what an operator reads afterwards; the loop's fault code alone does not say which device).
+    const std::string cause = backend_->last_error();
+    spdlog::warn("reset: restarting the {} backend's devices (outputs at 0 V, HV enable off) after: {}", backend_name_,
+                 cause.empty() ? "no error text" : cause);
     const bool ok = backend_->recover();
     std::string err = ok ? std::string() : backend_->last_error();
     if (err.empty() && !ok) err = "no error text";
@@ -225,7 +229,8 @@ void Runtime::recovery_worker() {
     if (ok) recoveries_.fetch_add(1, std::memory_order_relaxed);
     if (ok) spdlog::info("reset: the {} backend restarted", backend_name_);
     else spdlog::error("reset: the {} backend did not restart: {}", backend_name_, err);
-    post_event(EventKind::kRecovery, ok ? "devices restarted for a reset" : "the devices did not restart: " + err);
+    const std::string after = cause.empty() ? std::string() : " (after: " + cause + ")";
+    post_event(EventKind::kRecovery, ok ? "devices restarted for a reset" + after : "the devices did not restart: " + err + after);
     recovery_.store(ok ? kRecovered : kRecoveryFailed, std::memory_order_release);
   }
 }
@@ -253,6 +258,7 @@ void Runtime::tick(std::uint32_t missed_periods) {
   }
   lockstep_skips_ = 0;
   if (pending_reset_ != nullptr && reset_recovering()) return;
+  const auto started = std::chrono::steady_clock::now();
   // A deadline is physical only in real time. The simulated rig's plant advances inside the tick,
   // so under --time-scale a late tick cannot let HV act unsupervised: misses are then counted by
   // the runner but not reported to the supervisor.
@@ -264,6 +270,11 @@ void Runtime::tick(std::uint32_t missed_periods) {
     execute(*c);
   }
   loop_->tick(rec_);
+  // A DAQ-paced loop waits in its read. A read that fails at once (an overflowed, removed or
+  // invalid task: latched, 0 V, HV off) waits for nothing, and the loop spun at ~50k ticks/s on a
+  // core, its history and subscribers flooded with the same failure, until a reset. Such a tick
+  // takes its period from the host clock instead: never longer than a period, so never late.
+  const bool unpaced = daq_paced_ && rec_.daq != drivers::DaqStatus::kOk;
   if (pending_reset_ != nullptr && reset_settle_ticks_ > 0 && --reset_settle_ticks_ == 0) {
     Command& c = *pending_reset_;
     pending_reset_ = nullptr;
@@ -369,6 +380,8 @@ void Runtime::tick(std::uint32_t missed_periods) {
     std::copy_n(b.codes.begin(), static_cast<std::ptrdiff_t>(n * kNumChannels), w.codes.begin());
     wave_slot_.publish(w);
   }
+  if (unpaced)
+    std::this_thread::sleep_until(started + std::chrono::nanoseconds(static_cast<std::int64_t>(cfg_.protocol.loop.tick_s * 1e9)));
 }
 
 }  // namespace hasel::service

@@ -36,6 +36,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <ctime>
 #include <fstream>
 #include <map>
 #include <memory>
@@ -45,6 +46,7 @@
 #include <sstream>
 #include <string>
 #include <thread>
+#include <tuple>
 #include <vector>
 
 #include "hasel/drivers/daqmx/daqmx_api.h"
@@ -581,8 +583,28 @@ class Fake {
     for (int i = 0; i < 3; ++i) x -= (c[0] + x * (c[1] + x * (c[2] + x * c[3])) - v) / (c[1] + x * (2 * c[2] + 3 * x * c[3]));
     return static_cast<int16>(std::clamp(std::lround(x), -32768L, 32767L));
   }
+  /// The control file is read again only when it may have changed: every DAQmx call comes here
+  /// (a dozen a tick), and opening and parsing a file on the loop thread 2000 times a second put
+  /// the file system's latency into the loop's (a real DAQmx does no file I/O). A stat costs no
+  /// allocation and touches no inode. Unchanged means the same inode, size and mtime, and an mtime
+  /// older than the file system's timestamp granularity (a rewrite within it can keep the mtime).
+  bool control_unchanged(const char* path) {
+    struct stat st {};
+    const bool exists = ::stat(path, &st) == 0;
+    const auto mtime_ns = exists ? static_cast<long long>(st.st_mtim.tv_sec) * 1'000'000'000LL + st.st_mtim.tv_nsec : -1LL;
+    const auto key = std::make_tuple(exists, exists ? st.st_ino : 0, exists ? st.st_size : 0, mtime_ns);
+    timespec now{};
+    clock_gettime(CLOCK_REALTIME, &now);
+    const auto now_ns = static_cast<long long>(now.tv_sec) * 1'000'000'000LL + now.tv_nsec;
+    const bool settled = !exists || now_ns - mtime_ns > 100'000'000LL;  // 100 ms: coarse clocks and NFS alike
+    const bool same = control_key_ == key && settled;
+    control_key_ = key;
+    return same;
+  }
   void apply_control() {
     const char* path = std::getenv("FAKE_NIDAQMX_CONTROL");
+    if (path != nullptr && *path != '\0' && control_read_ && control_unchanged(path)) return;
+    control_read_ = true;
     Switches s;
     if (path != nullptr && *path != '\0') {
       std::ifstream in(path);
@@ -632,6 +654,8 @@ class Fake {
     sw_ = std::move(s);
   }
 
+  std::tuple<bool, ino_t, off_t, long long> control_key_{};  ///< the control file as last read
+  bool control_read_ = false;
   sim::SimRig rig_;
   hasel::safety::OutputStage stage_;
   hasel::drivers::SensingBlock block_;

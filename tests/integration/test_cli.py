@@ -56,6 +56,9 @@ def test_info_status_and_json(daemon, ctl):
     r = ctl(daemon, "info")
     assert r.returncode == 0 and "hasel.shoulder.v1" in r.stdout and "theta2" in r.stdout
     assert "timing: profile standard" in r.stdout and "periods missed" in r.stdout, r.stdout
+    # The backend's devices, what paces the loop and whether the estimator was fitted on this rig
+    # (GetInfo had them; the text view left them out).
+    assert "device " in r.stdout and "pacing: the host clock" in r.stdout and "fitted on this rig" in r.stdout, r.stdout
     j = json.loads(ctl(daemon, "--json", "info").stdout)
     assert j["loop_rate_Hz"] == 200.0 and len(j["channels"]) == 4
     r = ctl(daemon, "status")

@@ -18,9 +18,9 @@ real time only.
 """
 import json
 import math
-import os
 import pathlib
 import socket
+import subprocess
 import time
 
 import grpc
@@ -161,7 +161,7 @@ def run_and_measure(s, pb, h, request_kw):
 
 
 def test_shoulderd_on_the_fake_daqmx_rig_arms_on_mocap_and_the_interlock_drops_hv_enable_in_the_tick(
-        fake_rig, start_daemon, stubs, tmp_path):
+        fake_rig, start_daemon, stubs, tmp_path, request):
     pb, _ = stubs
     d = start_daemon(time_scale=1.0, args=["--config", str(fake_rig.config)], runs_dir=tmp_path / "runs")
     s = stub_of(d, stubs)
@@ -178,6 +178,13 @@ def test_shoulderd_on_the_fake_daqmx_rig_arms_on_mocap_and_the_interlock_drops_h
     # Two myDAQs, two sample clocks: how their blocks are kept aligned (docs/HARDWARE.md).
     assert info.HasField("clock_alignment"), "GetInfo has no clock_alignment on backend daqmx"
     assert info.clock_alignment.skew_samples >= 0 and info.device_recoveries == 0, info
+    # shoulderctl info shows the same (its text view left the devices and clocks out).
+    ctl = pathlib.Path(request.config.getoption("--shoulderd")).with_name("shoulderctl")
+    r = subprocess.run([str(ctl), "--target", d.target, "info"], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    for want in ("device myDAQ1", "device myDAQ2", "pacing: the DAQ's sample clock", "clocks: skew",
+                 "0 device restarts", "fault injection not available", "NOT fitted on this rig"):
+        assert want in r.stdout, f"shoulderctl info lacks {want!r}:\n{r.stdout}"
     m = wait_mocap(s, pb)
     assert (m.source, m.simulated_qtm, m.port, m.body) == ("qtm", False, fake_rig.base + 1, "shoulder"), m
     assert fake_rig.lines()["hv_enable"] == 0
@@ -260,6 +267,14 @@ def test_each_driver_error_latches_at_zero_volts_with_hv_off_and_a_reset_restart
             assert wait_for(lambda: fake_rig.lines()["hv_enable"] == 0, 2.0), f"{switch}: HV enable still on"
             kV = wait_for(lambda: (lambda x: x if max(x.commanded_kV) == 0.0 else None)(latest(s, pb)), 5.0)
             assert kV, f"{switch}: the outputs did not reach 0 V: {list(latest(s, pb).commanded_kV)}"
+            # Latched with the cause still there, every read fails. Regression: a read that fails
+            # at once left the DAQ-paced loop nothing to wait in, and it spun at 50k-100k ticks/s
+            # until the reset. It keeps the DAQ's rate, 200 ticks/s (a busy host only slows it).
+            t0, n0 = time.monotonic(), s.GetInfo(pb.GetInfoRequest()).realtime.ticks
+            time.sleep(1.0)
+            t1, n1 = time.monotonic(), s.GetInfo(pb.GetInfoRequest()).realtime.ticks
+            rate = (n1 - n0) / (t1 - t0)
+            assert rate < 400, f"{switch}: latched, the loop ran {rate:.0f} ticks/s (the DAQ's rate is 200/s)"
             if switch.startswith("remove"):
                 # Still unplugged: the restart fails; the reset is refused, says why, and the
                 # fault stays latched with HV off. Nothing is left half-started.
@@ -288,37 +303,97 @@ def test_each_driver_error_latches_at_zero_volts_with_hv_off_and_a_reset_restart
             pass
         assert sum("restarted" in t for t in events) == len(DRIVER_ERRORS), events
         assert sum("did not restart" in t for t in events) == 1, events
+        # Each names the driver error that made the restart necessary (regression: they did not).
+        unnamed = [t for t in events if not ("(after: " in t and "DAQmx" in t)]
+        assert not unnamed, "recovery events that do not name their DAQmx error:\n" + "\n".join(unnamed)
         assert s.GetInfo(pb.GetInfoRequest()).device_recoveries == len(DRIVER_ERRORS)
     finally:
         h.close()
 
 
-def calibrate(s, pb, h):
+def what_the_loop_did(s, pb, runs_dir):
+    """The loop's timing since start and the latched fault's entry in the safety log: what a
+    failure message needs to say about a fault the test did not cause."""
+    rt = s.GetInfo(pb.GetInfoRequest()).realtime
+    st = latest(s, pb)
+    entry = safety_log_fault(runs_dir, st.latched_fault) if st.latched_fault != "none" else None
+    fault = (f"{entry['code']} at t {entry['t_s']:.3f} s in {entry['state']} (value {entry['value']}, "
+             f"threshold {entry['threshold']})" if entry else f"fault {st.latched_fault}")
+    return (f"state {st.state}, {fault}; loop: {rt.ticks} ticks, {rt.late_ticks} late ({rt.missed_periods} periods "
+            f"missed, longest stall {rt.longest_stall_s * 1e3:.1f} ms, {rt.late_ticks_held} told to the supervisor), "
+            f"compute p99 {rt.compute_p99_s * 1e3:.2f} ms max {rt.compute_max_s * 1e3:.2f} ms, "
+            f"watchdog trips at rest {rt.watchdog_trips_at_rest}")
+
+
+class AttemptFaulted(Exception):
+    """An attempt ended in a latched fault; the message says what the loop did."""
+
+
+def calibrate(s, pb, h, runs_dir):
     """A live Calibrate to its end; its last progress message."""
     progress = []
     try:
         for p in s.Calibrate(pb.CalibrateRequest(lease_id=h.lease, duration_s=CAL_S, seed=1)):
             progress.append(p)
     except grpc.RpcError as e:
-        st = latest(s, pb)
-        pytest.fail(f"Calibrate ended {e.code().name}: {e.details()}; after {len(progress)} updates "
-                    f"({progress[-1].phase if progress else 'none'}); state {st.state}, fault {st.latched_fault}")
+        raise AttemptFaulted(f"Calibrate ended {e.code().name}: {e.details()}; after {len(progress)} updates "
+                             f"({progress[-1].phase if progress else 'none'}); {what_the_loop_did(s, pb, runs_dir)}")
     assert progress, "Calibrate streamed nothing"
     return progress[-1]
 
 
-def lemniscate_self_sensing(s, pb, h):
-    assert s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_SELF_SENSING)).feedback == \
-        pb.FEEDBACK_SELF_SENSING
-    if latest(s, pb).state != pb.SUPERVISOR_STATE_ARMED:  # a Calibrate ends armed
-        h.arm()
-    return run_and_measure(s, pb, h, {"lemniscate": pb.Lemniscate()})
+def host_stalled(before, after, fault):
+    """Whether the loop's own counters show a host stall that the fault answered as it must: the
+    timing budget's missed periods (loop_deadline) or a stall past the watchdog's bound
+    (watchdog). Real time on a shared machine (a VM's stolen CPU, 40-65 ms with the loop thread
+    on-CPU, seen with perf sched) stalls now and then; a supervisor that faults then is right."""
+    missed = after.missed_periods - before.missed_periods
+    if fault == "loop_deadline":
+        return missed >= min(after.deadline_misses_to_fault, after.deadline_misses_in_window)
+    if fault == "watchdog":
+        return after.longest_stall_s >= 0.9 * after.watchdog_stale_s or missed * 0.005 >= 0.9 * after.watchdog_stale_s
+    return False
 
 
-@pytest.mark.skipif(not os.environ.get("HASEL_DAQMX_LEMNISCATE"),
-                    reason="known defect (docs/HARDWARE.md, Known problems): the DAQ-paced loop on the fake misses "
-                           "deadlines intermittently in this 50 s real-time case (loop_deadline); "
-                           "run with HASEL_DAQMX_LEMNISCATE=1 until it is traced")
+def ride_out_host_stalls(s, pb, h, attempt, what, runs_dir, prepare=lambda: None, attempts=3):
+    """Runs attempt() (which returns its result or raises AttemptFaulted); when it faulted on the
+    loop's timing and the loop measured the host stall behind it, resets, prepare()s and tries
+    again, up to `attempts` in all. Any other fault, or a timing fault the loop did not measure,
+    fails at once and says what the loop did."""
+    tries = []
+    for k in range(attempts):
+        before = s.GetInfo(pb.GetInfoRequest()).realtime
+        try:
+            return attempt()
+        except AttemptFaulted as e:
+            after = s.GetInfo(pb.GetInfoRequest()).realtime
+            fault = latest(s, pb).latched_fault
+            tries.append(str(e))
+            if not host_stalled(before, after, fault):
+                pytest.fail(f"{what}: {e}")
+            print(f"{what}, attempt {k + 1}: the host stalled the loop and the supervisor latched {fault}, as it must "
+                  f"({after.missed_periods - before.missed_periods} periods missed, longest stall "
+                  f"{after.longest_stall_s * 1e3:.1f} ms): reset and again")
+            s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="a host stall in the test, not the rig"))
+            st = wait_state(s, pb, {pb.SUPERVISOR_STATE_DISARMED})
+            assert st.state == pb.SUPERVISOR_STATE_DISARMED, f"{what}: no reset after a host stall: {st.state}"
+            prepare()
+    pytest.fail(f"{what}: the host stalled every one of {attempts} attempts: " + " | ".join(tries))
+
+
+def lemniscate_self_sensing(s, pb, h, runs_dir):
+    def attempt():
+        assert s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_SELF_SENSING)).feedback == \
+            pb.FEEDBACK_SELF_SENSING
+        if latest(s, pb).state != pb.SUPERVISOR_STATE_ARMED:  # a Calibrate ends armed
+            h.arm()
+        out = run_and_measure(s, pb, h, {"lemniscate": pb.Lemniscate()})
+        if out[3].status != "completed":
+            raise AttemptFaulted(f"the lemniscate ended {out[3].status}; {what_the_loop_did(s, pb, runs_dir)}")
+        return out
+    return ride_out_host_stalls(s, pb, h, attempt, "self-sensing lemniscate", runs_dir)
+
+
 def test_after_a_live_calibrate_a_self_sensing_lemniscate_tracks_within_10_percent_of_the_simulated_backend(
         fake_rig, start_daemon, stubs, tmp_path):
     pb, _ = stubs
@@ -327,15 +402,17 @@ def test_after_a_live_calibrate_a_self_sensing_lemniscate_tracks_within_10_perce
     wait_mocap(s, pb)
     h = Holder(s, pb, "calibrate")
     try:
-        s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_MOCAP))
-        h.arm()
-        last = calibrate(s, pb, h)
+        def ready():
+            s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_MOCAP))
+            h.arm()
+        ready()
+        last = ride_out_host_stalls(s, pb, h, lambda: calibrate(s, pb, h, tmp_path / "daqmx"), "Calibrate",
+                                    tmp_path / "daqmx", prepare=ready)
         print(f"daqmx: Calibrate {CAL_S} s: {last.samples} samples, test RMSE {last.test_rmse_phi_deg:.3f} / "
               f"{last.test_rmse_theta_deg:.3f} deg")
         assert last.phase == "loaded", (last.phase, last.message)
         assert s.GetInfo(pb.GetInfoRequest()).estimator_fitted
-        rmse_hw, n_hw, r, summary, end = lemniscate_self_sensing(s, pb, h)
-        assert summary.status == "completed", (summary, end.latched_fault)
+        rmse_hw, n_hw, r, summary, end = lemniscate_self_sensing(s, pb, h, tmp_path / "daqmx")
     finally:
         h.close()
     d.stop()
@@ -346,8 +423,7 @@ def test_after_a_live_calibrate_a_self_sensing_lemniscate_tracks_within_10_perce
     s = stub_of(sim, stubs)
     h = Holder(s, pb, "sim")
     try:
-        rmse_sim, n_sim, _, summary_sim, end = lemniscate_self_sensing(s, pb, h)
-        assert summary_sim.status == "completed", (summary_sim, end.latched_fault)
+        rmse_sim, n_sim, _, summary_sim, end = lemniscate_self_sensing(s, pb, h, tmp_path / "sim")
     finally:
         h.close()
     print(f"self-sensing lemniscate (25 s, after the lead-in), reference vs mocap from StreamState: "

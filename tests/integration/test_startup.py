@@ -92,6 +92,8 @@ def test_logs_go_to_stderr_and_stdout_carries_only_the_listening_line(start_daem
     out, err = d.proc.stdout.read(), d.proc.stderr.read()
     assert rc == 0, err
     assert "calibrating the simulated rig" in err and "serving" in err, err
+    # Regression: with --listen 127.0.0.1:0 the log said "serving 127.0.0.1:0"; it names the port.
+    assert f"serving {d.target} (" in err, f"the log does not name the bound address {d.target}: {err}"
     assert out.strip() == "", f"stdout after 'listening on' should be empty, got {out!r}"
 
 

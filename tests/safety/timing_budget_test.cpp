@@ -156,6 +156,51 @@ TEST(TimingBudget, AWatchdogTripWithHvAllowedStillLatches) {
   wd.stop();
 }
 
+// Regression (issue 12, an outside test on the fake rig): a loop stall while the rig was already
+// latched for another cause tripped the watchdog, and nothing rearmed it: every reset after was
+// refused ("the watchdog is still tripped") for as long as shoulderd ran. The reset runs on the
+// loop, so the loop is alive again; latched, the outputs are at 0 V and Disarmed keeps them there.
+TEST(TimingBudget, AWatchdogTripWhileLatchedForAnotherCauseNeverBlocksTheReset) {
+  for (const bool by_estop : {true, false}) {
+    SCOPED_TRACE(by_estop ? "latched by an e-stop" : "latched by a DAQ error");
+    test_support::FakeAmplifiers amps;
+    safety::Watchdog wd(amps, std::chrono::milliseconds(20));
+    safety::Supervisor sup(amps, config(TimingProfile::kStandard), &wd);
+    std::uint64_t t = 0;
+    const auto tick = [&](const PerChannel& req, drivers::DaqStatus daq = drivers::DaqStatus::kOk) {
+      auto in = test_support::healthy_inputs(t++);
+      in.daq = daq;
+      sup.tick(req, in);
+      wd.heartbeat();
+    };
+    ASSERT_TRUE(sup.arm(false, false).ok);
+    while (sup.state() == SupervisorState::kArming) tick({});
+    ASSERT_TRUE(sup.start_running().ok);
+    for (int k = 0; k < 20; ++k) tick({2, 2, 2, 2});
+    if (by_estop) {
+      sup.estop();
+      tick({2, 2, 2, 2});
+    } else {
+      for (int k = 0; k < 20 && sup.state() == SupervisorState::kRunning; ++k) tick({2, 2, 2, 2}, drivers::DaqStatus::kError);
+    }
+    ASSERT_TRUE(sup.state() == SupervisorState::kFault || sup.state() == SupervisorState::kEStopped)
+        << to_string(sup.state());
+    for (int k = 0; k < 400 && sup.commanded_kV() != PerChannel{}; ++k) tick({});  // a ramp's response ends at 0 V
+    ASSERT_EQ(sup.commanded_kV(), PerChannel{});
+    wd.start();
+    wait_tripped(wd);  // the loop stalls while latched: no heartbeat
+    tick({});          // and comes back
+    const auto r = sup.reset("cause cleared");
+    EXPECT_TRUE(r.ok) << r.message();
+    EXPECT_EQ(sup.state(), SupervisorState::kDisarmed);
+    EXPECT_FALSE(wd.tripped());
+    EXPECT_FALSE(amps.emergency);
+    tick({});
+    EXPECT_TRUE(sup.arm(false, false).ok) << "latched " << to_string(sup.latched().code);
+    wd.stop();
+  }
+}
+
 TEST(TimingBudget, ProfilesComeFromTheRigConfigAndStandardIsTheDefault) {
   const auto def = rig::parse_rig_config("rig: {l_m_mm: 100}");
   EXPECT_EQ(def.timing_profile, TimingProfile::kStandard);

@@ -124,3 +124,27 @@ TEST(RigConfig, AFractionalCountIsRefusedNotTruncated) {
   EXPECT_NE(e.find("safety.thresholds.arming_ticks = 2.7: must be a whole number"), std::string::npos) << e;
   EXPECT_EQ(parse_rig_config("safety: {thresholds: {arming_ticks: 3}}").thresholds.arming_ticks, 3);
 }
+
+// Regression (issue 12, an outside test): the paper's daqmx config had no mocap section, so
+// mocap.source took its default, the simulated rig's cameras, which see no real arm: arming on
+// mocap feedback latched mocap_lost with nothing saying why. Now refused at start, naming the key.
+TEST(RigConfig, BackendDaqmxRefusesTheSimulatedCamerasAndThePaperConfigUsesAQtm) {
+  const auto paper = hasel::rig::load_rig_config(HASEL_SOURCE_DIR "/config/paper-rig-daqmx.yaml");
+  EXPECT_EQ(paper.mocap.source, hasel::rig::MocapSource::kQtm);
+  EXPECT_FALSE(paper.mocap.simulated_qtm);
+  char path[] = "/tmp/hasel-rig-XXXXXX.yaml";
+  const int fd = mkstemps(path, 5);
+  ASSERT_GE(fd, 0);
+  const std::string text = std::string("extends: ") + HASEL_SOURCE_DIR + "/config/paper-rig-daqmx.yaml\nmocap: {source: sim}\n";
+  ASSERT_EQ(write(fd, text.data(), text.size()), static_cast<ssize_t>(text.size()));
+  close(fd);
+  std::string m = "no throw";
+  try {
+    hasel::rig::load_rig_config(path);
+  } catch (const hasel::Error& e) {
+    m = e.what();
+  }
+  unlink(path);
+  EXPECT_EQ(m.rfind("mocap.source = sim: the simulated cameras see the simulated rig", 0), 0u) << m;
+  EXPECT_NE(m.find("needs mocap.source: qtm"), std::string::npos) << m;
+}

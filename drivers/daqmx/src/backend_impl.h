@@ -54,6 +54,9 @@ struct DaqmxBackend::Impl {
   // Used by the devices (daqmx_devices.cpp). Any thread; never allocate.
   void note_error(int32 code, const char* operation, const char* device) noexcept;
   void note_custom(ErrorKind kind, const char* operation, const char* text) noexcept;
+  /// A consequence of an error already noted (a read while the devices are down after a failed
+  /// restart): counted, but the first error's text stays, so the next reset names the real cause.
+  void note_consequence(ErrorKind kind, const char* operation, const char* text) noexcept;
   bool write_zero() noexcept;
   bool write_hv(bool on) noexcept;
   bool read_interlock() noexcept;

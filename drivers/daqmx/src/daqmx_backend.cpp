@@ -55,6 +55,14 @@ void DaqmxBackend::Impl::note_custom(ErrorKind kind, const char* operation, cons
   err_count.fetch_add(1, std::memory_order_acq_rel);
 }
 
+void DaqmxBackend::Impl::note_consequence(ErrorKind kind, const char* operation, const char* text) noexcept {
+  if (err_kind.load(std::memory_order_acquire) == ErrorKind::kNone) {
+    note_custom(kind, operation, text);
+    return;
+  }
+  err_count.fetch_add(1, std::memory_order_acq_rel);
+}
+
 void DaqmxBackend::Impl::rescue_outputs() noexcept {
   // The output tasks' handles are gone (DAQmx answered "invalid task"), so 0 V and HV off cannot
   // be written through them. Drive the safe state through fresh, temporary tasks instead. This

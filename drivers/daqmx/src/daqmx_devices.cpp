@@ -40,7 +40,7 @@ DaqStatus DaqmxSensing::read_block(SensingBlock& out) {
   const std::size_t n = block_size();
   if (out.codes.size() < n * kNumChannels) return DaqStatus::kError;
   if (!b_.active || b_.api == nullptr) {
-    b_.note_custom(ErrorKind::kInvalidTask, "read_block", "the DAQ is not active (activate() or recover() first)");
+    b_.note_consequence(ErrorKind::kInvalidTask, "read_block", "the DAQ is not active (activate() or recover() first)");
     return DaqStatus::kError;
   }
   const Api& api = *b_.api;

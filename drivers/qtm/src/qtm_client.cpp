@@ -8,6 +8,7 @@
 #include <optional>
 
 #include "hasel/common/error.h"
+#include "hasel/common/thread_name.h"
 
 namespace hasel::drivers::qtm {
 
@@ -279,6 +280,7 @@ QtmClient::~QtmClient() { stop(); }
 void QtmClient::start() {
   if (running_.exchange(true)) return;
   thread_ = std::thread([this] {
+    name_this_thread("hasel-qtm");
     auto backoff = cfg_.backoff_min;
     while (running_.load()) {
       impl_ = std::make_unique<Impl>(*this);

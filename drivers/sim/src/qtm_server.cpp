@@ -13,6 +13,7 @@
 #include <unistd.h>
 
 #include "hasel/common/error.h"
+#include "hasel/common/thread_name.h"
 
 namespace hasel::drivers::sim {
 
@@ -342,7 +343,10 @@ void QtmServer::start() {
     impl_->wait_for_frames();
     wake_fd_.store(fd, std::memory_order_release);
   }
-  thread_ = std::thread([this] { impl_->io.run(); });
+  thread_ = std::thread([this] {
+    name_this_thread("hasel-qtm-serve");
+    impl_->io.run();
+  });
 }
 
 void QtmServer::stop() {

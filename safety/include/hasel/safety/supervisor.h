@@ -112,14 +112,15 @@ struct SafetyEvent {
   SupervisorState from = SupervisorState::kDisarmed, to = SupervisorState::kDisarmed;
   int channel = -1;
   double old_value = 0, new_value = 0;
-  std::array<char, 96> text{};  ///< reason, NUL-terminated, truncated
+  std::array<char, 512> text{};  ///< reason, NUL-terminated, truncated (holds a refusal's whole text)
 };
 
 /// A command's answer. Fixed capacity: commands run on the loop thread, between ticks, and a
 /// refusal must not allocate there.
 struct CommandResult {
   bool ok = false;
-  std::array<char, 160> text{};  ///< why not, naming what failed; NUL-terminated, truncated
+  std::array<char, 512> text{};  ///< why not, naming what failed; NUL-terminated, truncated (holds a driver's
+                                 ///< whole restart error: runtime.h's recovery_error_)
   std::string_view message() const { return text.data(); }
   static CommandResult accepted() noexcept { return {true, {}}; }
   [[gnu::format(printf, 1, 2)]] static CommandResult refused(const char* fmt, ...) noexcept;
