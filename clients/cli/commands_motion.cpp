@@ -57,9 +57,33 @@ int cmd_arm(const Client& c, const ArmOptions& opt) {
   std::fflush(stdout);
   // for_s is finite and in [0, a week] (--for's check): the cast is defined.
   const auto until = std::chrono::steady_clock::now() + std::chrono::milliseconds(static_cast<long>(opt.for_s * 1000));
-  while (!g_interrupted && (opt.for_s <= 0 || std::chrono::steady_clock::now() < until) && !l.lost())
+  // The rig can leave Armed under us: a latched fault, anyone's e-stop. Holding the lease on for
+  // the rest of --for (a week at most) then only kept others from resetting it, and the exit said
+  // nothing. Look a few times a second; on a fault or e-stop, say so, release and exit 1.
+  pb::RigState left;
+  bool gone = false;
+  auto next_look = std::chrono::steady_clock::now();
+  while (!g_interrupted && (opt.for_s <= 0 || std::chrono::steady_clock::now() < until) && !l.lost()) {
+    if (std::chrono::steady_clock::now() >= next_look) {
+      left = c.state();
+      const auto st = left.state();
+      if (st == pb::SUPERVISOR_STATE_FAULT || st == pb::SUPERVISOR_STATE_ESTOPPED || st == pb::SUPERVISOR_STATE_DISARMED) {
+        gone = true;
+        break;
+      }
+      next_look = std::chrono::steady_clock::now() + std::chrono::milliseconds(200);
+    }
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
   if (l.lost()) throw RpcFailure{"Heartbeat", grpc::Status(grpc::StatusCode::PERMISSION_DENIED, "the lease was lost")};
+  if (gone) {
+    std::fprintf(stderr, "shoulderctl: arm: the rig left armed: %s%s%s%s; releasing the lease\n", state_name(left.state()),
+                 left.latched_fault() == "none" || left.latched_fault().empty() ? "" : " (latched ",
+                 left.latched_fault() == "none" ? "" : left.latched_fault().c_str(),
+                 left.latched_fault() == "none" || left.latched_fault().empty() ? "" : ")");
+    l.release();
+    return kRunNotCompleted;
+  }
   std::printf("disarming\n");
   std::fflush(stdout);
   l.release();  // a refusal (a steal since the last beat) or no answer is an error, not "disarming"

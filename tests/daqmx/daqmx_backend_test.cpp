@@ -8,6 +8,7 @@
 
 #include "fake_daqmx_fixture.h"
 #include "hasel/common/error.h"
+#include "hasel/estimation/front_end.h"
 
 namespace {
 using namespace hasel;
@@ -300,6 +301,39 @@ TEST_F(DaqmxBackendTest, InfoReportsTheBackendDevicesAndAmplifiers) {
   EXPECT_EQ(i.amplifiers[1].model, "Trek 610E");
   EXPECT_EQ(i.amplifiers[3].model, "PolyK PK-HVA10005");
   EXPECT_EQ(i.amplifiers[3].gain_V_per_V, 1000.0);
+}
+
+// Regression (issue 12, section 3): nothing on the paper's rig samples the generator, but the
+// backend sent the config's nominal frequency out as a sampled reference, with a phase made up
+// from the sample counter, and the lock-in demodulated against it instead of tracking. The block
+// now says the excitation is not sampled (as the simulated rig's does when it is withheld); the
+// backend names the nominal frequency the tracker starts from; and a lock-in on these blocks
+// tracks a carrier detuned from the config's nominal frequency.
+TEST_F(DaqmxBackendTest, TheExcitationIsNotSampledAndTheLockInTracksItFromTheNominalFrequency) {
+  DaqmxBackend b(cfg);
+  b.configure();
+  EXPECT_EQ(b.info().excitation_nominal_Hz, cfg.excitation_frequency_Hz);
+  ASSERT_TRUE(b.activate()) << b.last_error();
+  drivers::SensingBlock blk;
+  b.daq().allocate(blk);
+  ASSERT_EQ(b.daq().read_block(blk), DaqStatus::kOk) << b.last_error();
+  EXPECT_FALSE(blk.excitation.sampled);
+  EXPECT_EQ(blk.excitation.frequency_Hz, 0.0);
+  EXPECT_TRUE(std::isnan(blk.excitation.phase_at_first_rad));
+  EXPECT_EQ(blk.excitation.amplitude_V, cfg.excitation_amplitude_V);  // as set: the sensing checks scale with it
+
+  estimation::LockInConfig lc;
+  lc.tracker.nominal_frequency_Hz = b.info().excitation_nominal_Hz;
+  estimation::LockInFrontEnd fe(lc, cfg.sample_rate_Hz, 0.005, b.daq().block_size());
+  PerChannel v{};
+  for (int k = 0; k < 400; ++k) {  // 2 s of blocks
+    ASSERT_EQ(b.daq().read_block(blk), DaqStatus::kOk) << "block " << k << ": " << b.last_error();
+    fe.process(blk, v);
+  }
+  EXPECT_TRUE(fe.tracking());
+  // The fake's generator is the simulated rig's, at its nominal 2 kHz: the tracker finds it.
+  EXPECT_NEAR(fe.tracker().estimate().generator_frequency_Hz, 2000.0, 0.5);
+  for (std::size_t c = 0; c < kNumChannels; ++c) EXPECT_GT(v[c], 0.1) << "channel " << c << ": no carrier found";
 }
 
 }  // namespace

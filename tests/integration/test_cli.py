@@ -121,6 +121,25 @@ def test_errors_are_one_line_with_the_code_and_documented_exit_codes(daemon, ctl
     assert r.returncode == 3 and "UNAVAILABLE" in r.stderr
 
 
+def test_arm_ends_when_the_rig_leaves_armed_and_says_why(daemon, ctl):
+    # Regression: `arm --for` held the lease on through a latched fault or an e-stop for the rest
+    # of --for (up to a week), keeping anyone from resetting the rig, and its exit said nothing.
+    p = subprocess.Popen([ctl.binary, "--target", daemon.target, "arm", "--for", "600"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        wait_until("arm never reported armed", lambda: status(daemon, ctl)["state"] == "SUPERVISOR_STATE_ARMED", 60)
+        assert ctl(daemon, "estop", "--reason", "arm must notice").returncode == 0
+        out, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 1, (p.returncode, out, err)
+    assert "the rig left armed: estopped" in err and "releasing the lease" in err, err
+    info = json.loads(ctl(daemon, "--json", "info").stdout)
+    assert not info.get("lease_holder"), f"arm kept the lease: {info.get('lease_holder')}"
+    assert ctl(daemon, "reset", "--reason", "after the arm test").returncode == 0
+
+
 def test_estop_reset_faults_config_stream_and_inject(daemon, ctl, tmp_path):
     r = ctl(daemon, "arm", "--for", "0.2")
     assert r.returncode == 0 and "armed" in r.stdout

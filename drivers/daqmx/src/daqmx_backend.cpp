@@ -430,6 +430,7 @@ BackendInfo DaqmxBackend::info() const {
   BackendInfo i;
   i.name = "daqmx";
   i.pacing = LoopPacing::kDaqClock;
+  i.excitation_nominal_Hz = b.cfg.excitation_frequency_Hz;
   std::vector<std::string> names = b.cfg.ai_devices();
   for (const auto& d : b.cfg.ao_devices())
     if (std::find(names.begin(), names.end(), d) == names.end()) names.push_back(d);

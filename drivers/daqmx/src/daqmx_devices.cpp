@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <limits>
 #include <numbers>
 
 namespace hasel::drivers::daqmx {
@@ -19,16 +20,16 @@ namespace hasel::drivers::daqmx {
 //
 // Why a slip leaves the sensing amplitude alone: the dropped sample lies before the block, so
 // every block the front end sees is n contiguous samples of its device's clock, as without a
-// slip. What changes is where the block starts against the nominal excitation reference (which
-// follows the first device's counter): one sample, 3.6 degrees of the 2 kHz carrier, for that
+// slip. What changes is where the block starts against the lock-in's tracked carrier (which
+// the front end follows in the first device's samples): one sample, 3.6 degrees of the 2 kHz carrier, for that
 // device's channels from then on (and the drift itself turns that phase by 0.36 degrees a block in
 // between). The lock-in takes the magnitude of I and Q over whole carrier periods, sqrt(I^2 + Q^2),
 // which does not depend on the carrier's phase against the reference: a constant phase offset
 // within a block changes the angle, not the amplitude. (A phase-sensitive detector that took I
 // alone would lose 1 - cos(3.6 deg) = 0.2 % per sample of skew; a reference-free tracker sees a
 // 3.6 degree step per slip, well inside the +-0.5 % detuning it follows.) The drift itself, slips
-// or not, puts a device's carrier |e| off the nominal reference in its own samples (and the
-// reference follows the first device's clock, itself off the generator's): the I/Q sums' image
+// or not, puts a device's carrier |e| off the tracked carrier in its own samples (the tracker
+// follows the four channels together, across both devices' clocks): the I/Q sums' image
 // term then leaks up to |e|/2 of the amplitude, 5e-5 at 100 ppm, as a generator detuned by as much
 // would. tests/daqmx/daqmx_drift_test.cpp checks slipped blocks' amplitudes against their
 // neighbours' and the devices' amplitude ratio against a run without drift.
@@ -128,12 +129,14 @@ DaqStatus DaqmxSensing::read_block(SensingBlock& out) {
   out.volts_poly = b_.poly;
   out.volts_per_code = b_.mean_gain_V;
   out.channel_ok.fill(true);
-  // Nothing on the rig samples the generator: the excitation is the config's nominal one, its
-  // phase extrapolated from the sample counter. Not a measurement (a reference-free front end
-  // tracks the real frequency and phase from the signals, issue 12 section 3).
-  const double cycles = static_cast<double>(first) * b_.cfg.excitation_frequency_Hz / b_.cfg.sample_rate_Hz;
-  out.excitation = {b_.cfg.excitation_frequency_Hz, b_.cfg.excitation_amplitude_V,
-                    2.0 * std::numbers::pi * (cycles - std::floor(cycles))};
+  // Nothing on the rig samples the generator ([P] Fig. 2B: the SGF-1013 is not wired to the DAQ):
+  // the block says so, and the lock-in tracks the real frequency and phase from the four signals
+  // around the config's nominal one (BackendInfo::excitation_nominal_Hz; issue 12 section 3). Only
+  // the amplitude is known, as set on the generator; the supervisor's sensing checks scale with it.
+  // (Before, the nominal frequency went out as if sampled, with a phase extrapolated from the
+  // first device's counter, and the front end demodulated against it: a generator off its dial
+  // setting, or drifting, leaked into every amplitude.)
+  out.excitation = {0.0, b_.cfg.excitation_amplitude_V, std::numeric_limits<double>::quiet_NaN(), false};
   // 4. The interlock, once per block (closed() returns this).
   b_.read_interlock();
   return DaqStatus::kOk;

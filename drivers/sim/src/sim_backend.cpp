@@ -29,6 +29,7 @@ BackendInfo SimBackend::info() const {
   b.devices.push_back({"simulated rig", "sensing DAQ (4 AI), 4 amplifier inputs, interlock in, HV enable out",
                        "the paper's rig as a physical model, seed " + std::to_string(rig_.params().seed)});
   for (std::size_t i = 0; i < kNumChannels; ++i) b.amplifiers[i] = rig_.amplifiers().info(static_cast<Channel>(i));
+  b.excitation_nominal_Hz = rig_.params().sensing.excitation_frequency_Hz;
   return b;
 }
 

@@ -44,6 +44,9 @@ struct BackendInfo {
   std::array<AmplifierInfo, kNumChannels> amplifiers{};
   LoopPacing pacing = LoopPacing::kHostClock;
   std::optional<ClockAlignment> clock_alignment;  ///< backends with more than one DAQ clock
+  /// The excitation generator's nominal frequency: where the lock-in's carrier tracker starts and
+  /// what it holds to when the blocks carry no sampled reference (the paper's rig).
+  double excitation_nominal_Hz = 0.0;
 };
 
 /// The lifecycle. Every transition leaves the outputs at 0 V and HV enable off unless it says
