@@ -21,6 +21,12 @@ backend: daqmx
 rig:
   l_m_mm: 100
   control_rate_Hz: 200     # must equal daqmx.loop_rate_Hz: one 1000-sample block per tick
+  sensing:
+    # Nothing samples the SGF-1013: the lock-in tracks its carrier, and its frequency's drift moves
+    # |V_H| through eq. 1 (0.44 % for 0.5 %), which the estimator would read as pose. Referred to
+    # the nominal frequency it does not (docs/EXPERIMENTS.md; PERFORMANCE.md: 0.443 -> 0.386 mm).
+    refer_to_nominal_frequency: true
+    circuit_gain: 1          # the INA821's gain (G = 1 keeps V_H inside the myDAQ's +-10 V)
 safety:
   discharge_rate_kV_per_s: 20
   channels:                # the supervisor's limits; daqmx.channels.* below must agree

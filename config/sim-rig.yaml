@@ -6,6 +6,10 @@ rig:
   tendon_map:              # the controller's map T ([P] "Mapping task space to tendon space")
     q_t_mm: 3.75
     r_t_mm: 5.0
+  sensing:                 # the lock-in front end (docs/EXPERIMENTS.md, "The excitation generator")
+    refer_to_nominal_frequency: false   # true: amplitudes referred to the nominal carrier through
+                                        #   eq. 1 (a drifting generator then reads as no motion)
+    circuit_gain: 1        # V_AC at the DAQ per volt of excitation: the INA821 at G = 1 [A]
 safety:
   discharge_rate_kV_per_s: 20   # Stopping and HV faults ramp down at this rate
   channels:                     # limits may only be lowered below the compiled-in 5.5 kV

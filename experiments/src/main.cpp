@@ -104,16 +104,18 @@ int run(const std::string& cmd, const Options& o) {
   sensing.generator_detune_fraction = o.detune_fraction;
   sensing.generator_drift_fraction = o.drift_fraction;
   sensing.generator_drift_period_s = o.drift_period_s;
+  // The flag, or the config's rig.sensing.refer_to_nominal_frequency (protocol_config_from set it).
   if (o.refer_to_nominal_frequency) {
     cfg.lockin.refer_to_frequency_Hz = sensing.excitation_frequency_Hz;
     cfg.lockin.circuit_gain = sensing.ina_gain;
   }
+  const bool refer = cfg.lockin.refer_to_frequency_Hz > 0.0;
   nlohmann::ordered_json j;
   j["seed"] = seed;
   // Only when asked for, so the default run's JSON stays byte-identical.
-  if (o.no_excitation_reference || o.detune_fraction != 0.0 || o.drift_fraction != 0.0 || o.refer_to_nominal_frequency)
+  if (o.no_excitation_reference || o.detune_fraction != 0.0 || o.drift_fraction != 0.0 || refer)
     j["excitation"] = {{"reference_sampled", !o.no_excitation_reference},
-                       {"refer_to_nominal_frequency", o.refer_to_nominal_frequency},
+                       {"refer_to_nominal_frequency", refer},
                        {"detune_fraction", o.detune_fraction},
                        {"drift_fraction", o.drift_fraction},
                        {"drift_period_s", o.drift_period_s}};

@@ -168,6 +168,10 @@ ProtocolConfig protocol_config_from(const rig::RigConfig& rc, std::uint64_t seed
     c.supervisor.output.channel[i] = {rc.channels[i].limit_kV, rc.channels[i].slew_kV_per_s};
   c.ff_pi = rc.ff_pi;
   c.paper_ss_control_lowpass_tau_s = rc.paper_self_sensing_control_lowpass_tau_s;
+  if (rc.refer_to_nominal_frequency) {  // the boot calibration, shoulder-sim and shoulderd's loop alike
+    c.lockin.refer_to_frequency_Hz = c.rig.sensing.excitation_frequency_Hz;
+    c.lockin.circuit_gain = rc.sensing_circuit_gain;
+  }
   return c;
 }
 

@@ -95,7 +95,13 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
   require(c.backend != Backend::kDaqmx || c.daqmx.has_value(), "backend", "daqmx",
           "needs a daqmx: section (the library, the lines, the amplifiers; see config/paper-rig-daqmx.yaml)");
   if (const auto r = root["rig"]) {
-    only_keys(r, "rig", {"l_m_mm", "control_rate_Hz", "tendon_map", "lock_file"});
+    only_keys(r, "rig", {"l_m_mm", "control_rate_Hz", "tendon_map", "lock_file", "sensing"});
+    if (const auto sn = r["sensing"]) {
+      only_keys(sn, "rig.sensing", {"refer_to_nominal_frequency", "circuit_gain"});
+      c.refer_to_nominal_frequency =
+          boolean(sn["refer_to_nominal_frequency"], "rig.sensing.refer_to_nominal_frequency", c.refer_to_nominal_frequency);
+      c.sensing_circuit_gain = number(sn["circuit_gain"], "rig.sensing.circuit_gain", 0.01, 1000.0, c.sensing_circuit_gain);
+    }
     c.lock_file = string_at(r["lock_file"], "rig.lock_file", c.lock_file);
     c.l_m_mm = number(r["l_m_mm"], "rig.l_m_mm", 10.0, 1000.0, c.l_m_mm);
     c.control_rate_Hz = number(r["control_rate_Hz"], "rig.control_rate_Hz", 50.0, 1000.0, c.control_rate_Hz);

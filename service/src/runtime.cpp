@@ -80,10 +80,14 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   loop_ = &assembly_->loop();
   // The sensing-model check compares each channel with what this rig's calibration expects.
   if (sim_) supervisor_->set_sensing_expectation(&model_->expectation);
-  // The carrier tracker starts from, and holds to, the backend's nominal excitation frequency
-  // (the config's): LockInConfig{}'s 2 kHz was right only for a generator set to 2 kHz.
-  estimation::LockInConfig lockin;
-  if (backend_->info().excitation_nominal_Hz > 0.0) lockin.tracker.nominal_frequency_Hz = backend_->info().excitation_nominal_Hz;
+  // The live front end is the one the boot calibration fitted on (p.lockin: rig.sensing's
+  // referral; before, LockInConfig{} here ignored it). Its carrier tracker starts from, and holds
+  // to, the backend's nominal excitation frequency (the config's), and the referral refers to it.
+  estimation::LockInConfig lockin = p.lockin;
+  if (const double f = backend_->info().excitation_nominal_Hz; f > 0.0) {
+    lockin.tracker.nominal_frequency_Hz = f;
+    if (lockin.refer_to_frequency_Hz > 0.0) lockin.refer_to_frequency_Hz = f;
+  }
   fe_ = std::make_unique<estimation::LockInFrontEnd>(lockin, backend_->daq().sample_rate_Hz(), p.loop.tick_s,
                                                      backend_->daq().block_size());
   settings_.feedback = cfg.feedback;

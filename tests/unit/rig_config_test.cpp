@@ -2,6 +2,7 @@
 #include <unistd.h>
 
 #include "hasel/common/error.h"
+#include "hasel/experiments/protocol.h"
 #include "hasel/rig/rig_config.h"
 
 namespace {
@@ -147,4 +148,24 @@ TEST(RigConfig, BackendDaqmxRefusesTheSimulatedCamerasAndThePaperConfigUsesAQtm)
   unlink(path);
   EXPECT_EQ(m.rfind("mocap.source = sim: the simulated cameras see the simulated rig", 0), 0u) << m;
   EXPECT_NE(m.find("needs mocap.source: qtm"), std::string::npos) << m;
+}
+
+// Issue 12: the generator-frequency referral was a shoulder-sim flag only; shoulderd could not
+// turn it on. rig.sensing configures it for both, through protocol_config_from (the boot
+// calibration's and the live loop's front end alike), and bad values name their keys.
+TEST(RigConfig, TheSensingReferralIsAConfigKeyForShoulderSimAndShoulderd) {
+  const auto off = parse_rig_config("");
+  EXPECT_FALSE(off.refer_to_nominal_frequency);
+  EXPECT_EQ(hasel::experiments::protocol_config_from(off, 1).lockin.refer_to_frequency_Hz, 0.0);
+  const auto on = parse_rig_config("rig: {sensing: {refer_to_nominal_frequency: true, circuit_gain: 2}}");
+  const auto p = hasel::experiments::protocol_config_from(on, 1);
+  EXPECT_EQ(p.lockin.refer_to_frequency_Hz, p.rig.sensing.excitation_frequency_Hz);
+  EXPECT_GT(p.lockin.refer_to_frequency_Hz, 0.0);
+  EXPECT_EQ(p.lockin.circuit_gain, 2.0);
+  EXPECT_TRUE(hasel::rig::load_rig_config(HASEL_SOURCE_DIR "/config/paper-rig-daqmx.yaml").refer_to_nominal_frequency);
+  EXPECT_NE(error_of("rig: {sensing: {refer_to_nominal_frequency: maybe}}").find("rig.sensing.refer_to_nominal_frequency"),
+            std::string::npos);
+  EXPECT_NE(error_of("rig: {sensing: {circuit_gain: 0}}").find("rig.sensing.circuit_gain = 0"), std::string::npos)
+      << error_of("rig: {sensing: {circuit_gain: 0}}");
+  EXPECT_NE(error_of("rig: {sensing: {gain: 1}}").find("rig.sensing.gain"), std::string::npos);
 }

@@ -76,6 +76,14 @@ struct RigConfig {
   /// second service on the same rig refuses to start. Empty: the backend's default (the simulated
   /// rig's is <runs-dir>/rig.lock: its state, safety log and recordings live there).
   std::string lock_file;
+  /// rig.sensing: the lock-in's amplitudes referred to the nominal excitation frequency through
+  /// eq. 1 ([P]: |V_H| moves with the generator's frequency, 0.44 % for a 0.5 % drift, which an
+  /// estimator reads as pose). Off by default: on the rig's generator at its dial setting it
+  /// changes nothing and costs a square root per channel.
+  bool refer_to_nominal_frequency = false;
+  /// rig.sensing.circuit_gain: V_AC at the DAQ per volt of the excitation's amplitude (the INA821's
+  /// gain; [A] G = 1, as the simulated rig's). Only the referral uses it.
+  double sensing_circuit_gain = 1.0;
 };
 
 /// Throws InvalidArgument naming the key; IoError when the file cannot be read or parsed.
