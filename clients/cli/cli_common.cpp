@@ -164,7 +164,26 @@ void arm(const Client& c, const Lease& l) {
   c.call("Arm", &pb::Shoulder::Stub::Arm, r);
   // Not "disarmed": the first sample may predate the command (the stream is in tick order), and a
   // refusal comes back from Arm itself; a failed self test latches a fault.
-  const auto s = wait_state(c, {pb::SUPERVISOR_STATE_ARMED, pb::SUPERVISOR_STATE_FAULT, pb::SUPERVISOR_STATE_ESTOPPED}, 30);
+  // Arming can also fall back to Disarmed (the interlock opened during the self test): once the
+  // stream has shown Arming, Disarmed is an answer too, not a state to wait out.
+  bool seen_arming = false;
+  pb::RigState s;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  for (;;) {
+    s = c.state();
+    const auto st = s.state();
+    if (st == pb::SUPERVISOR_STATE_ARMING) seen_arming = true;
+    if (st == pb::SUPERVISOR_STATE_ARMED || st == pb::SUPERVISOR_STATE_FAULT || st == pb::SUPERVISOR_STATE_ESTOPPED ||
+        (seen_arming && st == pb::SUPERVISOR_STATE_DISARMED))
+      break;
+    if (g_interrupted) throw RpcFailure{"wait", grpc::Status(grpc::StatusCode::CANCELLED, "interrupted")};
+    if (std::chrono::steady_clock::now() > deadline)
+      throw RpcFailure{"wait", grpc::Status(grpc::StatusCode::DEADLINE_EXCEEDED, std::string("the rig stayed ") + state_name(st))};
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  if (s.state() == pb::SUPERVISOR_STATE_DISARMED)
+    throw RpcFailure{"Arm", grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
+                                         "arming fell back to disarmed (the self test failed: see shoulderctl faults)")};
   if (s.state() != pb::SUPERVISOR_STATE_ARMED)
     throw RpcFailure{"Arm", grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
                                          std::string("arming ended ") + state_name(s.state()) + " (latched " + s.latched_fault() + ")")};

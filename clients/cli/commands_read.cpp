@@ -81,8 +81,9 @@ int cmd_info(const Client& c, const Options& o) {
                 static_cast<long long>(a.skew_samples()), static_cast<long long>(a.peak_skew_samples()),
                 static_cast<long long>(a.start_gap_samples()), static_cast<unsigned long long>(a.slips()));
   }
-  std::printf("; %llu device restarts by a reset; fault injection %s\n",
-              static_cast<unsigned long long>(m.device_recoveries()), m.fault_injection() ? "available" : "not available");
+  std::printf("; %llu device restarts by a reset%s; fault injection %s\n",
+              static_cast<unsigned long long>(m.device_recoveries()), m.devices_restarting() ? " (one restarting now)" : "",
+              m.fault_injection() ? "available" : "not available");
   std::printf("feedback %s, controller %s, estimator %s, test RMSE %.3f / %.3f deg\n", m.feedback().c_str(),
               m.controller().c_str(), m.estimator_fitted() ? "fitted on this rig" : "NOT fitted on this rig (Calibrate)",
               m.estimator_test_rmse_phi_deg(), m.estimator_test_rmse_theta_deg());

@@ -284,7 +284,7 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
               "daqmx.channels." + name + ".slew_kV_per_s", d.channel[i].slew_kV_per_s,
               "must equal safety.channels." + name + ".slew_kV_per_s (" + std::to_string(c.channels[i].slew_kV_per_s) + ")");
     }
-    require(c.mocap.source != MocapSource::kQtm || !c.mocap.simulated_qtm, "mocap.qtm.simulated", "true",
+    require(c.mocap.source != MocapSource::kQtm || !c.mocap.simulated_qtm, "mocap.simulated_qtm.enabled", "true",
             "serves the simulated rig's cameras; backend daqmx needs a real QTM");
     // mocap.source defaults to sim: the simulated rig's cameras, which see a simulated arm. On the
     // real rig they see nothing, and arming on mocap latched mocap_lost with no word of why.

@@ -132,6 +132,11 @@ CommandResult Supervisor::arm(bool needs_estimator, bool estimator_loaded) {
     return CommandResult::refused("refused: arming needs state disarmed, not %s", to_string(state_).data());
   if (needs_estimator && !estimator_loaded)
     return CommandResult::refused("refused: self-sensing feedback is selected and no estimator is loaded");
+  // The last tick read the interlock open: say so now. Before, the arm was accepted and the self
+  // test's first tick fell back to Disarmed, which a client waiting for Armed saw only as a
+  // timeout (shoulderctl: 30 s, then "the rig stayed disarmed", exit 3: "no server").
+  if (active_.test(idx(FaultCode::kInterlockOpen)))
+    return CommandResult::refused("refused: the interlock is open (the door or the external e-stop loop); close it first");
   arming_good_ticks_ = 0;
   transition(SupervisorState::kArming, tick_, "arm requested");
   return CommandResult::accepted();
@@ -495,7 +500,10 @@ void Supervisor::run_checks(const PerChannel& request_kV, const TickInputs& in) 
   for (std::size_t c = 0; c < kNumChannels; ++c)
     if (persistent(idx(FaultCode::kAmplifierFault), static_cast<int>(c), in.amplifier_fault[c], 1))
       latch(FaultCode::kAmplifierFault, static_cast<int>(c), 1.0, 0.0, in);
-  if (persistent(idx(FaultCode::kInterlockOpen), -1, !in.interlock_closed, 1, hv))
+  // The interlock (a door, the external e-stop loop) latches wherever HV enable is on: Stopping
+  // too, whose ramp-down from 5.5 kV can last 275 ms. Before, only Armed and Running counted, and
+  // an interlock that opened during a ramp left HV enable on until the ramp ended.
+  if (persistent(idx(FaultCode::kInterlockOpen), -1, !in.interlock_closed, 1, hv || state_ == SupervisorState::kStopping))
     latch(FaultCode::kInterlockOpen, -1, 0.0, 0.0, in);
   // The request itself: evaluated in every state, so a reset is refused while the controller
   // keeps producing non-finite values.
@@ -578,9 +586,13 @@ OutputReport Supervisor::tick(const PerChannel& request_kV, const TickInputs& in
   // latches it. estop() and the watchdog drop it from their own threads before that.
   const bool hv_wanted = state_ == SupervisorState::kArmed || state_ == SupervisorState::kRunning ||
                          state_ == SupervisorState::kStopping;
-  if (hv_enable_ != nullptr && hv_wanted != hv_enable_on_) {
+  // A drop the line did not take (its device gone: an unplugged myDAQ) is retried every tick
+  // until it does. Before, the failed drop counted as done and was never tried again, so a device
+  // plugged back in kept HV enable high in Fault until a reset.
+  if (hv_enable_ != nullptr && (hv_wanted != hv_enable_on_ || hv_drop_unconfirmed_)) {
     const bool ok = hv_enable_->set(hv_wanted);
     hv_enable_on_ = hv_wanted && ok;
+    hv_drop_unconfirmed_ = !hv_wanted && !ok;
     if (!ok && hv_wanted) {  // the line cannot be raised: HV cannot act, and the driver is suspect
       latch(FaultCode::kDriverWrite, -1, 1.0, 0.0, in);
       rep = out_.apply(PerChannel{}, false);

@@ -49,6 +49,7 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
     a->set_start_gap_samples(backend.clock_alignment->start_gap_samples);
   }
   info->set_device_recoveries(rt_.device_recoveries());
+  info->set_devices_restarting(rt_.devices_restarting());
   info->set_time_scale(cfg.time_scale);
   info->set_estimator_loaded(true);
   info->set_estimator_test_rmse_phi_deg(m.test_rmse_phi_deg);

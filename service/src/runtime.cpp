@@ -34,7 +34,7 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   backend_->configure();
   if (!sim_) {
     require(cfg.time_scale == 1.0, "--time-scale", cfg.time_scale, "a hardware backend runs in real time only (1)");
-    require(!(cfg.mocap.source == rig::MocapSource::kQtm && cfg.mocap.simulated_qtm), "mocap.qtm.simulated", "true",
+    require(!(cfg.mocap.source == rig::MocapSource::kQtm && cfg.mocap.simulated_qtm), "mocap.simulated_qtm.enabled", "true",
             "the simulated QTM serves the simulated rig's cameras; with backend " + backend_->info().name + " use a real QTM");
     // The calibration above fitted the simulated model, not this rig: a placeholder until Calibrate.
     estimator_fitted_.store(false, std::memory_order_release);

@@ -113,6 +113,8 @@ void Runtime::execute(Command& c) {
           break;
         }
         pending_reset_ = &c;
+        reset_from_state_ = st;
+        reset_from_code_ = supervisor_->latched().code;
         recovery_.store(kRecoveryRequested, std::memory_order_release);
         recovery_.notify_one();
         return;
@@ -220,6 +222,9 @@ void Runtime::recovery_worker() {
     // The driver error that left the devices needing a restart, named in the event (the event log
     // is what an operator reads afterwards; the loop's fault code alone does not say which device).
     const std::string cause = backend_->last_error();
+    // The error that first needed the restart, kept across restarts that fail (their own error
+    // then becomes the last one, and the first was lost from the events).
+    if (recovery_cause_.empty()) recovery_cause_ = cause;
     spdlog::warn("reset: restarting the {} backend's devices (outputs at 0 V, HV enable off) after: {}", backend_name_,
                  cause.empty() ? "no error text" : cause);
     const bool ok = backend_->recover();
@@ -229,7 +234,9 @@ void Runtime::recovery_worker() {
     if (ok) recoveries_.fetch_add(1, std::memory_order_relaxed);
     if (ok) spdlog::info("reset: the {} backend restarted", backend_name_);
     else spdlog::error("reset: the {} backend did not restart: {}", backend_name_, err);
-    const std::string after = cause.empty() ? std::string() : " (after: " + cause + ")";
+    const std::string first = recovery_cause_ != cause && !recovery_cause_.empty() ? "; first: " + recovery_cause_ : "";
+    const std::string after = cause.empty() ? std::string() : " (after: " + cause + first + ")";
+    if (ok) recovery_cause_.clear();
     post_event(EventKind::kRecovery, ok ? "devices restarted for a reset" + after : "the devices did not restart: " + err + after);
     recovery_.store(ok ? kRecovered : kRecoveryFailed, std::memory_order_release);
   }
@@ -278,7 +285,16 @@ void Runtime::tick(std::uint32_t missed_periods) {
   if (pending_reset_ != nullptr && reset_settle_ticks_ > 0 && --reset_settle_ticks_ == 0) {
     Command& c = *pending_reset_;
     pending_reset_ = nullptr;
-    finish(c, supervisor_->reset(c.reason));  // on blocks the restarted devices delivered
+    // Regression (an outside test): an e-stop pressed while the devices restarted was cleared by
+    // this reset, which the operator had asked for the earlier fault. It stays latched now, and
+    // so does a fault that latched meanwhile; the operator resets it on its own.
+    if (supervisor_->state() != reset_from_state_ || supervisor_->latched().code != reset_from_code_)
+      finish(c, safety::CommandResult::refused(
+                    "refused: %s (%s) latched while the devices restarted for this reset; the devices are restarted, "
+                    "reset again to clear it",
+                    safety::to_string(supervisor_->state()).data(), safety::to_string(supervisor_->latched().code).data()));
+    else
+      finish(c, supervisor_->reset(c.reason));  // on blocks the restarted devices delivered
   }
   late_held_.store(supervisor_->timing_counters().late_ticks, std::memory_order_relaxed);
   wd_trips_at_rest_.store(supervisor_->timing_counters().watchdog_trips_at_rest, std::memory_order_relaxed);

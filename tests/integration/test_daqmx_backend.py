@@ -21,6 +21,7 @@ import math
 import pathlib
 import socket
 import subprocess
+import threading
 import time
 
 import grpc
@@ -294,13 +295,20 @@ def test_each_driver_error_latches_at_zero_volts_with_hv_off_and_a_reset_restart
         h.arm()
         rmse, n, r, summary, last = run_and_measure(s, pb, h, {"circle": pb.Circle(period_s=2, radius_mm=8)})
         assert summary.status == "completed" and last.state == pb.SUPERVISOR_STATE_ARMED, (summary, last.latched_fault)
-        events = []
+        events, faults = [], []
         try:
             for e in s.StreamEvents(pb.StreamEventsRequest(replay=True), timeout=2.0):
                 if e.kind == "recovery":
                     events.append(e.text)
+                if e.kind == "fault":
+                    faults.append(e.text)
         except grpc.RpcError:
             pass
+        # Each fault names its driver error where the operator reads it (regression: only a
+        # reset's recovery event did).
+        assert len(faults) >= len(DRIVER_ERRORS), faults
+        unnamed = [t for t in faults if "driver: " not in t or "DAQmx" not in t]
+        assert not unnamed, "fault events without their DAQmx error:\n" + "\n".join(unnamed)
         assert sum("restarted" in t for t in events) == len(DRIVER_ERRORS), events
         assert sum("did not restart" in t for t in events) == 1, events
         # Each names the driver error that made the restart necessary (regression: they did not).
@@ -327,6 +335,51 @@ def what_the_loop_did(s, pb, runs_dir):
 
 class AttemptFaulted(Exception):
     """An attempt ended in a latched fault; the message says what the loop did."""
+
+
+def test_an_estop_during_a_resets_device_restart_stays_latched(fake_rig, start_daemon, stubs, tmp_path):
+    """Regression (an outside test): a ResetFault after a DAQmx error restarts the devices first
+    (tens of ms on the fake, longer on USB), and an e-stop pressed meanwhile was cleared by that
+    reset, which the operator had asked for the earlier fault. The e-stop now stays latched, the
+    reset is refused saying why, and a second reset clears it."""
+    pb, _ = stubs
+    d = start_daemon(time_scale=1.0, args=["--config", str(fake_rig.config)], runs_dir=tmp_path / "runs")
+    s = stub_of(d, stubs)
+    wait_mocap(s, pb)
+    h = Holder(s, pb, "estop-during-restart")
+    try:
+        s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_MOCAP))
+        h.arm()
+        fake_rig.switches("overflow\n")
+        st = wait_state(s, pb, {pb.SUPERVISOR_STATE_FAULT}, timeout_s=10)
+        assert st.latched_fault == "daq_error", st.latched_fault
+        # The cause is gone, but the restart's first StartTask takes 2 s (the fake's start_delay):
+        # a window for the e-stop that does not depend on the host's speed.
+        fake_rig.switches("start_delay myDAQ1 400000\n")
+        answer = {}
+        t = threading.Thread(target=lambda: answer.update(r=code_of(lambda: s.ResetFault(
+            pb.ResetFaultRequest(lease_id=h.lease, reason="overflow cleared")))))
+        t.start()
+        # GetInfo says when the recovery thread owns the devices (no state is published then).
+        if not wait_for(lambda: s.GetInfo(pb.GetInfoRequest()).devices_restarting, 5.0):
+            t.join(timeout=10)
+            pytest.fail(f"the reset's device restart never started (the loop kept publishing states); the reset "
+                        f"answered {answer.get('r')}; {what_the_loop_did(s, pb, tmp_path / 'runs')}")
+        e = s.EStop(pb.EStopRequest(reason="the door opened during the restart"))
+        t.join(timeout=30)
+        assert not t.is_alive(), "ResetFault did not answer"
+        code, details = answer["r"]
+        assert code == grpc.StatusCode.FAILED_PRECONDITION and "estopped" in details and "restarted" in details, \
+            (code, details, e)
+        st = latest(s, pb)
+        assert st.state == pb.SUPERVISOR_STATE_ESTOPPED, f"the reset cleared the e-stop: state {st.state}, {st.latched_fault}"
+        assert fake_rig.lines()["hv_enable"] == 0
+        fake_rig.switches("")
+        s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="door closed, e-stop checked"))
+        st = wait_state(s, pb, {pb.SUPERVISOR_STATE_DISARMED})
+        assert st.state == pb.SUPERVISOR_STATE_DISARMED, (st.state, st.latched_fault)
+    finally:
+        h.close()
 
 
 def calibrate(s, pb, h, runs_dir):

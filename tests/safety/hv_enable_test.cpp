@@ -83,6 +83,51 @@ TEST(HvEnable, OnOnlyInArmedRunningAndStoppingAndDroppedByAFaultInItsTick) {
   EXPECT_EQ(r.hv.sets, sets) << "the line is driven on a change only";
 }
 
+// Regression (issue 12, an outside test on the fake): an interlock opening during Stopping (a
+// disarm's ramp-down, HV enable on) latched nothing; HV enable stayed on until the ramp ended.
+TEST(HvEnable, TheInterlockOpeningDuringTheRampDownLatchesAndDropsItInTheTick) {
+  Rig r;
+  ASSERT_TRUE(r.sup.arm(false, false).ok);
+  while (r.sup.state() == SupervisorState::kArming) r.tick();
+  ASSERT_TRUE(r.sup.start_running().ok);
+  for (int k = 0; k < 20; ++k) r.tick();
+  ASSERT_GT(r.sup.commanded_kV()[0], 0.5);
+  r.sup.stop();
+  r.tick();
+  ASSERT_EQ(r.sup.state(), SupervisorState::kStopping);
+  ASSERT_TRUE(r.hv.on());
+  auto in = r.healthy();
+  in.interlock_closed = false;
+  r.tick(in);
+  EXPECT_EQ(r.sup.latched().code, FaultCode::kInterlockOpen) << "state " << to_string(r.sup.state());
+  EXPECT_FALSE(r.hv.on()) << "the interlock opened during the ramp-down and HV enable stayed on";
+  EXPECT_EQ(r.sup.commanded_kV(), PerChannel{}) << "an open interlock is an immediate drop";
+}
+
+// Regression (issue 12, an outside test on the fake): a drop the line refused (its myDAQ
+// unplugged) counted as done; plugged back, HV enable stayed high in Fault until a reset.
+TEST(HvEnable, ADropTheLineRefusedIsRetriedUntilItTakes) {
+  Rig r;
+  ASSERT_TRUE(r.sup.arm(false, false).ok);
+  while (r.sup.state() == SupervisorState::kArming) r.tick();
+  ASSERT_TRUE(r.hv.on());
+  r.hv.fail = true;  // the device is gone
+  auto in = r.healthy();
+  in.interlock_closed = false;
+  r.tick(in);
+  ASSERT_EQ(r.sup.latched().code, FaultCode::kInterlockOpen);
+  ASSERT_TRUE(r.hv.on()) << "the fake took a drop it was told to refuse";
+  for (int k = 0; k < 3; ++k) r.tick();
+  const int sets = r.hv.sets;
+  r.hv.fail = false;  // plugged back
+  r.tick();
+  EXPECT_FALSE(r.hv.on()) << "latched in Fault, HV enable stayed high after its device came back";
+  EXPECT_GT(r.hv.sets, sets);
+  const int after = r.hv.sets;
+  for (int k = 0; k < 5; ++k) r.tick();
+  EXPECT_EQ(r.hv.sets, after) << "once it took, the line is driven on a change only again";
+}
+
 TEST(HvEnable, AnEStopDropsItAtOnceFromTheCallersThread) {
   Rig r;
   ASSERT_TRUE(r.sup.arm(false, false).ok);

@@ -85,6 +85,8 @@ TEST(SupervisorChecks, InterlockOpenFailsArmingAndFaultsArmedHv) {
   in.interlock_closed = false;
   r.tick(in);
   EXPECT_EQ(r.sup.state(), SupervisorState::kDisarmed);  // arming failed, nothing latched
+  EXPECT_FALSE(r.sup.arm(false, false).ok) << "Arm accepted while the last tick read the interlock open";
+  r.tick();  // closed again
   r.run();
   in = r.healthy();
   in.interlock_closed = false;

@@ -148,6 +148,23 @@ TEST(RigConfig, BackendDaqmxRefusesTheSimulatedCamerasAndThePaperConfigUsesAQtm)
   unlink(path);
   EXPECT_EQ(m.rfind("mocap.source = sim: the simulated cameras see the simulated rig", 0), 0u) << m;
   EXPECT_NE(m.find("needs mocap.source: qtm"), std::string::npos) << m;
+  // And the simulated QTM, named by its real key (the message named `mocap.qtm.simulated`, a key
+  // that does not exist: writing it gave "unknown key").
+  char path2[] = "/tmp/hasel-rig-XXXXXX.yaml";
+  const int fd2 = mkstemps(path2, 5);
+  ASSERT_GE(fd2, 0);
+  const std::string text2 =
+      std::string("extends: ") + HASEL_SOURCE_DIR + "/config/paper-rig-daqmx.yaml\nmocap: {simulated_qtm: {enabled: true}, qtm: {host: 127.0.0.1}}\n";
+  ASSERT_EQ(write(fd2, text2.data(), text2.size()), static_cast<ssize_t>(text2.size()));
+  close(fd2);
+  m = "no throw";
+  try {
+    hasel::rig::load_rig_config(path2);
+  } catch (const hasel::Error& e) {
+    m = e.what();
+  }
+  unlink(path2);
+  EXPECT_EQ(m.rfind("mocap.simulated_qtm.enabled = true: ", 0), 0u) << m;
 }
 
 // Issue 12: the generator-frequency referral was a shoulder-sim flag only; shoulderd could not

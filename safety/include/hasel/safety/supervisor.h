@@ -158,7 +158,7 @@ class Supervisor {
   void set_hv_enable(drivers::HvEnableOutput* hv) {
     hv_enable_ = hv;
     hv_enable_on_ = false;
-    if (hv_enable_ != nullptr) hv_enable_->set(false);
+    hv_drop_unconfirmed_ = hv_enable_ != nullptr && !hv_enable_->set(false);
   }
 
   /// One tick: checks, state machine, the output pipeline. Allocation-free, never throws.
@@ -211,6 +211,7 @@ class Supervisor {
   bool have_last_sample_ = false;
   drivers::HvEnableOutput* hv_enable_ = nullptr;
   bool hv_enable_on_ = false;  // what the loop last drove the line to
+  bool hv_drop_unconfirmed_ = false;  // the last drop failed: retried every tick until it takes
   std::uint64_t last_first_sample_ = 0;
   PerChannel lagged_cmd_kV_{};
   std::uint64_t tick_ = 0;

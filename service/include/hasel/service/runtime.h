@@ -250,6 +250,8 @@ class Runtime {
   double sensing_rate_Hz() const { return backend_->daq().sample_rate_Hz(); }
   /// Device restarts that resets performed (a hardware backend after a driver error).
   std::uint64_t device_recoveries() const { return recoveries_.load(std::memory_order_relaxed); }
+  /// A reset is restarting the backend's devices (the worker owns them; no state is published).
+  bool devices_restarting() const { return recovery_.load(std::memory_order_acquire) == kRecoveryRequested; }
   /// The simulated rig's extras (fault injection, lock-step) exist only on the simulated backend.
   bool simulated() const { return sim_ != nullptr; }
   /// False until the loaded estimator was fitted on this rig (always true on the simulated rig).
@@ -388,9 +390,14 @@ class Runtime {
   // is decided on the restarted devices.
   enum RecoveryState : int { kRecoveryIdle, kRecoveryRequested, kRecovered, kRecoveryFailed, kRecoveryStop };
   std::atomic<int> recovery_{kRecoveryIdle};
+  std::string recovery_cause_;              // the worker's: the driver error that first needed a restart
   std::array<char, 480> recovery_error_{};  // the worker's, published by the release store of recovery_
   Command* pending_reset_ = nullptr;        // the loop's
   int reset_settle_ticks_ = 0;              // the loop's
+  // The loop's: what the pending reset was asked to clear. An e-stop or a new fault during the
+  // restart is not what the operator reset, and must stay latched.
+  safety::SupervisorState reset_from_state_ = safety::SupervisorState::kFault;
+  safety::FaultCode reset_from_code_ = safety::FaultCode::kNone;
   static constexpr int kResetSettleTicks = 4;
   std::string backend_name_;  // backend_->info().name, kept: info() allocates
   bool daq_paced_ = false;
