@@ -276,6 +276,10 @@ void Runtime::tick(std::uint32_t missed_periods) {
     if (!commands_.pop(c)) break;
     execute(*c);
   }
+  // A reset just handed the devices to the recovery thread: this tick must not touch them either.
+  // Regression (a crash under load, hasel-loop in DaqmxAmplifiers::write): the tick that executed
+  // the reset went on to read and write the devices while the worker was clearing their tasks.
+  if (pending_reset_ != nullptr && reset_recovering()) return;
   loop_->tick(rec_);
   // A DAQ-paced loop waits in its read. A read that fails at once (an overflowed, removed or
   // invalid task: latched, 0 V, HV off) waits for nothing, and the loop spun at ~50k ticks/s on a

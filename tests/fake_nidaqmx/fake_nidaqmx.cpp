@@ -70,6 +70,8 @@ struct Switches {
   std::map<std::string, long long> skew;       ///< device -> acquired-counter offset, samples
   std::map<std::string, double> drift_ppm;     ///< device -> its sample clock's error, ppm (+ = fast)
   std::map<std::string, long long> start_delay;  ///< device -> its StartTask takes this many samples longer
+  long long clear_delay_ms = 0;  ///< each DAQmxClearTask of an AI task takes this long (a slow USB restart)
+  long long fail_delay_ms = 0;   ///< a read of an overflowed task takes this long to fail (the driver's own time)
 };
 
 // Where the fake's rig hangs in the simulated lab (the cameras' frame, z up): 1.2 m up, turned
@@ -133,6 +135,8 @@ class Fake {
   std::mutex mu;
 
   int32 fail(int32 code, const std::string& what) {
+    // A restart that fails (a device still unplugged) ends its window: what follows is no restart.
+    if (restarting_ && std::this_thread::get_id() == restart_tid_) restarting_ = false;
     thread_error_ = "fake NI-DAQmx: " + what + "\nStatus Code: " + std::to_string(code);
     return code;
   }
@@ -151,6 +155,7 @@ class Fake {
   /// The task behind a handle, or an error code (invalid task, removed device).
   int32 task(TaskHandle h, Task*& out, const char* op) {
     apply_control();
+    if (restarting_ && std::this_thread::get_id() != restart_tid_) ++calls_during_restart_;
     return lookup(h, out, op);
   }
   int32 lookup(TaskHandle h, Task*& out, const char* op) {
@@ -164,7 +169,22 @@ class Fake {
                                                  " cannot be accessed: it is no longer present in the system (task " + out->name + ")");
     return 0;
   }
-  int32 clear(TaskHandle h) {
+  int32 clear(TaskHandle h, std::unique_lock<std::mutex>& lock) {
+    apply_control();
+    // A restart window opens with the first AI task cleared and closes when the AI tasks all run
+    // again (start()). Any other thread's DAQmx call inside it is counted (calls_during_restart
+    // in the status file): the loop must leave the devices to the thread restarting them.
+    if (const auto f = tasks_.find(reinterpret_cast<std::uintptr_t>(h)); f != tasks_.end() && f->second.kind == Kind::kAI) {
+      if (!restarting_) {
+        restarting_ = true;
+        restart_tid_ = std::this_thread::get_id();
+      }
+      if (sw_.clear_delay_ms > 0) {
+        lock.unlock();
+        std::this_thread::sleep_for(std::chrono::milliseconds(sw_.clear_delay_ms));
+        lock.lock();
+      }
+    }
     const auto it = tasks_.find(reinterpret_cast<std::uintptr_t>(h));
     if (it == tasks_.end() || it->second.generation != generation_)
       return fail(kErrInvalidTask, "DAQmxClearTask: the task specified is invalid or does not exist");
@@ -200,6 +220,10 @@ class Fake {
     t->t0 = Clock::now();
     t->anchor_tau = t->anchor_k = 0.0;
     t->ppm = drift_of(*t, sw_);
+    if (restarting_ && t->kind == Kind::kAI && running_ai_tasks() == live_ai_tasks()) {
+      restarting_ = false;
+      write_status();
+    }
     return 0;
   }
   int32 stop(TaskHandle h) {
@@ -274,6 +298,12 @@ class Fake {
     const std::size_t m = t->chans.size();
     if (n <= 0 || static_cast<std::size_t>(n) * m > size) return fail(-200229, "DAQmxReadBinaryI16: the read buffer is too small");
     if (sw_.overflow) t->overflowed = true;
+    if (t->overflowed && sw_.fail_delay_ms > 0) {
+      lock.unlock();
+      std::this_thread::sleep_for(std::chrono::milliseconds(sw_.fail_delay_ms));
+      lock.lock();
+      if (const auto rc = lookup(h, t, "DAQmxReadBinaryI16")) return rc;
+    }
     if (t->overflowed)
       return fail(kErrSamplesNoLongerAvailable, "DAQmxReadBinaryI16: attempted to read samples that are no longer available; "
                                                 "the acquisition overwrote them (task " + t->name + ", read position " +
@@ -425,6 +455,11 @@ class Fake {
     return it == do_by_name_.end() ? -1 : (it->second ? 1 : 0);
   }
   double hv_kV(int ch) { return rig_.truth().hv_kV[static_cast<std::size_t>(ch)]; }
+  int live_ai_tasks() const {
+    int n = 0;
+    for (const auto& [id, t] : tasks_) n += t.kind == Kind::kAI && t.generation == generation_ ? 1 : 0;
+    return n;
+  }
   int running_ai_tasks() {
     int n = 0;
     for (const auto& [id, t] : tasks_) n += t.kind == Kind::kAI && t.running && t.generation == generation_ ? 1 : 0;
@@ -497,7 +532,8 @@ class Fake {
           << "interlock " << (interlock_read_open_ ? "open" : "closed") << "\n"
           << "interlock_open_at_read " << interlock_open_at_ << "\n"
           << "interlock_closed_at_read " << interlock_closed_at_ << "\n"
-          << "sample_rate_Hz " << first_rate_Hz() << "\n";
+          << "sample_rate_Hz " << first_rate_Hz() << "\n"
+          << "calls_during_restart " << calls_during_restart_ << "\n";
     }
     std::rename(tmp.c_str(), path);
   }
@@ -623,6 +659,16 @@ class Fake {
         else if (word == "stuck") s.stuck.insert(a);
         else if (word == "dc") s.dc_V[a] = std::atof(b.c_str());
         else if (word == "skew") s.skew[a] = std::atoll(b.c_str());
+        else if (word == "clear_delay_ms") {
+          const long long n = std::atoll(a.c_str());
+          if (n >= 0 && n <= 10'000) s.clear_delay_ms = n;
+          else std::fprintf(stderr, "fake NI-DAQmx: %s: clear_delay_ms %s: must be within 0..10000; ignored\n", path, a.c_str());
+        }
+        else if (word == "fail_delay_ms") {
+          const long long n = std::atoll(a.c_str());
+          if (n >= 0 && n <= 10'000) s.fail_delay_ms = n;
+          else std::fprintf(stderr, "fake NI-DAQmx: %s: fail_delay_ms %s: must be within 0..10000; ignored\n", path, a.c_str());
+        }
         else if (word == "start_delay") {
           const long long n = std::atoll(b.c_str());
           if (n >= 0 && n <= 10'000'000) s.start_delay[a] = n;
@@ -656,6 +702,9 @@ class Fake {
 
   std::tuple<bool, ino_t, off_t, long long> control_key_{};  ///< the control file as last read
   bool control_read_ = false;
+  bool restarting_ = false;              ///< a restart window (clear()): AI tasks cleared, not yet all running
+  std::thread::id restart_tid_;          ///< the thread restarting
+  long long calls_during_restart_ = 0;   ///< other threads' calls inside a restart window
   sim::SimRig rig_;
   hasel::safety::OutputStage stage_;
   hasel::drivers::SensingBlock block_;
@@ -697,7 +746,7 @@ Fake& fake() {
 FAKE_EXPORT int32 DAQmxCreateTask(const char taskName[], TaskHandle* taskHandle) { LOCKED; return fake().create_task(taskName, taskHandle); }
 FAKE_EXPORT int32 DAQmxStartTask(TaskHandle t) { LOCKED; return fake().start(t, lock); }
 FAKE_EXPORT int32 DAQmxStopTask(TaskHandle t) { LOCKED; return fake().stop(t); }
-FAKE_EXPORT int32 DAQmxClearTask(TaskHandle t) { LOCKED; return fake().clear(t); }
+FAKE_EXPORT int32 DAQmxClearTask(TaskHandle t) { LOCKED; return fake().clear(t, lock); }
 FAKE_EXPORT int32 DAQmxCreateAIVoltageChan(TaskHandle t, const char physicalChannel[], const char nameToAssignToChannel[],
                                            int32, float64, float64, int32, const char[]) {
   LOCKED;

@@ -39,6 +39,7 @@ class Daemon:
             raise RuntimeError("shoulderd did not print 'listening on'")
 
     def stop(self, sig=signal.SIGTERM, timeout=20):
+        self.stopped = True
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
         return self.proc.wait(timeout=timeout)
@@ -62,6 +63,12 @@ def start_daemon(request, tmp_path):
 
     yield start
     for d in started:
+        # A daemon that died on its own (a crash, an abort) says so, with its last words: a test
+        # that failed on "Connection reset by peer" otherwise tells nothing of why.
+        rc = d.proc.poll()
+        if rc is not None and rc != 0 and not getattr(d, "stopped", False):
+            tail = d.proc.stderr.read()[-4000:] if d.proc.stderr else ""
+            print(f"shoulderd exited by itself with {rc} (a negative value is the signal); the end of its log:\n{tail}")
         d.kill()
 
 

@@ -161,6 +161,18 @@ def run_and_measure(s, pb, h, request_kw):
     return rmse, n, r, summary, last
 
 
+def on_mocap(fake_rig, start_daemon, stubs, tmp_path, name):
+    """shoulderd on the fake rig in real time, its QTM streaming, a lease taken and mocap feedback
+    configured: (pb, stub, daemon, holder)."""
+    pb, _ = stubs
+    d = start_daemon(time_scale=1.0, args=["--config", str(fake_rig.config)], runs_dir=tmp_path / "runs")
+    s = stub_of(d, stubs)
+    wait_mocap(s, pb)
+    h = Holder(s, pb, name)
+    assert s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_MOCAP)).feedback == pb.FEEDBACK_MOCAP
+    return pb, s, d, h
+
+
 def test_shoulderd_on_the_fake_daqmx_rig_arms_on_mocap_and_the_interlock_drops_hv_enable_in_the_tick(
         fake_rig, start_daemon, stubs, tmp_path, request):
     pb, _ = stubs
@@ -251,13 +263,8 @@ def test_each_driver_error_latches_at_zero_volts_with_hv_off_and_a_reset_restart
     recovery restarts the tasks, and only on an explicit reset. Before the reset path restarted
     the tasks, a reset after an overflow or an invalid task was refused ("cause still present")
     for as long as shoulderd ran: the stopped tasks failed every read."""
-    pb, _ = stubs
-    d = start_daemon(time_scale=1.0, args=["--config", str(fake_rig.config)], runs_dir=tmp_path / "runs")
-    s = stub_of(d, stubs)
-    wait_mocap(s, pb)
-    h = Holder(s, pb, "recover")
+    pb, s, d, h = on_mocap(fake_rig, start_daemon, stubs, tmp_path, "recover")
     try:
-        assert s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_MOCAP)).feedback == pb.FEEDBACK_MOCAP
         for switch, fault in DRIVER_ERRORS:
             h.arm()
             assert fake_rig.lines()["hv_enable"] == 1, f"{switch}: Armed but the fake's HV enable line is off"
@@ -284,8 +291,14 @@ def test_each_driver_error_latches_at_zero_volts_with_hv_off_and_a_reset_restart
                     "myDAQ2" in details, (code, details)
                 assert latest(s, pb).latched_fault == fault
                 assert fake_rig.lines()["hv_enable"] == 0
-            fake_rig.switches("")
+            # The restart's task clears take 100 ms each (a slow USB restart), and a read of an
+            # overflowed task 20 ms to fail: the loop must leave the devices alone meanwhile. Regression: the tick that executed the reset went on to
+            # read and write them while the recovery thread cleared their tasks (a segfault in
+            # DaqmxAmplifiers::write under load).
+            fake_rig.switches("clear_delay_ms 100\nfail_delay_ms 20\n")
             r = s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason=f"{switch}: cleared on the fake"))
+            assert fake_rig.lines()["calls_during_restart"] == 0, \
+                f"{switch}: {fake_rig.lines()['calls_during_restart']:.0f} DAQmx calls from other threads while the devices restarted"
             st = wait_state(s, pb, {pb.SUPERVISOR_STATE_DISARMED})
             assert st.state == pb.SUPERVISOR_STATE_DISARMED and st.latched_fault == "none", \
                 f"{switch}: after the reset ({r}): state {st.state}, fault {st.latched_fault}"
@@ -342,13 +355,8 @@ def test_an_estop_during_a_resets_device_restart_stays_latched(fake_rig, start_d
     (tens of ms on the fake, longer on USB), and an e-stop pressed meanwhile was cleared by that
     reset, which the operator had asked for the earlier fault. The e-stop now stays latched, the
     reset is refused saying why, and a second reset clears it."""
-    pb, _ = stubs
-    d = start_daemon(time_scale=1.0, args=["--config", str(fake_rig.config)], runs_dir=tmp_path / "runs")
-    s = stub_of(d, stubs)
-    wait_mocap(s, pb)
-    h = Holder(s, pb, "estop-during-restart")
+    pb, s, d, h = on_mocap(fake_rig, start_daemon, stubs, tmp_path, "estop-during-restart")
     try:
-        s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_MOCAP))
         h.arm()
         fake_rig.switches("overflow\n")
         st = wait_state(s, pb, {pb.SUPERVISOR_STATE_FAULT}, timeout_s=10)

@@ -129,41 +129,34 @@ TEST(RigConfig, AFractionalCountIsRefusedNotTruncated) {
 // Regression (issue 12, an outside test): the paper's daqmx config had no mocap section, so
 // mocap.source took its default, the simulated rig's cameras, which see no real arm: arming on
 // mocap feedback latched mocap_lost with nothing saying why. Now refused at start, naming the key.
-TEST(RigConfig, BackendDaqmxRefusesTheSimulatedCamerasAndThePaperConfigUsesAQtm) {
-  const auto paper = hasel::rig::load_rig_config(HASEL_SOURCE_DIR "/config/paper-rig-daqmx.yaml");
-  EXPECT_EQ(paper.mocap.source, hasel::rig::MocapSource::kQtm);
-  EXPECT_FALSE(paper.mocap.simulated_qtm);
+/// The error loading config/paper-rig-daqmx.yaml extended by `extra` gives ("no throw" if none).
+std::string paper_daqmx_with(const std::string& extra) {
   char path[] = "/tmp/hasel-rig-XXXXXX.yaml";
   const int fd = mkstemps(path, 5);
-  ASSERT_GE(fd, 0);
-  const std::string text = std::string("extends: ") + HASEL_SOURCE_DIR + "/config/paper-rig-daqmx.yaml\nmocap: {source: sim}\n";
-  ASSERT_EQ(write(fd, text.data(), text.size()), static_cast<ssize_t>(text.size()));
+  if (fd < 0) return "mkstemps failed";
+  const std::string text = std::string("extends: ") + HASEL_SOURCE_DIR + "/config/paper-rig-daqmx.yaml\n" + extra + "\n";
+  const bool written = write(fd, text.data(), text.size()) == static_cast<ssize_t>(text.size());
   close(fd);
-  std::string m = "no throw";
+  std::string m = written ? "no throw" : "write failed";
   try {
-    hasel::rig::load_rig_config(path);
+    if (written) hasel::rig::load_rig_config(path);
   } catch (const hasel::Error& e) {
     m = e.what();
   }
   unlink(path);
+  return m;
+}
+
+TEST(RigConfig, BackendDaqmxRefusesTheSimulatedCamerasAndThePaperConfigUsesAQtm) {
+  const auto paper = hasel::rig::load_rig_config(HASEL_SOURCE_DIR "/config/paper-rig-daqmx.yaml");
+  EXPECT_EQ(paper.mocap.source, hasel::rig::MocapSource::kQtm);
+  EXPECT_FALSE(paper.mocap.simulated_qtm);
+  std::string m = paper_daqmx_with("mocap: {source: sim}");
   EXPECT_EQ(m.rfind("mocap.source = sim: the simulated cameras see the simulated rig", 0), 0u) << m;
   EXPECT_NE(m.find("needs mocap.source: qtm"), std::string::npos) << m;
   // And the simulated QTM, named by its real key (the message named `mocap.qtm.simulated`, a key
   // that does not exist: writing it gave "unknown key").
-  char path2[] = "/tmp/hasel-rig-XXXXXX.yaml";
-  const int fd2 = mkstemps(path2, 5);
-  ASSERT_GE(fd2, 0);
-  const std::string text2 =
-      std::string("extends: ") + HASEL_SOURCE_DIR + "/config/paper-rig-daqmx.yaml\nmocap: {simulated_qtm: {enabled: true}, qtm: {host: 127.0.0.1}}\n";
-  ASSERT_EQ(write(fd2, text2.data(), text2.size()), static_cast<ssize_t>(text2.size()));
-  close(fd2);
-  m = "no throw";
-  try {
-    hasel::rig::load_rig_config(path2);
-  } catch (const hasel::Error& e) {
-    m = e.what();
-  }
-  unlink(path2);
+  m = paper_daqmx_with("mocap: {simulated_qtm: {enabled: true}, qtm: {host: 127.0.0.1}}");
   EXPECT_EQ(m.rfind("mocap.simulated_qtm.enabled = true: ", 0), 0u) << m;
 }
 
