@@ -34,14 +34,28 @@ hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cp
   safety/motion_envelope_test.cpp safety/limit_cycle_test.cpp safety/estimator_rest_test.cpp safety/timing_budget_test.cpp
   safety/hv_enable_test.cpp)
 
-# shoulderd end to end over gRPC on loopback (pytest, Debian's python3-grpcio). The daqmx backend's
-# file runs on its own below (label hardware).
-add_test(NAME integration.shoulderd
-  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration
-          --ignore=${CMAKE_CURRENT_SOURCE_DIR}/integration/test_daqmx_backend.py
-          --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>)
-set_tests_properties(integration.shoulderd PROPERTIES LABELS integration TIMEOUT 600 RUN_SERIAL TRUE
-  ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/clients/python:${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
+# shoulderd end to end over gRPC on loopback (pytest, Debian's python3-grpcio), in two halves that
+# ctest runs side by side (-j2): one pytest process of every file was the suite's critical path
+# (5.6 of its 8.6 minutes, the other core mostly idle). The halves tolerate each other as they
+# tolerate two busy processes (docs/PERFORMANCE.md): every daemon has its own port (0), runs dir
+# and temp files. The daqmx backend's file runs on its own below (label hardware).
+set(HASEL_INTEGRATION_A test_shoulderd.py test_qtm.py test_load.py test_startup.py test_runs.py)
+set(HASEL_INTEGRATION_B test_api.py test_cli.py test_hostile.py test_python_client.py test_security.py
+  test_semantics.py test_envelope.py)
+foreach(half A B)
+  list(TRANSFORM HASEL_INTEGRATION_${half} PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/integration/ OUTPUT_VARIABLE files)
+  add_test(NAME integration.shoulderd_${half}
+    COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${files}
+            --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>)
+  set_tests_properties(integration.shoulderd_${half} PROPERTIES LABELS integration TIMEOUT 600
+    ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/clients/python:${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
+endforeach()
+# Every test file is in one half (a new one left out would never run).
+file(GLOB hasel_integration_files RELATIVE ${CMAKE_CURRENT_SOURCE_DIR}/integration ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_*.py)
+list(REMOVE_ITEM hasel_integration_files ${HASEL_INTEGRATION_A} ${HASEL_INTEGRATION_B} test_daqmx_backend.py)
+if(hasel_integration_files)
+  message(FATAL_ERROR "tests/integration: ${hasel_integration_files} in neither half of integration.shoulderd (tests/CMakeLists.txt)")
+endif()
 
 set(HASEL_TEST_LIBS hasel::service)
 hasel_test(service_unit_tests unit unit/auth_test.cpp unit/recorder_test.cpp unit/request_limits_test.cpp
@@ -94,5 +108,5 @@ add_test(NAME hardware.shoulderd_daqmx
   COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_daqmx_backend.py
           --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>
           --fake-nidaqmx $<TARGET_FILE:fake_nidaqmx>)
-set_tests_properties(hardware.shoulderd_daqmx PROPERTIES LABELS hardware TIMEOUT 400 RUN_SERIAL TRUE
+set_tests_properties(hardware.shoulderd_daqmx PROPERTIES LABELS hardware TIMEOUT 400
   ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/clients/python:${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
