@@ -189,7 +189,7 @@ grpc::ServerUnaryReactor* ShoulderService::InjectFault(CallbackServerContext* ct
   if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
-  if (!rt_.simulated())
+  if (!rt_.fault_injection())
     return done(ctx, grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
                                   "InjectFault: fault injection exists only on the simulated rig (backend " +
                                       rt_.backend_info().name + "); the hardware's faults are real"));

@@ -25,7 +25,7 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
     di->set_description(d.description);
   }
   info->set_daq_paced(backend.pacing == drivers::LoopPacing::kDaqClock);
-  info->set_fault_injection(rt_.simulated());
+  info->set_fault_injection(rt_.fault_injection());
   info->set_estimator_fitted(rt_.estimator_fitted_on_this_rig());
   for (std::size_t i = 0; i < kNumChannels; ++i) {
     auto* ch = info->add_channels();

@@ -168,8 +168,8 @@ int main(int argc, char** argv) {
     std::unique_ptr<hasel::drivers::RigBackend> backend;
     if (rc.backend == hasel::rig::Backend::kDaqmx) {
       backend = std::make_unique<hasel::drivers::daqmx::DaqmxBackend>(*rc.daqmx);
-      spdlog::info("backend daqmx: library '{}'; calibrating the simulated model as a placeholder estimator "
-                   "(self-sensing is refused until Calibrate has fitted this rig)", rc.daqmx->library);
+      spdlog::info("backend daqmx: library '{}'; a nominal start-up model (self-sensing is refused until Calibrate "
+                   "has fitted this rig)", rc.daqmx->library);
     } else {
       spdlog::info("backend sim: calibrating the simulated rig in virtual time");
     }

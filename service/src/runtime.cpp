@@ -21,47 +21,27 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
     : cfg_(cfg), backend_(std::move(backend)) {
   require(cfg.deadman_s >= 0.02 && cfg.deadman_s <= 60.0, "deadman_s", cfg.deadman_s, "must be in [0.02, 60] s");
   const auto& p = cfg.protocol;
-  // The simulated rig is calibrated in virtual time before it goes real-time: the estimator, the
-  // inverse actuator model and the sensing expectation (experiments::run_calibration). Calibrate
-  // over the API refits all three on the live loop.
-  cal_ = std::make_unique<experiments::CalibrationResult>(experiments::run_calibration(p));
-  model_ = std::make_unique<experiments::LiveCalibrationFit>(
-      experiments::LiveCalibrationFit{cal_->lockin_model, cal_->inverse, cal_->expectation});
-  auto params = p.rig;
-  params.run_stream = 1000;
-  if (!backend_) backend_ = std::make_unique<drivers::sim::SimBackend>(params);
-  sim_ = dynamic_cast<drivers::sim::SimBackend*>(backend_.get());
+  // The backend's extras (backend_extras.h): the simulated rig, built here when no backend is
+  // given, has a simulator's; a hardware backend refuses what only a simulator can do.
+  BackendExtrasConfig xc;
+  xc.params = p.rig;
+  xc.params.run_stream = 1000;
+  xc.time_scale = cfg.time_scale;
+  xc.mocap = cfg.mocap;
+  extras_ = make_backend_extras(backend_, xc);
   backend_->configure();
-  if (!sim_) {
-    require(cfg.time_scale == 1.0, "--time-scale", cfg.time_scale, "a hardware backend runs in real time only (1)");
-    require(!(cfg.mocap.source == rig::MocapSource::kQtm && cfg.mocap.simulated_qtm), "mocap.simulated_qtm.enabled", "true",
-            "the simulated QTM serves the simulated rig's cameras; with backend " + backend_->info().name + " use a real QTM");
-    // The calibration above fitted the simulated model, not this rig: a placeholder until Calibrate.
-    estimator_fitted_.store(false, std::memory_order_release);
-  }
+  // The model the loop starts with: on the simulated rig, its calibration in virtual time; on
+  // hardware a nominal placeholder until Calibrate fits this rig. Calibrate over the API refits
+  // the estimator, the inverse model and the sensing expectation on the live loop.
+  auto startup = extras_->startup_model(p);
+  model_ = std::move(startup.fit);
+  estimator_fitted_.store(startup.fitted_on_this_rig, std::memory_order_release);
+  spdlog::info("start-up model: {}", startup.provenance);
   if (!backend_->activate()) throw IoError("backend " + backend_->info().name + ": cannot start: " + backend_->last_error());
   drivers::MotionCapture* mocap = &backend_->mocap();
   if (cfg.mocap.source == rig::MocapSource::kQtm) {
-    auto q = cfg.mocap.qtm;
-    if (cfg.mocap.simulated_qtm) {
-      // The simulated rig's cameras as a QTM on loopback: they report in the simulated lab's frame,
-      // at their own rate and latency, untracked during an injected mocap loss.
-      drivers::sim::SimQtmCamerasConfig k;
-      k.server.base_port = q.base_port;
-      k.server.body_name = q.body;
-      k.server.rate_Hz = params.mocap.rate_Hz;
-      k.R_MR = cfg.mocap.sim_R_MR;
-      k.p_MR_mm = cfg.mocap.sim_p_MR_mm;
-      cameras_ = std::make_unique<drivers::sim::SimQtmCameras>(k);
-      cameras_->start();  // throws IoError when the ports are taken
-      q.base_port = static_cast<std::uint16_t>(q.big_endian ? cameras_->server().big_endian_port() - 2
-                                                            : cameras_->server().little_endian_port() - 1);
-    }
-    // Every camera frame is streamed (AllFrames, or a rate at or above the cameras'): only then is
-    // the newest offered frame one the client must receive, which lock-step waits for.
-    lockstep_ = cameras_ && cfg.time_scale > 1.0 && (q.all_frames || q.rate_Hz >= params.mocap.rate_Hz);
     qtm_ = std::make_unique<drivers::qtm::QtmClient>(
-        q, [this] { return std::chrono::nanoseconds(rig_now_ns_.load(std::memory_order_acquire)); });
+        extras_->prepare_qtm(cfg.mocap), [this] { return std::chrono::nanoseconds(rig_now_ns_.load(std::memory_order_acquire)); });
     mocap = qtm_.get();
   }
   // The safety chain on the backend's devices (rig::RigAssembly: the one wiring), with mocap from
@@ -78,8 +58,9 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   watchdog_ = assembly_->watchdog();
   supervisor_ = &assembly_->supervisor();
   loop_ = &assembly_->loop();
-  // The sensing-model check compares each channel with what this rig's calibration expects.
-  if (sim_) supervisor_->set_sensing_expectation(&model_->expectation);
+  // The sensing-model check compares each channel with what this rig's calibration expects: not
+  // with a nominal model's expectation, which would fault a healthy rig that differs from it.
+  if (startup.fitted_on_this_rig) supervisor_->set_sensing_expectation(&model_->expectation);
   // The live front end is the one the boot calibration fitted on (p.lockin: rig.sensing's
   // referral; before, LockInConfig{} here ignored it). Its carrier tracker starts from, and holds
   // to, the backend's nominal excitation frequency (the config's), and the referral refers to it.
@@ -169,7 +150,7 @@ MocapStatus Runtime::mocap_status() const {
   m.transport = q.udp ? "udp" : "tcp";
   m.port = q.port();
   m.connected = qtm_->connected();
-  m.lockstep_waits = lockstep_waits_.load(std::memory_order_relaxed);
+  m.lockstep_waits = extras_->lockstep_waits();
   m.stats = qtm_->stats();
   return m;
 }
@@ -304,17 +285,15 @@ void Runtime::stop() {
   watchdog_->stop();
   backend_->deactivate();  // outputs at 0 V, HV enable off, acquisition stopped
   if (qtm_) qtm_->stop();
-  if (cameras_) cameras_->stop();
+  extras_->stop();  // the simulated QTM's cameras
   recorder_->stop();  // writes out what is queued; an open run ends "interrupted"
   log_thread_running_ = false;
   if (log_thread_.joinable()) log_thread_.join();
 }
 
 std::chrono::nanoseconds Runtime::rig_time() const {
-  // The simulated plant's own clock; on hardware the loop's ticks, one DAQ block each: the DAQ's
-  // sample clock, which paces the loop.
-  if (sim_) return sim_->rig().now();
-  return std::chrono::nanoseconds(static_cast<std::int64_t>(static_cast<double>(rec_.tick + 1) * cfg_.protocol.loop.tick_s * 1e9));
+  // The simulated plant's own clock; on hardware the loop's ticks (the DAQ's sample clock).
+  return extras_->rig_time(rec_.tick, cfg_.protocol.loop.tick_s);
 }
 
 EulerAngles Runtime::current_pose() const {

@@ -110,7 +110,7 @@ void Runtime::on_logged(const safety::LoggedEntry& le) {
     e.text = std::string(safety::to_string(le.code)) + (le.immediate ? " (immediate)" : " (ramp)");
     // A hardware backend's driver error is behind the fault: name it here, where the operator
     // reads the fault (before, DAQmx's text showed only in a reset's recovery event).
-    if (!sim_ && backend_->needs_recovery())
+    if (backend_->needs_recovery())
       if (const auto why = backend_->last_error(); !why.empty()) e.text += "; driver: " + why;
   } else {
     e.text = le.text;

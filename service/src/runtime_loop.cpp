@@ -160,12 +160,7 @@ void Runtime::execute(Command& c) {
       r = supervisor_->set_limits(c.channel, c.limits);
       break;
     case CommandKind::kInjectFault:
-      if (!sim_) {  // the service refuses it first; a last line
-        r = safety::CommandResult::refused("refused: fault injection exists only on the simulated rig");
-        break;
-      }
-      if (c.clear_faults) sim_->rig().clear_faults();
-      sim_->rig().swap_fault_script(c.script, c.fired);  // built off the loop; the old one leaves with c
+      r = extras_->inject(c.script, c.fired, c.clear_faults);  // the old script leaves with c
       break;
   }
   finish(c, r);
@@ -243,27 +238,9 @@ void Runtime::recovery_worker() {
 }
 
 void Runtime::tick(std::uint32_t missed_periods) {
-  if (lockstep_ && cameras_->last_offered() != 0 && qtm_->connected()) {
-    // Co-simulation under --time-scale: the simulated QTM's frames cross real sockets and threads
-    // in wall time, and at x20 a 5 ms host stall of those threads would be 100 ms of rig time, a
-    // mocap loss that models nothing. So the simulated rig waits for the frames it has handed out:
-    // this tick's slot passes without a tick (plant, loop and supervisor all pause together, as in
-    // a loop stall under --time-scale) until the client has the newest one. Never a wait: at most
-    // kMaxLockstepSkips slots in a row, then the loop goes on and a real loss ages as it should.
-    // A client that stays behind that long (a frozen stream) is left behind: no more waiting
-    // until it has caught up, so the rig never crawls at one tick per kMaxLockstepSkips.
-    drivers::MocapFrame f;
-    const bool caught_up = qtm_->latest(f) && f.frame_number >= cameras_->last_offered();
-    if (caught_up) lockstep_given_up_ = false;
-    if (!caught_up && !lockstep_given_up_) {
-      if (++lockstep_skips_ < kMaxLockstepSkips) {
-        lockstep_waits_.fetch_add(1, std::memory_order_relaxed);
-        return;
-      }
-      lockstep_given_up_ = true;
-    }
-  }
-  lockstep_skips_ = 0;
+  // Lock-step with the simulated QTM under --time-scale: this slot passes without a tick
+  // (backend_extras.cpp, SimExtras::hold_tick).
+  if (extras_->hold_tick(qtm_.get())) return;
   if (pending_reset_ != nullptr && reset_recovering()) return;
   const auto started = std::chrono::steady_clock::now();
   // A deadline is physical only in real time. The simulated rig's plant advances inside the tick,
@@ -303,12 +280,7 @@ void Runtime::tick(std::uint32_t missed_periods) {
   late_held_.store(supervisor_->timing_counters().late_ticks, std::memory_order_relaxed);
   wd_trips_at_rest_.store(supervisor_->timing_counters().watchdog_trips_at_rest, std::memory_order_relaxed);
   rig_now_ns_.store(rig_time().count(), std::memory_order_release);  // the QTM client's clock
-  // The cameras' frames of this block go out over the RT protocol as captured (wait-free: a queue
-  // and an eventfd write), and the loop reads them back through qtm_ on a later tick. The
-  // hand-over (to the end of this tick, then the network, then the next tick's read) is the
-  // camera-to-client latency here: 5-10 ms at 200 Hz, where the in-process path models 4 ms plus
-  // the wait for the next tick (docs/MOCAP.md).
-  if (cameras_) cameras_->offer_captures(sim_->rig());  // simulated QTM: the simulated rig only
+  extras_->after_tick();  // the simulated QTM: this block's camera frames go out
   if (supervisor_->state() == safety::SupervisorState::kRunning && trajectory_ && rec_.t_s >= trajectory_->duration_s())
     supervisor_->finish_running();
 

@@ -24,16 +24,15 @@
 #include <thread>
 
 #include "hasel/drivers/qtm/qtm_client.h"
-#include "hasel/drivers/sim/sim_qtm_cameras.h"
 #include "hasel/drivers/rig_backend.h"
-#include "hasel/drivers/sim/sim_backend.h"
-#include "hasel/drivers/sim/sim_rig.h"
+#include "hasel/drivers/sim/fault_script.h"
 #include "hasel/experiments/protocol.h"
 #include "hasel/rig/realtime_runner.h"
 #include "hasel/rig/rig_assembly.h"
 #include "hasel/common/seqlock.h"
 #include "hasel/common/wake_signal.h"
 #include "hasel/safety/fault_log.h"
+#include "hasel/service/backend_extras.h"
 #include "hasel/service/recorder.h"
 
 namespace hasel::service {
@@ -252,8 +251,8 @@ class Runtime {
   std::uint64_t device_recoveries() const { return recoveries_.load(std::memory_order_relaxed); }
   /// A reset is restarting the backend's devices (the worker owns them; no state is published).
   bool devices_restarting() const { return recovery_.load(std::memory_order_acquire) == kRecoveryRequested; }
-  /// The simulated rig's extras (fault injection, lock-step) exist only on the simulated backend.
-  bool simulated() const { return sim_ != nullptr; }
+  /// Fault scripts (InjectFault) reach the rig: the simulated backend only.
+  bool fault_injection() const { return extras_->fault_injection(); }
   /// False until the loaded estimator was fitted on this rig (always true on the simulated rig).
   bool estimator_fitted_on_this_rig() const { return estimator_fitted_.load(std::memory_order_acquire); }
   /// The supervisor's graded-timing counters, as of the last tick (any thread).
@@ -312,22 +311,16 @@ class Runtime {
   void on_logged(const safety::LoggedEntry& le);  // the log thread's: a safety-log entry as an event
 
   RuntimeConfig cfg_;
-  std::unique_ptr<experiments::CalibrationResult> cal_;
   std::unique_ptr<drivers::RigBackend> backend_;
-  drivers::sim::SimBackend* sim_ = nullptr;  // backend_ when it is the simulated rig
+  std::unique_ptr<BackendExtras> extras_;  // after backend_: it refers to the backend
   std::atomic<bool> estimator_fitted_{true};
   std::chrono::nanoseconds rig_time() const;  // the loop's: the plant's clock, or ticks x period
-  // mocap.source qtm: the loop reads qtm_; with simulated_qtm, cameras_ serves the rig's cameras to
-  // it. qtm_ stamps frames in the rig's clock (the DAQ's), which the loop publishes here.
+  // mocap.source qtm: the loop reads qtm_ (with simulated_qtm, from the simulated rig's cameras,
+  // which extras_ serves). qtm_ stamps frames in the rig's clock (the DAQ's), which the loop
+  // publishes here.
   std::atomic<std::int64_t> rig_now_ns_{0};
-  std::unique_ptr<drivers::sim::SimQtmCameras> cameras_;
   std::unique_ptr<drivers::qtm::QtmClient> qtm_;
   bool qtm_was_connected_ = false;  // the log thread's, for the connect/lost events
-  bool lockstep_ = false;                 // simulated QTM under --time-scale: wait for frames in flight
-  int lockstep_skips_ = 0;                // the loop's: slots skipped in a row
-  bool lockstep_given_up_ = false;        // the loop's: the client fell behind for good; until it catches up
-  static constexpr int kMaxLockstepSkips = 200;  // x20: 50 ms of wall time
-  std::atomic<std::uint64_t> lockstep_waits_{0};
   std::atomic<std::uint64_t> late_held_{0}, wd_trips_at_rest_{0};  // the supervisor's, published per tick
   std::unique_ptr<rig::RigAssembly> assembly_;  // the watchdog, the supervisor and the loop, wired
   safety::Watchdog* watchdog_ = nullptr;
