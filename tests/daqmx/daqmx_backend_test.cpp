@@ -286,6 +286,28 @@ TEST_F(DaqmxBackendTest, AMissingPhysicalChannelNamesItsKeyAndTheDriversText) {
   EXPECT_EQ(running_ai_tasks(), 0);
 }
 
+TEST_F(DaqmxBackendTest, ADigitalLineTheDeviceDoesNotHaveNamesItsKey) {
+  // Regression (an outside test): the fake took port0/line9 and port1/line0 (a myDAQ has
+  // port0/line0-7), read the interlock from them, and shoulderd came up; DAQmx refuses them.
+  for (const char* line : {"myDAQ1/port0/line9", "myDAQ1/port1/line0"}) {
+    for (const bool interlock : {true, false}) {
+      auto c = cfg;
+      (interlock ? c.interlock.line : c.hv_enable.line) = line;
+      DaqmxBackend b(c);
+      const std::string key = interlock ? "daqmx.interlock.line = " : "daqmx.hv_enable.line = ";
+      try {
+        b.configure();
+        ADD_FAILURE() << "configure() accepted " << key << line;
+      } catch (const IoError& e) {
+        const std::string m = e.what();
+        EXPECT_EQ(m.rfind(key + line + ": DAQmxCreateD", 0), 0u) << m;
+        EXPECT_NE(m.find("does not exist"), std::string::npos) << m;
+      }
+      EXPECT_EQ(running_ai_tasks(), 0);
+    }
+  }
+}
+
 TEST_F(DaqmxBackendTest, InfoReportsTheBackendDevicesAndAmplifiers) {
   DaqmxBackend b(cfg);
   b.configure();

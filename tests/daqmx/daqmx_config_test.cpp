@@ -83,6 +83,17 @@ TEST(DaqmxConfig, BadValuesNameTheirKeys) {
   EXPECT_EQ(refusal("rig: {}\n").rfind("daqmx = (missing)", 0), 0u);
 }
 
+TEST(DaqmxConfig, ADigitalLineMustBeNamedAsOne) {
+  // Regression (an outside test): an AI-style or port-less name reached DAQmxCreateDIChan.
+  for (const char* bad : {"myDAQ1/line0", "myDAQ1/prt0/line0", "myDAQ1/port0", "myDAQ1/port0/line", "myDAQ1/port0/line0x"}) {
+    const auto e = refusal(edited("line: myDAQ1/port0/line0", std::string("line: ") + bad));
+    EXPECT_EQ(e.rfind(std::string("daqmx.interlock.line = ") + bad + ": must be a digital line DEVICE/portN/lineM", 0), 0u) << e;
+    const auto h = refusal(edited("line: myDAQ1/port0/line1", std::string("line: ") + bad));
+    EXPECT_EQ(h.rfind(std::string("daqmx.hv_enable.line = ") + bad + ": must be a digital line", 0), 0u) << h;
+  }
+  EXPECT_EQ(refusal(edited("line: myDAQ1/port0/line1", "line: myDAQ2/port1/line3")), "");
+}
+
 TEST(DaqmxConfig, TheSlipBoundIsParsedAndMustLieBelowTheSkewFault) {
   EXPECT_EQ(parse_daqmx_config_text(paper_rig_text()).slip_skew_samples, 2);
   EXPECT_EQ(parse_daqmx_config_text(edited("slip_skew_samples: 2", "slip_skew_samples: 5")).slip_skew_samples, 5);

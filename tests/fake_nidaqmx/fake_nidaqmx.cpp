@@ -256,6 +256,14 @@ class Fake {
       if (c.sim_channel >= static_cast<int>(hasel::kNumChannels))
         return fail(kErrPhysicalChanDoesNotExist, std::string(op) + ": " + p + " is not wired to the simulated rig");
     }
+    if (kind == Kind::kDI || kind == Kind::kDO) {
+      // A myDAQ's DIO: port0/line0 to port0/line7. Before, the fake took any name (port0/line9,
+      // port1/line0) and read the interlock from it, where DAQmx refuses the channel.
+      const std::string tail = p.substr(dev.size() + 1);
+      if (tail.size() != 11 || tail.rfind("port0/line", 0) != 0 || tail[10] < '0' || tail[10] > '7')
+        return fail(kErrPhysicalChanDoesNotExist, std::string(op) + ": physical channel " + p +
+                                                      " does not exist (a myDAQ has port0/line0 to port0/line7)");
+    }
     if (t->kind != Kind::kNone && t->kind != kind) return fail(-200559, std::string(op) + ": a task holds one kind of channel");
     t->kind = kind;
     t->chans.push_back(c);

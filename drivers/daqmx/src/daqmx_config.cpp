@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <regex>
 #include <set>
 #include <string_view>
 
@@ -43,6 +44,16 @@ void physical_name(const std::string& v, const std::string& path, std::string_vi
           "must be a physical channel DEVICE/" + std::string(kind) + " (e.g. myDAQ1/" + std::string(kind) + ")");
   require(v.find(':') == std::string::npos && v.find(',') == std::string::npos, path, v,
           "must name one line, not a range or a list");
+}
+
+/// A digital line as DAQmx names it, DEVICE/portN/lineM: an AI or AO name, a typo in "port" or a
+/// missing port reached DAQmxCreateDIChan and failed there, or (on a lenient driver) read a line
+/// that nothing is wired to.
+void digital_line(const std::string& v, const std::string& path) {
+  const auto tail = v.substr(v.find('/', v.front() == '/' ? 1 : 0) + 1);
+  static const std::regex kLine(R"(port[0-9]+/line[0-9]+)");
+  const bool ok = std::regex_match(tail, kLine);
+  require(ok, path, v, "must be a digital line DEVICE/portN/lineM (e.g. myDAQ1/port0/line0)");
 }
 
 }  // namespace
@@ -148,6 +159,8 @@ DaqmxConfig parse_daqmx_config(const YAML::Node& n) {
   c.hv_enable = line(n["hv_enable"], p + ".hv_enable", "on_level", c.hv_enable);
   physical_name(c.interlock.line, p + ".interlock.line", "port0/line0");
   physical_name(c.hv_enable.line, p + ".hv_enable.line", "port0/line1");
+  digital_line(c.interlock.line, p + ".interlock.line");
+  digital_line(c.hv_enable.line, p + ".hv_enable.line");
 
   const auto chans = n["channels"];
   if (!chans) throw InvalidArgument(field_message(p + ".channels", "(missing)", "every channel's lines and amplifier are needed"));
