@@ -32,7 +32,7 @@ set_tests_properties(experiments.paper_acceptance PROPERTIES LABELS experiments 
 set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim nlohmann_json::nlohmann_json)
 hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cpp safety/supervisor_checks_test.cpp
   safety/motion_envelope_test.cpp safety/limit_cycle_test.cpp safety/estimator_rest_test.cpp safety/timing_budget_test.cpp
-  safety/hv_enable_test.cpp)
+  safety/hv_enable_test.cpp safety/mocap_age_test.cpp)
 
 # shoulderd end to end over gRPC on loopback (pytest, Debian's python3-grpcio), in two halves that
 # ctest runs side by side (-j2): one pytest process of every file was the suite's critical path

@@ -51,8 +51,16 @@ bool RigLoop::tick(TickRecord& out) {
     if (e.valid) out.q_est_mm = control::tendon_map(e.p_tip_mm, cfg_.tendon_map);
   }
   out.mocap_valid = false;
-  const auto block_end = block_.timestamp + std::chrono::nanoseconds(static_cast<std::int64_t>(
-                                                 1e9 * static_cast<double>(block_.num_samples) / block_.sample_rate_Hz));
+  // The rig's clock at this tick: the end of its block, or, for a tick without one, a period past
+  // the last. Regression (an outside test): a failed read left block_ as it was, so the age was
+  // measured to the last good block and the last frame stayed fresh for ever (StreamState showed
+  // mocap_valid with a frozen pose until a reset).
+  if (daq_ok)
+    block_end_ = block_.timestamp + std::chrono::nanoseconds(static_cast<std::int64_t>(
+                                        1e9 * static_cast<double>(block_.num_samples) / block_.sample_rate_Hz));
+  else
+    block_end_ += std::chrono::nanoseconds(static_cast<std::int64_t>(1e9 * cfg_.tick_s));
+  const auto block_end = block_end_;
   // The supervisor's mocap age is the time since the last *tracked* frame: one untracked frame
   // (an occlusion, QTM's NaN body) is not a lost link, but a body that stays untracked is.
   // Before any tracked frame the age counts from the loop's first block: "no frame this long".

@@ -301,7 +301,7 @@ class Fake {
                  std::unique_lock<std::mutex>& lock) {
     if (got != nullptr) *got = 0;
     Task* t = nullptr;
-    if (const auto rc = task(h, t, "DAQmxReadBinaryI16")) return rc;
+    if (const auto rc = task(h, t, "DAQmxReadBinaryI16")) return keep_rig_moving(rc);
     if (t->kind != Kind::kAI || !t->running) return fail(-200473, "DAQmxReadBinaryI16: the task is not running");
     const std::size_t m = t->chans.size();
     if (n <= 0 || static_cast<std::size_t>(n) * m > size) return fail(-200229, "DAQmxReadBinaryI16: the read buffer is too small");
@@ -310,12 +310,12 @@ class Fake {
       lock.unlock();
       std::this_thread::sleep_for(std::chrono::milliseconds(sw_.fail_delay_ms));
       lock.lock();
-      if (const auto rc = lookup(h, t, "DAQmxReadBinaryI16")) return rc;
+      if (const auto rc = lookup(h, t, "DAQmxReadBinaryI16")) return keep_rig_moving(rc);
     }
     if (t->overflowed)
-      return fail(kErrSamplesNoLongerAvailable, "DAQmxReadBinaryI16: attempted to read samples that are no longer available; "
+      return keep_rig_moving(fail(kErrSamplesNoLongerAvailable, "DAQmxReadBinaryI16: attempted to read samples that are no longer available; "
                                                 "the acquisition overwrote them (task " + t->name + ", read position " +
-                                                std::to_string(t->read) + ")");
+                                                std::to_string(t->read) + ")"));
     const bool free_run = env_free_run_ || sw_.free_run;
     if (sw_.timeout || !free_run) {
       // The sample clock: samples exist once the host clock says they were taken.
@@ -323,8 +323,8 @@ class Fake {
       for (;;) {
         if (!sw_.timeout && (free_run || acquired(*t) >= t->read + static_cast<std::uint64_t>(n))) break;
         if (Clock::now() >= deadline)
-          return fail(kErrSamplesNotYetAvailable, "DAQmxReadBinaryI16: wait timed out before the requested samples were available (task " +
-                                                      t->name + ", " + std::to_string(n) + " samples, timeout " + std::to_string(timeout_s) + " s)");
+          return keep_rig_moving(fail(kErrSamplesNotYetAvailable, "DAQmxReadBinaryI16: wait timed out before the requested samples were available (task " +
+                                                      t->name + ", " + std::to_string(n) + " samples, timeout " + std::to_string(timeout_s) + " s)"));
         // Sleep until the block is due (or the deadline), without the lock: the other threads'
         // calls (the emergency path's writes) go on meanwhile.
         auto wake = deadline;
@@ -334,7 +334,7 @@ class Fake {
         lock.unlock();
         std::this_thread::sleep_until(wake);
         lock.lock();
-        if (const auto rc = lookup(h, t, "DAQmxReadBinaryI16")) return rc;  // it may have been cleared meanwhile
+        if (const auto rc = lookup(h, t, "DAQmxReadBinaryI16")) return keep_rig_moving(rc);  // it may have been cleared meanwhile
       }
       if (!free_run && acquired(*t) - t->read > t->buffer) {
         t->overflowed = true;
@@ -353,6 +353,9 @@ class Fake {
     const std::size_t ns = block_.num_samples;
     while (produced_ < static_cast<std::uint64_t>(std::floor(tau_last)) + 3) produce();
     if (cams_) cams_->offer_captures(rig_);  // the frames the cameras took while the rig moved on
+    anchor_time_ = Clock::now();  // where the rig is on the host clock, for keep_rig_moving()
+    anchor_sample_ = produced_;
+    anchored_ = true;
     if (first + kRingBlocks * ns < produced_) {
       t->overflowed = true;
       return fail(kErrSamplesNoLongerAvailable, "DAQmxReadBinaryI16: samples no longer available (the fake's ring)");
@@ -591,6 +594,20 @@ class Fake {
       kV[c] = ao_V_[c] * rig_.amplifiers().info(static_cast<hasel::Channel>(c)).gain_V_per_V * 1e-3;
     stage_.apply(kV, true);
   }
+  /// A read that fails (an overflowed, removed or invalid task, a timeout) still lets the rig move
+  /// on to the host clock's present: the real arm does not stop with the DAQ, nor do the cameras
+  /// or QTM's stream. Before, the plant moved only as reads took its samples, so while reads
+  /// failed the fake's cameras stood still and its QTM link timed out and reconnected over and
+  /// over (an outside test). Free-running (virtual time) there is no present to move on to.
+  int32 keep_rig_moving(int32 rc) {
+    if (env_free_run_ || sw_.free_run || !anchored_) return rc;
+    const double elapsed_s = std::chrono::duration<double>(Clock::now() - anchor_time_).count();
+    const auto present = anchor_sample_ + static_cast<std::uint64_t>(elapsed_s * block_.sample_rate_Hz);
+    // At most 2 s of the rig per call (the lock is held): a long stop catches up over a few reads.
+    for (int k = 0; k < 400 && produced_ + block_.num_samples <= present; ++k) produce();
+    if (cams_) cams_->offer_captures(rig_);
+    return rc;
+  }
   void produce() {
     rig_.daq().read_block(block_);
     const std::size_t ns = block_.num_samples;
@@ -719,6 +736,9 @@ class Fake {
   std::vector<int16> ring_;
   double vpc_ = 0.0;  ///< the simulated ADC's volts per code
   std::uint64_t produced_ = 0;
+  Clock::time_point anchor_time_{};  // the last good read: the host time ...
+  std::uint64_t anchor_sample_ = 0;  // ... and the rig sample it had produced to
+  bool anchored_ = false;
   double now_ = 0.0;  ///< free-running: the virtual clock, rig samples
   std::array<std::array<double, 4>, hasel::kNumChannels> coeff_{};
   std::vector<std::string> devices_;

@@ -278,11 +278,23 @@ def test_each_driver_error_latches_at_zero_volts_with_hv_off_and_a_reset_restart
             # Latched with the cause still there, every read fails. Regression: a read that fails
             # at once left the DAQ-paced loop nothing to wait in, and it spun at 50k-100k ticks/s
             # until the reset. It keeps the DAQ's rate, 200 ticks/s (a busy host only slows it).
-            t0, n0 = time.monotonic(), s.GetInfo(pb.GetInfoRequest()).realtime.ticks
+            i0 = s.GetInfo(pb.GetInfoRequest())
+            t0, n0 = time.monotonic(), i0.realtime.ticks
             time.sleep(1.0)
-            t1, n1 = time.monotonic(), s.GetInfo(pb.GetInfoRequest()).realtime.ticks
+            i1 = s.GetInfo(pb.GetInfoRequest())
+            t1, n1 = time.monotonic(), i1.realtime.ticks
             rate = (n1 - n0) / (t1 - t0)
             assert rate < 400, f"{switch}: latched, the loop ran {rate:.0f} ticks/s (the DAQ's rate is 200/s)"
+            # The arm and the cameras do not stop with the DAQ. Regression (an outside test): the
+            # fake's plant moved only as reads took its samples, so while they failed its QTM
+            # stream stood still and the link timed out and reconnected over and over.
+            frames = i1.mocap.frames - i0.mocap.frames
+            assert frames >= 30 and i1.mocap.connects == i0.mocap.connects, \
+                (f"{switch}: latched, the QTM stream gave {frames} frames in {t1 - t0:.1f} s (150/s) and "
+                 f"reconnected {i1.mocap.connects - i0.mocap.connects} times; last error {i1.mocap.last_error!r}")
+            # And StreamState's mocap pose is a measurement, not the last frame frozen before the
+            # error (regression: the age stopped with the DAQ's blocks).
+            assert latest(s, pb).mocap_valid, f"{switch}: latched, StreamState says mocap is not valid"
             if switch.startswith("remove"):
                 # Still unplugged: the restart fails; the reset is refused, says why, and the
                 # fault stays latched with HV off. Nothing is left half-started.

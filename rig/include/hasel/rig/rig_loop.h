@@ -99,6 +99,7 @@ class RigLoop {
   PerChannel last_request_kV_{};
   std::chrono::nanoseconds last_valid_frame_{-1};
   safety::Supervisor& supervisor_;
+  std::chrono::nanoseconds block_end_{0};  // the rig clock at the last tick (mocap age)
   RigLoopConfig cfg_;
   estimation::SensingFrontEnd* front_end_ = nullptr;
   estimation::SensingFrontEnd* aux_front_end_ = nullptr;
