@@ -308,6 +308,33 @@ TEST_F(DaqmxBackendTest, ADigitalLineTheDeviceDoesNotHaveNamesItsKey) {
   }
 }
 
+TEST_F(DaqmxBackendTest, AnEmergencyDropDuringARestartNeverUsesAClearedHandle) {
+  // Regression (an outside test's review): an e-stop drops HV enable and zeroes the outputs from
+  // the caller's thread, which may be while a reset's restart clears the tasks. It loaded a
+  // handle, the restart cleared that task, and the write went to the cleared handle: in the real
+  // driver, a use after free. The fake counts every call on a cleared handle.
+  DaqmxBackend b(cfg);
+  b.configure();
+  ASSERT_TRUE(b.activate()) << b.last_error();
+  const auto before = cleared_handle_calls();
+  std::atomic<bool> stop{false};
+  std::atomic<long> drops{0};
+  std::thread estop([&] {
+    while (!stop.load()) {
+      b.amplifiers().emergency_zero();
+      b.hv_enable().drop();
+      drops.fetch_add(1);
+    }
+  });
+  for (int k = 0; k < 200; ++k) ASSERT_TRUE(b.recover()) << "restart " << k << ": " << b.last_error();
+  stop.store(true);
+  estop.join();
+  EXPECT_EQ(cleared_handle_calls() - before, 0)
+      << "calls on cleared task handles during 200 restarts and " << drops.load() << " emergency drops";
+  EXPECT_GT(drops.load(), 0);
+  EXPECT_TRUE(safe_state());
+}
+
 TEST_F(DaqmxBackendTest, InfoReportsTheBackendDevicesAndAmplifiers) {
   DaqmxBackend b(cfg);
   b.configure();

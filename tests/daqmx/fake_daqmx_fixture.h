@@ -36,7 +36,8 @@ class FakeDaqmx : public ::testing::Test {
     hv_kV_ = reinterpret_cast<double (*)(int)>(dlsym(lib_, "fake_nidaqmx_hv_kV"));
     running_ai_ = reinterpret_cast<int (*)()>(dlsym(lib_, "fake_nidaqmx_running_ai_tasks"));
     ai_time_ = reinterpret_cast<double (*)(const char*)>(dlsym(lib_, "fake_nidaqmx_ai_time"));
-    ASSERT_TRUE(ao_volts_ && do_line_ && hv_kV_ && running_ai_ && ai_time_);
+    cleared_calls_ = reinterpret_cast<long long (*)()>(dlsym(lib_, "fake_nidaqmx_cleared_handle_calls"));
+    ASSERT_TRUE(ao_volts_ && do_line_ && hv_kV_ && running_ai_ && ai_time_ && cleared_calls_);
     cfg = drivers::daqmx::paper_rig_daqmx_defaults();
     cfg.library = FAKE_NIDAQMX_PATH;
   }
@@ -55,6 +56,8 @@ class FakeDaqmx : public ::testing::Test {
   /// The rig time (rig samples) of the next sample the device's AI task reads: the fake's truth
   /// of where a device's blocks are, whatever its clock's drift.
   double ai_time(const char* device) const { return ai_time_(device); }
+  /// DAQmx calls made on a task handle after it was cleared (the fake's count since it loaded).
+  long long cleared_handle_calls() const { return cleared_calls_(); }
   /// Every AO at 0 V and the HV enable line low, as the fake's lines hold them.
   ::testing::AssertionResult safe_state() const {
     for (const char* l : {"myDAQ1/ao0", "myDAQ1/ao1", "myDAQ2/ao0", "myDAQ2/ao1"})
@@ -74,6 +77,7 @@ class FakeDaqmx : public ::testing::Test {
   double (*hv_kV_)(int) = nullptr;
   int (*running_ai_)() = nullptr;
   double (*ai_time_)(const char*) = nullptr;
+  long long (*cleared_calls_)() = nullptr;
 };
 
 /// Writes through the supervisor's pipeline (the only holder of the amplifiers' pass-key), with a

@@ -159,7 +159,11 @@ class Fake {
     return lookup(h, out, op);
   }
   int32 lookup(TaskHandle h, Task*& out, const char* op) {
-    const auto it = tasks_.find(reinterpret_cast<std::uintptr_t>(h));
+    const auto id = reinterpret_cast<std::uintptr_t>(h);
+    const auto it = tasks_.find(id);
+    // A call on a handle after its DAQmxClearTask: the real driver may have freed what it points
+    // to (ids are never reused here, so every such call is seen and counted).
+    if (id >= 0x1000 && id < next_id_ && it == tasks_.end()) ++cleared_handle_calls_;
     if (h == nullptr || it == tasks_.end() || it->second.generation != generation_)
       return fail(kErrInvalidTask, std::string(op) + ": the task specified is invalid or does not exist (it may have been cleared)");
     out = &it->second;
@@ -478,6 +482,7 @@ class Fake {
   }
   /// The rig time (in rig samples) of the next sample the device's running AI task will read:
   /// two devices whose blocks are aligned give the same value. NaN if it has no running task.
+  long long cleared_handle_calls() const { return cleared_handle_calls_; }
   double ai_time(const char* device) {
     for (const auto& [id, t] : tasks_) {
       if (t.kind != Kind::kAI || !t.running || t.generation != generation_ || t.chans.empty()) continue;
@@ -544,7 +549,8 @@ class Fake {
           << "interlock_open_at_read " << interlock_open_at_ << "\n"
           << "interlock_closed_at_read " << interlock_closed_at_ << "\n"
           << "sample_rate_Hz " << first_rate_Hz() << "\n"
-          << "calls_during_restart " << calls_during_restart_ << "\n";
+          << "calls_during_restart " << calls_during_restart_ << "\n"
+          << "cleared_handle_calls " << cleared_handle_calls_ << "\n";
     }
     std::rename(tmp.c_str(), path);
   }
@@ -729,6 +735,7 @@ class Fake {
   bool control_read_ = false;
   bool restarting_ = false;              ///< a restart window (clear()): AI tasks cleared, not yet all running
   std::thread::id restart_tid_;          ///< the thread restarting
+  long long cleared_handle_calls_ = 0;   ///< calls on a handle after its DAQmxClearTask
   long long calls_during_restart_ = 0;   ///< other threads' calls inside a restart window
   sim::SimRig rig_;
   hasel::safety::OutputStage stage_;
@@ -839,6 +846,7 @@ FAKE_EXPORT double fake_nidaqmx_hv_kV(int channel) { LOCKED; return fake().hv_kV
 FAKE_EXPORT int fake_nidaqmx_running_ai_tasks() { LOCKED; return fake().running_ai_tasks(); }
 FAKE_EXPORT int fake_nidaqmx_live_tasks() { LOCKED; return fake().live_tasks(); }
 FAKE_EXPORT double fake_nidaqmx_ai_time(const char* device) { LOCKED; return fake().ai_time(device); }
+FAKE_EXPORT long long fake_nidaqmx_cleared_handle_calls() { LOCKED; return fake().cleared_handle_calls(); }
 
 // The declarations in daqmx_api.h and these definitions must agree.
 static_assert(std::is_same_v<decltype(&DAQmxReadBinaryI16), ReadBinaryI16Fn>);

@@ -29,6 +29,19 @@ struct AoDevice {
   std::vector<std::size_t> channels;
 };
 
+/// One write through the output task handles (any thread): pins them against clear_tasks().
+/// Sequentially consistent with the handles' exchange: a write either took its handle before
+/// the exchange (and clear_tasks waits for it) or finds none.
+struct OutputUse {
+  explicit OutputUse(std::atomic<int>& n) noexcept : n_(n) { n_.fetch_add(1); }
+  ~OutputUse() { n_.fetch_sub(1); }
+  OutputUse(const OutputUse&) = delete;
+  OutputUse& operator=(const OutputUse&) = delete;
+
+ private:
+  std::atomic<int>& n_;
+};
+
 /// The last error, for last_error() off the loop. Filled under try_lock: the loop never waits for
 /// a reader; if one holds the lock the text is skipped (the count still moves).
 struct ErrorSlot {
@@ -68,6 +81,9 @@ struct DaqmxBackend::Impl {
   std::vector<AiDevice> ai;
   std::vector<std::unique_ptr<AoDevice>> ao;
   std::atomic<TaskHandle> di_task{nullptr}, do_task{nullptr};
+  /// Writes through the output handles in flight, from any thread (OutputUse): clear_tasks()
+  /// takes the handles away, then waits for these to end before it clears the tasks.
+  std::atomic<int> output_users{0};
   std::array<std::array<double, 4>, kNumChannels> poly{};
   double mean_gain_V = 0.0;
   std::uint64_t sample_base = 0;       ///< samples read before the last (re)start: first_sample stays monotonic

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <thread>
 
 #include "backend_impl.h"
 #include "daqmx_devices.h"
@@ -93,12 +94,20 @@ void DaqmxBackend::Impl::rescue_outputs() noexcept {
 
 bool DaqmxBackend::Impl::write_zero() noexcept {
   if (api == nullptr) return false;
+  const OutputUse use(output_users);
   bool ok = true, lost = false;
   for (const auto& d : ao) {
     const double zeros[kNumChannels] = {};
     int32 written = 0;
-    const auto rc = api->WriteAnalogF64(d->task.load(std::memory_order_acquire), 1, 1, 0.01, kValGroupByChannel, zeros,
-                                        &written, nullptr);
+    // No handle: a restart has taken it, after driving the outputs to 0 V (clear_tasks), and
+    // brings them up at 0 V. Nothing to write through, and nothing to rescue.
+    const TaskHandle task = d->task.load();
+    if (task == nullptr) {
+      ok = false;
+      for (const auto c : d->channels) written_V[c].store(0.0, std::memory_order_relaxed);
+      continue;
+    }
+    const auto rc = api->WriteAnalogF64(task, 1, 1, 0.01, kValGroupByChannel, zeros, &written, nullptr);
     if (rc < 0) {
       note_error(rc, "DAQmxWriteAnalogF64 (0 V)", d->name.c_str());
       ok = false;
@@ -117,8 +126,15 @@ bool DaqmxBackend::Impl::write_hv(bool on) noexcept {
   if (api == nullptr) return false;
   const uInt8 level = (on == cfg.hv_enable.active_high) ? 1 : 0;
   int32 written = 0;
-  const auto rc = api->WriteDigitalLines(do_task.load(std::memory_order_acquire), 1, 1, 0.01, kValGroupByChannel,
-                                         &level, &written, nullptr);
+  const OutputUse use(output_users);
+  const TaskHandle task = do_task.load();
+  if (task == nullptr) {
+    // Taken by a restart (clear_tasks drove the line off first) or not yet created (start-up
+    // drives it off through temporary tasks): off it is, on it cannot be.
+    hv_on.store(false, std::memory_order_release);
+    return false;
+  }
+  const auto rc = api->WriteDigitalLines(task, 1, 1, 0.01, kValGroupByChannel, &level, &written, nullptr);
   if (rc < 0) {
     note_error(rc, "DAQmxWriteDigitalLines (HV enable)", cfg.hv_enable.line.c_str());
     hv_on.store(false, std::memory_order_release);
@@ -200,34 +216,50 @@ void DaqmxBackend::Impl::create_tasks() {
   mean_gain_V = 0.0;
   for (const auto& p : poly) mean_gain_V += p[1] / static_cast<double>(kNumChannels);
 
-  ao.clear();
-  for (const auto& dev : cfg.ao_devices()) {
-    auto d = std::make_unique<AoDevice>();
-    d->name = dev;
-    for (std::size_t c = 0; c < kNumChannels; ++c)
-      if (device_of(cfg.channel[c].ao) == dev) d->channels.push_back(c);
-    const std::size_t c0 = d->channels.front();
-    TaskHandle t = nullptr;
-    check(api->CreateTask(("hasel_ao_" + dev).c_str(), &t), key_of(c0, "ao"), cfg.channel[c0].ao, "DAQmxCreateTask");
-    d->task.store(t);
-    ao.push_back(std::move(d));
-    for (const auto c : ao.back()->channels) {
-      const double r = cfg.channel[c].amplifier.input_range_V;
-      check(api->CreateAOVoltageChan(t, cfg.channel[c].ao.c_str(), std::string(kChannelNames[c]).c_str(), -r, r,
-                                     kValVolts, nullptr),
-            key_of(c, "ao"), cfg.channel[c].ao, "DAQmxCreateAOVoltageChan");
+  // The AO devices are built once and live as long as the backend: emergency_zero() walks them
+  // from any thread, also while a reset restarts the tasks. Regression (an outside test's review):
+  // a restart rebuilt the vector under it, a segfault in write_zero() when an e-stop met a reset.
+  // A restart recreates their tasks only.
+  if (ao.empty())
+    for (const auto& dev : cfg.ao_devices()) {
+      auto d = std::make_unique<AoDevice>();
+      d->name = dev;
+      for (std::size_t c = 0; c < kNumChannels; ++c)
+        if (device_of(cfg.channel[c].ao) == dev) d->channels.push_back(c);
+      ao.push_back(std::move(d));
     }
+  // An output task's handle is published only once its channels exist, so another thread's write
+  // never reaches a half-built task; one that fails part-way is cleared here.
+  const auto build = [&](const std::string& name, const std::string& key, const std::string& value, const auto& add) {
+    TaskHandle t = nullptr;
+    check(api->CreateTask(name.c_str(), &t), key, value, "DAQmxCreateTask");
+    try {
+      add(t);
+    } catch (...) {
+      api->ClearTask(t);
+      throw;
+    }
+    return t;
+  };
+  for (auto& d : ao) {
+    const std::size_t c0 = d->channels.front();
+    d->task.store(build("hasel_ao_" + d->name, key_of(c0, "ao"), cfg.channel[c0].ao, [&](TaskHandle t) {
+      for (const auto c : d->channels) {
+        const double r = cfg.channel[c].amplifier.input_range_V;
+        check(api->CreateAOVoltageChan(t, cfg.channel[c].ao.c_str(), std::string(kChannelNames[c]).c_str(), -r, r,
+                                       kValVolts, nullptr),
+              key_of(c, "ao"), cfg.channel[c].ao, "DAQmxCreateAOVoltageChan");
+      }
+    }));
   }
-  TaskHandle t = nullptr;
-  check(api->CreateTask("hasel_interlock", &t), "daqmx.interlock.line", cfg.interlock.line, "DAQmxCreateTask");
-  di_task.store(t);
-  check(api->CreateDIChan(t, cfg.interlock.line.c_str(), "interlock", kValChanForAllLines), "daqmx.interlock.line",
-        cfg.interlock.line, "DAQmxCreateDIChan");
-  t = nullptr;
-  check(api->CreateTask("hasel_hv_enable", &t), "daqmx.hv_enable.line", cfg.hv_enable.line, "DAQmxCreateTask");
-  do_task.store(t);
-  check(api->CreateDOChan(t, cfg.hv_enable.line.c_str(), "hv_enable", kValChanForAllLines), "daqmx.hv_enable.line",
-        cfg.hv_enable.line, "DAQmxCreateDOChan");
+  di_task.store(build("hasel_interlock", "daqmx.interlock.line", cfg.interlock.line, [&](TaskHandle t) {
+    check(api->CreateDIChan(t, cfg.interlock.line.c_str(), "interlock", kValChanForAllLines), "daqmx.interlock.line",
+          cfg.interlock.line, "DAQmxCreateDIChan");
+  }));
+  do_task.store(build("hasel_hv_enable", "daqmx.hv_enable.line", cfg.hv_enable.line, [&](TaskHandle t) {
+    check(api->CreateDOChan(t, cfg.hv_enable.line.c_str(), "hv_enable", kValChanForAllLines), "daqmx.hv_enable.line",
+          cfg.hv_enable.line, "DAQmxCreateDOChan");
+  }));
   // Outputs to their safe state before anything else can happen.
   if (!write_hv(false)) throw IoError(field_message("daqmx.hv_enable.line", cfg.hv_enable.line, "cannot be driven off"));
   if (!write_zero()) throw IoError("daqmx.channels: the amplifier inputs cannot be set to 0 V");
@@ -253,10 +285,17 @@ void DaqmxBackend::Impl::clear_tasks() noexcept {
     d.task = nullptr;
   }
   fold_counters();
-  for (auto& d : ao)
-    if (auto task = d->task.exchange(nullptr)) api->ClearTask(task);
-  if (auto task = di_task.exchange(nullptr)) api->ClearTask(task);
-  if (auto task = do_task.exchange(nullptr)) api->ClearTask(task);
+  // The output handles out of other threads' reach first, then the writes that had already taken
+  // one (an e-stop's drop) may finish, and only then are the tasks cleared: no DAQmx call ever
+  // goes to a cleared handle (in the real driver, a use after free). Each such write is bounded
+  // by its 10 ms DAQmx timeout. The outputs were driven to their safe state above.
+  std::vector<TaskHandle> out;
+  for (auto& d : ao) out.push_back(d->task.exchange(nullptr));
+  out.push_back(do_task.exchange(nullptr));
+  while (output_users.load() != 0) std::this_thread::yield();
+  for (auto task : out)
+    if (task != nullptr) api->ClearTask(task);
+  if (auto task = di_task.exchange(nullptr)) api->ClearTask(task);  // the loop's alone
   active = false;
 }
 

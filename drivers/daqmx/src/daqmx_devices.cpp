@@ -146,12 +146,17 @@ bool DaqmxAmplifiers::write(const AmplifierCommand& cmd) {
   if (b_.forced_zero.load(std::memory_order_acquire)) return b_.write_zero();
   if (!b_.configured || b_.api == nullptr) return false;  // on-demand AO: no need to be active
   bool ok = true;
+  const OutputUse use(b_.output_users);  // pinned against a restart's clear_tasks()
   for (const auto& d : b_.ao) {
     double v[kNumChannels] = {};
     for (std::size_t k = 0; k < d->channels.size(); ++k) v[k] = cmd.input_V()[d->channels[k]];
     int32 written = 0;
-    const auto rc = b_.api->WriteAnalogF64(d->task.load(std::memory_order_acquire), 1, 1, 0.01, kValGroupByChannel, v,
-                                           &written, nullptr);
+    const TaskHandle task = d->task.load();
+    if (task == nullptr) {  // a restart has it (and holds the outputs at 0 V)
+      ok = false;
+      continue;
+    }
+    const auto rc = b_.api->WriteAnalogF64(task, 1, 1, 0.01, kValGroupByChannel, v, &written, nullptr);
     if (rc < 0) {
       b_.note_error(rc, "DAQmxWriteAnalogF64", d->name.c_str());
       ok = false;
