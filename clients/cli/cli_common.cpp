@@ -7,6 +7,7 @@
 #include <fstream>
 #include <sstream>
 #include <stdexcept>
+#include <vector>
 
 namespace hasel::cli {
 
@@ -143,18 +144,23 @@ void Lease::release() {
   c_.call("ReleaseLease", &pb::Shoulder::Stub::ReleaseLease, r);  // ramps down as well
 }
 
-pb::RigState wait_state(const Client& c, std::initializer_list<pb::SupervisorState> want, double timeout_s) {
+pb::RigState wait_state(const Client& c, const std::function<bool(const pb::RigState&)>& done, double timeout_s) {
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::milliseconds(static_cast<long>(timeout_s * 1000));
   for (;;) {
     auto s = c.state();
-    for (auto w : want)
-      if (s.state() == w) return s;
+    if (done(s)) return s;
     if (g_interrupted) throw RpcFailure{"wait", grpc::Status(grpc::StatusCode::CANCELLED, "interrupted")};
     if (std::chrono::steady_clock::now() > deadline)
       throw RpcFailure{"wait", grpc::Status(grpc::StatusCode::DEADLINE_EXCEEDED,
                                             std::string("the rig stayed ") + state_name(s.state()))};
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
+}
+
+pb::RigState wait_state(const Client& c, std::initializer_list<pb::SupervisorState> want, double timeout_s) {
+  const std::vector<pb::SupervisorState> states(want);
+  return wait_state(
+      c, [&](const pb::RigState& s) { return std::find(states.begin(), states.end(), s.state()) != states.end(); }, timeout_s);
 }
 
 void arm(const Client& c, const Lease& l) {
@@ -167,20 +173,15 @@ void arm(const Client& c, const Lease& l) {
   // Arming can also fall back to Disarmed (the interlock opened during the self test): once the
   // stream has shown Arming, Disarmed is an answer too, not a state to wait out.
   bool seen_arming = false;
-  pb::RigState s;
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30);
-  for (;;) {
-    s = c.state();
-    const auto st = s.state();
-    if (st == pb::SUPERVISOR_STATE_ARMING) seen_arming = true;
-    if (st == pb::SUPERVISOR_STATE_ARMED || st == pb::SUPERVISOR_STATE_FAULT || st == pb::SUPERVISOR_STATE_ESTOPPED ||
-        (seen_arming && st == pb::SUPERVISOR_STATE_DISARMED))
-      break;
-    if (g_interrupted) throw RpcFailure{"wait", grpc::Status(grpc::StatusCode::CANCELLED, "interrupted")};
-    if (std::chrono::steady_clock::now() > deadline)
-      throw RpcFailure{"wait", grpc::Status(grpc::StatusCode::DEADLINE_EXCEEDED, std::string("the rig stayed ") + state_name(st))};
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  const auto s = wait_state(
+      c,
+      [&](const pb::RigState& rs) {
+        const auto st = rs.state();
+        if (st == pb::SUPERVISOR_STATE_ARMING) seen_arming = true;
+        return st == pb::SUPERVISOR_STATE_ARMED || st == pb::SUPERVISOR_STATE_FAULT || st == pb::SUPERVISOR_STATE_ESTOPPED ||
+               (seen_arming && st == pb::SUPERVISOR_STATE_DISARMED);
+      },
+      30);
   if (s.state() == pb::SUPERVISOR_STATE_DISARMED)
     throw RpcFailure{"Arm", grpc::Status(grpc::StatusCode::FAILED_PRECONDITION,
                                          "arming fell back to disarmed (the self test failed: see shoulderctl faults)")};

@@ -4,6 +4,7 @@
 #include <grpcpp/grpcpp.h>
 
 #include <atomic>
+#include <functional>
 #include <initializer_list>
 #include <memory>
 #include <mutex>
@@ -121,6 +122,10 @@ class Lease {
   std::thread beat_;
 };
 
+/// Polls the rig's state until `done` says so; throws on Ctrl-C or after `timeout_s`, naming the
+/// state the rig stayed in.
+pb::RigState wait_state(const Client& c, const std::function<bool(const pb::RigState&)>& done, double timeout_s);
+/// Until the rig is in one of `want`.
 pb::RigState wait_state(const Client& c, std::initializer_list<pb::SupervisorState> want, double timeout_s);
 
 /// Arms unless armed already; throws unless the rig ends armed.
