@@ -38,11 +38,12 @@ int cmd_config_get(const Client& c, const Options& o) {
     paper.push_back({{"kp_V_per_mm", g.kp_v_per_mm()}, {"ki_V_per_mm_tick", g.ki_v_per_mm_tick()},
                      {"kd_V_tick_per_mm", g.kd_v_tick_per_mm()}});
   j["paper"] = paper;
+  j["paper_gain_set"] = m.paper_gain_set();
   if (o.json) std::cout << j.dump(2) << "\n";
   else
-    std::printf("feedback %s\ncontroller %s\nff-pi kp %g kV/mm, ki %g kV/(mm s), lookahead %g s\n", m.feedback().c_str(),
-                m.controller().c_str(), m.ff_pi_gains().kp_kv_per_mm(), m.ff_pi_gains().ki_kv_per_mm_s(),
-                m.ff_pi_gains().lookahead_s());
+    std::printf("feedback %s\ncontroller %s\nff-pi kp %g kV/mm, ki %g kV/(mm s), lookahead %g s\npaper gains %s\n",
+                m.feedback().c_str(), m.controller().c_str(), m.ff_pi_gains().kp_kv_per_mm(), m.ff_pi_gains().ki_kv_per_mm_s(),
+                m.ff_pi_gains().lookahead_s(), m.paper_gain_set().c_str());
   return kFinished;
 }
 

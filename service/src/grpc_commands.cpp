@@ -109,15 +109,22 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
         if (c.has_kd_v_tick_per_mm()) gain(f + ".kd_V_tick_per_mm", to.kd_V_tick_per_mm = c.kd_v_tick_per_mm(), 1000.0);
       }
     }
+    // The paper controller's gains follow Table II unless the request sets its own.
+    if (req->has_table_ii_gains() && req->table_ii_gains() && req->has_paper_gains())
+      throw InvalidArgument(field_message("table_ii_gains", "true",
+                                          "contradicts paper_gains (set one: Table II's sets, or gains of your own)"));
+    if (req->has_paper_gains()) s.paper_table_ii = false;
+    if (req->has_table_ii_gains()) s.paper_table_ii = req->table_ii_gains();
+    follow_table_ii(s);
   } catch (const InvalidArgument& e) {
     return done(ctx, invalid(e.what()));
   }
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kConfigure;
   c->settings = s;
-  // A new controller whenever anything it depends on changed (the paper's low-pass follows the
-  // feedback); built here, swapped in by the loop, the old one freed back here.
-  const bool rebuild = s.controller != before.controller || req->has_ff_pi_gains() || req->has_paper_gains() ||
+  // A new controller whenever anything it depends on changed (the paper's low-pass and Table II
+  // set follow the feedback); built here, swapped in by the loop, the old one freed back here.
+  const bool rebuild = s.controller != before.controller || req->has_ff_pi_gains() || !same_gains(s.paper, before.paper) ||
                        (s.controller == experiments::ControllerKind::kPaper && s.feedback != before.feedback);
   if (rebuild) c->controller = rt_.build_controller(s);
   auto* r = ctx->DefaultReactor();

@@ -65,6 +65,8 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
   info->set_controller_kind(to_proto(s.controller));
   to_proto(s.ff_pi, info->mutable_ff_pi_gains());
   to_proto(s.paper, info->mutable_paper_gains());
+  info->set_table_ii_gains(s.paper_table_ii);
+  info->set_paper_gain_set(paper_gain_set(s));
   const auto& ml = cfg.motion_limits;
   auto* lim = info->mutable_motion_limits();
   lim->set_max_speed_mm_per_s(ml.max_speed_mm_per_s);

@@ -119,6 +119,7 @@ void ShoulderService::fanout() {
           cmp->configure->set_controller(to_proto(c->settings.controller));
           to_proto(c->settings.ff_pi, cmp->configure->mutable_ff_pi_gains());
           to_proto(c->settings.paper, cmp->configure->mutable_paper_gains());
+          cmp->configure->set_table_ii_gains(c->settings.paper_table_ii);
         }
         if (!record_error.empty())
           cmp->reactor->Finish(grpc::Status(grpc::StatusCode::INTERNAL, "recording failed: " + record_error +

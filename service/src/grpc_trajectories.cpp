@@ -131,6 +131,20 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* 
     // The lease id is a secret: keep it out of meta.json.
     if (const auto at = c->description.find(req->lease_id()); !req->lease_id().empty() && at != std::string::npos)
       c->description.replace(at, req->lease_id().size(), "(lease)");
+    // The paper's controller on Table II: the set for this run's shape and the feedback, built
+    // here (off the loop) when it is not the one in effect; the loop swaps it in with the run.
+    std::uint64_t version = 0;
+    auto s = rt_.settings(version);
+    if (s.controller == experiments::ControllerKind::kPaper && s.paper_table_ii) {
+      s.paper_shape = req->trajectory_case() == pb::RunTrajectoryRequest::kStar ? PaperShape::kStar : PaperShape::kLemniscate;
+      const auto before = s.paper;
+      follow_table_ii(s);
+      if (!same_gains(s.paper, before)) {
+        c->controller = rt_.build_controller(s);
+        c->settings = s;
+        c->settings_version = version;
+      }
+    }
     // The lease may have changed hands while this was validated.
     grpc::Status denied_now;
     if (!may_command(ctx, req->lease_id(), Role::kOperator, denied_now)) return r->Finish(denied_now);

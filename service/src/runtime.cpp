@@ -17,6 +17,31 @@
 
 namespace hasel::service {
 
+control::PaperRun table_ii_run(PaperShape shape, rig::Feedback f) {
+  const bool mocap = f == rig::Feedback::kMocap;
+  if (shape == PaperShape::kStar) return mocap ? control::PaperRun::kStarMocap : control::PaperRun::kStarSelfSensing;
+  return mocap ? control::PaperRun::kLemniscateMocap : control::PaperRun::kLemniscateSelfSensing;
+}
+
+void follow_table_ii(ControllerSettings& s) {
+  if (s.paper_table_ii) s.paper = control::table_ii_gains(table_ii_run(s.paper_shape, s.feedback));
+}
+
+std::string paper_gain_set(const ControllerSettings& s) {
+  if (!s.paper_table_ii) return "configured";
+  return std::string("table II: ") + (s.paper_shape == PaperShape::kStar ? "star" : "lemniscate") + ", " +
+         experiments::to_string(s.feedback);
+}
+
+bool same_gains(const control::PaperGainSet& a, const control::PaperGainSet& b) {
+  for (std::size_t i = 0; i < kNumChannels; ++i) {
+    const auto &x = a.gains[i], &y = b.gains[i];
+    if (x.kp_V_per_mm != y.kp_V_per_mm || x.ki_V_per_mm_tick != y.ki_V_per_mm_tick || x.kd_V_tick_per_mm != y.kd_V_tick_per_mm)
+      return false;
+  }
+  return true;
+}
+
 Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> backend)
     : cfg_(cfg), backend_(std::move(backend)) {
   require(cfg.deadman_s >= 0.02 && cfg.deadman_s <= 60.0, "deadman_s", cfg.deadman_s, "must be in [0.02, 60] s");
@@ -74,8 +99,7 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   settings_.feedback = cfg.feedback;
   settings_.controller = experiments::ControllerKind::kFfPi;
   settings_.ff_pi = p.ff_pi;
-  settings_.paper = control::table_ii_gains(cfg.feedback == rig::Feedback::kMocap ? control::PaperRun::kLemniscateMocap
-                                                                                 : control::PaperRun::kLemniscateSelfSensing);
+  follow_table_ii(settings_);
   metrics_ = model_->model.metrics();
   estimator_json_ = model_->model.to_json();
   inverse_ = model_->inverse;
@@ -128,6 +152,11 @@ std::unique_ptr<control::Controller> Runtime::build_controller(const ControllerS
 
 ControllerSettings Runtime::settings() const {
   std::lock_guard<std::mutex> lock(settings_mu_);
+  return settings_;
+}
+ControllerSettings Runtime::settings(std::uint64_t& version) const {
+  std::lock_guard<std::mutex> lock(settings_mu_);
+  version = settings_version_;
   return settings_;
 }
 std::array<safety::ChannelLimits, kNumChannels> Runtime::channel_limits() const {
@@ -183,7 +212,8 @@ std::string Runtime::run_meta(const std::string& trajectory) const {
     auto g = nlohmann::ordered_json::array();
     for (const auto& c : s.paper.gains)
       g.push_back({{"kp_V_per_mm", c.kp_V_per_mm}, {"ki_V_per_mm_tick", c.ki_V_per_mm_tick}, {"kd_V_tick_per_mm", c.kd_V_tick_per_mm}});
-    j["controller"] = {{"name", "paper"}, {"gains", g}};
+    // Which gains: Table II's set for a shape and the feedback, or the operator's own.
+    j["controller"] = {{"name", "paper"}, {"gains", g}, {"gain_set", paper_gain_set(s)}};
   }
   auto ch = nlohmann::ordered_json::array();
   const auto limits = channel_limits();
@@ -327,9 +357,12 @@ EulerAngles Runtime::current_pose() const {
 
 void Runtime::completed(const Command& c) {
   if (!c.ok()) return;
-  if (c.kind == CommandKind::kConfigure) {
+  // A run that brought its own controller (the paper's, on the Table II set for its shape) leaves
+  // that set in effect, as Configure does.
+  if (c.kind == CommandKind::kConfigure || (c.kind == CommandKind::kRun && c.settings_version != 0)) {
     std::lock_guard<std::mutex> lock(settings_mu_);
     settings_ = c.settings;
+    if (c.kind == CommandKind::kConfigure) settings_version_ = c.settings_version;
   }
   if (c.kind == CommandKind::kLimits) {
     std::lock_guard<std::mutex> lock(settings_mu_);

@@ -77,8 +77,17 @@ void Runtime::execute(Command& c) {
         r = safety::CommandResult::refused("refused: running needs state armed, not %s", safety::to_string(st).data());
         break;
       }
+      if (c.controller && c.settings_version != configures_) {
+        r = safety::CommandResult::refused(
+            "refused: Configure changed the controller while this run was validated; run it again");
+        break;
+      }
       std::swap(trajectory_, c.trajectory);
       loop_->set_trajectory(trajectory_.get());
+      if (c.controller) {  // the paper's, on the Table II set for this run's shape (issue 13)
+        std::swap(controller_, c.controller);
+        loop_->set_controller(controller_.get());
+      }
       if (c.kind == CommandKind::kCalibrate) {
         feedback_before_cal_ = loop_->feedback();
         loop_->set_feedback(rig::Feedback::kMocap);  // calibration closes the loop on mocap ([P])
@@ -88,6 +97,10 @@ void Runtime::execute(Command& c) {
       }
       controller_->reset();
       r = supervisor_->start_running();
+      if (!r.ok && c.controller) {  // the run's controller goes back with it
+        std::swap(controller_, c.controller);
+        loop_->set_controller(controller_.get());
+      }
       if (r.ok) {
         c.run_number = active_run_ = ++run_seq_;
         run_cancelled_ = false;
@@ -138,6 +151,7 @@ void Runtime::execute(Command& c) {
         controller_->reset();
         loop_->set_controller(controller_.get());
       }
+      c.settings_version = ++configures_;
       break;
     case CommandKind::kLoadModel:
       if (st == S::kRunning || st == S::kArming) {

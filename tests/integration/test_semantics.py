@@ -93,3 +93,64 @@ def test_the_deadman_runs_on_wall_time_under_time_scale(start_daemon, stubs):
     hb.stop = True
     st = wait_state(s, pb, {pb.SUPERVISOR_STATE_FAULT})
     assert st.latched_fault == "deadman", st
+
+
+# [P] Table II: Kp per HASEL (phi1, phi2, theta1, theta2) for each run it was tuned on.
+TABLE_II_KP = {
+    ("lemniscate", "self-sensing"): [0.3, 0.75, 0.95, 0.85],
+    ("lemniscate", "mocap"): [0.4, 0.85, 1.05, 0.95],
+    ("star", "self-sensing"): [0.45, 0.85, 0.8, 0.90],
+    ("star", "mocap"): [0.45, 0.95, 0.9, 0.95],
+}
+
+
+def test_the_paper_controllers_gains_follow_the_feedback_and_the_trajectory(daemon, stubs):
+    """Issue 13: Table II's set was fixed at start-up from --feedback (the self-sensing lemniscate
+    set), and Configure(feedback) did not change it: a mocap run used the self-sensing gains. The
+    set now follows the feedback Configure selects and the shape of each run, until Configure sets
+    gains of its own."""
+    import json
+    pb, rpc = stubs
+    s = rpc.ShoulderStub(grpc.insecure_channel(daemon.target))
+    h = Holder(s, pb, "table-ii")
+    kp = lambda r: [round(c.kp_V_per_mm, 6) for c in r.paper_gains.channel]  # noqa: E731
+    query = lambda: s.Configure(pb.ConfigureRequest(lease_id=h.lease))  # noqa: E731  (changes nothing)
+
+    def run_to_end(**trajectory):
+        s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=h.lease, repeats=1, **trajectory))
+        st = wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED, pb.SUPERVISOR_STATE_FAULT}, timeout_s=60)
+        assert st.state == pb.SUPERVISOR_STATE_ARMED, f"the run ended {st.state}, fault {st.latched_fault}"
+        run = s.ListRuns(pb.ListRunsRequest()).runs[-1]
+        return json.loads(b"".join(c.data for c in s.DownloadRun(pb.DownloadRunRequest(run_id=run.run_id, file="meta.json"))))
+
+    try:
+        r = s.Configure(pb.ConfigureRequest(lease_id=h.lease, controller=pb.CONTROLLER_PAPER, feedback=pb.FEEDBACK_MOCAP))
+        assert r.table_ii_gains and kp(r) == TABLE_II_KP["lemniscate", "mocap"], kp(r)  # before: the self-sensing set
+        r = s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_SELF_SENSING))
+        assert kp(r) == TABLE_II_KP["lemniscate", "self-sensing"], kp(r)
+        r = s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_MOCAP))
+        assert kp(r) == TABLE_II_KP["lemniscate", "mocap"], kp(r)
+        h.arm()
+        # A star runs on the star's set, and meta.json says which set it was.
+        meta = run_to_end(star=pb.Star(period_s=8, outer_radius_mm=10, inner_radius_mm=4))
+        assert meta["controller"]["gain_set"] == "table II: star, mocap", meta["controller"]
+        assert [round(g["kp_V_per_mm"], 6) for g in meta["controller"]["gains"]] == TABLE_II_KP["star", "mocap"]
+        assert kp(query()) == TABLE_II_KP["star", "mocap"]
+        info = s.GetInfo(pb.GetInfoRequest())
+        assert info.table_ii_gains and info.paper_gain_set == "table II: star, mocap", info.paper_gain_set
+        # Anything but a star takes the lemniscate's.
+        meta = run_to_end(circle=pb.Circle(period_s=4, radius_mm=5))
+        assert meta["controller"]["gain_set"] == "table II: lemniscate, mocap", meta["controller"]
+        # Gains of one's own stay, whatever runs.
+        r = s.Configure(pb.ConfigureRequest(lease_id=h.lease, paper_gains=pb.PaperGains(channel=[pb.PidGains(kp_V_per_mm=0.5)] * 4)))
+        assert not r.table_ii_gains and kp(r) == [0.5] * 4
+        meta = run_to_end(star=pb.Star(period_s=8, outer_radius_mm=10, inner_radius_mm=4))
+        assert meta["controller"]["gain_set"] == "configured" and kp(query()) == [0.5] * 4
+        # Both at once is refused, naming the field; Table II back on its own.
+        code, details = code_of(lambda: s.Configure(pb.ConfigureRequest(
+            lease_id=h.lease, table_ii_gains=True, paper_gains=pb.PaperGains(channel=[pb.PidGains(kp_V_per_mm=1)] * 4))))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "table_ii_gains" in details, (code, details)
+        r = s.Configure(pb.ConfigureRequest(lease_id=h.lease, table_ii_gains=True))
+        assert r.table_ii_gains and kp(r) == TABLE_II_KP["lemniscate", "mocap"], kp(r)
+    finally:
+        h.close()

@@ -467,11 +467,16 @@ class Control:
         return last
 
     def configure(self, feedback: Optional[str] = None, controller: Optional[str] = None,
-                  ff_pi: Optional[dict] = None, paper: Optional[List[dict]] = None) -> dict:
+                  ff_pi: Optional[dict] = None, paper: Optional[List[dict]] = None,
+                  table_ii: Optional[bool] = None) -> dict:
         """Feedback ("mocap" | "self-sensing"), controller ("paper" | "ff-pi") and gains, only while
         not running. `ff_pi` = {kp_kV_per_mm, ki_kV_per_mm_s, lookahead_s}; `paper` = 4 dicts of
-        {kp_V_per_mm, ki_V_per_mm_tick, kd_V_tick_per_mm}. Returns what is in effect."""
+        {kp_V_per_mm, ki_V_per_mm_tick, kd_V_tick_per_mm} (then Table II no longer applies);
+        `table_ii=True`: the paper controller's gains follow Table II again (the set for the
+        feedback and each run's shape; the default). Returns what is in effect."""
         req = pb.ConfigureRequest(lease_id=self.lease_id)
+        if table_ii is not None:
+            req.table_ii_gains = bool(table_ii)
         if feedback is not None:
             if feedback not in _FEEDBACK:
                 raise ValueError(f"feedback = {feedback!r}: expected one of {sorted(_FEEDBACK)}")
@@ -491,7 +496,8 @@ class Control:
                 "ff_pi": {"kp_kV_per_mm": r.ff_pi_gains.kp_kV_per_mm, "ki_kV_per_mm_s": r.ff_pi_gains.ki_kV_per_mm_s,
                           "lookahead_s": r.ff_pi_gains.lookahead_s},
                 "paper": [{"kp_V_per_mm": g.kp_V_per_mm, "ki_V_per_mm_tick": g.ki_V_per_mm_tick,
-                           "kd_V_tick_per_mm": g.kd_V_tick_per_mm} for g in r.paper_gains.channel]}
+                           "kd_V_tick_per_mm": g.kd_V_tick_per_mm} for g in r.paper_gains.channel],
+                "table_ii": r.table_ii_gains}
 
     def set_feedback(self, feedback: str) -> dict:
         """"mocap" or "self-sensing" (only while not running)."""

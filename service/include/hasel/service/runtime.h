@@ -68,13 +68,31 @@ struct WaveformSample {
   std::array<std::int16_t, kMaxCodes> codes{};
 };
 
+/// The shape a Table II gain set was tuned on ([P] Table II: the lemniscate and the star).
+enum class PaperShape : std::uint8_t { kLemniscate, kStar };
+
 /// Feedback, controller and gains: what Configure changes.
 struct ControllerSettings {
   rig::Feedback feedback = rig::Feedback::kSelfSensing;
   experiments::ControllerKind controller = experiments::ControllerKind::kFfPi;
   control::FfPiGains ff_pi;
   control::PaperGainSet paper;
+  /// The paper controller's gains follow Table II: the set for `paper_shape` (the shape of the
+  /// last run; other trajectories take the lemniscate's) and the feedback. Off once Configure sets
+  /// paper gains of its own. Regression (issue 13): the set was fixed at start-up from --feedback,
+  /// so a mocap run used the self-sensing lemniscate gains.
+  bool paper_table_ii = true;
+  PaperShape paper_shape = PaperShape::kLemniscate;
 };
+
+/// The Table II run for a shape and a feedback.
+control::PaperRun table_ii_run(PaperShape shape, rig::Feedback f);
+/// With paper_table_ii, sets s.paper to Table II's set for s's shape and feedback.
+void follow_table_ii(ControllerSettings& s);
+/// Which gains the paper controller has: "table II: star, mocap", or "configured".
+std::string paper_gain_set(const ControllerSettings& s);
+/// Whether two gain sets are the same, gain for gain.
+bool same_gains(const control::PaperGainSet& a, const control::PaperGainSet& b);
 
 enum class CommandKind : std::uint8_t {
   kArm, kDisarm, kRun, kCancel, kReset, kConfigure, kCalibrate, kLoadModel, kLimits, kInjectFault
@@ -101,7 +119,8 @@ struct Command {
   std::unique_ptr<control::Controller> controller;
   /// kLoadModel: the new estimator etc.; afterwards the replaced one.
   std::unique_ptr<experiments::LiveCalibrationFit> fit;
-  ControllerSettings settings;                       // kConfigure: what is in effect after it
+  ControllerSettings settings;                       // kConfigure, and kRun with a controller: in effect after it
+  std::uint64_t settings_version = 0;                // kRun with a controller: the Configure it was built after
   std::string reason;                                // kReset
   std::string description;                           // kRun/kCalibrate: the request, for meta.json
   std::size_t channel = 0;                           // kLimits
@@ -274,6 +293,9 @@ class Runtime {
 
   /// Settings in effect, and a copy of the loaded estimator's metrics and provenance.
   ControllerSettings settings() const;
+  /// The same, with the version of the Configure it reflects (a run that brings a controller
+  /// built from them carries it: the loop refuses it if a Configure came in between).
+  ControllerSettings settings(std::uint64_t& version) const;
   estimation::FitMetrics estimator_metrics() const;
   /// The channel limits in effect (SetLimits changes them).
   std::array<safety::ChannelLimits, kNumChannels> channel_limits() const;
@@ -352,6 +374,8 @@ class Runtime {
   // Settings and the loaded model's description, for readers off the loop (guarded).
   mutable std::mutex settings_mu_;
   ControllerSettings settings_;
+  std::uint64_t settings_version_ = 1;  // the loop's configures_ as of settings_ (guarded)
+  std::uint64_t configures_ = 1;        // the loop's: Configures executed, + 1
   estimation::FitMetrics metrics_;
   std::string estimator_json_;
   control::ActuatorInverseModel inverse_;  // a copy of the loaded one, to build controllers
