@@ -62,6 +62,12 @@ nlohmann::ordered_json track_json(const ex::TrackResult& r) {
                               {"rmse_mm", r.rmse_mm}, {"estimate_rmse_mm", r.estimate_rmse_mm},
                               {"max_error_mm", r.max_error_mm}};
   if (r.paper_rmse_mm > 0) j["paper_rmse_mm"] = r.paper_rmse_mm;
+  // Every named figure, as shoulderd's meta.json has them (null: not known on this run).
+  nlohmann::ordered_json m;
+  hasel::control::for_each_metric(r.metrics, [&](std::string_view name, const hasel::control::Rmse& x) {
+    m[std::string(name)] = x.known() ? nlohmann::ordered_json(x.mm) : nlohmann::ordered_json(nullptr);
+  });
+  j["metrics"] = m;
   if (!r.csv_path.empty()) j["csv"] = r.csv_path;
   j["fault"] = r.fault;
   j["peak_window_swing_mm"] = r.peak_window_swing_mm;

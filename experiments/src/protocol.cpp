@@ -478,8 +478,8 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
   csv << std::setprecision(6);
   const bool write = !cfg.out_dir.empty();
   if (write) write_csv_header(csv);
-  double se = 0, se_est = 0;
-  std::size_t n_meas = 0;
+  // The one definition of the figures (control/tracking_metrics.h), as shoulderd's recorder.
+  control::TrackingMetrics metrics({traj.main_start_s(), traj.measured_start_s()});
   rig::TickRecord rec;
   const std::size_t n = ticks_for(traj.duration_s(), tick);
   for (std::size_t k = 0; k < n; ++k) {
@@ -488,14 +488,9 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
       log->push_back({rec.sensing_V, rec.phi_mocap_rad, rec.theta_mocap_rad});
     const auto& truth = s.rig.truth();
     const bool measured = rec.t_s >= traj.measured_start_s();
-    if (measured) {
-      const double e = (rec.p_ref_mm - truth.p_tip_mm).norm();
-      se += e * e;
-      res.max_error_mm = std::max(res.max_error_mm, e);
-      const double ee = (rec.p_est_mm - truth.p_tip_mm).norm();
-      se_est += std::isfinite(ee) ? ee * ee : 0.0;
-      ++n_meas;
-    }
+    if (measured) res.max_error_mm = std::max(res.max_error_mm, (rec.p_ref_mm - truth.p_tip_mm).norm());
+    metrics.add(rec.t_s, rec.p_ref_mm, rec.estimate_valid ? &rec.p_est_mm : nullptr,
+                rec.mocap_valid ? &rec.p_mocap_mm : nullptr, &truth.p_tip_mm);
     if (write) {
       const auto q_true = control::tendon_map(truth.p_tip_mm, cfg.loop.tendon_map);
       const auto& q_fb = ss ? rec.q_est_mm : rec.q_mocap_mm;
@@ -514,8 +509,10 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
   res.peak_window_swing_mm = s.supervisor.limit_cycle_peaks().window_swing_mm;
   res.peak_alternations = s.supervisor.limit_cycle_peaks().alternations;
   s.supervisor.stop();
-  res.rmse_mm = std::sqrt(se / static_cast<double>(std::max<std::size_t>(1, n_meas)));
-  res.estimate_rmse_mm = std::sqrt(se_est / static_cast<double>(std::max<std::size_t>(1, n_meas)));
+  res.metrics = metrics.report();
+  // The paper's figure ([P]: the 4th period, after three warm-up ones) against the true tip.
+  res.rmse_mm = res.metrics.reference_last_period_vs_truth.mm;
+  res.estimate_rmse_mm = res.metrics.estimate_last_period_vs_truth.mm;
   res.simulated_s = static_cast<double>(n) * tick;
   if (write) {
     std::filesystem::create_directories(cfg.out_dir);

@@ -89,6 +89,11 @@ class SimExtras final : public BackendExtras {
   }
 
   std::chrono::nanoseconds rig_time(std::uint64_t, double) const noexcept override { return sim_.rig().now(); }
+  bool truth_tip_mm(double (&p)[3]) const noexcept override {
+    const auto& t = sim_.rig().truth().p_tip_mm;
+    for (int i = 0; i < 3; ++i) p[i] = t(i);
+    return true;
+  }
 
   bool fault_injection() const noexcept override { return true; }
   safety::CommandResult inject(drivers::sim::FaultScript& script, std::vector<bool>& fired, bool clear) noexcept override {
@@ -137,6 +142,7 @@ class HardwareExtras final : public BackendExtras {
     // The loop's ticks, one DAQ block each: the DAQ's sample clock, which paces the loop.
     return std::chrono::nanoseconds(static_cast<std::int64_t>(static_cast<double>(ticks + 1) * tick_s * 1e9));
   }
+  bool truth_tip_mm(double (&)[3]) const noexcept override { return false; }  // the real arm's is unknown
   bool fault_injection() const noexcept override { return false; }
   safety::CommandResult inject(drivers::sim::FaultScript&, std::vector<bool>&, bool) noexcept override {
     // The service refuses InjectFault first (FAILED_PRECONDITION); this is the last line.

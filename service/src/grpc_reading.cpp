@@ -242,6 +242,14 @@ grpc::ServerUnaryReactor* ShoulderService::ListRuns(CallbackServerContext* ctx, 
         run->set_trajectory(j.value("trajectory", ""));
         run->set_rmse_mm(j.value("rmse_vs_mocap_mm", -1.0));
         run->set_estimate_rmse_mm(j.value("estimate_rmse_vs_mocap_mm", -1.0));
+        if (const auto mj = j.find("metrics"); mj != j.end() && mj->is_object()) {
+          auto* pm = run->mutable_metrics();
+          const auto* desc = pm->GetDescriptor();
+          for (int i = 0; i < desc->field_count(); ++i) {  // by name: the proto's names are the JSON's
+            const auto it = mj->find(desc->field(i)->name());
+            if (it != mj->end() && it->is_number()) pm->GetReflection()->SetDouble(pm, desc->field(i), it->get<double>());
+          }
+        }
       } catch (const nlohmann::json::exception&) {
         run->set_status("unreadable meta.json");  // e.g. killed while rewriting it
       }

@@ -99,7 +99,8 @@ void ShoulderService::fanout() {
       if (c->kind == CommandKind::kRun && c->ok()) {
         // The loop is already pushing this run's ticks (and may have ended it); the recorder holds
         // them until the file is open, and closes it on the loop's end marker.
-        run_id = rt_.recorder().begin_run(c->run_number, rt_.run_meta(c->description), c->lead_in_s, record_error);
+        run_id = rt_.recorder().begin_run(c->run_number, rt_.run_meta(c->description),
+                                          {c->lead_in_s, c->last_period_from_s}, record_error);
         // A run that cannot be recorded does not go on: nothing of it would be kept.
         if (run_id.empty()) rt_.ramp_down("recording failed: " + record_error + "; the run is stopped and the rig ramps down");
       }

@@ -118,6 +118,7 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* 
     try {
       auto seq = build_trajectory(*req);
       c->lead_in_s = seq->main_start_s();
+      c->last_period_from_s = seq->measured_start_s();
       c->duration_s = seq->duration_s();
       c->trajectory = std::move(seq);
     } catch (const InvalidArgument& e) {

@@ -57,11 +57,11 @@ std::string Recorder::current_dir() const {
   return it == files_.end() ? std::string{} : it->second.dir;
 }
 
-std::string Recorder::begin_run(std::uint32_t run, const std::string& meta, double lead_in_s,
+std::string Recorder::begin_run(std::uint32_t run, const std::string& meta, const control::TrackingWindows& windows,
                                 std::string& error) noexcept {
   std::lock_guard<std::mutex> lock(mu_);
   File f;
-  f.lead_in_s = lead_in_s;
+  f.metrics = control::TrackingMetrics(windows);
   try {
     const std::time_t now = std::time(nullptr);
     char stamp[32];
@@ -108,11 +108,23 @@ void Recorder::close_locked(File& f, const std::string& status) {
   const std::string tmp = f.dir + "/meta.json.tmp";
   {
     std::ofstream m(tmp);
-    const double n = static_cast<double>(f.n_measured);
+    const auto r = f.metrics.report();
+    const auto& run = r.reference_run_vs_mocap;
     m << f.meta.substr(0, f.meta.size() - 1) << ",\n  \"status\": \"" << status << "\",\n  \"dropped_samples\": "
-      << dropped_.load() << ",\n  \"measured_from_s\": " << f.lead_in_s << ",\n  \"measured_samples\": " << f.n_measured
-      << ",\n  \"rmse_vs_mocap_mm\": " << (f.n_measured > 0 ? std::sqrt(f.se_ref / n) : -1.0)
-      << ",\n  \"estimate_rmse_vs_mocap_mm\": " << (f.n_measured > 0 ? std::sqrt(f.se_est / n) : -1.0) << "\n}\n";
+      << dropped_.load() << ",\n  \"measured_from_s\": " << f.metrics.windows().run_from_s
+      << ",\n  \"last_period_from_s\": " << f.metrics.windows().last_period_from_s
+      << ",\n  \"measured_samples\": " << run.samples
+      // The same two as before: the whole run after the lead-in against mocap (-1: not known).
+      << ",\n  \"rmse_vs_mocap_mm\": " << (run.known() ? run.mm : -1.0) << ",\n  \"estimate_rmse_vs_mocap_mm\": "
+      << (r.estimate_run_vs_mocap.known() ? r.estimate_run_vs_mocap.mm : -1.0) << ",\n  \"metrics\": {";
+    const char* sep = "\n    ";
+    control::for_each_metric(r, [&](std::string_view name, const control::Rmse& x) {
+      m << sep << '"' << name << "\": ";
+      if (x.known()) m << x.mm;
+      else m << "null";  // not known on this run (no true tip on a real rig; a run shorter than its lead-in)
+      sep = ",\n    ";
+    });
+    m << "\n  }\n}\n";
   }
   std::error_code ec;
   std::filesystem::rename(tmp, f.dir + "/meta.json", ec);  // on failure the "running" meta.json stays
@@ -129,13 +141,10 @@ void Recorder::drain() {
 
 void Recorder::write_row_locked(File& f, const StateSample& s) {
   if (f.t_first < 0.0) f.t_first = s.t_s;
-  if (s.mocap_valid && s.t_s - f.t_first >= f.lead_in_s) {
-    for (int i = 0; i < 3; ++i) {
-      f.se_ref += (s.ref_mm[i] - s.mocap_mm[i]) * (s.ref_mm[i] - s.mocap_mm[i]);
-      f.se_est += (s.est_mm[i] - s.mocap_mm[i]) * (s.est_mm[i] - s.mocap_mm[i]);
-    }
-    ++f.n_measured;
-  }
+  const Eigen::Vector3d ref(s.ref_mm[0], s.ref_mm[1], s.ref_mm[2]), est(s.est_mm[0], s.est_mm[1], s.est_mm[2]),
+      mocap(s.mocap_mm[0], s.mocap_mm[1], s.mocap_mm[2]), truth(s.truth_mm[0], s.truth_mm[1], s.truth_mm[2]);
+  f.metrics.add(s.t_s - f.t_first, ref, s.estimate_valid ? &est : nullptr, s.mocap_valid ? &mocap : nullptr,
+                s.truth_valid ? &truth : nullptr);
   std::fprintf(f.csv, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%d,%d",
                static_cast<unsigned long long>(s.sequence), s.t_s, safety::to_string(s.state).data(), s.ref_mm[0],
                s.ref_mm[1], s.ref_mm[2], s.est_mm[0], s.est_mm[1], s.est_mm[2], s.mocap_mm[0], s.mocap_mm[1],

@@ -340,6 +340,7 @@ void Runtime::tick(std::uint32_t missed_periods) {
   s.estimate_valid = rec_.estimate_valid;
   s.estimate_in_range = rec_.estimate_in_range;
   s.mocap_valid = rec_.mocap_valid;
+  s.truth_valid = extras_->truth_tip_mm(s.truth_mm);
   s.q_ref_mm = rec_.q_ref_mm;
   s.q_est_mm = rec_.q_est_mm;
   s.commanded_kV = rec_.commanded_kV;

@@ -499,6 +499,9 @@ def test_after_a_live_calibrate_a_self_sensing_lemniscate_tracks_within_10_perce
         rmse_sim, n_sim, _, summary_sim, end = lemniscate_self_sensing(s, pb, h, tmp_path / "sim")
     finally:
         h.close()
+    # The real rig's true tip is unknown: no figure claims it; the simulated rig's is known.
+    assert not summary.metrics.HasField("reference_run_vs_truth_mm"), summary.metrics
+    assert summary.metrics.HasField("reference_run_vs_mocap_mm") and summary_sim.metrics.HasField("reference_run_vs_truth_mm")
     print(f"self-sensing lemniscate (25 s, after the lead-in), reference vs mocap from StreamState: "
           f"daqmx on the fake after Calibrate {CAL_S:.0f} s {rmse_hw:.3f} mm ({n_hw} ticks; recorded {summary.rmse_mm:.3f} mm, "
           f"estimate vs mocap {summary.estimate_rmse_mm:.3f} mm); simulated backend {rmse_sim:.3f} mm ({n_sim} ticks; "

@@ -154,3 +154,35 @@ def test_the_paper_controllers_gains_follow_the_feedback_and_the_trajectory(daem
         assert r.table_ii_gains and kp(r) == TABLE_II_KP["lemniscate", "mocap"], kp(r)
     finally:
         h.close()
+
+
+def test_a_run_reports_every_named_tracking_figure_from_the_one_definition(daemon, stubs):
+    """Issue 13: the service measured every repeat after the lead-in against mocap, shoulder-sim the
+    last period against the true tip, both as "RMSE". meta.json, ListRuns and shoulder-sim now
+    report the same named figures (control/tracking_metrics.h); on the simulated rig the true tip
+    is known too."""
+    import json
+    pb, rpc = stubs
+    s = rpc.ShoulderStub(grpc.insecure_channel(daemon.target))
+    h = Holder(s, pb, "metrics")
+    try:
+        h.arm()
+        s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=h.lease, repeats=2, circle=pb.Circle(period_s=4, radius_mm=8)))
+        st = wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED, pb.SUPERVISOR_STATE_FAULT}, timeout_s=60)
+        assert st.state == pb.SUPERVISOR_STATE_ARMED, f"the run ended {st.state}, fault {st.latched_fault}"
+        run = s.ListRuns(pb.ListRunsRequest()).runs[-1]
+        meta = json.loads(b"".join(c.data for c in s.DownloadRun(pb.DownloadRunRequest(run_id=run.run_id, file="meta.json"))))
+        m = meta["metrics"]
+        names = [f"{w}_{span}_vs_{arm}_mm" for w in ("reference", "estimate") for span in ("run", "last_period")
+                 for arm in ("mocap", "truth")]
+        assert sorted(m) == sorted(names), sorted(m)
+        unknown = [k for k in names if not isinstance(m[k], float)]
+        assert not unknown, f"not known on the simulated rig: {unknown}"
+        assert all(0 < m[k] < 3.0 for k in names if k.startswith("reference")), m
+        # The headline figure is the whole run after the lead-in, against mocap, as before.
+        assert m["reference_run_vs_mocap_mm"] == meta["rmse_vs_mocap_mm"] == run.rmse_mm
+        assert meta["last_period_from_s"] == meta["measured_from_s"] + 4.0, meta
+        for k in names:
+            assert getattr(run.metrics, k) == m[k], k
+    finally:
+        h.close()

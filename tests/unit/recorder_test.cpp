@@ -61,7 +61,7 @@ TEST(Recorder, ARunsDirectoryThatCannotBeCreatedIsAnErrorNotAnException) {
   r.start();
   std::string error;
   std::string id;
-  EXPECT_NO_THROW(id = r.begin_run(1, "{\n}\n", 0.0, error));
+  EXPECT_NO_THROW(id = r.begin_run(1, "{\n}\n", {0.0, 0.0}, error));
   EXPECT_EQ(id, "");
   EXPECT_NE(error.find((base / "file").string()), std::string::npos) << error;
   EXPECT_EQ(r.current_dir(), "");
@@ -75,13 +75,13 @@ TEST(Recorder, AFailedRunsSamplesNeverReachTheNextRunsFile) {
   Recorder r(runs.string());  // not started: this test drains by hand through end_run
   std::string error;
   r.push(sample(1, 1));
-  EXPECT_EQ(r.begin_run(1, "{\n}\n", 0.0, error), "");
+  EXPECT_EQ(r.begin_run(1, "{\n}\n", {0.0, 0.0}, error), "");
   r.push(sample(1, 2));  // the loop goes on pushing until the rig has ramped down
   r.push(end_marker(1, 3, RunEnd::kStopped));
   fs::remove(runs);
   fs::create_directories(runs);
   r.push(sample(2, 4));
-  const auto id = r.begin_run(2, "{\n}\n", 0.0, error);
+  const auto id = r.begin_run(2, "{\n}\n", {0.0, 0.0}, error);
   ASSERT_NE(id, "") << error;
   r.push(end_marker(2, 5, RunEnd::kCompleted));
   r.drain();
@@ -100,8 +100,8 @@ TEST(Recorder, EveryRunEndsWithItsOwnStatusAndNoFileHoldsTwoRuns) {
   for (std::uint64_t k = 20; k < 25; ++k) r.push(sample(2, k));
   r.push(end_marker(2, 25, RunEnd::kCompleted));
   std::string error;
-  const auto id1 = r.begin_run(1, "{\n}\n", 0.0, error);
-  const auto id2 = r.begin_run(2, "{\n}\n", 0.0, error);
+  const auto id1 = r.begin_run(1, "{\n}\n", {0.0, 0.0}, error);
+  const auto id2 = r.begin_run(2, "{\n}\n", {0.0, 0.0}, error);
   ASSERT_FALSE(id1.empty() || id2.empty()) << error;
   r.drain();
   EXPECT_EQ(run_status(runs / id1 / "meta.json"), "fault: amplifier_fault");

@@ -9,6 +9,7 @@
 
 #include "hasel/control/controller.h"
 #include "hasel/control/inverse_model.h"
+#include "hasel/control/tracking_metrics.h"
 #include "hasel/control/trajectory.h"
 #include "hasel/drivers/sim/fault_script.h"
 #include "hasel/drivers/sim/sim_params.h"
@@ -122,8 +123,9 @@ std::unique_ptr<control::Controller> make_controller(const ControllerSpec& spec,
 
 struct TrackResult {
   std::string trajectory, feedback, controller;
-  double rmse_mm = 0;            ///< task space, reference vs true tip, over the measured period
-  double estimate_rmse_mm = 0;   ///< self-sensing estimate vs true tip (whatever the feedback)
+  double rmse_mm = 0;            ///< metrics.reference_last_period_vs_truth (the paper's measured period)
+  double estimate_rmse_mm = 0;   ///< metrics.estimate_last_period_vs_truth (whatever the feedback)
+  control::TrackingReport metrics;  ///< every named figure (control/tracking_metrics.h)
   double max_error_mm = 0;
   double paper_rmse_mm = -1;     ///< the paper's figure for this combination, where it has one
   double simulated_s = 0;

@@ -49,6 +49,8 @@ class BackendExtras {
   /// injected faults. Refused where fault_injection() is false.
   virtual safety::CommandResult inject(drivers::sim::FaultScript& script, std::vector<bool>& fired,
                                        bool clear) noexcept = 0;
+  /// The loop's: the true tip, mm, where the rig is simulated (false on hardware).
+  virtual bool truth_tip_mm(double (&p)[3]) const noexcept = 0;
   /// Slots the loop waited for the simulated QTM's frames (any thread).
   virtual std::uint64_t lockstep_waits() const noexcept = 0;
   /// After the loop and the QTM client have stopped.

@@ -20,6 +20,8 @@
 #include <string_view>
 #include <thread>
 
+#include "hasel/control/tracking_metrics.h"
+
 namespace hasel::service {
 
 struct StateSample;
@@ -39,15 +41,15 @@ class Recorder {
 
   /// Non-loop thread: opens the directory of the loop's run `run` and writes meta.json (status
   /// "running"). Returns the run id ("<UTC time>-<n>"). The run's rows, queued since it started,
-  /// are written from then on; its end marker closes it. The run's RMSE (reference and estimate
-  /// against mocap) is accumulated over the rows from `lead_in_s` after its first and written
-  /// into meta.json at the end.
+  /// are written from then on; its end marker closes it. The run's tracking metrics
+  /// (control/tracking_metrics.h, the one definition shoulder-sim uses too) are accumulated over
+  /// its rows, in `windows` of time since its first row, and written into meta.json at the end.
   /// Returns "" when the run cannot be recorded (full disk, runs directory gone or unwritable);
   /// then `error` says why, nothing is left open, and that run's rows are discarded as they come
   /// (never written into another run's file). Never throws: it runs on the fan-out and
   /// calibration threads, where an exception would end the process.
-  std::string begin_run(std::uint32_t run, const std::string& meta_json_without_status, double lead_in_s,
-                        std::string& error) noexcept;
+  std::string begin_run(std::uint32_t run, const std::string& meta_json_without_status,
+                        const control::TrackingWindows& windows, std::string& error) noexcept;
 
   /// Loop thread: wait-free. The loop pushes every tick while Running (s.run set) and one end
   /// marker (s.run_end) on the tick the run ends.
@@ -65,8 +67,8 @@ class Recorder {
   struct File {
     std::string dir, meta;
     std::FILE* csv = nullptr;
-    double lead_in_s = 0.0, t_first = -1.0, se_ref = 0.0, se_est = 0.0;
-    std::uint64_t n_measured = 0;
+    double t_first = -1.0;
+    control::TrackingMetrics metrics;
   };
   void run();
   void write_pending_locked();  // mu_ held: the queue's one consumer at a time

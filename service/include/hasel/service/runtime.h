@@ -44,6 +44,9 @@ struct StateSample {
   safety::SupervisorState state = safety::SupervisorState::kDisarmed;
   double ref_mm[3]{}, est_mm[3]{}, mocap_mm[3]{};
   bool estimate_valid = false, estimate_in_range = false, mocap_valid = false;
+  /// The true tip, where the rig is simulated (the tracking metrics against it; not recorded).
+  double truth_mm[3]{};
+  bool truth_valid = false;
   PerChannel q_ref_mm{}, q_est_mm{}, commanded_kV{}, sensing_V{};
   safety::FaultCode latched = safety::FaultCode::kNone;
   int latched_channel = -1;
@@ -126,6 +129,7 @@ struct Command {
   std::size_t channel = 0;                           // kLimits
   safety::ChannelLimits limits;                      // kLimits
   double lead_in_s = 0.0, duration_s = 0.0;          // kRun: for the recording and the answer
+  double last_period_from_s = 0.0;                   // kRun: the last period's start (the metrics)
   double rest_from_s = 0.0;                          // kCalibrate: trajectory time the rest phase starts
   std::uint32_t run_number = 0;                      // kRun/kCalibrate: the loop's number for the run it started
   drivers::sim::FaultScript script;                  // kInjectFault: swapped in; the old one comes back
