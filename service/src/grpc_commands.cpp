@@ -1,6 +1,8 @@
 // The lease holder's commands (and EStop, for anyone): they go to the loop as Commands.
 #include "grpc_common.h"
 
+#include <algorithm>
+
 namespace hasel::service {
 
 // ---- commands -----------------------------------------------------------------------------------
@@ -61,6 +63,25 @@ grpc::ServerUnaryReactor* ShoulderService::SetLimits(CallbackServerContext* ctx,
     return done(ctx, invalid(field_message("limit_kV", req->limit_kv(), "must be in (0, 5.5] kV (the compiled-in ceiling)")));
   if (!(std::isfinite(req->slew_kv_per_s()) && req->slew_kv_per_s() > 0.0 && req->slew_kv_per_s() <= 1000.0))
     return done(ctx, invalid(field_message("slew_kV_per_s", req->slew_kv_per_s(), "must be in (0, 1000] kV/s")));
+  // What the channel's amplifier can do, as the backend drives it (the start-up check of the
+  // daqmx config, now for SetLimits too). Regression (an outside test): a limit the AO range
+  // cannot reach and a slew above the amplifier's own were accepted; GetInfo then claimed a
+  // limit the channel never reached.
+  {
+    const auto amp = rt_.backend_info().amplifiers[ch];
+    const double reach_kV = std::min(amp.output_ceiling_kV, amp.gain_V_per_V * amp.input_range_V * 1e-3);
+    const std::string who = std::string(kChannelNames[ch]) + "'s amplifier (" + amp.model + ")";
+    if (req->limit_kv() > reach_kV)
+      return done(ctx, invalid(field_message("limit_kV", req->limit_kv(),
+                                             "above what " + who + " reaches: " + std::to_string(reach_kV) + " kV (gain " +
+                                                 std::to_string(amp.gain_V_per_V) + " V/V x AO range " +
+                                                 std::to_string(amp.input_range_V) + " V, ceiling " +
+                                                 std::to_string(amp.output_ceiling_kV) + " kV)")));
+    if (req->slew_kv_per_s() > amp.slew_rate_kV_per_s)
+      return done(ctx, invalid(field_message("slew_kV_per_s", req->slew_kv_per_s(),
+                                             "faster than " + who + " slews: " + std::to_string(amp.slew_rate_kV_per_s) +
+                                                 " kV/s")));
+  }
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kLimits;
   c->channel = ch;

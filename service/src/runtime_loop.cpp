@@ -140,8 +140,11 @@ void Runtime::execute(Command& c) {
                                            safety::to_string(st).data());
         break;
       }
+      // A change to self-sensing needs an estimator fitted on this rig, in any state. Regression
+      // (an outside test): it was accepted while Disarmed or latched, though the docs said
+      // refused; Arm then refused it. (shoulderd may start on self-sensing: that is no change.)
       if (c.settings.feedback == rig::Feedback::kSelfSensing && !estimator_fitted_.load(std::memory_order_relaxed) &&
-          st != S::kDisarmed && st != S::kFault && st != S::kEStopped) {
+          loop_->feedback() != rig::Feedback::kSelfSensing) {
         r = safety::CommandResult::refused("%s", kNoRigEstimator);
         break;
       }

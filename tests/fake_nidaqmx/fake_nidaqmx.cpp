@@ -155,8 +155,15 @@ class Fake {
   /// The task behind a handle, or an error code (invalid task, removed device).
   int32 task(TaskHandle h, Task*& out, const char* op) {
     apply_control();
-    if (restarting_ && std::this_thread::get_id() != restart_tid_) ++calls_during_restart_;
+    note_call(false);
     return lookup(h, out, op);
+  }
+  /// Another thread's call inside a restart window. A write of the safe state (0 V, HV enable
+  /// off) is the e-stop's emergency path, which may come from any thread at any time (it never
+  /// waits for a restart): counted apart, as safe_writes_during_restart.
+  void note_call(bool safe_write) {
+    if (!restarting_ || std::this_thread::get_id() == restart_tid_) return;
+    ++(safe_write ? safe_writes_during_restart_ : calls_during_restart_);
   }
   int32 lookup(TaskHandle h, Task*& out, const char* op) {
     const auto id = reinterpret_cast<std::uintptr_t>(h);
@@ -401,7 +408,12 @@ class Fake {
   // ---- analog out, digital lines ----
   int32 write_ao(TaskHandle h, int32 n, bool32 layout, const float64* v) {
     Task* t = nullptr;
-    if (const auto rc = task(h, t, "DAQmxWriteAnalogF64")) return rc;
+    apply_control();
+    if (const auto rc = lookup(h, t, "DAQmxWriteAnalogF64")) {
+      note_call(false);
+      return rc;
+    }
+    note_call(std::all_of(t->chans.begin(), t->chans.end(), [&](const Chan& c) { return v[&c - t->chans.data()] == 0.0; }));
     if (t->kind != Kind::kAO || n != 1) return fail(-200524, "DAQmxWriteAnalogF64: the fake supports on-demand AO, one sample");
     (void)layout;
     for (std::size_t k = 0; k < t->chans.size(); ++k) {
@@ -429,7 +441,12 @@ class Fake {
   }
   int32 write_do(TaskHandle h, const uInt8* v) {
     Task* t = nullptr;
-    if (const auto rc = task(h, t, "DAQmxWriteDigitalLines")) return rc;
+    apply_control();
+    if (const auto rc = lookup(h, t, "DAQmxWriteDigitalLines")) {
+      note_call(false);
+      return rc;
+    }
+    note_call(v[0] == 0);  // the fake's rig: HV on while the line is high
     if (t->kind != Kind::kDO) return fail(-200524, "DAQmxWriteDigitalLines: not a DO task");
     for (const auto& c : t->chans) do_by_name_[c.physical] = v[0] != 0;
     const bool was = hv_enable_;
@@ -550,6 +567,7 @@ class Fake {
           << "interlock_closed_at_read " << interlock_closed_at_ << "\n"
           << "sample_rate_Hz " << first_rate_Hz() << "\n"
           << "calls_during_restart " << calls_during_restart_ << "\n"
+          << "safe_writes_during_restart " << safe_writes_during_restart_ << "\n"
           << "cleared_handle_calls " << cleared_handle_calls_ << "\n";
     }
     std::rename(tmp.c_str(), path);
@@ -736,7 +754,8 @@ class Fake {
   bool restarting_ = false;              ///< a restart window (clear()): AI tasks cleared, not yet all running
   std::thread::id restart_tid_;          ///< the thread restarting
   long long cleared_handle_calls_ = 0;   ///< calls on a handle after its DAQmxClearTask
-  long long calls_during_restart_ = 0;   ///< other threads' calls inside a restart window
+  long long calls_during_restart_ = 0;
+  long long safe_writes_during_restart_ = 0;  ///< of those, the safe state's writes (an e-stop's)   ///< other threads' calls inside a restart window
   sim::SimRig rig_;
   hasel::safety::OutputStage stage_;
   hasel::drivers::SensingBlock block_;

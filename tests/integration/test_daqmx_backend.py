@@ -27,7 +27,7 @@ import time
 import grpc
 import pytest
 
-from conftest import Holder, code_of, latest, wait_state
+from conftest import Authed, Holder, code_of, latest, wait_state
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 RIG = pathlib.Path(__file__).resolve().parent / "fake-daqmx-rig.yaml"
@@ -211,6 +211,11 @@ def test_shoulderd_on_the_fake_daqmx_rig_arms_on_mocap_and_the_interlock_drops_h
         assert latest(s, pb).state == pb.SUPERVISOR_STATE_DISARMED
 
         assert s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_MOCAP)).feedback == pb.FEEDBACK_MOCAP
+        # Back to self-sensing before a Calibrate: refused as Arm is (regression, an outside test:
+        # Configure accepted it while Disarmed, though the docs said it refuses).
+        code, details = code_of(lambda: s.Configure(pb.ConfigureRequest(lease_id=h.lease, feedback=pb.FEEDBACK_SELF_SENSING)))
+        assert code == grpc.StatusCode.FAILED_PRECONDITION and "Calibrate" in details, (code, details)
+        assert s.GetInfo(pb.GetInfoRequest()).feedback == "mocap"
         h.arm()
         assert fake_rig.lines()["hv_enable"] == 1, "Armed but the fake's HV enable line is off"
         rmse, n, r, summary, last = run_and_measure(s, pb, h, {"circle": pb.Circle(period_s=5, radius_mm=10)})
@@ -394,10 +399,47 @@ def test_an_estop_during_a_resets_device_restart_stays_latched(fake_rig, start_d
         st = latest(s, pb)
         assert st.state == pb.SUPERVISOR_STATE_ESTOPPED, f"the reset cleared the e-stop: state {st.state}, {st.latched_fault}"
         assert fake_rig.lines()["hv_enable"] == 0
+        # The e-stop's emergency path wrote the safe state from its own thread, inside the restart
+        # (it never waits); nothing else touched the devices meanwhile (an outside test counted
+        # the e-stop's writes as the loop's, 4 per e-stop).
+        lines = fake_rig.lines()
+        assert lines["calls_during_restart"] == 0 and lines["safe_writes_during_restart"] > 0, \
+            {k: lines[k] for k in ("calls_during_restart", "safe_writes_during_restart")}
         fake_rig.switches("")
         s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="door closed, e-stop checked"))
         st = wait_state(s, pb, {pb.SUPERVISOR_STATE_DISARMED})
         assert st.state == pb.SUPERVISOR_STATE_DISARMED, (st.state, st.latched_fault)
+    finally:
+        h.close()
+
+
+def test_set_limits_refuses_what_the_channels_amplifier_cannot_do(fake_rig, start_daemon, stubs, tmp_path):
+    """Regression (an outside test): SetLimits accepted a limit the channel's AO range cannot
+    reach and a slew above its amplifier's own, which the same values in the config are refused
+    for at start. GetInfo then showed a 5.5 kV limit on a channel that stopped at 4 kV."""
+    pb, _ = stubs
+    cfg = tmp_path / "phi2-4V.yaml"
+    cfg.write_text(f"extends: {fake_rig.config}\n"
+                   "safety:\n  channels:\n    phi2: {limit_kV: 4, slew_kV_per_s: 100}\n"
+                   "daqmx:\n  channels:\n    phi2: {limit_kV: 4, ao_range_V: 4}\n")
+    tokens = tmp_path / "tokens.yaml"
+    tokens.write_text('tokens:\n  - {name: admin-user, role: admin, token: "admin-token-0123456789"}\n')
+    d = start_daemon(time_scale=1.0, args=["--config", str(cfg), "--tokens", str(tokens)], runs_dir=tmp_path / "runs")
+    s = Authed(stub_of(d, stubs), "admin-token-0123456789")
+    h = Holder(s, pb, "limits")
+    try:
+        code, details = code_of(lambda: s.SetLimits(pb.SetLimitsRequest(lease_id=h.lease, channel="phi2", limit_kV=5.5,
+                                                                        slew_kV_per_s=100)))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "limit_kV = 5.5" in details and "Trek 610E" in details and \
+            "reaches: 4" in details, (code, details)
+        code, details = code_of(lambda: s.SetLimits(pb.SetLimitsRequest(lease_id=h.lease, channel="phi2", limit_kV=4,
+                                                                        slew_kV_per_s=500)))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "slew_kV_per_s = 500" in details and "300" in details, \
+            (code, details)
+        assert s.GetInfo(pb.GetInfoRequest()).channels[1].limit_kV == 4.0
+        # Within the amplifier's reach and slew: accepted.
+        s.SetLimits(pb.SetLimitsRequest(lease_id=h.lease, channel="phi2", limit_kV=3.5, slew_kV_per_s=250))
+        assert s.GetInfo(pb.GetInfoRequest()).channels[1].limit_kV == 3.5
     finally:
         h.close()
 

@@ -125,6 +125,9 @@ def test_every_status_code_by_role(start_daemon, stubs, pki, tokens_file, mode):
             assert ch3.name == "theta2" and ch3.limit_kV == 4.0 and ch3.slew_kV_per_s == 50
             code, details = code_of(lambda: adm.SetLimits(pb.SetLimitsRequest(lease_id=stolen.lease_id, channel="theta2", limit_kV=6.0, slew_kV_per_s=50)))
             assert code == grpc.StatusCode.INVALID_ARGUMENT and "limit_kV" in details and "5.5" in details
+            # Faster than the simulated amplifier's own 300 kV/s: refused, naming it (regression).
+            code, details = code_of(lambda: adm.SetLimits(pb.SetLimitsRequest(lease_id=stolen.lease_id, channel="theta2", limit_kV=4.0, slew_kV_per_s=500)))
+            assert code == grpc.StatusCode.INVALID_ARGUMENT and "slew_kV_per_s = 500" in details and "amplifier" in details, details
             code, details = code_of(lambda: adm.SetLimits(pb.SetLimitsRequest(lease_id=stolen.lease_id, channel="elbow", limit_kV=4, slew_kV_per_s=50)))
             assert code == grpc.StatusCode.INVALID_ARGUMENT and "channel" in details
         finally:
