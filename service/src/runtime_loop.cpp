@@ -274,12 +274,9 @@ void Runtime::tick(std::uint32_t missed_periods) {
   // Regression (a crash under load, hasel-loop in DaqmxAmplifiers::write): the tick that executed
   // the reset went on to read and write the devices while the worker was clearing their tasks.
   if (pending_reset_ != nullptr && reset_recovering()) return;
-  loop_->tick(rec_);
-  // A DAQ-paced loop waits in its read. A read that fails at once (an overflowed, removed or
-  // invalid task: latched, 0 V, HV off) waits for nothing, and the loop spun at ~50k ticks/s on a
-  // core, its history and subscribers flooded with the same failure, until a reset. Such a tick
-  // takes its period from the host clock instead: never longer than a period, so never late.
-  const bool unpaced = daq_paced_ && rec_.daq != drivers::DaqStatus::kOk;
+  // The reset a device restart held back, judged on the blocks the restarted devices delivered,
+  // before this tick: the state it publishes is the reset's. Regression (an outside test): judged
+  // after the tick, one published state said Fault with no fault latched.
   if (pending_reset_ != nullptr && reset_settle_ticks_ > 0 && --reset_settle_ticks_ == 0) {
     Command& c = *pending_reset_;
     pending_reset_ = nullptr;
@@ -294,6 +291,12 @@ void Runtime::tick(std::uint32_t missed_periods) {
     else
       finish(c, supervisor_->reset(c.reason));  // on blocks the restarted devices delivered
   }
+  loop_->tick(rec_);
+  // A DAQ-paced loop waits in its read. A read that fails at once (an overflowed, removed or
+  // invalid task: latched, 0 V, HV off) waits for nothing, and the loop spun at ~50k ticks/s on a
+  // core, its history and subscribers flooded with the same failure, until a reset. Such a tick
+  // takes its period from the host clock instead: never longer than a period, so never late.
+  const bool unpaced = daq_paced_ && rec_.daq != drivers::DaqStatus::kOk;
   late_held_.store(supervisor_->timing_counters().late_ticks, std::memory_order_relaxed);
   wd_trips_at_rest_.store(supervisor_->timing_counters().watchdog_trips_at_rest, std::memory_order_relaxed);
   rig_now_ns_.store(rig_time().count(), std::memory_order_release);  // the QTM client's clock

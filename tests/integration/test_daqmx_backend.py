@@ -313,12 +313,28 @@ def test_each_driver_error_latches_at_zero_volts_with_hv_off_and_a_reset_restart
             # read and write them while the recovery thread cleared their tasks (a segfault in
             # DaqmxAmplifiers::write under load).
             fake_rig.switches("clear_delay_ms 100\nfail_delay_ms 20\n")
+            # Every tick's state through the reset (rate 0: all of them).
+            seen, stream = [], s.StreamState(pb.StreamStateRequest(rate_Hz=0))
+            def watch():
+                try:
+                    for x in stream:
+                        seen.append((x.state, x.latched_fault))
+                except grpc.RpcError:
+                    pass  # cancelled below
+            watcher = threading.Thread(target=watch, daemon=True)
+            watcher.start()
             r = s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason=f"{switch}: cleared on the fake"))
             assert fake_rig.lines()["calls_during_restart"] == 0, \
                 f"{switch}: {fake_rig.lines()['calls_during_restart']:.0f} DAQmx calls from other threads while the devices restarted"
             st = wait_state(s, pb, {pb.SUPERVISOR_STATE_DISARMED})
             assert st.state == pb.SUPERVISOR_STATE_DISARMED and st.latched_fault == "none", \
                 f"{switch}: after the reset ({r}): state {st.state}, fault {st.latched_fault}"
+            stream.cancel()
+            watcher.join(timeout=5)
+            # Regression (an outside test): the reset was judged after the tick, so one published
+            # state said Fault with nothing latched.
+            odd = [x for x in seen if x[0] in (pb.SUPERVISOR_STATE_FAULT, pb.SUPERVISOR_STATE_ESTOPPED) and x[1] == "none"]
+            assert seen and not odd, f"{switch}: {len(odd)} of {len(seen)} states latched with no fault: {odd[:3]}"
             assert fake_rig.lines()["hv_enable"] == 0
             print(f"{switch}: latched {fault}, HV enable off, 0 V; reset restarted the devices")
         # And the restarted rig runs: armed, a short circle to its end.

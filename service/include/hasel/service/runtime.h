@@ -419,7 +419,7 @@ class Runtime {
   // restart is not what the operator reset, and must stay latched.
   safety::SupervisorState reset_from_state_ = safety::SupervisorState::kFault;
   safety::FaultCode reset_from_code_ = safety::FaultCode::kNone;
-  static constexpr int kResetSettleTicks = 4;
+  static constexpr int kResetSettleTicks = 5;  // counted before each tick: 4 blocks judged
   std::string backend_name_;  // backend_->info().name, kept: info() allocates
   bool daq_paced_ = false;
   std::atomic<std::uint64_t> recoveries_{0};
