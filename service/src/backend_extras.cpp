@@ -122,7 +122,9 @@ class SimExtras final : public BackendExtras {
 class HardwareExtras final : public BackendExtras {
  public:
   HardwareExtras(std::string backend_name, const BackendExtrasConfig& cfg) : name_(std::move(backend_name)) {
-    require(cfg.time_scale == 1.0, "--time-scale", cfg.time_scale, "a hardware backend runs in real time only (1)");
+    char scale[32];  // every digit: 1.0000001 is not 1 (an outside test saw "--time-scale = 1" refused)
+    std::snprintf(scale, sizeof scale, "%.17g", cfg.time_scale);
+    require(cfg.time_scale == 1.0, "--time-scale", std::string(scale), "a hardware backend runs in real time only (1)");
     require(!(cfg.mocap.source == rig::MocapSource::kQtm && cfg.mocap.simulated_qtm), "mocap.simulated_qtm.enabled",
             "true", "the simulated QTM serves the simulated rig's cameras; with backend " + name_ + " use a real QTM");
   }

@@ -83,6 +83,18 @@ TEST(DaqmxConfig, BadValuesNameTheirKeys) {
   EXPECT_EQ(refusal("rig: {}\n").rfind("daqmx = (missing)", 0), 0u);
 }
 
+TEST(DaqmxConfig, AnAnalogLineOfTheWrongKindIsNamedWhereItWasWritten) {
+  // Regression (an outside test): these named another channel's key, "already used by another channel".
+  auto e = refusal(edited("ai: myDAQ1/ai0", "ai: myDAQ1/ao1"));
+  EXPECT_EQ(e.rfind("daqmx.channels.phi1.ai = myDAQ1/ao1: is an analog output line", 0), 0u) << e;
+  e = refusal(edited("ai: myDAQ1/ai0", "ai: myDAQ1/ao0"));
+  EXPECT_EQ(e.rfind("daqmx.channels.phi1.ai = myDAQ1/ao0: is an analog output line", 0), 0u) << e;
+  e = refusal(edited("ao: myDAQ2/ao1", "ao: myDAQ2/ai1"));
+  EXPECT_EQ(e.rfind("daqmx.channels.theta2.ao = myDAQ2/ai1: is an analog input line", 0), 0u) << e;
+  e = refusal(edited("ao: myDAQ2/ao1", "ao: myDAQ2/port0/line3"));
+  EXPECT_EQ(e.rfind("daqmx.channels.theta2.ao = myDAQ2/port0/line3: must be an analog output line", 0), 0u) << e;
+}
+
 TEST(DaqmxConfig, ADigitalLineMustBeNamedAsOne) {
   // Regression (an outside test): an AI-style or port-less name reached DAQmxCreateDIChan.
   for (const char* bad : {"myDAQ1/line0", "myDAQ1/prt0/line0", "myDAQ1/port0", "myDAQ1/port0/line", "myDAQ1/port0/line0x"}) {

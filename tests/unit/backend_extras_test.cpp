@@ -82,7 +82,10 @@ TEST(BackendExtras, AHardwareBackendRefusesWhatOnlyASimulatorCanDo) {
 TEST(BackendExtras, AHardwareBackendRefusesATimeScaleAndTheSimulatedQtmNamingTheKey) {
   auto c = config();
   c.time_scale = 20.0;
-  EXPECT_NE(refusal(std::make_unique<OtherBackend>(), c).find("--time-scale"), std::string::npos);
+  EXPECT_NE(refusal(std::make_unique<OtherBackend>(), c).find("--time-scale = 20:"), std::string::npos);
+  c.time_scale = 1.0000001;  // the value as given, not rounded to "1" (an outside test)
+  const auto near_one = refusal(std::make_unique<OtherBackend>(), c);
+  EXPECT_NE(near_one.find("--time-scale = 1.0000001"), std::string::npos) << near_one;
   c = config();
   c.mocap.source = rig::MocapSource::kQtm;
   c.mocap.simulated_qtm = true;

@@ -103,6 +103,22 @@ void validate(const DaqmxConfig& cfg) {
   const double block = cfg.sample_rate_Hz / cfg.loop_rate_Hz;
   require(std::abs(block - std::round(block)) < 1e-9 && block >= 1.0, "daqmx.loop_rate_Hz", cfg.loop_rate_Hz,
           "the sample rate (" + std::to_string(cfg.sample_rate_Hz) + " Hz) must be a whole multiple of it");
+  // Each line's kind first, for every channel, so that an AO line given as an AI (or the reverse)
+  // is named where it was written. Regression (an outside test): it surfaced as "already used by
+  // another channel", naming another channel's key.
+  static const std::regex kAi("ai[0-9]+"), kAo("ao[0-9]+");
+  const auto terminal = [](const std::string& v) { return v.substr(v.find('/', v.front() == '/' ? 1 : 0) + 1); };
+  for (std::size_t i = 0; i < kNumChannels; ++i) {
+    const auto& ch = cfg.channel[i];
+    const std::string p = "daqmx.channels." + std::string(kChannelNames[i]);
+    const auto ai = terminal(ch.ai), ao = terminal(ch.ao);
+    require(std::regex_match(ai, kAi), p + ".ai", ch.ai,
+            std::regex_match(ai, kAo) ? "is an analog output line; the sensing circuit is read on an AI line (DEVICE/aiN)"
+                                      : "must be an analog input line DEVICE/aiN (e.g. myDAQ1/ai0)");
+    require(std::regex_match(ao, kAo), p + ".ao", ch.ao,
+            std::regex_match(ao, kAi) ? "is an analog input line; the amplifier is driven from an AO line (DEVICE/aoN)"
+                                      : "must be an analog output line DEVICE/aoN (e.g. myDAQ1/ao0)");
+  }
   std::set<std::string> lines;
   for (std::size_t i = 0; i < kNumChannels; ++i) {
     const auto& ch = cfg.channel[i];
