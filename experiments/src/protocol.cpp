@@ -172,7 +172,37 @@ ProtocolConfig protocol_config_from(const rig::RigConfig& rc, std::uint64_t seed
     c.lockin.refer_to_frequency_Hz = c.rig.sensing.excitation_frequency_Hz;
     c.lockin.circuit_gain = rc.sensing_circuit_gain;
   }
+  apply_plant_overrides(rc.sim_plant, c.rig);
   return c;
+}
+
+void apply_plant_overrides(const rig::SimPlantOverrides& o, drivers::sim::SimRigParams& p) {
+  auto& s = p.sensing;
+  if (o.sensing_noise_scale) {
+    const double k = *o.sensing_noise_scale;
+    s.white_noise_V *= k;
+    s.mains_V *= k;
+    s.inband_noise_V *= k;
+    s.inband_noise_per_kV_V *= k;
+  }
+  if (o.excitation_drift) s.excitation_drift = *o.excitation_drift;
+  if (o.generator_detune_fraction) s.generator_detune_fraction = *o.generator_detune_fraction;
+  if (o.generator_drift_fraction) s.generator_drift_fraction = *o.generator_drift_fraction;
+  for (std::size_t i = 0; i < kNumChannels; ++i) {
+    auto& h = p.hasel[i];
+    if (o.q_free_scale) h.q_free_5kV_mm *= (*o.q_free_scale)[i];
+    if (o.F_block_scale) h.F_block_5kV_N *= (*o.F_block_scale)[i];
+    if (o.hydraulic_tau_s) h.tau_s = (*o.hydraulic_tau_s)[i];
+    if (o.extra_lag_s) h.extra_lag_s = (*o.extra_lag_s)[i];
+    if (o.slack_scale) p.joint.slack_mm[i] *= (*o.slack_scale)[i];
+  }
+  if (o.joint_damping_scale) p.joint.damping_N_m_s_per_rad *= *o.joint_damping_scale;
+  if (o.mocap_noise_scale) {
+    p.mocap.position_noise_mm *= *o.mocap_noise_scale;
+    p.mocap.rotation_noise_rad *= *o.mocap_noise_scale;
+  }
+  if (o.mocap_drop_probability) p.mocap.drop_probability = *o.mocap_drop_probability;
+  if (o.mocap_latency_s) p.mocap.latency_s = *o.mocap_latency_s;
 }
 
 std::unique_ptr<control::Trajectory> make_evaluation_trajectory(const std::string& name, double l_m) {

@@ -261,7 +261,8 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     }
   }
   if (const auto s = root["sim"]) {
-    only_keys(s, "sim", {"seed"});
+    only_keys(s, "sim", {"seed", "plant"});
+    if (s["plant"]) parse_sim_plant(s["plant"], "sim.plant", c.sim_plant);
     if (s["seed"]) {
       try {
         c.sim_seed = s["seed"].as<std::uint64_t>();
@@ -270,6 +271,8 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
       }
     }
   }
+  require(!(c.backend == Backend::kDaqmx && c.sim_plant.any()), "sim.plant", "(overrides)",
+          "overrides the simulated rig's plant; backend daqmx drives a real rig");
   if (c.daqmx) {
     // One set of limits: the supervisor's (safety.channels) and the backend's must agree, and the
     // loop's rate is the DAQ's block rate.

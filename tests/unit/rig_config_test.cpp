@@ -1,6 +1,9 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <cstdio>
+#include <fstream>
+
 #include "hasel/common/error.h"
 #include "hasel/experiments/protocol.h"
 #include "hasel/rig/rig_config.h"
@@ -179,3 +182,59 @@ TEST(RigConfig, TheSensingReferralIsAConfigKeyForShoulderSimAndShoulderd) {
       << error_of("rig: {sensing: {circuit_gain: 0}}");
   EXPECT_NE(error_of("rig: {sensing: {gain: 1}}").find("rig.sensing.gain"), std::string::npos);
 }
+
+namespace {
+
+// sim.plant (issue 13): robustness studies without C++.
+TEST(SimPlant, OverridesParseAndReachTheSimulatedRig) {
+  const auto c = parse_rig_config(
+      "sim:\n  plant:\n    slack_scale: 2\n    extra_lag_s: [0.025, 0, 0, 0.01]\n    sensing_noise_scale: 3\n"
+      "    mocap_drop_probability: 0.05\n    mocap_latency_s: 0.012\n    q_free_scale: 0.9\n    generator_detune_fraction: -0.005\n");
+  ASSERT_TRUE(c.sim_plant.any());
+  const auto base = hasel::experiments::default_protocol_config(1).rig;
+  const auto p = hasel::experiments::protocol_config_from(c, 1).rig;
+  for (std::size_t i = 0; i < hasel::kNumChannels; ++i) {
+    EXPECT_DOUBLE_EQ(p.joint.slack_mm[i], 2.0 * base.joint.slack_mm[i]);
+    EXPECT_DOUBLE_EQ(p.hasel[i].q_free_5kV_mm, 0.9 * base.hasel[i].q_free_5kV_mm);
+    EXPECT_DOUBLE_EQ(p.hasel[i].F_block_5kV_N, base.hasel[i].F_block_5kV_N) << "not overridden, yet changed";
+  }
+  EXPECT_DOUBLE_EQ(p.hasel[0].extra_lag_s, 0.025);
+  EXPECT_DOUBLE_EQ(p.hasel[1].extra_lag_s, 0.0);
+  EXPECT_DOUBLE_EQ(p.hasel[3].extra_lag_s, 0.01);
+  EXPECT_DOUBLE_EQ(p.sensing.white_noise_V, 3.0 * base.sensing.white_noise_V);
+  EXPECT_DOUBLE_EQ(p.sensing.inband_noise_per_kV_V, 3.0 * base.sensing.inband_noise_per_kV_V);
+  EXPECT_DOUBLE_EQ(p.mocap.drop_probability, 0.05);
+  EXPECT_DOUBLE_EQ(p.mocap.latency_s, 0.012);
+  EXPECT_DOUBLE_EQ(p.sensing.generator_detune_fraction, -0.005);
+  EXPECT_DOUBLE_EQ(p.joint.damping_N_m_s_per_rad, base.joint.damping_N_m_s_per_rad);
+  EXPECT_FALSE(parse_rig_config("").sim_plant.any());
+}
+
+TEST(SimPlant, BadOverridesNameTheKeyTheValueAndTheReason) {
+  EXPECT_EQ(error_of("sim: {plant: {slak_scale: 2}}").rfind("sim.plant.slak_scale = (unknown key)", 0), 0u)
+      << error_of("sim: {plant: {slak_scale: 2}}");
+  EXPECT_EQ(error_of("sim: {plant: {extra_lag_s: -0.01}}").rfind("sim.plant.extra_lag_s = -0.01: must be in [0", 0), 0u)
+      << error_of("sim: {plant: {extra_lag_s: -0.01}}");
+  EXPECT_EQ(error_of("sim: {plant: {q_free_scale: [1, 1, 1]}}").rfind("sim.plant.q_free_scale = (a list of 3)", 0), 0u);
+  EXPECT_EQ(error_of("sim: {plant: {F_block_scale: [1, 1, big, 1]}}").rfind("sim.plant.F_block_scale[2] = big: must be a number", 0),
+            0u);
+  EXPECT_EQ(error_of("sim: {plant: {mocap_drop_probability: .nan}}").rfind("sim.plant.mocap_drop_probability", 0), 0u);
+  EXPECT_EQ(error_of("sim: {plant: 3}").rfind("sim.plant = (not a mapping)", 0), 0u);
+  // The paper's rig with a plant override: refused (a real rig has no simulated plant).
+  const std::string path = testing::TempDir() + "/daqmx-plant-" + std::to_string(getpid()) + ".yaml";
+  {
+    std::ofstream f(path);
+    f << "extends: " HASEL_SOURCE_DIR "/config/paper-rig-daqmx.yaml\nsim: {plant: {slack_scale: 2}}\n";
+  }
+  std::string e = "no throw";
+  try {
+    hasel::rig::load_rig_config(path);
+  } catch (const hasel::Error& x) {
+    e = x.what();
+  }
+  std::remove(path.c_str());
+  EXPECT_NE(e.find("sim.plant"), std::string::npos) << e;
+  EXPECT_NE(e.find("backend daqmx"), std::string::npos) << e;
+}
+
+}  // namespace

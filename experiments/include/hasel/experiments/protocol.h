@@ -43,6 +43,9 @@ ProtocolConfig default_protocol_config(std::uint64_t seed);
 /// The defaults with a rig configuration file's values applied (the plant's arm length follows
 /// rig.l_m_mm: the simulated rig models the arm the config describes).
 ProtocolConfig protocol_config_from(const rig::RigConfig& rc, std::uint64_t seed);
+/// sim.plant onto the simulated rig's parameters (rig/sim_plant_config.h; protocol_config_from
+/// calls it, so shoulder-sim and shoulderd's simulated backend run the same plant).
+void apply_plant_overrides(const rig::SimPlantOverrides& o, drivers::sim::SimRigParams& p);
 
 struct Table1Result {
   std::string actuator;

@@ -14,6 +14,7 @@
 #include "hasel/drivers/qtm/qtm_client.h"
 #include "hasel/drivers/daqmx/daqmx_config.h"
 #include "hasel/safety/supervisor.h"
+#include "hasel/rig/sim_plant_config.h"
 
 namespace hasel::rig {
 
@@ -66,6 +67,7 @@ struct RigConfig {
     return t;
   }();
   std::uint64_t sim_seed = 1;
+  SimPlantOverrides sim_plant;           ///< sim.plant: the simulated rig's plant, overridden
   double deadman_s = 0.5;                ///< service.deadman_s: lease heartbeat timeout (docs/SAFETY.md)
   control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts
   /// service.event_history: the StreamEvents history's bound, whatever clients send.

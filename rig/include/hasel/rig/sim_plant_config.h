@@ -1,0 +1,45 @@
+#pragma once
+// sim.plant (issue 13, robustness studies without C++): overrides of the simulated rig's plant,
+// each validated against a hard range (what the model can represent) and documented with its
+// plausible range in docs/SIMULATED_RIG.md, "Plant overrides". Scales multiply the rig's own value
+// (the seed's rig, Table I's for seed 1); the rest replace it. Unset fields leave the rig as it is.
+// Plain data: experiments::protocol_config_from applies it to the simulated rig's parameters, so
+// shoulder-sim and shoulderd's simulated backend run the same plant.
+#include <optional>
+#include <string>
+
+#include "hasel/common/channels.h"
+
+namespace YAML {
+class Node;
+}
+
+namespace hasel::rig {
+
+struct SimPlantOverrides {
+  // The sensing circuit and the DAQ.
+  std::optional<double> sensing_noise_scale;       ///< white, mains and in-band noise together
+  std::optional<double> excitation_drift;          ///< the generator's amplitude wander, rms fraction
+  std::optional<double> generator_detune_fraction; ///< the generator at nominal x (1 + this)
+  std::optional<double> generator_drift_fraction;  ///< a slow frequency drift's amplitude
+  // The muscles, per actuator (phi1, phi2, theta1, theta2).
+  std::optional<PerChannel> q_free_scale;          ///< free displacement at 5 kV
+  std::optional<PerChannel> F_block_scale;         ///< blocking force at 5 kV
+  std::optional<PerChannel> hydraulic_tau_s;       ///< the zipping's first-order lag
+  std::optional<PerChannel> extra_lag_s;           ///< a second lag in series (a slower HASEL)
+  // The joint and tendons.
+  std::optional<PerChannel> slack_scale;           ///< each tendon's lead-screw slack
+  std::optional<double> joint_damping_scale;       ///< the ball joint's viscous friction
+  // The motion capture.
+  std::optional<double> mocap_noise_scale;         ///< position and rotation noise together
+  std::optional<double> mocap_drop_probability;    ///< a frame lost (occlusion)
+  std::optional<double> mocap_latency_s;           ///< camera-to-client latency
+
+  bool any() const;
+};
+
+/// Parses the `sim.plant` mapping at `path` into `out`. Throws InvalidArgument naming the key, the
+/// value and the reason (unknown key, not a number or a list of 4, outside its range).
+void parse_sim_plant(const YAML::Node& n, const std::string& path, SimPlantOverrides& out);
+
+}  // namespace hasel::rig
