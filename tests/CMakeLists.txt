@@ -29,6 +29,10 @@ target_compile_definitions(unit_tests PRIVATE HASEL_SOURCE_DIR="${PROJECT_SOURCE
 add_test(NAME experiments.paper_acceptance
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/experiments/check_paper.py $<TARGET_FILE:shoulder-sim>)
 set_tests_properties(experiments.paper_acceptance PROPERTIES LABELS experiments TIMEOUT 300)
+# shoulder-sim sweep: its runs are the paper protocol's, its summary is computed from them.
+add_test(NAME experiments.sweep
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/experiments/check_sweep.py $<TARGET_FILE:shoulder-sim>)
+set_tests_properties(experiments.sweep PROPERTIES LABELS experiments TIMEOUT 600)
 
 set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim nlohmann_json::nlohmann_json)
 hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cpp safety/supervisor_checks_test.cpp

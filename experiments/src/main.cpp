@@ -11,12 +11,18 @@
 
 #include "hasel/common/error.h"
 #include "hasel/experiments/protocol.h"
+#include "hasel/experiments/sweep.h"
+#include "json_out.h"
+#include "sweep_cli.h"
 
 using hasel::experiments::ControllerKind;
 using hasel::rig::Feedback;
 namespace ex = hasel::experiments;
 
 namespace {
+
+using ex::json_out::model_json;
+using ex::json_out::track_json;
 
 struct Options {
   std::string config = HASEL_SOURCE_DIR "/config/sim-rig.yaml";
@@ -45,34 +51,6 @@ nlohmann::ordered_json table1_json(const std::vector<ex::Table1Result>& t) {
                  {"displacement_mm", r.displacement_mm}, {"paper_displacement_mm", r.paper_displacement_mm},
                  {"error_pct", r.error_pct}});
   return a;
-}
-
-nlohmann::ordered_json model_json(const hasel::estimation::PolynomialModel& m) {
-  const auto& mt = m.metrics();
-  return {{"front_end", m.provenance().front_end},
-          {"test_rmse_deg", {{"phi", mt.test_rmse_phi_deg}, {"theta", mt.test_rmse_theta_deg}}},
-          {"train_rmse_deg", {{"phi", mt.train_rmse_phi_deg}, {"theta", mt.train_rmse_theta_deg}}},
-          {"r2", mt.r2},
-          {"train_samples", mt.train_samples},
-          {"test_samples", mt.test_samples}};
-}
-
-nlohmann::ordered_json track_json(const ex::TrackResult& r) {
-  nlohmann::ordered_json j = {{"trajectory", r.trajectory}, {"feedback", r.feedback}, {"controller", r.controller},
-                              {"rmse_mm", r.rmse_mm}, {"estimate_rmse_mm", r.estimate_rmse_mm},
-                              {"max_error_mm", r.max_error_mm}};
-  if (r.paper_rmse_mm > 0) j["paper_rmse_mm"] = r.paper_rmse_mm;
-  // Every named figure, as shoulderd's meta.json has them (null: not known on this run).
-  nlohmann::ordered_json m;
-  hasel::control::for_each_metric(r.metrics, [&](std::string_view name, const hasel::control::Rmse& x) {
-    m[std::string(name)] = x.known() ? nlohmann::ordered_json(x.mm) : nlohmann::ordered_json(nullptr);
-  });
-  j["metrics"] = m;
-  if (!r.csv_path.empty()) j["csv"] = r.csv_path;
-  j["fault"] = r.fault;
-  j["peak_window_swing_mm"] = r.peak_window_swing_mm;
-  j["peak_alternations"] = r.peak_alternations;
-  return j;
 }
 
 Feedback parse_feedback(const std::string& s) {
@@ -142,10 +120,12 @@ int run(const std::string& cmd, const Options& o) {
                              r.phi_peak_to_peak_deg, r.theta_peak_to_peak_deg);
   }
   if (cmd == "calibrate" || cmd == "track" || cmd == "paper") {
-    auto cal = ex::run_calibration(cfg);
-    sim_s += cal.simulated_s;
-    // A perturbed plant (docs/SIMULATED_RIG.md): the HASELs got slower after the calibration.
-    for (auto& h : cfg.rig.hasel) h.extra_lag_s = o.extra_lag_ms * 1e-3;
+    std::vector<ex::TrackCombo> combos;
+    if (cmd == "track") combos.push_back({o.trajectory, parse_feedback(o.feedback), parse_controller(o.controller)});
+    if (cmd == "paper") combos = ex::paper_combos();
+    auto run = ex::run_protocol_tracks(cfg, combos, o.extra_lag_ms * 1e-3);
+    sim_s += run.simulated_s;
+    const auto& cal = run.cal;
     j["estimator"] = model_json(cal.lockin_model);
     if (!o.json)
       std::printf("Estimator (calibration only, chunked 80/20 split): lock-in test RMSE phi %.3f theta %.3f deg, "
@@ -157,40 +137,11 @@ int run(const std::string& cmd, const Options& o) {
       cal.lockin_model.save(o.out + "/estimator-lock-in.json");
       cal.paper_model.save(o.out + "/estimator-paper.json");
     }
-    std::vector<std::tuple<std::string, Feedback, ControllerKind>> combos;
-    if (cmd == "track") combos.emplace_back(o.trajectory, parse_feedback(o.feedback), parse_controller(o.controller));
-    if (cmd == "paper")
-      for (auto c : {ControllerKind::kPaper, ControllerKind::kFfPi})
-        for (auto f : {Feedback::kMocap, Feedback::kSelfSensing})
-          for (const char* t : {"lemniscate", "star"}) combos.emplace_back(t, f, c);
-    // The paper fitted its model on its mocap-feedback logs before the self-sensing runs
-    // ([P] "Experiment Design"); reproduce that for the paper's controller.
-    const bool need_paper_logs = std::any_of(combos.begin(), combos.end(), [](const auto& c) {
-      return std::get<2>(c) == ControllerKind::kPaper && std::get<1>(c) == Feedback::kSelfSensing;
-    });
-    std::uint64_t stream = 300;
-    auto arr = nlohmann::ordered_json::array();
-    if (need_paper_logs) {
-      std::vector<hasel::estimation::Sample> logs;
-      for (const char* t : {"lemniscate", "star"}) {
-        const bool listed = std::find(combos.begin(), combos.end(),
-                                      std::make_tuple(std::string(t), Feedback::kMocap, ControllerKind::kPaper)) != combos.end();
-        auto c2 = cfg;
-        if (!listed) c2.out_dir.clear();
-        tracks.push_back(ex::run_track(c2, cal, t, Feedback::kMocap, ControllerKind::kPaper, stream++, &logs));
-        sim_s += tracks.back().simulated_s;
-        if (listed) arr.push_back(track_json(tracks.back())); else tracks.pop_back();
-      }
-      ex::refit_paper_model(cal, logs, cfg);
-      combos.erase(std::remove_if(combos.begin(), combos.end(), [](const auto& c) {
-                     return std::get<2>(c) == ControllerKind::kPaper && std::get<1>(c) == Feedback::kMocap;
-                   }), combos.end());
-    }
     j["estimator_paper"] = model_json(cal.paper_model);
-    for (const auto& [t, f, c] : combos) {
-      tracks.push_back(ex::run_track(cfg, cal, t, f, c, stream++));
-      sim_s += tracks.back().simulated_s;
-      arr.push_back(track_json(tracks.back()));
+    auto arr = nlohmann::ordered_json::array();
+    for (auto& t : run.tracks) {
+      arr.push_back(track_json(t));
+      tracks.push_back(std::move(t));
     }
     if (!arr.empty()) j["tracking"] = arr;
   }
@@ -279,12 +230,28 @@ int main(int argc, char** argv) {
                     "perturb the plant: a second hydraulic lag of this many ms in every HASEL (0: the paper's plant)")
       ->check(CLI::Range(0.0, 1000.0));
   app.add_subcommand("paper", "the whole protocol");
+  ex::SweepCliOptions sw;
+  auto* sweep = app.add_subcommand("sweep", "the paper protocol over seeds and sim.plant overrides, on every core");
+  sweep->add_option("--seeds", sw.seeds, "seeds of the simulated rigs, e.g. 1-20 or 1,3,5-7");
+  sweep->add_option("--set", sw.sets,
+                    "KEY=V1,V2,...: a sim.plant override's values (docs/SIMULATED_RIG.md); several --set make a grid");
+  sweep->add_option("--jobs", sw.jobs, "parallel runs (0: every core)")->check(CLI::Range(0u, 256u));
+  sweep->add_option("--json-out", sw.json_path, "write the summary and every run as JSON here");
+  sweep->add_option("--csv-out", sw.csv_path, "write one CSV row per run here");
+  bool no_progress = false;
+  sweep->add_flag("--no-progress", no_progress, "no progress bar on stderr");
   auto* fault = app.add_subcommand("fault", "inject a fault script into a running rig and measure the response");
   fault->add_option("--script", o.script, "fault script (see drivers/sim/fault_script.h)")->required()->check(CLI::ExistingFile);
   fault->add_option("--feedback", o.feedback, "mocap | self-sensing");
   CLI11_PARSE(app, argc, argv);
   o.seed_given = seed_opt->count() > 0;
   try {
+    if (app.get_subcommands().front() == sweep) {
+      sw.config = o.config;
+      sw.json = o.json;
+      sw.progress = !no_progress;
+      return ex::run_sweep_command(sw);
+    }
     return run(app.get_subcommands().front()->get_name(), o);
   } catch (const hasel::Error& e) {
     std::cerr << "shoulder-sim: " << e.what() << '\n';

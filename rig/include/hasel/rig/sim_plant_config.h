@@ -38,6 +38,9 @@ struct SimPlantOverrides {
   bool any() const;
 };
 
+/// Sets in `into` every override `from` has (a sweep's point over the rig file's own).
+void merge_overrides(SimPlantOverrides& into, const SimPlantOverrides& from);
+
 /// Parses the `sim.plant` mapping at `path` into `out`. Throws InvalidArgument naming the key, the
 /// value and the reason (unknown key, not a number or a list of 4, outside its range).
 void parse_sim_plant(const YAML::Node& n, const std::string& path, SimPlantOverrides& out);
