@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <limits>
 #include <map>
 #include <mutex>
 #include <thread>
@@ -115,10 +116,15 @@ std::vector<SweepSummaryRow> summarize(const std::vector<SweepRun>& runs) {
           continue;
         }
         const auto& t = r.tracks[k];
+        // A run that latched a fault tracked nothing after it (the arm ramps down): it counts as
+        // a fault, not as a tracking figure.
         if (t.fault != "none") ++row.faults;
-        if (std::isfinite(t.rmse_mm)) v.push_back(t.rmse_mm);
+        else if (std::isfinite(t.rmse_mm)) v.push_back(t.rmse_mm);
       }
-      if (!v.empty()) {
+      row.tracked = v.size();
+      if (v.empty()) {
+        row.mean_rmse_mm = row.p95_rmse_mm = row.max_rmse_mm = std::numeric_limits<double>::quiet_NaN();
+      } else {
         std::sort(v.begin(), v.end());
         double sum = 0.0;
         for (double x : v) sum += x;
@@ -135,7 +141,7 @@ std::vector<SweepSummaryRow> summarize(const std::vector<SweepRun>& runs) {
       if (row.combo.feedback != rig::Feedback::kSelfSensing) continue;
       for (std::size_t m = first; m < rows.size(); ++m)
         if (rows[m].combo.feedback == rig::Feedback::kMocap && rows[m].combo.controller == row.combo.controller &&
-            rows[m].combo.trajectory == row.combo.trajectory && rows[m].mean_rmse_mm > 0.0)
+            rows[m].combo.trajectory == row.combo.trajectory && rows[m].tracked > 0 && row.tracked > 0)
           row.ss_over_bm = row.mean_rmse_mm / rows[m].mean_rmse_mm;
     }
   }

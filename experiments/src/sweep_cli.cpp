@@ -51,6 +51,10 @@ void progress_bar(std::size_t done, std::size_t total, std::chrono::steady_clock
   std::fflush(stderr);
 }
 
+nlohmann::ordered_json number_or_null(double x) {
+  return std::isfinite(x) ? nlohmann::ordered_json(x) : nlohmann::ordered_json(nullptr);
+}
+
 }  // namespace
 
 int run_sweep_command(const SweepCliOptions& o) {
@@ -91,21 +95,22 @@ int run_sweep_command(const SweepCliOptions& o) {
   for (const auto& r : rows)
     summary.push_back({{"plant", r.label}, {"trajectory", r.combo.trajectory}, {"feedback", to_string(r.combo.feedback)},
                        {"controller", to_string(r.combo.controller)}, {"runs", r.runs}, {"faults", r.faults},
-                       {"mean_rmse_mm", r.mean_rmse_mm}, {"p95_rmse_mm", r.p95_rmse_mm}, {"max_rmse_mm", r.max_rmse_mm},
-                       {"ss_over_bm", r.combo.feedback == rig::Feedback::kSelfSensing ? nlohmann::ordered_json(r.ss_over_bm)
-                                                                                     : nlohmann::ordered_json(nullptr)}});
+                       {"tracked", r.tracked}, {"mean_rmse_mm", number_or_null(r.mean_rmse_mm)},
+                       {"p95_rmse_mm", number_or_null(r.p95_rmse_mm)}, {"max_rmse_mm", number_or_null(r.max_rmse_mm)},
+                       {"ss_over_bm", r.ss_over_bm > 0.0 ? nlohmann::ordered_json(r.ss_over_bm) : nlohmann::ordered_json(nullptr)}});
   if (o.json) {
     std::cout << summary.dump(2) << '\n';
   } else {
-    std::printf("RMSE of the measured (last) period against the true tip, mm, over %zu seeds (%s)\n", seeds.size(),
-                o.seeds.c_str());
+    std::printf("RMSE of the measured (last) period against the true tip, mm, over %zu seeds (%s); a run that\n"
+                "latched a fault counts under faults, not in the RMSE figures\n",
+                seeds.size(), o.seeds.c_str());
     std::printf("%-28s %-10s %-12s %-6s %5s %8s %8s %8s %6s %6s\n", "plant", "trajectory", "feedback", "ctrl", "runs",
                 "mean", "p95", "max", "SS/BM", "faults");
     for (const auto& r : rows) {
       std::printf("%-28s %-10s %-12s %-6s %5zu %8.3f %8.3f %8.3f ", r.label.empty() ? "(as configured)" : r.label.c_str(),
                   r.combo.trajectory.c_str(), to_string(r.combo.feedback).c_str(), to_string(r.combo.controller).c_str(),
                   r.runs, r.mean_rmse_mm, r.p95_rmse_mm, r.max_rmse_mm);
-      if (r.combo.feedback == rig::Feedback::kSelfSensing) std::printf("%6.2f ", r.ss_over_bm);
+      if (r.ss_over_bm > 0.0) std::printf("%6.2f ", r.ss_over_bm);
       else std::printf("%6s ", "-");
       std::printf("%6zu\n", r.faults);
     }

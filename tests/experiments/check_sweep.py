@@ -52,13 +52,22 @@ def main(binary):
         check(a["rmse_mm"] == b["rmse_mm"], f"sweep seed 1 {what}: {a['rmse_mm']:.4f} mm = paper --seed 1 {b['rmse_mm']:.4f} mm")
     # The summary from the runs.
     for s in summary:
-        v = sorted(t["rmse_mm"] for x in full["runs"] for t in x["tracking"]
-                   if (t["trajectory"], t["feedback"], t["controller"]) == (s["trajectory"], s["feedback"], s["controller"]))
+        mine = [t for x in full["runs"] for t in x["tracking"]
+                if (t["trajectory"], t["feedback"], t["controller"]) == (s["trajectory"], s["feedback"], s["controller"])]
+        v = sorted(t["rmse_mm"] for t in mine if t["fault"] == "none")  # a faulted run is a fault, not a figure
+        check(s["faults"] == len(mine) - len(v) and s["tracked"] == len(v), f"{s['trajectory']} {s['feedback']} "
+              f"{s['controller']}: {s['faults']} faults, {s['tracked']} tracked")
+        if not v:
+            check(s["mean_rmse_mm"] is None and s["ss_over_bm"] is None, "no run tracked: no figure")
+            continue
         check(math.isclose(s["mean_rmse_mm"], sum(v) / len(v)) and s["p95_rmse_mm"] == v[-1],
               f"{s['trajectory']} {s['feedback']} {s['controller']}: mean {s['mean_rmse_mm']:.3f}, p95 {s['p95_rmse_mm']:.3f} mm")
         if s["feedback"] == "self-sensing":
             bm = next(m for m in summary if m["feedback"] == "mocap" and m["controller"] == s["controller"]
                       and m["trajectory"] == s["trajectory"])
+            if bm["mean_rmse_mm"] is None:
+                check(s["ss_over_bm"] is None, "no mocap run tracked: no SS/BM")
+                continue
             check(math.isclose(s["ss_over_bm"], s["mean_rmse_mm"] / bm["mean_rmse_mm"]),
                   f"{s['trajectory']} {s['controller']}: SS/BM {s['ss_over_bm']:.2f}")
     ours = [s for s in summary if s["controller"] == "ff-pi"]

@@ -54,9 +54,11 @@ struct SweepSummaryRow {
   std::string label;
   TrackCombo combo;
   std::size_t runs = 0, faults = 0;
+  std::size_t tracked = 0;  ///< runs without a fault: the RMSE figures are over these (NaN: none)
   double mean_rmse_mm = 0.0, p95_rmse_mm = 0.0, max_rmse_mm = 0.0;
   /// Self-sensing rows: this mean over the same controller's and trajectory's mocap mean (the
-  /// paper's SS/BM, benchmark = mocap feedback); 0 on mocap rows.
+  /// paper's SS/BM, benchmark = mocap feedback); 0 on mocap rows, or when either has no run
+  /// without a fault.
   double ss_over_bm = 0.0;
 };
 std::vector<SweepSummaryRow> summarize(const std::vector<SweepRun>& runs);
