@@ -152,3 +152,39 @@ TEST(FaultScript, TimesThatWouldOverflowTheRigsClockAreRefused) {
 }
 
 }  // namespace
+
+namespace {
+
+// Issue 13, "a rig per seed": seed 1 is the Table I rig; another seed is another plausible copy,
+// the same one every time, within the documented 2-sigma spans (docs/SIMULATED_RIG.md).
+TEST(RigPerSeed, SeedOneIsTableIAndOtherSeedsDrawPlausibleMechanics) {
+  using hasel::drivers::sim::SimRigParams;
+  SimRigParams table_i;
+  for (std::size_t i = 0; i < hasel::kNumChannels; ++i)
+    hasel::drivers::sim::fit_to_table_i(table_i.hasel[i], hasel::drivers::sim::kTableI[i]);
+  const auto one = SimRigParams::paper_defaults(1);
+  for (std::size_t i = 0; i < hasel::kNumChannels; ++i) {
+    EXPECT_EQ(one.hasel[i].q_free_5kV_mm, table_i.hasel[i].q_free_5kV_mm);
+    EXPECT_EQ(one.hasel[i].F_block_5kV_N, table_i.hasel[i].F_block_5kV_N);
+    EXPECT_EQ(one.joint.slack_mm[i], table_i.joint.slack_mm[i]);
+  }
+  int differ = 0;
+  for (std::uint64_t seed = 2; seed <= 40; ++seed) {
+    const auto p = SimRigParams::paper_defaults(seed);
+    const auto again = SimRigParams::paper_defaults(seed);
+    for (std::size_t i = 0; i < hasel::kNumChannels; ++i) {
+      const auto &h = p.hasel[i], &b = one.hasel[i];
+      EXPECT_EQ(h.q_free_5kV_mm, again.hasel[i].q_free_5kV_mm) << "seed " << seed << ": not reproducible";
+      EXPECT_LE(std::abs(h.q_free_5kV_mm / b.q_free_5kV_mm - 1.0), 0.06 + 1e-12) << "seed " << seed;
+      EXPECT_LE(std::abs(h.F_block_5kV_N / b.F_block_5kV_N - 1.0), 0.14 + 1e-12) << "seed " << seed;
+      EXPECT_LE(std::abs(h.tau_s / b.tau_s - 1.0), 0.4 + 1e-12) << "seed " << seed;
+      EXPECT_LE(std::abs(p.joint.slack_mm[i] - one.joint.slack_mm[i]), 0.4 + 1e-12) << "seed " << seed;
+      differ += h.q_free_5kV_mm != b.q_free_5kV_mm;
+    }
+    const double d = p.joint.damping_N_m_s_per_rad / one.joint.damping_N_m_s_per_rad;
+    EXPECT_TRUE(d >= std::exp(-0.6) - 1e-12 && d <= std::exp(0.6) + 1e-12) << "seed " << seed << ": friction x" << d;
+  }
+  EXPECT_EQ(differ, 39 * 4) << "a seed left a HASEL as Table I's";
+}
+
+}  // namespace
