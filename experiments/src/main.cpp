@@ -7,6 +7,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <iostream>
+#include <stdexcept>
 #include <nlohmann/json.hpp>
 
 #include "hasel/common/error.h"
@@ -205,7 +206,20 @@ int main(int argc, char** argv) {
   app.fallthrough();
   Options o;
   app.add_option("--config", o.config, "rig configuration (YAML)")->check(CLI::ExistingFile);
-  auto* seed_opt = app.add_option("--seed", o.seed, "seed of the simulated rig and its noise (overrides sim.seed)");
+  auto* seed_opt = app.add_option("--seed", o.seed, "seed of the simulated rig and its noise (overrides sim.seed)")
+                       ->check(CLI::Validator(
+                           [](std::string& v) -> std::string {
+                             // Digits that fit 64 bits: CLI11 alone took -1 and 2^64 as 2^64 - 1 (an outside test).
+                             if (v.empty() || v.find_first_not_of("0123456789") != std::string::npos)
+                               return "--seed = " + v + ": must be a non-negative integer";
+                             try {
+                               (void)std::stoull(v);
+                             } catch (const std::out_of_range&) {
+                               return "--seed = " + v + ": must be below 2^64";
+                             }
+                             return {};
+                           },
+                           "UINT"));
   app.add_flag("--json", o.json, "print one JSON object instead of tables");
   app.add_flag("--no-timing", o.no_timing, "leave out wall-clock figures (the JSON is then byte-identical per seed)");
   app.add_flag("--no-plots", o.no_plots, "do not render PNG figures");

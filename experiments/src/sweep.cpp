@@ -176,6 +176,11 @@ std::vector<std::uint64_t> parse_seed_list(const std::string& text, const std::s
     at = comma + 1;
   }
   if (out.empty()) throw bad("no seeds");
+  // A seed given twice would run one rig twice and count it twice in the summary.
+  auto sorted = out;
+  std::sort(sorted.begin(), sorted.end());
+  if (const auto d = std::adjacent_find(sorted.begin(), sorted.end()); d != sorted.end())
+    throw bad("seed " + std::to_string(*d) + " is given twice");
   return out;
 }
 

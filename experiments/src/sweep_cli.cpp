@@ -18,24 +18,40 @@ namespace hasel::experiments {
 namespace {
 
 /// --set KEY=V1,V2: each value validated as `sim.plant.KEY` is in a rig file (the same ranges,
-/// the same messages), so a sweep can only ask for a plant a config could.
+/// the same messages), so a sweep can only ask for a plant a config could. A value may be a list
+/// of four in brackets (per actuator): commas inside brackets do not split values.
 std::vector<std::pair<std::string, rig::SimPlantOverrides>> values_of(const std::string& set) {
   const auto eq = set.find('=');
   if (eq == std::string::npos || eq == 0 || eq + 1 >= set.size())
     throw InvalidArgument(field_message("--set", set, "expected KEY=V1,V2,... with a sim.plant key (docs/SIMULATED_RIG.md)"));
   const auto key = set.substr(0, eq);
+  std::vector<std::string> values;
+  int depth = 0;
+  std::string cur;
+  for (std::size_t i = eq + 1; i < set.size(); ++i) {
+    const char ch = set[i];
+    depth += ch == '[' ? 1 : ch == ']' ? -1 : 0;
+    if (ch == ',' && depth == 0) {
+      values.push_back(cur);
+      cur.clear();
+    } else {
+      cur += ch;
+    }
+  }
+  values.push_back(cur);
   std::vector<std::pair<std::string, rig::SimPlantOverrides>> out;
-  std::size_t at = eq + 1;
-  while (true) {
-    const auto comma = set.find(',', at);
-    const auto v = set.substr(at, comma == std::string::npos ? std::string::npos : comma - at);
+  for (const auto& v : values) {
+    for (const auto& [seen, ignored] : out)
+      if (seen == key + "=" + v) throw InvalidArgument(field_message("--set " + key, v, "is given twice"));
     YAML::Node n;
-    n[key] = YAML::Load(v);
+    try {
+      n[key] = YAML::Load(v);
+    } catch (const YAML::Exception& e) {  // "[0.01,0", "{", "*a": a clean error, never an abort
+      throw InvalidArgument(field_message("--set sim.plant." + key, v, std::string("is not a value (") + e.msg + ")"));
+    }
     rig::SimPlantOverrides o;
     rig::parse_sim_plant(n, "--set sim.plant", o);
     out.emplace_back(key + "=" + v, o);
-    if (comma == std::string::npos) break;
-    at = comma + 1;
   }
   return out;
 }
@@ -60,6 +76,20 @@ nlohmann::ordered_json number_or_null(double x) {
 int run_sweep_command(const SweepCliOptions& o) {
   const auto base = rig::load_rig_config(o.config);
   const auto seeds = parse_seed_list(o.seeds, "--seeds");
+  for (std::size_t i = 0; i < o.sets.size(); ++i)
+    for (std::size_t k = 0; k < i; ++k)
+      if (o.sets[i].substr(0, o.sets[i].find('=')) == o.sets[k].substr(0, o.sets[k].find('=')))
+        throw InvalidArgument(field_message("--set", o.sets[i], "sets a key an earlier --set sets (give its values in one --set)"));
+  // The output files before the sweep: a path that cannot be written is found in a second, not
+  // after the whole sweep (and one bad path never costs the other file).
+  std::ofstream json_file, csv_file;
+  const auto open_out = [](std::ofstream& f, const std::string& path, const char* flag) {
+    if (path.empty()) return;
+    f.open(path);
+    if (!f) throw IoError(std::string(flag) + ": cannot write '" + path + "'");
+  };
+  open_out(json_file, o.json_path, "--json-out");
+  open_out(csv_file, o.csv_path, "--csv-out");
   // The grid: every combination of the --set values, each with every seed.
   std::vector<std::pair<std::string, rig::SimPlantOverrides>> grid{{"", {}}};
   for (const auto& set : o.sets) {
@@ -131,12 +161,12 @@ int run_sweep_command(const SweepCliOptions& o) {
       arr.push_back(x);
     }
     all["runs"] = arr;
-    std::ofstream f(o.json_path);
+    auto& f = json_file;
     f << all.dump(2) << '\n';
     if (!f) throw IoError("--json-out: cannot write '" + o.json_path + "'");
   }
   if (!o.csv_path.empty()) {
-    std::ofstream f(o.csv_path);
+    auto& f = csv_file;
     f << "seed,plant,trajectory,feedback,controller,rmse_mm,estimate_rmse_mm,max_error_mm,fault";
     control::for_each_metric(control::TrackingReport{}, [&](std::string_view n, const control::Rmse&) { f << ',' << n; });
     f << '\n';

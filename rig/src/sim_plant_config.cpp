@@ -2,6 +2,8 @@
 
 #include <yaml-cpp/yaml.h>
 
+#include <set>
+
 #include "hasel/common/error.h"
 #include "hasel/common/yaml_fields.h"
 
@@ -89,10 +91,13 @@ void parse_sim_plant(const YAML::Node& n, const std::string& path, SimPlantOverr
       {{"extra_lag_s", 0.0, 0.2}, &SimPlantOverrides::extra_lag_s},
       {{"slack_scale", 0.0, 4.0}, &SimPlantOverrides::slack_scale},
   };
+  if (n.IsNull()) return;  // `plant:` with nothing under it: no override
   if (!n.IsMap()) throw InvalidArgument(field_message(path, "(not a mapping)", "must be a mapping of plant overrides"));
+  std::set<std::string> seen;
   for (const auto& kv : n) {
     const auto key = kv.first.as<std::string>();
     const std::string p = path + "." + key;
+    if (!seen.insert(key).second) throw InvalidArgument(field_message(p, "(twice)", "is given twice"));
     bool known = false;
     for (const auto& s : scalars)
       if (key == s.r.key) {

@@ -73,8 +73,14 @@ def main(binary):
     ours = [s for s in summary if s["controller"] == "ff-pi"]
     check(all(s["faults"] == 0 for s in ours), "ours: no fault on either seed")
 
+    # Regressions (an outside test): YAML syntax in --set aborted shoulder-sim (exit 134); a seed or
+    # a key given twice ran silently; an unwritable output was found only after the whole sweep.
     for args, want in ((["--set", "slak_scale=2"], "slak_scale"), (["--set", "slack_scale=-1"], "slack_scale"),
-                       (["--set", "slack_scale"], "--set"), (["--seeds", "5-1"], "--seeds")):
+                       (["--set", "slack_scale"], "--set"), (["--seeds", "5-1"], "--seeds"),
+                       (["--set", "slack_scale={"], "slack_scale"), (["--set", "extra_lag_s=[0.01,0"], "extra_lag_s"),
+                       (["--seeds", "1-3,2"], "given twice"), (["--set", "slack_scale=1,1"], "given twice"),
+                       (["--set", "slack_scale=1", "--set", "slack_scale=2"], "earlier --set"),
+                       (["--seeds", "1", "--json-out", "/nonexistent/dir/x.json"], "--json-out")):
         r = subprocess.run([binary, "sweep", "--no-progress", *args], capture_output=True, text=True, timeout=60)
         check(r.returncode == 2 and want in r.stderr, f"sweep {' '.join(args)} is refused naming {want}: {r.stderr.strip()}")
     return 1 if failures else 0

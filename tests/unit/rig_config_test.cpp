@@ -220,6 +220,12 @@ TEST(SimPlant, BadOverridesNameTheKeyTheValueAndTheReason) {
             0u);
   EXPECT_EQ(error_of("sim: {plant: {mocap_drop_probability: .nan}}").rfind("sim.plant.mocap_drop_probability", 0), 0u);
   EXPECT_EQ(error_of("sim: {plant: 3}").rfind("sim.plant = (not a mapping)", 0), 0u);
+  // Regressions (an outside test): a key given twice took the last value; an empty value said
+  // "(not a scalar)"; the bounds printed as [0.000000, 4.000000].
+  EXPECT_EQ(error_of("sim:\n  plant:\n    slack_scale: 1\n    slack_scale: 2\n").rfind("sim.plant.slack_scale = (twice): is given twice", 0), 0u);
+  EXPECT_EQ(error_of("sim:\n  plant:\n    slack_scale:\n").rfind("sim.plant.slack_scale = (empty): must be a number", 0), 0u);
+  EXPECT_EQ(error_of("sim: {plant: {slack_scale: 5}}"), "sim.plant.slack_scale = 5: must be in [0, 4]");
+  EXPECT_FALSE(parse_rig_config("sim:\n  plant:\n").sim_plant.any());
   // The paper's rig with a plant override: refused (a real rig has no simulated plant).
   const std::string path = testing::TempDir() + "/daqmx-plant-" + std::to_string(getpid()) + ".yaml";
   {

@@ -5,6 +5,7 @@
 #include <yaml-cpp/yaml.h>
 
 #include <cmath>
+#include <cstdio>
 #include <initializer_list>
 #include <set>
 #include <string>
@@ -34,10 +35,13 @@ inline double number(const YAML::Node& n, const std::string& path, double lo, do
   try {
     v = n.as<double>();
   } catch (const YAML::Exception&) {
-    throw InvalidArgument(field_message(path, n.IsScalar() ? n.as<std::string>() : "(not a scalar)", "must be a number"));
+    const std::string what = n.IsNull() ? "(empty)" : n.IsScalar() ? n.as<std::string>() : "(not a scalar)";
+    throw InvalidArgument(field_message(path, what, "must be a number"));
   }
-  require(std::isfinite(v) && v >= lo && v <= hi, path, v,
-          "must be in [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  // The bounds as written (%g: "[0, 4]", not std::to_string's "[0.000000, 4.000000]").
+  char range[64];
+  std::snprintf(range, sizeof range, "must be in [%g, %g]", lo, hi);
+  require(std::isfinite(v) && v >= lo && v <= hi, path, v, range);
   return v;
 }
 
