@@ -38,29 +38,17 @@ PerChannel per_channel(const YAML::Node& n, const std::string& path, const Range
 
 }  // namespace
 
-bool SimPlantOverrides::any() const {
-  return sensing_noise_scale || excitation_drift || generator_detune_fraction || generator_drift_fraction ||
-         q_free_scale || F_block_scale || hydraulic_tau_s || extra_lag_s || slack_scale || joint_damping_scale ||
-         mocap_noise_scale || mocap_drop_probability || mocap_latency_s;
-}
 
 void merge_overrides(SimPlantOverrides& into, const SimPlantOverrides& from) {
-  const auto take = [](auto& a, const auto& b) {
-    if (b) a = b;
-  };
-  take(into.sensing_noise_scale, from.sensing_noise_scale);
-  take(into.excitation_drift, from.excitation_drift);
-  take(into.generator_detune_fraction, from.generator_detune_fraction);
-  take(into.generator_drift_fraction, from.generator_drift_fraction);
-  take(into.q_free_scale, from.q_free_scale);
-  take(into.F_block_scale, from.F_block_scale);
-  take(into.hydraulic_tau_s, from.hydraulic_tau_s);
-  take(into.extra_lag_s, from.extra_lag_s);
-  take(into.slack_scale, from.slack_scale);
-  take(into.joint_damping_scale, from.joint_damping_scale);
-  take(into.mocap_noise_scale, from.mocap_noise_scale);
-  take(into.mocap_drop_probability, from.mocap_drop_probability);
-  take(into.mocap_latency_s, from.mocap_latency_s);
+  for_each_override_key([&](const char*, auto member) {
+    if (from.*member) into.*member = from.*member;
+  });
+}
+
+bool SimPlantOverrides::any() const {
+  bool set = false;
+  for_each_override_key([&](const char*, auto member) { set = set || (this->*member).has_value(); });
+  return set;
 }
 
 void parse_sim_plant(const YAML::Node& n, const std::string& path, SimPlantOverrides& out) {

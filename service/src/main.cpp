@@ -156,6 +156,7 @@ int main(int argc, char** argv) {
     cfg.event_history_max_events = rc.event_history_max_events;
     cfg.event_history_max_bytes = rc.event_history_max_bytes;
     cfg.mocap = rc.mocap;
+    cfg.sim_plant = rc.sim_plant;
     if (feedback == "mocap") cfg.feedback = hasel::rig::Feedback::kMocap;
     else if (feedback != "self-sensing")
       throw hasel::InvalidArgument(hasel::field_message("--feedback", feedback, "expected mocap or self-sensing"));

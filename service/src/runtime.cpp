@@ -6,6 +6,8 @@
 #include <filesystem>
 #include <numbers>
 #include <thread>
+#include <type_traits>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
@@ -203,6 +205,18 @@ std::string Runtime::run_meta(const std::string& trajectory) const {
     j["devices"] = devices;
   }
   j["time_scale"] = cfg_.time_scale;
+  if (cfg_.sim_plant.any()) {
+    // The simulated rig's plant as the config overrode it (sim.plant): a run is only comparable
+    // with another on the same plant (an outside test found it missing here).
+    nlohmann::ordered_json plant;
+    rig::for_each_override_key([&](const char* key, auto member) {
+      const auto& v = cfg_.sim_plant.*member;
+      if (!v) return;
+      if constexpr (std::is_same_v<std::decay_t<decltype(*v)>, double>) plant[key] = *v;
+      else plant[key] = std::vector<double>(v->begin(), v->end());
+    });
+    j["sim_plant"] = plant;
+  }
   j["trajectory"] = trajectory;
   j["feedback"] = experiments::to_string(s.feedback);
   if (s.controller == experiments::ControllerKind::kFfPi) {

@@ -186,3 +186,28 @@ def test_a_run_reports_every_named_tracking_figure_from_the_one_definition(daemo
             assert getattr(run.metrics, k) == m[k], k
     finally:
         h.close()
+
+
+def test_a_runs_meta_json_records_the_plant_overrides(start_daemon, stubs, tmp_path):
+    """Regression (an outside test): shoulderd applied sim.plant, but nothing in a run's meta.json
+    said so, so a run on a perturbed plant read as one on the paper's."""
+    import json
+    import pathlib
+    pb, rpc = stubs
+    cfg = tmp_path / "plant.yaml"
+    repo = pathlib.Path(__file__).resolve().parents[2]
+    cfg.write_text(f"extends: {repo / 'config' / 'sim-rig.yaml'}\n"
+                   "sim:\n  plant:\n    mocap_latency_s: 0.006\n    slack_scale: [1, 1, 1.05, 1]\n")
+    d = start_daemon(args=["--config", str(cfg)])
+    s = rpc.ShoulderStub(grpc.insecure_channel(d.target))
+    h = Holder(s, pb, "plant")
+    try:
+        h.arm()
+        s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=h.lease, circle=pb.Circle(period_s=2, radius_mm=5)))
+        st = wait_state(s, pb, {pb.SUPERVISOR_STATE_ARMED, pb.SUPERVISOR_STATE_FAULT}, timeout_s=60)
+        assert st.state == pb.SUPERVISOR_STATE_ARMED, f"the run ended {st.state}, fault {st.latched_fault}"
+        run = s.ListRuns(pb.ListRunsRequest()).runs[-1]
+        meta = json.loads(b"".join(c.data for c in s.DownloadRun(pb.DownloadRunRequest(run_id=run.run_id, file="meta.json"))))
+        assert meta.get("sim_plant") == {"slack_scale": [1, 1, 1.05, 1], "mocap_latency_s": 0.006}, meta.get("sim_plant")
+    finally:
+        h.close()

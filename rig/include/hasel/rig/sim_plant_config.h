@@ -38,6 +38,26 @@ struct SimPlantOverrides {
   bool any() const;
 };
 
+/// Every override's key and member, in the documented order: f(key, pointer to member), the
+/// member a std::optional<double> or a std::optional<PerChannel>.
+template <typename F>
+void for_each_override_key(F&& f) {
+  using O = SimPlantOverrides;
+  f("sensing_noise_scale", &O::sensing_noise_scale);
+  f("excitation_drift", &O::excitation_drift);
+  f("generator_detune_fraction", &O::generator_detune_fraction);
+  f("generator_drift_fraction", &O::generator_drift_fraction);
+  f("q_free_scale", &O::q_free_scale);
+  f("F_block_scale", &O::F_block_scale);
+  f("hydraulic_tau_s", &O::hydraulic_tau_s);
+  f("extra_lag_s", &O::extra_lag_s);
+  f("slack_scale", &O::slack_scale);
+  f("joint_damping_scale", &O::joint_damping_scale);
+  f("mocap_noise_scale", &O::mocap_noise_scale);
+  f("mocap_drop_probability", &O::mocap_drop_probability);
+  f("mocap_latency_s", &O::mocap_latency_s);
+}
+
 /// Sets in `into` every override `from` has (a sweep's point over the rig file's own).
 void merge_overrides(SimPlantOverrides& into, const SimPlantOverrides& from);
 

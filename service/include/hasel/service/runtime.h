@@ -196,6 +196,7 @@ struct RuntimeConfig {
   rig::Feedback feedback = rig::Feedback::kSelfSensing;
   control::MotionLimits motion_limits;
   rig::MocapConfig mocap;  ///< the simulated rig's cameras in process, or a QTM (docs/MOCAP.md)
+  rig::SimPlantOverrides sim_plant;  ///< sim.plant as the config gave it (in the protocol's rig already): for meta.json
   std::string runs_dir = "runs";
   /// The event history (StreamEvents replay): at most this many events and this many bytes,
   /// the oldest dropped first (service.event_history in the rig config).
