@@ -84,9 +84,10 @@ int cmd_info(const Client& c, const Options& o) {
   std::printf("; %llu device restarts by a reset%s; fault injection %s\n",
               static_cast<unsigned long long>(m.device_recoveries()), m.devices_restarting() ? " (one restarting now)" : "",
               m.fault_injection() ? "available" : "not available");
-  std::printf("feedback %s, controller %s, estimator %s, test RMSE %.3f / %.3f deg\n", m.feedback().c_str(),
-              m.controller().c_str(), m.estimator_fitted() ? "fitted on this rig" : "NOT fitted on this rig (Calibrate)",
-              m.estimator_test_rmse_phi_deg(), m.estimator_test_rmse_theta_deg());
+  std::printf("feedback %s, controller %s, estimator %s, test RMSE %.3f / %.3f deg, calibrated to %.1f deg from rest\n",
+              m.feedback().c_str(), m.controller().c_str(),
+              m.estimator_fitted() ? "fitted on this rig" : "NOT fitted on this rig (Calibrate)",
+              m.estimator_test_rmse_phi_deg(), m.estimator_test_rmse_theta_deg(), m.estimator_covered_cone_deg());
   const auto& mc = m.mocap();
   if (mc.source() == "qtm")
     std::printf("mocap: qtm %s:%u%s, body '%s' over %s, %s; %llu frames, %llu untracked, %llu gaps, %llu lock-step waits%s%s\n",

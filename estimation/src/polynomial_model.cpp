@@ -187,6 +187,20 @@ PolynomialModel PolynomialModel::fit(const std::vector<Sample>& samples, const F
   mt.r2 = 0.5 * (mt.r2_phi + mt.r2_theta);
   mt.train_samples = train.size();
   mt.test_samples = test.size();
+  {
+    // The angle from rest of the link at (phi, theta): R = Ry(theta) Rx(phi) takes -z to a vector
+    // whose z is -cos(phi) cos(theta) (control::workspace_angle_rad, one layer up).
+    std::vector<double> a;
+    a.reserve(samples.size());
+    for (const auto& s : samples)
+      if (std::isfinite(s.phi_rad) && std::isfinite(s.theta_rad))
+        a.push_back(std::acos(std::clamp(std::cos(s.phi_rad) * std::cos(s.theta_rad), -1.0, 1.0)) * kRadToDeg);
+    if (!a.empty()) {
+      const auto k = static_cast<std::size_t>(std::ceil(0.99 * static_cast<double>(a.size()))) - 1;
+      std::nth_element(a.begin(), a.begin() + static_cast<long>(k), a.end());
+      mt.covered_cone_deg = a[k];
+    }
+  }
   return m;
 }
 
@@ -247,7 +261,8 @@ std::string PolynomialModel::to_json() const {
                   {"test_rmse_deg", {{"phi", metrics_.test_rmse_phi_deg}, {"theta", metrics_.test_rmse_theta_deg}}},
                   {"r2", {{"phi", metrics_.r2_phi}, {"theta", metrics_.r2_theta}, {"mean", metrics_.r2}}},
                   {"train_samples", metrics_.train_samples},
-                  {"test_samples", metrics_.test_samples}};
+                  {"test_samples", metrics_.test_samples},
+                  {"covered_cone_deg", metrics_.covered_cone_deg}};
   j["provenance"] = {{"source", provenance_.source}, {"front_end", provenance_.front_end},
                      {"sequence", provenance_.sequence}, {"duration_s", provenance_.duration_s},
                      {"seed", provenance_.seed}, {"software_version", provenance_.software_version}};
@@ -309,6 +324,7 @@ PolynomialModel PolynomialModel::from_json(const std::string& text) {
     m.metrics_.r2 = mt.value("/r2/mean"_json_pointer, 0.0);
     m.metrics_.train_samples = mt.value("train_samples", std::size_t{0});
     m.metrics_.test_samples = mt.value("test_samples", std::size_t{0});
+    m.metrics_.covered_cone_deg = mt.value("covered_cone_deg", 0.0);  // 0: a file from before it was kept
   }
   if (j.contains("provenance")) {
     const auto& p = j["provenance"];

@@ -17,7 +17,8 @@ inline nlohmann::ordered_json model_json(const estimation::PolynomialModel& m) {
           {"train_rmse_deg", {{"phi", mt.train_rmse_phi_deg}, {"theta", mt.train_rmse_theta_deg}}},
           {"r2", mt.r2},
           {"train_samples", mt.train_samples},
-          {"test_samples", mt.test_samples}};
+          {"test_samples", mt.test_samples},
+          {"covered_cone_deg", mt.covered_cone_deg}};
 }
 
 inline nlohmann::ordered_json track_json(const TrackResult& r) {

@@ -54,6 +54,7 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
   info->set_estimator_loaded(true);
   info->set_estimator_test_rmse_phi_deg(m.test_rmse_phi_deg);
   info->set_estimator_test_rmse_theta_deg(m.test_rmse_theta_deg);
+  info->set_estimator_covered_cone_deg(m.covered_cone_deg);
   try {
     info->set_estimator_provenance(nlohmann::json::parse(rt_.estimator_json()).value("provenance", nlohmann::json{}).dump());
   } catch (const nlohmann::json::exception&) {

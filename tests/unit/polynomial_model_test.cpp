@@ -121,3 +121,24 @@ TEST(PolynomialModel, RejectsMalformedJsonNamingTheKey) {
 }
 
 }  // namespace
+
+namespace {
+
+// Issue 13: the estimator reports its calibrated region, kept in its file.
+TEST(PolynomialModel, ReportsTheConeItsTrainingPosesCover) {
+  auto s = cubic_samples(2000, 4);
+  hasel::Rng rng(9);
+  const double deg = 3.14159265358979323846 / 180.0;
+  for (std::size_t i = 0; i < s.size(); ++i) {
+    // Poses on rings up to 20 deg from rest, and 1 % strays out at 40 deg that claim nothing.
+    const double a = (i % 100 == 0 ? 40.0 : 20.0 * rng.uniform()) * deg, az = 6.283185307 * rng.uniform();
+    s[i].phi_rad = std::asin(std::sin(a) * std::sin(az));
+    s[i].theta_rad = std::atan2(std::sin(a) * std::cos(az), std::cos(a));
+  }
+  const auto m = PolynomialModel::fit(s, {}, {});
+  EXPECT_GT(m.metrics().covered_cone_deg, 19.0);
+  EXPECT_LT(m.metrics().covered_cone_deg, 20.0 + 1e-9) << "the strays claimed coverage";
+  EXPECT_DOUBLE_EQ(PolynomialModel::from_json(m.to_json()).metrics().covered_cone_deg, m.metrics().covered_cone_deg);
+}
+
+}  // namespace

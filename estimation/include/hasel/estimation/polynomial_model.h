@@ -46,6 +46,9 @@ struct FitMetrics {
   double test_rmse_phi_deg = 0, test_rmse_theta_deg = 0;
   double r2_phi = 0, r2_theta = 0, r2 = 0;  ///< on the test split; r2 is the mean of the two
   std::size_t train_samples = 0, test_samples = 0;
+  /// The calibrated region (issue 13): the angle from rest, deg, that 99 % of the training poses
+  /// lie within (a stray sample does not claim coverage). Beyond it the estimate extrapolates.
+  double covered_cone_deg = 0;
 };
 
 /// What the training data was, kept in the model file.
