@@ -227,6 +227,15 @@ CommandResult Supervisor::set_limits(std::size_t ch, const ChannelLimits& l) {
                                   l.limit_kV);
   if (!(std::isfinite(l.slew_kV_per_s) && l.slew_kV_per_s > 0.0))
     return CommandResult::refused("channels.%s.slew_kV_per_s = %g: must be positive", name, l.slew_kV_per_s);
+  // What the channel's amplifier can do, here where the limits take effect, whoever asks (the
+  // service checks the request first to answer INVALID_ARGUMENT). Allocation-free.
+  const auto& amp = out_.amplifiers().info(static_cast<Channel>(ch));
+  if (l.limit_kV > drivers::reach_kV(amp))
+    return CommandResult::refused("channels.%s.limit_kV = %g: above what its amplifier (%s) reaches, %g kV", name,
+                                  l.limit_kV, amp.model.c_str(), drivers::reach_kV(amp));
+  if (l.slew_kV_per_s > amp.slew_rate_kV_per_s)
+    return CommandResult::refused("channels.%s.slew_kV_per_s = %g: faster than its amplifier (%s) slews, %g kV/s", name,
+                                  l.slew_kV_per_s, amp.model.c_str(), amp.slew_rate_kV_per_s);
   SafetyEvent e;
   e.kind = SafetyEvent::Kind::kLimits;
   e.tick = tick_;

@@ -1,8 +1,6 @@
 // The lease holder's commands (and EStop, for anyone): they go to the loop as Commands.
 #include "grpc_common.h"
 
-#include <algorithm>
-
 namespace hasel::service {
 
 // ---- commands -----------------------------------------------------------------------------------
@@ -64,12 +62,13 @@ grpc::ServerUnaryReactor* ShoulderService::SetLimits(CallbackServerContext* ctx,
   if (!(std::isfinite(req->slew_kv_per_s()) && req->slew_kv_per_s() > 0.0 && req->slew_kv_per_s() <= 1000.0))
     return done(ctx, invalid(field_message("slew_kV_per_s", req->slew_kv_per_s(), "must be in (0, 1000] kV/s")));
   // What the channel's amplifier can do, as the backend drives it (the start-up check of the
-  // daqmx config, now for SetLimits too). Regression (an outside test): a limit the AO range
+  // daqmx config, now for SetLimits too; Supervisor::set_limits checks it again in the loop).
+  // Regression (an outside test): a limit the AO range
   // cannot reach and a slew above the amplifier's own were accepted; GetInfo then claimed a
   // limit the channel never reached.
   {
     const auto amp = rt_.backend_info().amplifiers[ch];
-    const double reach_kV = std::min(amp.output_ceiling_kV, amp.gain_V_per_V * amp.input_range_V * 1e-3);
+    const double reach_kV = drivers::reach_kV(amp);
     const std::string who = std::string(kChannelNames[ch]) + "'s amplifier (" + amp.model + ")";
     if (req->limit_kv() > reach_kV)
       return done(ctx, invalid(field_message("limit_kV", req->limit_kv(),
@@ -145,7 +144,7 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   c->settings = s;
   // A new controller whenever anything it depends on changed (the paper's low-pass and Table II
   // set follow the feedback); built here, swapped in by the loop, the old one freed back here.
-  const bool rebuild = s.controller != before.controller || req->has_ff_pi_gains() || !same_gains(s.paper, before.paper) ||
+  const bool rebuild = s.controller != before.controller || req->has_ff_pi_gains() || s.paper != before.paper ||
                        (s.controller == experiments::ControllerKind::kPaper && s.feedback != before.feedback);
   if (rebuild) c->controller = rt_.build_controller(s);
   auto* r = ctx->DefaultReactor();

@@ -140,7 +140,7 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* 
       s.paper_shape = req->trajectory_case() == pb::RunTrajectoryRequest::kStar ? PaperShape::kStar : PaperShape::kLemniscate;
       const auto before = s.paper;
       follow_table_ii(s);
-      if (!same_gains(s.paper, before)) {
+      if (s.paper != before) {
         c->controller = rt_.build_controller(s);
         c->settings = s;
         c->settings_version = version;

@@ -35,15 +35,6 @@ std::string paper_gain_set(const ControllerSettings& s) {
          experiments::to_string(s.feedback);
 }
 
-bool same_gains(const control::PaperGainSet& a, const control::PaperGainSet& b) {
-  for (std::size_t i = 0; i < kNumChannels; ++i) {
-    const auto &x = a.gains[i], &y = b.gains[i];
-    if (x.kp_V_per_mm != y.kp_V_per_mm || x.ki_V_per_mm_tick != y.ki_V_per_mm_tick || x.kd_V_tick_per_mm != y.kd_V_tick_per_mm)
-      return false;
-  }
-  return true;
-}
-
 Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> backend)
     : cfg_(cfg), backend_(std::move(backend)) {
   require(cfg.deadman_s >= 0.02 && cfg.deadman_s <= 60.0, "deadman_s", cfg.deadman_s, "must be in [0.02, 60] s");
@@ -209,7 +200,7 @@ std::string Runtime::run_meta(const std::string& trajectory) const {
     // The simulated rig's plant as the config overrode it (sim.plant): a run is only comparable
     // with another on the same plant (an outside test found it missing here).
     nlohmann::ordered_json plant;
-    rig::for_each_override_key([&](const char* key, auto member) {
+    rig::for_each_override_key([&](const char* key, auto member, double, double) {
       const auto& v = cfg_.sim_plant.*member;
       if (!v) return;
       if constexpr (std::is_same_v<std::decay_t<decltype(*v)>, double>) plant[key] = *v;

@@ -196,6 +196,25 @@ TEST(SupervisorChecks, TrackingErrorAboveTheBoundForTwoSecondsFaults) {
   EXPECT_DOUBLE_EQ(r.sup.latched().value, 45.0);
 }
 
+TEST(SupervisorChecks, LimitsTheAmplifierCannotDoAreRefusedWhereTheyTakeEffect) {
+  // Review: SetLimits checked the amplifier's reach and slew on the request only; the loop's
+  // set_limits, which any caller reaches, took them. theta1 here: 1000 V/V from a +-4 V AO
+  // (4 kV), slewing at most 100 kV/s.
+  Rig r;
+  r.amps.set_info(Channel::kTheta1, {"fake", 1000.0, 10.0, 100.0, 4.0});
+  const auto high = r.sup.set_limits(2, {5.0, 50.0});
+  EXPECT_FALSE(high.ok);
+  EXPECT_NE(high.message().find("channels.theta1.limit_kV = 5: above what its amplifier (fake) reaches, 4 kV"),
+            std::string::npos)
+      << high.message();
+  const auto fast = r.sup.set_limits(2, {3.0, 150.0});
+  EXPECT_FALSE(fast.ok);
+  EXPECT_NE(fast.message().find("channels.theta1.slew_kV_per_s = 150: faster than its amplifier (fake) slews, 100 kV/s"),
+            std::string::npos)
+      << fast.message();
+  EXPECT_TRUE(r.sup.set_limits(2, {4.0, 100.0}).ok);
+}
+
 TEST(SupervisorChecks, LimitsChangeOnlyWhileDisarmedAndNeverAboveTheCeiling) {
   Rig r;
   EXPECT_TRUE(r.sup.set_limits(2, {3.0, 50.0}).ok);

@@ -15,6 +15,8 @@ class FakeAmplifiers final : public drivers::AmplifierOutputs {
     info_[0].gain_V_per_V = 2000.0;
   }
   const drivers::AmplifierInfo& info(Channel ch) const override { return info_[static_cast<std::size_t>(ch)]; }
+  /// A test's own amplifier on a channel (another gain, AO range or slew).
+  void set_info(Channel ch, const drivers::AmplifierInfo& i) { info_[static_cast<std::size_t>(ch)] = i; }
   bool write(const drivers::AmplifierCommand& c) override {
     last = c.input_V();
     if (keep_writes) writes.push_back(c.input_V());

@@ -26,6 +26,7 @@ struct AiDevice {
 struct AoDevice {
   std::string name;
   std::atomic<TaskHandle> task{nullptr};  ///< also used by emergency_zero() from other threads
+  TaskHandle taken = nullptr;             ///< clear_tasks(): the handle it took, until it clears it
   std::vector<std::size_t> channels;
 };
 

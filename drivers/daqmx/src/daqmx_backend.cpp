@@ -5,6 +5,7 @@
 #include <cstdio>
 #include <cstring>
 #include <thread>
+#include <utility>
 
 #include "backend_impl.h"
 #include "daqmx_devices.h"
@@ -289,12 +290,12 @@ void DaqmxBackend::Impl::clear_tasks() noexcept {
   // one (an e-stop's drop) may finish, and only then are the tasks cleared: no DAQmx call ever
   // goes to a cleared handle (in the real driver, a use after free). Each such write is bounded
   // by its 10 ms DAQmx timeout. The outputs were driven to their safe state above.
-  std::vector<TaskHandle> out;
-  for (auto& d : ao) out.push_back(d->task.exchange(nullptr));
-  out.push_back(do_task.exchange(nullptr));
+  for (auto& d : ao) d->taken = d->task.exchange(nullptr);  // no allocation here: it is noexcept
+  const TaskHandle do_taken = do_task.exchange(nullptr);
   while (output_users.load() != 0) std::this_thread::yield();
-  for (auto task : out)
-    if (task != nullptr) api->ClearTask(task);
+  for (auto& d : ao)
+    if (auto task = std::exchange(d->taken, nullptr)) api->ClearTask(task);
+  if (do_taken != nullptr) api->ClearTask(do_taken);
   if (auto task = di_task.exchange(nullptr)) api->ClearTask(task);  // the loop's alone
   active = false;
 }

@@ -15,11 +15,13 @@ struct PidGains {
   double kp_V_per_mm = 0.0;
   double ki_V_per_mm_tick = 0.0;
   double kd_V_tick_per_mm = 0.0;
+  bool operator==(const PidGains&) const = default;
 };
 
 /// Table II, per muscle in channel order (phi1, phi2, theta1, theta2).
 struct PaperGainSet {
   std::array<PidGains, kNumChannels> gains;
+  bool operator==(const PaperGainSet&) const = default;
 };
 enum class PaperRun { kLemniscateSelfSensing, kLemniscateMocap, kStarSelfSensing, kStarMocap };
 PaperGainSet table_ii_gains(PaperRun run);

@@ -21,6 +21,13 @@ struct AmplifierInfo {
   double input_range_V = 10.0;        ///< the DAQ's analog-out range, +-
 };
 
+/// The most the amplifier can output from the DAQ's analog-out range, capped by its own ceiling:
+/// a channel's limit above it is one the channel never reaches.
+inline double reach_kV(const AmplifierInfo& a) {
+  const double from_input_kV = a.gain_V_per_V * a.input_range_V * 1e-3;
+  return from_input_kV < a.output_ceiling_kV ? from_input_kV : a.output_ceiling_kV;
+}
+
 struct AmplifierStatus {
   bool fault = false;        ///< the amplifier reports a fault (overcurrent, arc, interlock)
   double monitor_kV = 0.0;   ///< the amplifier's output monitor

@@ -38,24 +38,27 @@ struct SimPlantOverrides {
   bool any() const;
 };
 
-/// Every override's key and member, in the documented order: f(key, pointer to member), the
-/// member a std::optional<double> or a std::optional<PerChannel>.
+/// Every override: f(key, pointer to member, lo, hi), in the documented order. The member is a
+/// std::optional<double> or a std::optional<PerChannel>; [lo, hi] is its hard range, what the
+/// plant model can represent (a zero lag would be a step, a negative noise no noise). The
+/// plausible ranges, narrower, are in docs/SIMULATED_RIG.md. Parsing, merging and meta.json all
+/// go through this one list.
 template <typename F>
 void for_each_override_key(F&& f) {
   using O = SimPlantOverrides;
-  f("sensing_noise_scale", &O::sensing_noise_scale);
-  f("excitation_drift", &O::excitation_drift);
-  f("generator_detune_fraction", &O::generator_detune_fraction);
-  f("generator_drift_fraction", &O::generator_drift_fraction);
-  f("q_free_scale", &O::q_free_scale);
-  f("F_block_scale", &O::F_block_scale);
-  f("hydraulic_tau_s", &O::hydraulic_tau_s);
-  f("extra_lag_s", &O::extra_lag_s);
-  f("slack_scale", &O::slack_scale);
-  f("joint_damping_scale", &O::joint_damping_scale);
-  f("mocap_noise_scale", &O::mocap_noise_scale);
-  f("mocap_drop_probability", &O::mocap_drop_probability);
-  f("mocap_latency_s", &O::mocap_latency_s);
+  f("sensing_noise_scale", &O::sensing_noise_scale, 0.0, 20.0);
+  f("excitation_drift", &O::excitation_drift, 0.0, 0.05);
+  f("generator_detune_fraction", &O::generator_detune_fraction, -0.02, 0.02);
+  f("generator_drift_fraction", &O::generator_drift_fraction, 0.0, 0.02);
+  f("q_free_scale", &O::q_free_scale, 0.5, 1.5);
+  f("F_block_scale", &O::F_block_scale, 0.3, 3.0);
+  f("hydraulic_tau_s", &O::hydraulic_tau_s, 0.001, 0.2);
+  f("extra_lag_s", &O::extra_lag_s, 0.0, 0.2);
+  f("slack_scale", &O::slack_scale, 0.0, 4.0);
+  f("joint_damping_scale", &O::joint_damping_scale, 0.05, 20.0);
+  f("mocap_noise_scale", &O::mocap_noise_scale, 0.0, 50.0);
+  f("mocap_drop_probability", &O::mocap_drop_probability, 0.0, 0.5);
+  f("mocap_latency_s", &O::mocap_latency_s, 0.0, 0.1);
 }
 
 /// Sets in `into` every override `from` has (a sweep's point over the rig file's own).

@@ -94,8 +94,7 @@ control::PaperRun table_ii_run(PaperShape shape, rig::Feedback f);
 void follow_table_ii(ControllerSettings& s);
 /// Which gains the paper controller has: "table II: star, mocap", or "configured".
 std::string paper_gain_set(const ControllerSettings& s);
-/// Whether two gain sets are the same, gain for gain.
-bool same_gains(const control::PaperGainSet& a, const control::PaperGainSet& b);
+
 
 enum class CommandKind : std::uint8_t {
   kArm, kDisarm, kRun, kCancel, kReset, kConfigure, kCalibrate, kLoadModel, kLimits, kInjectFault
