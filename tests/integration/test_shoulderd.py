@@ -146,18 +146,29 @@ def test_lemniscate_streams_at_the_full_rate_and_tracks_like_shoulder_sim(reques
         first = next(stream)
         r = s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=h.lease, lemniscate=pb.Lemniscate(), repeats=2))
         assert r.state == pb.SUPERVISOR_STATE_RUNNING
-        seqs, running = [first.sequence], 0
+        # Each state with how long after its publication this client got it (the same host's
+        # CLOCK_MONOTONIC on both sides).
+        seqs, lags, running = [first.sequence], [time.monotonic_ns() - first.published_steady_ns], 0
         for st in stream:
             seqs.append(st.sequence)
+            lags.append(time.monotonic_ns() - st.published_steady_ns)
             if st.state == pb.SUPERVISOR_STATE_RUNNING:
                 running += 1
             elif running:
                 break
         stream.cancel()
-        gaps = [(a, b) for a, b in zip(seqs, seqs[1:]) if b != a + 1]
-        print(f"{feedback}: {len(seqs)} states streamed, {running} running, gaps {gaps[:5]}")
-        assert not gaps, "a fast client missed ticks"
-        assert running >= (2 + 2 * 25) / 0.005 - 2
+        gaps = [(a, b, lag) for a, b, lag in zip(seqs, seqs[1:], lags[1:]) if b != a + 1]
+        print(f"{feedback}: {len(seqs)} states streamed, {running} running, gaps {gaps[:5]}, "
+              f"client lag p50 {sorted(lags)[len(lags) // 2] / 1e6:.2f} ms, max {max(lags) / 1e6:.1f} ms")
+        # The service keeps 32 states per subscriber (StateWriter::kPending; 32 ms of wall time at
+        # x5) and drops the oldest only for a client that far behind: the state after a gap is
+        # then at least ~31 ticks old. A gap after a fresh state is the service losing ticks for a
+        # client that kept up. Regression (a busy-machine run): this asserted no gap at all, which
+        # a Python client starved of CPU by two busy loops cannot promise.
+        wall_tick_ns = 0.005 / 5 * 1e9
+        fresh = [(a, b, lag / 1e6) for a, b, lag in gaps if lag < 0.8 * 32 * wall_tick_ns]
+        assert not fresh, f"ticks missed by a client that kept up (before, after, its lag ms): {fresh[:5]}"
+        assert running >= (2 + 2 * 25) / 0.005 - 2 - sum(b - a - 1 for a, b, _ in gaps)
     finally:
         h.close()
     time.sleep(0.3)  # the recorder closes the run
