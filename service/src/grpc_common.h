@@ -15,6 +15,7 @@
 #include "hasel/common/error.h"
 #include "hasel/service/grpc_service.h"
 #include "hasel/service/request_limits.h"
+#include "hasel/service/state_pick.h"
 
 namespace hasel::service {
 
@@ -151,22 +152,14 @@ class PolledWriter : public grpc::ServerWriteReactor<Msg>, public Subscriber {
 class StateWriter final : public PolledWriter<pb::RigState> {
  public:
   static constexpr std::size_t kPending = 32;
-  StateWriter(ShoulderService* svc, std::uint64_t every_n_ticks) : PolledWriter(svc), every_(every_n_ticks) {}
+  /// `after_sequence`: the newest tick published when the request arrived (StatePick says why).
+  StateWriter(ShoulderService* svc, std::uint64_t every_n_ticks, std::optional<std::uint64_t> after_sequence)
+      : PolledWriter(svc), pick_(every_n_ticks, after_sequence) {}
   void poll(const FanoutFrame& f) override {
     if (f.new_states == nullptr || f.new_states->empty()) return;
     std::lock_guard<std::mutex> lock(mu_);
     if (finished_ || finish_after_write_) return;
-    for (const auto& s : *f.new_states) {
-      if (have_last_ && s.sequence < last_sequence_ + every_) continue;
-      have_last_ = true;
-      last_sequence_ = s.sequence;
-      if (count_ == kPending) {  // drop the oldest
-        head_ = (head_ + 1) % kPending;
-        --count_;
-      }
-      ring_[(head_ + count_) % kPending] = s;
-      ++count_;
-    }
+    for (const auto& s : *f.new_states) pick_.offer(s);
     if (!in_flight_) next_locked();
   }
   void OnWriteDone(bool ok) override {
@@ -179,17 +172,12 @@ class StateWriter final : public PolledWriter<pb::RigState> {
 
  private:
   void next_locked() {
-    if (count_ == 0 || finished_) return;
-    to_proto(ring_[head_], msg_);
-    head_ = (head_ + 1) % kPending;
-    --count_;
+    if (finished_ || !pick_.take(next_)) return;
+    to_proto(next_, msg_);
     write_locked();
   }
-  std::uint64_t every_;
-  bool have_last_ = false;
-  std::uint64_t last_sequence_ = 0;
-  std::array<StateSample, kPending> ring_{};
-  std::size_t head_ = 0, count_ = 0;
+  StatePick<StateSample, kPending> pick_;
+  StateSample next_{};
 };
 
 /// Events in order; a client that falls more than the history behind sees a sequence gap.

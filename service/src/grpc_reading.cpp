@@ -156,7 +156,11 @@ grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(CallbackSer
   const double loop_hz = 1.0 / rt_.config().protocol.loop.tick_s;
   const auto every = (rate <= 0.0 || rate >= loop_hz) ? std::uint64_t{1}
                                                       : static_cast<std::uint64_t>(std::llround(loop_hz / rate));
-  auto* w = new StateWriter(this, every);
+  // From the first tick after the newest published now: never one from before a command this
+  // client had its answer to (StatePick).
+  std::optional<std::uint64_t> after;
+  if (StateSample newest; rt_.latest(newest)) after = newest.sequence;
+  auto* w = new StateWriter(this, every, after);
   add_subscriber(w);
   return w;
 }

@@ -61,9 +61,9 @@ def test_mocap_feedback_over_the_simulated_qtm_tracks_and_a_mocap_loss_latches(s
             assert wait_for(lambda: sh.info().mocap.untracked > before)
             assert wait_for(lambda: max(sh.state().commanded_kV) == 0.0)  # ramped down at the discharge rate
             ctl.inject_fault("", clear=True)
-            wait_for(lambda: sh.state().mocap_valid)
-            ctl.reset("the body is back in view")
-            assert sh.state().state == "disarmed"
+            assert wait_for(lambda: sh.state().mocap_valid), sh.state()
+            assert ctl.reset("the body is back in view") == "disarmed"
+            assert sh.state().state == "disarmed"  # the next state read sees the reset (test_semantics)
 
 
 def _events_until(sh, pred, timeout_s=10.0):

@@ -73,6 +73,25 @@ def test_estop_then_reset_from_the_same_client_sees_the_estop(start_daemon, stub
         h.close()
 
 
+def test_the_state_read_right_after_a_commands_answer_reflects_the_command(daemon, stubs):
+    """Regression (CI on a busy machine, test_qtm): ResetFault answered Disarmed and the
+    StreamState opened right after it sent a tick from before the reset (Fault). A stream starts
+    after the newest tick published when it was opened (service/include/hasel/service/state_pick.h)."""
+    pb, rpc = stubs
+    s = rpc.ShoulderStub(grpc.insecure_channel(daemon.target))
+    h = Holder(s, pb)
+    try:
+        for i in range(40):
+            assert s.EStop(pb.EStopRequest(reason=f"try {i}")).state == pb.SUPERVISOR_STATE_ESTOPPED
+            st = latest(s, pb)
+            assert st.state == pb.SUPERVISOR_STATE_ESTOPPED, (i, "after EStop", st.sequence, st.state)
+            assert s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="checked")).state == pb.SUPERVISOR_STATE_DISARMED
+            st = latest(s, pb)
+            assert st.state == pb.SUPERVISOR_STATE_DISARMED, (i, "after ResetFault", st.sequence, st.state)
+    finally:
+        h.close()
+
+
 def test_the_deadman_runs_on_wall_time_under_time_scale(start_daemon, stubs):
     """docs/SERVICE.md: the dead-man measures the client's silence in wall time. At --time-scale 20
     a heartbeat every 0.1 s of wall time is 2 s of rig time, four dead-man periods: a dead-man on

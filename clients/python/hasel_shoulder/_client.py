@@ -391,8 +391,8 @@ class Control:
         """Arms (the supervisor's self test, then Armed). Returns the state."""
         self._cmd("Arm", pb.ArmRequest(lease_id=self.lease_id))
         if wait:
-            # Not "disarmed": the first sample may predate the command (the stream is in tick
-            # order); a refusal raises from Arm itself, and a failed self test latches a fault.
+            # A refusal raises from Arm itself, and a failed self test latches a fault. (The
+            # stream starts after the Arm was answered, so no sample predates it.)
             s = self.sh.wait_state({"armed", "fault", "estopped"}, timeout_s)
             if s.state != "armed":
                 raise FailedPrecondition("FAILED_PRECONDITION", f"arming ended {s.state} (latched {s.latched_fault})", "Arm")
