@@ -58,5 +58,7 @@ service:
     max_points: 100000          # waypoints per request
     sphere_tolerance_mm: 1.0    # task-space waypoints off the sphere of radius l_m by more: rejected
     max_duration_s: 3600        # a whole request, repeats included
+calibration:
+  cone_deg: 45                  # how far from rest the calibration path goes (boot and Calibrate); a self-sensing run beyond the estimator's covered cone (+1 deg) is refused (docs/EXPERIMENTS.md)
 sim:
   seed: 1

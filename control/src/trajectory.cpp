@@ -304,7 +304,8 @@ std::unique_ptr<Trajectory> make_waypoints(double l_m, const std::vector<Waypoin
 }
 
 void check_motion_limits(const Trajectory& t, const MotionLimits& lim, double tick_s, const std::string& field,
-                         const std::atomic<bool>* cancelled) {
+                         const std::atomic<bool>* cancelled, MotionSummary* summary) {
+  MotionSummary seen;
   require(std::isfinite(lim.max_speed_mm_per_s) && lim.max_speed_mm_per_s > 0, "motion_limits.max_speed_mm_per_s",
           lim.max_speed_mm_per_s, "must be positive");
   require(std::isfinite(lim.max_accel_mm_per_s2) && lim.max_accel_mm_per_s2 > 0, "motion_limits.max_accel_mm_per_s2",
@@ -329,9 +330,12 @@ void check_motion_limits(const Trajectory& t, const MotionLimits& lim, double ti
     const auto s = t.sample(tk);
     if (!s.p_mm.allFinite() || !s.v_mm_per_s.allFinite())
       throw InvalidArgument(field_message(field, "t_s = " + std::to_string(tk), "the reference is not finite there"));
-    if (const double a = workspace_angle_rad(s.p_mm); a > kWorkspaceConeRad + 1e-9)
+    if (const double a = workspace_angle_rad(s.p_mm); a > kWorkspaceConeRad + 1e-9) {
       throw InvalidArgument(field_message(field + ".angle_from_rest_deg", a * 180.0 / std::numbers::pi,
                                           "outside the 45 deg workspace cone" + at(tk)));
+    } else if (a > seen.max_angle_rad) {
+      seen = {a, tk};
+    }
     if (const double v = s.v_mm_per_s.norm(); v > v_max)
       throw InvalidArgument(field_message(field + ".speed_mm_per_s", v,
                                           "over max_speed_mm_per_s = " + std::to_string(lim.max_speed_mm_per_s) + at(tk)));
@@ -361,6 +365,7 @@ void check_motion_limits(const Trajectory& t, const MotionLimits& lim, double ti
     throw InvalidArgument(field_message(field + ".speed_mm_per_s", *b,
                                         "the shape's peak speed is over max_speed_mm_per_s = " +
                                             std::to_string(lim.max_speed_mm_per_s)));
+  if (summary != nullptr) *summary = seen;
 }
 
 Sequenced::Sequenced(double l_m, EulerAngles from, std::unique_ptr<Trajectory> main, double lead_in_s, double settle_s,

@@ -32,6 +32,16 @@ inline nlohmann::ordered_json track_json(const TrackResult& r) {
     m[std::string(name)] = x.known() ? nlohmann::ordered_json(x.mm) : nlohmann::ordered_json(nullptr);
   });
   j["metrics"] = m;
+  auto known = [](const control::Rmse& x) { return x.known() ? nlohmann::ordered_json(x.mm) : nlohmann::ordered_json(nullptr); };
+  auto bands = nlohmann::ordered_json::array();
+  for (const auto& b : r.cone_bands)
+    bands.push_back({{"from_deg", b.from_deg}, {"to_deg", b.to_deg},
+                     {"reference_vs_truth_mm", known(b.reference_vs_truth)},
+                     {"estimate_vs_truth_mm", known(b.estimate_vs_truth)},
+                     {"reference_vs_mocap_mm", known(b.reference_vs_mocap)},
+                     {"samples", b.reference_vs_truth.samples}});
+  j["cone_bands"] = bands;
+  j["max_reference_deg"] = r.max_reference_deg;
   if (!r.csv_path.empty()) j["csv"] = r.csv_path;
   j["fault"] = r.fault;
   j["peak_window_swing_mm"] = r.peak_window_swing_mm;

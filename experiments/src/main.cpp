@@ -43,6 +43,9 @@ struct Options {
   double drift_fraction = 0.0;
   double drift_period_s = 60.0;
   bool refer_to_nominal_frequency = false;
+  // The calibration's coverage (docs/EXPERIMENTS.md, "Calibration coverage"): 0 keeps the default.
+  double calibration_cone_deg = 0.0;
+  int calibration_hops = -1;
 };
 
 nlohmann::ordered_json table1_json(const std::vector<ex::Table1Result>& t) {
@@ -95,8 +98,13 @@ int run(const std::string& cmd, const Options& o) {
     cfg.lockin.circuit_gain = sensing.ina_gain;
   }
   const bool refer = cfg.lockin.refer_to_frequency_Hz > 0.0;
+  if (o.calibration_cone_deg > 0.0) cfg.calibration = ex::CalibrationCoverage::of(o.calibration_cone_deg);
+  if (o.calibration_hops >= 0) cfg.calibration.hops = o.calibration_hops;
   nlohmann::ordered_json j;
   j["seed"] = seed;
+  if (o.calibration_cone_deg > 0.0 || o.calibration_hops >= 0)
+    j["calibration"] = {{"cone_deg", cfg.calibration.cone_deg}, {"hops_cone_deg", cfg.calibration.hops_cone_deg},
+                        {"hops", cfg.calibration.hops}};
   // Only when asked for, so the default run's JSON stays byte-identical.
   if (o.no_excitation_reference || o.detune_fraction != 0.0 || o.drift_fraction != 0.0 || refer)
     j["excitation"] = {{"reference_sampled", !o.no_excitation_reference},
@@ -128,6 +136,11 @@ int run(const std::string& cmd, const Options& o) {
     sim_s += run.simulated_s;
     const auto& cal = run.cal;
     j["estimator"] = model_json(cal.lockin_model);
+    if (!cal.phase_faults.empty()) {  // only then, so that a clean run's JSON stays as it was
+      j["calibration_phase_faults"] = cal.phase_faults;
+      if (!o.json)
+        for (const auto& f : cal.phase_faults) std::printf("Calibration phase %s\n", f.c_str());
+    }
     if (!o.json)
       std::printf("Estimator (calibration only, chunked 80/20 split): lock-in test RMSE phi %.3f theta %.3f deg, "
                   "R2 %.5f\n",
@@ -186,7 +199,16 @@ int run(const std::string& cmd, const Options& o) {
       for (const auto& r : tracks) {
         std::printf("  %-10s %-12s %-6s %8.3f", r.trajectory.c_str(), r.feedback.c_str(), r.controller.c_str(), r.rmse_mm);
         if (r.paper_rmse_mm > 0) std::printf("  %8.3f", r.paper_rmse_mm);
+        if (r.fault != "none") std::printf("  fault %s at %.2f s", r.fault.c_str(), r.fault_t_s);
         std::printf("\n");
+      }
+      for (const auto& r : tracks) {
+        if (r.trajectory != "spiral") continue;
+        std::printf("\nBy angle from rest (reference up to %.1f deg): RMSE vs the true tip, mm\n", r.max_reference_deg);
+        std::printf("  band        reference  estimate   ticks\n");
+        for (const auto& b : r.cone_bands)
+          std::printf("  %4.0f-%-4.0f  %9.3f %9.3f %7zu\n", b.from_deg, b.to_deg, b.reference_vs_truth.mm,
+                      b.estimate_vs_truth.mm, b.reference_vs_truth.samples);
       }
     }
     if (!o.no_timing && sim_s > 0)
@@ -233,11 +255,17 @@ int main(int argc, char** argv) {
   app.add_option("--drift-period-s", o.drift_period_s, "period of that drift, s")->check(CLI::Range(0.1, 1e6));
   app.add_flag("--refer-to-nominal-frequency", o.refer_to_nominal_frequency,
                "the lock-in refers each amplitude to the nominal carrier frequency through eq. 1");
+  app.add_option("--calibration-cone-deg", o.calibration_cone_deg,
+                 "how far from rest the calibration path goes, deg (default 45: the whole workspace cone)")
+      ->check(CLI::Range(10.0, 45.0));
+  app.add_option("--calibration-hops", o.calibration_hops,
+                 "random hops, 4 s apart, in the calibration's phase D (default 80)")
+      ->check(CLI::Range(0, 1000));
   app.add_subcommand("table1", "Table I on the simulated single-HASEL test rig");
   app.add_subcommand("open-loop", "open-loop range test: 5.5 kV, 3 Hz, antiphase pair");
   app.add_subcommand("calibrate", "record the calibration sequence and fit the estimators");
   auto* track = app.add_subcommand("track", "calibrate, then track one trajectory");
-  track->add_option("--trajectory", o.trajectory, "lemniscate | star");
+  track->add_option("--trajectory", o.trajectory, "lemniscate | star | spiral (to the cone's edge; its error by 5 deg band)");
   track->add_option("--feedback", o.feedback, "mocap | self-sensing");
   track->add_option("--controller", o.controller, "paper | ff-pi");
   track->add_option("--extra-lag-ms", o.extra_lag_ms,

@@ -1,6 +1,7 @@
 #include "hasel/experiments/protocol.h"
 
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <functional>
@@ -173,6 +174,7 @@ ProtocolConfig protocol_config_from(const rig::RigConfig& rc, std::uint64_t seed
     c.lockin.circuit_gain = rc.sensing_circuit_gain;
   }
   apply_plant_overrides(rc.sim_plant, c.rig);
+  c.calibration = CalibrationCoverage::of(rc.calibration_cone_deg);
   return c;
 }
 
@@ -205,11 +207,30 @@ void apply_plant_overrides(const rig::SimPlantOverrides& o, drivers::sim::SimRig
   if (o.mocap_latency_s) p.mocap.latency_s = *o.mocap_latency_s;
 }
 
+std::vector<control::Waypoint> cone_spiral(double l_m, const ConeSpiralSpec& s) {
+  std::vector<control::Waypoint> w;
+  const double dt = 0.1;
+  const auto n = static_cast<std::size_t>(std::llround(s.period_s / dt));
+  for (std::size_t k = 0; k <= n; ++k) {
+    const double t = static_cast<double>(k) * dt;
+    // Out and back: the angle from rest rises as a half sine, so the run dwells longest at the edge.
+    const double a = s.max_angle_deg * kDegToRad * std::sin(std::numbers::pi * t / s.period_s);
+    const double b = 2.0 * std::numbers::pi * t / s.turn_s;
+    const Eigen::Vector3d p(l_m * std::sin(a) * std::cos(b), l_m * std::sin(a) * std::sin(b), -l_m * std::cos(a));
+    const auto e = euler_from_tip(p);
+    w.push_back({t, e.phi_rad, e.theta_rad});
+  }
+  return w;
+}
+
 std::unique_ptr<control::Trajectory> make_evaluation_trajectory(const std::string& name, double l_m) {
   if (name == "lemniscate") return control::make_lemniscate(l_m);
   if (name == "star") return control::make_star(l_m);
-  throw InvalidArgument(field_message("trajectory", name, "unknown (expected 'lemniscate' or 'star')"));
+  if (name == "spiral") return control::make_waypoints(l_m, cone_spiral(l_m, {}));
+  throw InvalidArgument(field_message("trajectory", name, "unknown (expected 'lemniscate', 'star' or 'spiral')"));
 }
+
+int evaluation_repeats(const std::string& name, int repeats) { return name == "spiral" ? 1 : repeats; }
 
 std::vector<Table1Result> run_table1(const ProtocolConfig& cfg) {
   std::vector<Table1Result> out;
@@ -227,6 +248,19 @@ std::vector<Table1Result> run_table1(const ProtocolConfig& cfg) {
   return out;
 }
 
+/// For the open-loop phases: the limit-cycle checks (oscillation, saturation), the tracking
+/// error and the workspace check at their loosest bounds, every other check on (docs/SAFETY.md). They exist to stop a
+/// controller's runaway; open loop, a muscle against a slack antagonist swings the arm past the
+/// workspace fault's 50 deg on purpose, as on the paper's rig.
+ProtocolConfig open_loop_config(const ProtocolConfig& cfg) {
+  auto loose = cfg;
+  loose.supervisor.thresholds.oscillation_swing_mm = 1e6;
+  loose.supervisor.thresholds.saturation_alternations = 32;  // the most; 3 Hz gives 6 per 1 s window
+  loose.supervisor.thresholds.workspace_limit_deg = 180.0;  // the range test goes past 80 deg on purpose
+  loose.supervisor.thresholds.tracking_error_mm = 1e6;      // the reference is a hold no controller follows
+  return loose;
+}
+
 OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   // [P] "Ball Joint Design": 5.5 kV, 3 Hz sinusoid on a pair with half a period phase shift.
   OpenLoopResult res;
@@ -235,10 +269,7 @@ OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   // swinging +-40 deg about a hold at 0. The limit-cycle checks (oscillation, saturation) exist to
   // stop exactly that under a controller, so this characterisation runs with them at their
   // loosest bounds; every other check stays on (docs/SAFETY.md).
-  auto loose = cfg;
-  loose.supervisor.thresholds.oscillation_swing_mm = 1e6;
-  loose.supervisor.thresholds.saturation_alternations = 32;  // the most; 3 Hz gives 6 per 1 s window
-  loose.supervisor.thresholds.workspace_limit_deg = 180.0;  // the range test goes past 80 deg on purpose
+  const auto loose = open_loop_config(cfg);
   for (int pair = 0; pair < 2; ++pair) {
     Stack s(loose, 100 + static_cast<std::uint64_t>(pair));
     OpenLoopController ol([pair, f_Hz, V](double t) {
@@ -269,7 +300,45 @@ OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   return res;
 }
 
-constexpr double kRestPhase_s = 3.0;  // calibration phase R: the rest pose at 0 V
+constexpr double kRestPhase_s = 3.0;
+/// Where the inverse actuator model is fitted: phase C's disk, the live calibration's samples
+/// within it too. Our controller's feedforward, not the estimator: that covers the whole cone.
+constexpr double kInverseModelCone_deg = 28.0;
+
+/// A calibration spiral's peak: the coverage's cone, but never closer than 0.2 deg to the
+/// workspace cone's edge. make_waypoints interpolates between the 0.1 s waypoints and overshoots
+/// a peak by a few 1e-4 deg, which validation rightly refuses (45.0003 deg, a live Calibrate).
+double spiral_edge_deg(double cone_deg) {
+  return std::min(cone_deg, control::kWorkspaceConeRad * 180.0 / std::numbers::pi - 0.2);
+}
+
+/// The spline through random hops (make_waypoints: Catmull-Rom) overshoots them: hops 1 deg
+/// inside the edge took a 25 s live path to 45.0012 deg, which validation refuses. Pulls every hop
+/// from `first` on whose segment leaves `max_deg` 5 % towards rest, until none does; the spiral
+/// before `first` is left as it is.
+void pull_hops_inside(std::vector<control::Waypoint>& w, double l_m, std::size_t first, double max_deg) {
+  const double max_rad = max_deg / 180.0 * std::numbers::pi;
+  for (int round = 0; round < 100; ++round) {
+    const auto t = control::make_waypoints(l_m, w);
+    bool inside = true;
+    for (std::size_t j = first == 0 ? 0 : first - 1; j + 1 < w.size(); ++j) {
+      const double t0 = w[j].t_s - w.front().t_s, t1 = w[j + 1].t_s - w.front().t_s;
+      bool out = false;
+      for (double x = t0; x <= t1 && !out; x += 0.02) out = control::workspace_angle_rad(t->sample(x).p_mm) > max_rad;
+      if (!out) continue;
+      inside = false;
+      for (std::size_t i : {j, j + 1})
+        if (i >= first) w[i].phi_rad *= 0.95, w[i].theta_rad *= 0.95;
+    }
+    if (inside) return;
+  }
+}
+
+std::string fmt_deg(double deg) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%g deg", deg);
+  return b;
+}  // calibration phase R: the rest pose at 0 V
 
 CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   CalibrationResult res;
@@ -288,7 +357,7 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     lockin_samples.push_back({r.sensing_aux_V, r.phi_mocap_rad, r.theta_mocap_rad});
     if (inv) inv->push_back({r.q_mocap_mm, r.commanded_kV});
   };
-  auto run = [&](Stack& s, const control::Trajectory& traj, control::Controller& c,
+  auto run = [&](const char* phase, Stack& s, const control::Trajectory& traj, control::Controller& c,
                  std::vector<control::InverseSample>* inv) {
     s.loop.set_front_end(&s.paper_fe);
     s.loop.set_aux_front_end(&s.lockin_fe);
@@ -299,16 +368,36 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     lagged.fill(0.0);
     rig::TickRecord rec;
     const std::size_t n = ticks_for(traj.duration_s(), tick);
-    for (std::size_t k = 0; k < n; ++k) {
+    // A closed-loop phase that latches a fault ends there: after it the arm ramps down to rest,
+    // and those samples would train the models on poses the path never asked for (issue 13: a
+    // spiral too fast at the cone's edge latched saturation in phase D, whose hops then "ran" at
+    // rest, with nothing said). Phase A keeps its known latch (below).
+    const bool closed_loop = std::string_view(phase) != "A";
+    std::size_t k = 0;
+    for (; k < n; ++k) {
       s.loop.tick(rec);
+      if (closed_loop && s.supervisor.latched().code != safety::FaultCode::kNone) break;
       if (static_cast<double>(k) * tick >= 0.2) record(rec, inv);  // skip the front ends' fill (MA of 20 ticks)
     }
-    res.simulated_s += static_cast<double>(n) * tick;
+    res.simulated_s += static_cast<double>(std::min(n, k + 1)) * tick;
+    if (const auto& f = s.supervisor.latched(); closed_loop && f.code != safety::FaultCode::kNone) {
+      char b[256];
+      std::snprintf(b, sizeof b, "%s latched %s at %.2f s of %.0f s (value %.4g, threshold %.4g); recorded up to it", phase,
+                    std::string(safety::to_string(f.code)).c_str(), f.t_s, traj.duration_s(), f.value, f.threshold);
+      res.phase_faults.emplace_back(b);
+    }
   };
 
   // A: open loop, each muscle on its own slow raised cosine to 5 kV: co-contraction, single pulls,
   // and everything between ([P]: the paper trained on open-loop 5 kV sinusoids).
   {
+    // Known (issue 13; docs/EXPERIMENTS.md, "Calibration coverage"): a muscle at 5 kV against a
+    // slack antagonist swings the arm past the workspace fault's 50 deg at 4.5 s, the supervisor
+    // latches, and the phase goes on at rest. The paper model that reproduces the paper's
+    // figures was fitted on exactly that. Run whole (open_loop_config), the pulls reach 74 deg
+    // and the paper model's held-out RMSE grows from 1.7 / 3.5 deg (phi / theta) to 7.8 / 4.7;
+    // kept to the cone, it has too few samples (R2 0.30). Kept, and said, until the paper
+    // model's training is revisited.
     Stack s(cfg, 200);
     const std::array<double, 4> f_Hz = {0.100, 0.137, 0.117, 0.153};
     OpenLoopController ol([f_Hz](double t) {
@@ -317,7 +406,7 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
       return v;
     });
     const auto hold = control::make_hold(l_m, 0, 0, 40.0);
-    run(s, *hold, ol, nullptr);
+    run("A", s, *hold, ol, nullptr);
   }
   const std::size_t a_ticks = expectation_samples.size();
   // B: closed loop on mocap with the paper's PID along a spiral ([P]: "logs of mocap-feedback runs").
@@ -326,7 +415,7 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     control::PaperController pid(control::table_ii_gains(control::PaperRun::kLemniscateMocap), amp_gains(cfg),
                                  limits(cfg), 1.0);
     const auto traj = control::make_waypoints(l_m, spiral(l_m, 40.0, 38.0, 6.0, 1.0));
-    run(s, *traj, pid, &inverse_ab);
+    run("B", s, *traj, pid, &inverse_ab);
   }
   const std::size_t paper_count = paper_samples.size();
   // Inverse actuator model from B; then C and D: ff-pi on mocap over random waypoints and a spiral
@@ -336,20 +425,25 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   {
     Stack s(cfg, 202);
     control::FfPiController ff(res.inverse, cfg.ff_pi, limits(cfg), tick);
-    const auto traj = control::make_waypoints(l_m, random_waypoints(cfg.rig.seed * 7919 + 3, 30, 2.0, 28.0));
-    run(s, *traj, ff, &inverse_c);
+    const auto traj = control::make_waypoints(
+        l_m, random_waypoints(cfg.rig.seed * 7919 + 3, 30, 2.0, std::min(kInverseModelCone_deg, cfg.calibration.hops_cone_deg)));
+    run("C", s, *traj, ff, &inverse_c);
   }
   inverse_c.insert(inverse_c.end(), inverse_ab.begin(), inverse_ab.end());
   res.inverse = control::ActuatorInverseModel::fit(inverse_c);
   {
     Stack s(cfg, 203);
     control::FfPiController ff(res.inverse, cfg.ff_pi, limits(cfg), tick);
-    auto w = spiral(l_m, 40.0, 46.0, 5.0, -1.0);
-    const auto hops = random_waypoints(cfg.rig.seed * 104729 + 5, 80, 4.0, 28.0);
+    // Out to the edge of the cone the motion limits allow, then hops across it (issue 13): the
+    // estimator and the sensing expectation are fitted where every run may go.
+    auto w = cone_spiral(l_m, {60.0, spiral_edge_deg(cfg.calibration.cone_deg), -24.0});  // 18.5 mm/s at the edge
+    const auto hops = random_waypoints(cfg.rig.seed * 104729 + 5, cfg.calibration.hops, 4.0, cfg.calibration.hops_cone_deg);
     const double spiral_end_s = w.back().t_s;
+    const std::size_t first_hop = w.size();
     for (const auto& h : hops) w.push_back({spiral_end_s + 0.5 + h.t_s, h.phi_rad, h.theta_rad});
+    pull_hops_inside(w, l_m, first_hop, spiral_edge_deg(cfg.calibration.cone_deg));
     const auto traj = control::make_waypoints(l_m, w);
-    run(s, *traj, ff, nullptr);
+    run("D", s, *traj, ff, nullptr);
   }
   // R: the rest pose at 0 V, the arm hanging on slack tendons. Every fault ends here and every
   // run starts here, so the lock-in model's valid region must include it (issue 11, item 5):
@@ -380,6 +474,7 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
                             expectation_samples.begin() + static_cast<long>(std::min(expectation_samples.size(), a_ticks)));
   res.expectation = safety::SensingExpectation::fit(expectation_samples);
   paper_samples.resize(paper_count);  // the paper's model: A and B only
+
   res.paper_training = paper_samples;
   lockin_samples.erase(lockin_samples.begin(), lockin_samples.begin() + static_cast<long>(paper_count));  // ours: C, D
   lockin_samples.insert(lockin_samples.end(), rest_samples.begin(), rest_samples.end());  // and R
@@ -388,7 +483,8 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   opt.sample_period_s = tick;
   opt.seed = cfg.rig.seed;
   estimation::Provenance prov{"shoulder-sim calibrate", "paper", "paper model: A open-loop raised cosines 40 s + B PID spiral 40 s; "
-                              "lock-in model: C ff-pi random waypoints 62 s + D ff-pi spiral 40 s and 40 random hops 4 s apart 164 s + R rest at 0 V 3 s", res.simulated_s, cfg.rig.seed, cfg.software_version};
+                              "lock-in model: C ff-pi random waypoints 62 s + D ff-pi spiral to " + fmt_deg(cfg.calibration.cone_deg) +
+                              " 60 s and " + std::to_string(cfg.calibration.hops) + " random hops 4 s apart within " + fmt_deg(cfg.calibration.hops_cone_deg) + " + R rest at 0 V 3 s", res.simulated_s, cfg.rig.seed, cfg.software_version};
   res.paper_model = estimation::PolynomialModel::fit(paper_samples, opt, prov);
   prov.front_end = "lock-in";
   // Ours inverts eq. 1 before the polynomial; V_AC is the rig's excitation, as RMS.
@@ -399,15 +495,24 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   return res;
 }
 
-std::vector<control::Waypoint> live_calibration_waypoints(double l_m, double duration_s, std::uint64_t seed) {
+std::vector<control::Waypoint> live_calibration_waypoints(double l_m, double duration_s, std::uint64_t seed,
+                                                          const CalibrationCoverage& coverage) {
   require(std::isfinite(duration_s) && duration_s >= 20.0 && duration_s <= 1200.0, "duration_s", duration_s,
           "must be in [20, 1200] s");
   const double spiral_s = 0.4 * duration_s;
-  auto w = spiral(l_m, spiral_s, 40.0, 5.0, -1.0);
+  // A turn of 24 s as in run_calibration's phase D: 18.5 mm/s at the cone's edge. At 6 s (74 mm/s)
+  // our controller latched saturation there on mocap and the hops never ran; at 12 s it latched
+  // oscillation on the way back on some rigs (seed 3), and fast motion trains transients.
+  auto w = cone_spiral(l_m, {spiral_s, spiral_edge_deg(coverage.cone_deg), -24.0});
   const int hops = std::max(1, static_cast<int>((duration_s - spiral_s - 0.5) / 4.0) - 1);
-  const auto h = random_waypoints(seed * 104729 + 5, hops, 4.0, 28.0);
+  const auto h = random_waypoints(seed * 104729 + 5, hops, 4.0, coverage.hops_cone_deg);
+  const std::size_t first_hop = w.size();
   for (std::size_t i = 1; i < h.size(); ++i) w.push_back({spiral_s + 0.5 + h[i].t_s, h[i].phi_rad, h[i].theta_rad});
   if (w.back().t_s < duration_s - 1e-9) w.push_back({duration_s, 0.0, 0.0});  // at rest until the end
+  // With the rest that Runtime::start_calibration appends, as the loop will run it.
+  w.push_back({duration_s + kLiveCalibrationRest_s, 0.0, 0.0});
+  pull_hops_inside(w, l_m, first_hop, spiral_edge_deg(coverage.cone_deg));
+  w.pop_back();
   return w;
 }
 
@@ -431,7 +536,11 @@ LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>
     expect.push_back({lagged, s.sensing_V});
     if (!s.mocap_valid) continue;
     est.push_back({s.sensing_V, s.phi_mocap_rad, s.theta_mocap_rad});
-    inv.push_back({s.q_mocap_mm, s.commanded_kV});
+    // The inverse actuator model from the poses the boot calibration fits it on (phase C's disk):
+    // fitted on the whole cone's path, its tables bent towards the edge's co-contraction and our
+    // lemniscate after a 90 s live calibration tracked 0.443 mm against the boot model's 0.402.
+    if (control::workspace_angle_rad(s.phi_mocap_rad, s.theta_mocap_rad) <= kInverseModelCone_deg / 180.0 * std::numbers::pi)
+      inv.push_back({s.q_mocap_mm, s.commanded_kV});
   }
   const std::size_t min_samples = ticks_for(10.0, tick);
   require(est.size() >= min_samples, "samples", est.size(),
@@ -489,7 +598,7 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
   spec.limit_kV = limits(cfg);
   const auto controller = make_controller(spec, cfg);
   control::Sequenced traj(l_m, {0.0, 0.0}, make_evaluation_trajectory(traj_name, l_m), cfg.lead_in_s, cfg.settle_s,
-                          cfg.repeats);
+                          evaluation_repeats(traj_name, cfg.repeats));
 
   s.loop.set_front_end(fe);
   s.loop.set_estimator(&model);
@@ -510,6 +619,7 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
   if (write) write_csv_header(csv);
   // The one definition of the figures (control/tracking_metrics.h), as shoulderd's recorder.
   control::TrackingMetrics metrics({traj.main_start_s(), traj.measured_start_s()});
+  control::ConeBandErrors bands(traj.main_start_s());
   rig::TickRecord rec;
   const std::size_t n = ticks_for(traj.duration_s(), tick);
   for (std::size_t k = 0; k < n; ++k) {
@@ -521,6 +631,12 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
     if (measured) res.max_error_mm = std::max(res.max_error_mm, (rec.p_ref_mm - truth.p_tip_mm).norm());
     metrics.add(rec.t_s, rec.p_ref_mm, rec.estimate_valid ? &rec.p_est_mm : nullptr,
                 rec.mocap_valid ? &rec.p_mocap_mm : nullptr, &truth.p_tip_mm);
+    // While the run goes on: after a fault the arm rests and the reference's error says nothing
+    // of the band it is in.
+    if (rec.state == safety::SupervisorState::kRunning)
+      bands.add(rec.t_s, rec.p_ref_mm, rec.estimate_valid ? &rec.p_est_mm : nullptr,
+                rec.mocap_valid ? &rec.p_mocap_mm : nullptr, &truth.p_tip_mm);
+    res.max_reference_deg = std::max(res.max_reference_deg, control::workspace_angle_rad(rec.p_ref_mm) / kDegToRad);
     if (write) {
       const auto q_true = control::tendon_map(truth.p_tip_mm, cfg.loop.tendon_map);
       const auto& q_fb = ss ? rec.q_est_mm : rec.q_mocap_mm;
@@ -540,6 +656,11 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
   res.peak_alternations = s.supervisor.limit_cycle_peaks().alternations;
   s.supervisor.stop();
   res.metrics = metrics.report();
+  {
+    std::size_t nb = 0;
+    const auto b = bands.report(nb);
+    res.cone_bands.assign(b.begin(), b.begin() + static_cast<long>(nb));
+  }
   // The paper's figure ([P]: the 4th period, after three warm-up ones) against the true tip.
   res.rmse_mm = res.metrics.reference_last_period_vs_truth.mm;
   res.estimate_rmse_mm = res.metrics.estimate_last_period_vs_truth.mm;

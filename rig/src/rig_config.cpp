@@ -81,7 +81,12 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
   }
   RigConfig c;
   if (!root || root.IsNull()) return c;
-  only_keys(root, "", {"backend", "daqmx", "rig", "safety", "controller", "sim", "service", "mocap"});
+  only_keys(root, "", {"backend", "daqmx", "rig", "safety", "controller", "sim", "service", "mocap", "calibration"});
+  if (const auto k = root["calibration"]) {
+    only_keys(k, "calibration", {"cone_deg"});
+    // Below 10 deg the path's hops have no room; above 45 it would leave the workspace cone.
+    c.calibration_cone_deg = number(k["cone_deg"], "calibration.cone_deg", 10.0, 45.0, c.calibration_cone_deg);
+  }
   if (const auto b = root["backend"]) {
     const auto name = string_at(b, "backend", "sim");
     if (name == "sim") c.backend = Backend::kSim;

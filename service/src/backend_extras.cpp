@@ -2,6 +2,8 @@
 
 #include <cstdio>
 
+#include <spdlog/spdlog.h>
+
 #include "hasel/common/error.h"
 #include "hasel/drivers/sim/sim_backend.h"
 #include "hasel/drivers/sim/sim_qtm_cameras.h"
@@ -13,6 +15,9 @@ StartupModel calibrated_in_virtual_time(const experiments::ProtocolConfig& p, bo
   // experiments::run_calibration: the paper's open-loop and mocap-feedback calibration sequences on
   // a simulated rig with p's parameters, in virtual time (about 2 s of CPU).
   const auto cal = experiments::run_calibration(p);
+  // Said at start-up: the estimator covers less than the path asked (GetInfo's covered cone says
+  // how much), and a self-sensing run beyond it is refused.
+  for (const auto& f : cal.phase_faults) spdlog::warn("start-up calibration: phase {}", f);
   StartupModel m;
   m.fit = std::make_unique<experiments::LiveCalibrationFit>(
       experiments::LiveCalibrationFit{cal.lockin_model, cal.inverse, cal.expectation});

@@ -5,7 +5,8 @@ namespace hasel::service {
 
 // ---- trajectories -------------------------------------------------------------------------------
 
-std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::RunTrajectoryRequest& req) const {
+std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::RunTrajectoryRequest& req,
+                                                                      control::MotionSummary& summary) const {
   const double l_m = rt_.l_m_mm();
   const auto& lim = rt_.config().motion_limits;
   require(req.repeats() >= 0 && req.repeats() <= 100, "repeats", req.repeats(), "must be 0..100");
@@ -98,7 +99,7 @@ std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::
   const double dist = (start.p_mm - p_from).norm();
   const double lead_in_s = std::max(2.0, 1.875 * dist / (0.5 * lim.max_speed_mm_per_s));
   auto seq = std::make_unique<control::Sequenced>(l_m, from, std::move(main), lead_in_s, 0.0, std::max(1, req.repeats()));
-  control::check_motion_limits(*seq, lim, rt_.config().protocol.loop.tick_s, "trajectory", &work_.cancel_flag());
+  control::check_motion_limits(*seq, lim, rt_.config().protocol.loop.tick_s, "trajectory", &work_.cancel_flag(), &summary);
   return seq;
 }
 
@@ -116,7 +117,10 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* 
     auto c = std::make_unique<Command>();
     c->kind = CommandKind::kRun;
     try {
-      auto seq = build_trajectory(*req);
+      control::MotionSummary summary;
+      auto seq = build_trajectory(*req, summary);
+      c->max_angle_deg = summary.max_angle_rad * 180.0 / std::numbers::pi;
+      c->max_angle_at_s = summary.max_angle_at_s;
       c->lead_in_s = seq->main_start_s();
       c->last_period_from_s = seq->measured_start_s();
       c->duration_s = seq->duration_s();

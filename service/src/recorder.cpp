@@ -62,6 +62,7 @@ std::string Recorder::begin_run(std::uint32_t run, const std::string& meta, cons
   std::lock_guard<std::mutex> lock(mu_);
   File f;
   f.metrics = control::TrackingMetrics(windows);
+  f.bands = control::ConeBandErrors(windows.run_from_s);
   try {
     const std::time_t now = std::time(nullptr);
     char stamp[32];
@@ -124,7 +125,20 @@ void Recorder::close_locked(File& f, const std::string& status) {
       else m << "null";  // not known on this run (no true tip on a real rig; a run shorter than its lead-in)
       sep = ",\n    ";
     });
-    m << "\n  }\n}\n";
+    m << "\n  },\n  \"cone_bands\": [";
+    std::size_t nb = 0;
+    const auto bands = f.bands.report(nb);
+    auto fig = [&](const control::Rmse& x) -> std::ostream& { return x.known() ? m << x.mm : m << "null"; };
+    for (std::size_t i = 0; i < nb; ++i) {
+      const auto& b = bands[i];
+      m << (i == 0 ? "\n    " : ",\n    ") << "{\"from_deg\": " << b.from_deg << ", \"to_deg\": " << b.to_deg
+        << ", \"reference_vs_truth_mm\": ";
+      fig(b.reference_vs_truth) << ", \"estimate_vs_truth_mm\": ";
+      fig(b.estimate_vs_truth) << ", \"reference_vs_mocap_mm\": ";
+      fig(b.reference_vs_mocap) << ", \"samples\": " << std::max(b.reference_vs_truth.samples, b.reference_vs_mocap.samples)
+                                << "}";
+    }
+    m << (nb == 0 ? "]\n}\n" : "\n  ]\n}\n");
   }
   std::error_code ec;
   std::filesystem::rename(tmp, f.dir + "/meta.json", ec);  // on failure the "running" meta.json stays
@@ -144,6 +158,9 @@ void Recorder::write_row_locked(File& f, const StateSample& s) {
   const Eigen::Vector3d ref(s.ref_mm[0], s.ref_mm[1], s.ref_mm[2]), est(s.est_mm[0], s.est_mm[1], s.est_mm[2]),
       mocap(s.mocap_mm[0], s.mocap_mm[1], s.mocap_mm[2]), truth(s.truth_mm[0], s.truth_mm[1], s.truth_mm[2]);
   f.metrics.add(s.t_s - f.t_first, ref, s.estimate_valid ? &est : nullptr, s.mocap_valid ? &mocap : nullptr,
+                s.truth_valid ? &truth : nullptr);
+  if (s.state == safety::SupervisorState::kRunning)  // as shoulder-sim's run_track: not the end tick's rest
+    f.bands.add(s.t_s - f.t_first, ref, s.estimate_valid ? &est : nullptr, s.mocap_valid ? &mocap : nullptr,
                 s.truth_valid ? &truth : nullptr);
   std::fprintf(f.csv, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%d,%d",
                static_cast<unsigned long long>(s.sequence), s.t_s, safety::to_string(s.state).data(), s.ref_mm[0],

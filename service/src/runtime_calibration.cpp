@@ -53,7 +53,7 @@ CalibrationStart Runtime::start_calibration(double duration_s, std::uint64_t see
   std::unique_ptr<control::Trajectory> traj;
   double c_rest_from_s = 0.0;
   try {
-    auto w = experiments::live_calibration_waypoints(l_m_mm(), duration_s, seed);
+    auto w = experiments::live_calibration_waypoints(l_m_mm(), duration_s, seed, config().protocol.calibration);
     // Then the rest pose at 0 V (the loop swaps in a zero controller from duration_s on), as the
     // boot calibration's phase R: else the fitted estimator has never seen the pose every run
     // starts from, and reads it out of range (issue 11, item 5).

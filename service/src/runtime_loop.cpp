@@ -77,6 +77,21 @@ void Runtime::execute(Command& c) {
         r = safety::CommandResult::refused("refused: running needs state armed, not %s", safety::to_string(st).data());
         break;
       }
+      // Where the estimate is fitted (issue 13): a self-sensing run beyond the calibrated region
+      // extrapolates the estimator, and estimator_range latches mid-run with the arm out there.
+      // Judged here, with the estimator and the feedback in effect, so that neither a Configure
+      // nor a Calibrate after the validation can slip a run past it.
+      if (c.kind == CommandKind::kRun && loop_->feedback() == rig::Feedback::kSelfSensing) {
+        const double region_deg = model_->model.metrics().covered_cone_deg + estimation::kCalibratedRegionMargin_deg;
+        if (c.max_angle_deg > region_deg) {
+          r = safety::CommandResult::refused(
+              "refused: trajectory.angle_from_rest_deg: %.1f deg at t_s = %.2f, outside the estimator's calibrated region "
+              "(%.1f deg: covered_cone_deg %.1f + %.0f); calibrate over a wider cone (Calibrate) or run on mocap feedback",
+              c.max_angle_deg, c.max_angle_at_s, region_deg, model_->model.metrics().covered_cone_deg,
+              estimation::kCalibratedRegionMargin_deg);
+          break;
+        }
+      }
       if (c.controller && c.settings_version != configures_) {
         r = safety::CommandResult::refused(
             "refused: Configure changed the controller while this run was validated; run it again");

@@ -103,9 +103,9 @@ def test_bad_input_table(strict_daemon, stubs):
         # One DAQ clock on the simulated rig: no alignment to report; the rates are its DAQ's.
         assert info.backend == "sim" and not info.HasField("clock_alignment"), info.backend
         assert info.sensing_rate_Hz == 200000.0 and info.device_recoveries == 0
-        # The estimator's calibrated region (issue 13): the boot calibration covers ~29 deg of the
-        # 45 deg cone today.
-        assert 20.0 < info.estimator_covered_cone_deg < 45.0, info.estimator_covered_cone_deg
+        # The estimator's calibrated region (issue 13): the boot calibration covers the 45 deg
+        # cone (29 deg before); it is measured on mocap, so it may pass the edge by a hair.
+        assert 44.0 < info.estimator_covered_cone_deg < 46.0, info.estimator_covered_cone_deg
     finally:
         h.close()
 

@@ -32,7 +32,10 @@ from conftest import Authed, Holder, code_of, latest, wait_state
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 RIG = pathlib.Path(__file__).resolve().parent / "fake-daqmx-rig.yaml"
 BLOCK = 1000  # samples per tick: 200 kS/s / 200 Hz (config/paper-rig-daqmx.yaml)
-CAL_S = 25.0  # the live calibration's path, rig seconds (Calibrate allows 20 to 1200)
+# The live calibration's path, rig seconds (Calibrate allows 20 to 1200). 90 s since issue 13: the
+# path covers the whole 45 deg cone, and 25 s of it trained the estimator 1.04 mm off on the
+# lemniscate (docs/EXPERIMENTS.md, "Calibrating the live rig").
+CAL_S = 90.0
 
 
 def fake_library(request):

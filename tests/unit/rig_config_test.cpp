@@ -244,3 +244,17 @@ TEST(SimPlant, BadOverridesNameTheKeyTheValueAndTheReason) {
 }
 
 }  // namespace
+
+// issue 13: how far the calibration path goes, for the boot calibration and Calibrate alike.
+TEST(RigConfig, TheCalibrationConeIsValidatedAndReachesBothCalibrations) {
+  EXPECT_DOUBLE_EQ(parse_rig_config("").calibration_cone_deg, 45.0);
+  const auto c = parse_rig_config("calibration: {cone_deg: 30}");
+  EXPECT_DOUBLE_EQ(c.calibration_cone_deg, 30.0);
+  const auto p = hasel::experiments::protocol_config_from(c, 1);
+  EXPECT_DOUBLE_EQ(p.calibration.cone_deg, 30.0);
+  EXPECT_DOUBLE_EQ(p.calibration.hops_cone_deg, 29.0);
+  const auto high = error_of("calibration: {cone_deg: 50}");
+  EXPECT_NE(high.find("calibration.cone_deg = 50"), std::string::npos) << high;
+  EXPECT_NE(error_of("calibration: {cone_deg: 5}").find("calibration.cone_deg = 5"), std::string::npos);
+  EXPECT_NE(error_of("calibration: {cone: 30}").find("calibration.cone"), std::string::npos);
+}

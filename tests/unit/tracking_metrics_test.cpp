@@ -53,4 +53,35 @@ TEST(TrackingMetrics, EveryFigureHasItsName) {
   EXPECT_EQ(n, 8);
 }
 
+// issue 13: the error by the reference's angle from rest, in 5 deg bands.
+TEST(ConeBandErrors, SortsEachTickIntoTheBandOfItsReferencesAngle) {
+  using hasel::control::ConeBandErrors;
+  const double l = 100.0;
+  auto at = [l](double deg) {
+    const double a = deg * M_PI / 180.0;
+    return Eigen::Vector3d(l * std::sin(a), 0.0, -l * std::cos(a));
+  };
+  ConeBandErrors b(1.0);
+  const Eigen::Vector3d up(0, 0, 1), two(0, 0, 2);
+  const Eigen::Vector3d r3 = at(3.0), r42 = at(42.0), r60 = at(60.0);
+  const Eigen::Vector3d t3 = r3 + up, t42 = r42 + two, e42 = r42 + up, t60 = r60 + up;
+  b.add(0.5, r3, nullptr, nullptr, &t3);    // the lead-in counts nowhere
+  b.add(1.0, r3, nullptr, nullptr, &t3);
+  b.add(1.1, r42, &e42, &t42, &t42);
+  b.add(1.2, r60, nullptr, nullptr, &t60);  // past the last band: counted in it
+  std::size_t n = 0;
+  const auto r = b.report(n);
+  ASSERT_EQ(n, 3u);
+  EXPECT_DOUBLE_EQ(r[0].from_deg, 0.0);
+  EXPECT_EQ(r[0].reference_vs_truth.samples, 1u);
+  EXPECT_NEAR(r[0].reference_vs_truth.mm, 1.0, 1e-12);
+  EXPECT_FALSE(r[0].estimate_vs_truth.known());
+  EXPECT_DOUBLE_EQ(r[1].from_deg, 40.0);
+  EXPECT_NEAR(r[1].reference_vs_truth.mm, 2.0, 1e-12);
+  EXPECT_NEAR(r[1].estimate_vs_truth.mm, 1.0, 1e-12);
+  EXPECT_NEAR(r[1].reference_vs_mocap.mm, 2.0, 1e-12);
+  EXPECT_DOUBLE_EQ(r[2].from_deg, 45.0);
+  EXPECT_EQ(r[2].reference_vs_truth.samples, 1u);
+}
+
 }  // namespace

@@ -350,3 +350,15 @@ TEST(ReferenceLimiter, TheReferenceNeverLeavesTheWorkspaceCone) {
   EXPECT_LE(worst_deg, 45.0 + 1e-6);
   EXPECT_GT(at_edge_deg, 44.9) << "held at the edge while the target was outside";
 }
+
+namespace {
+// issue 13: what shoulderd judges a self-sensing run's reach by.
+TEST(MotionLimits, TheSummaryGivesTheLargestAngleFromRestAndWhen) {
+  const auto t = make_circle(kLm, {10.0, 70.0, 0.0, 0.0});  // atan(70 / 100) = 34.99 deg from rest
+  MotionSummary seen;
+  check_motion_limits(*t, MotionLimits{}, kTick, "trajectory", nullptr, &seen);
+  EXPECT_NEAR(seen.max_angle_rad * 180.0 / M_PI, std::atan(0.7) * 180.0 / M_PI, 1e-6);
+  EXPECT_GE(seen.max_angle_at_s, 0.0);
+  EXPECT_LE(seen.max_angle_at_s, 10.0);
+}
+}  // namespace

@@ -187,6 +187,7 @@ class Shoulder:
                       l_m_mm=m.l_m_mm, loop_rate_Hz=m.loop_rate_Hz, sensing_rate_Hz=m.sensing_rate_Hz,
                       time_scale=m.time_scale, feedback=m.feedback, controller=m.controller, deadman_s=m.deadman_s,
                       estimator_test_rmse_deg=(m.estimator_test_rmse_phi_deg, m.estimator_test_rmse_theta_deg),
+                      estimator_covered_cone_deg=m.estimator_covered_cone_deg,
                       role=_ROLES.get(m.caller_role, "unknown"), lease_holder=m.lease_holder,
                       mocap=t.Mocap(source=m.mocap.source, rate_Hz=m.mocap.rate_Hz, simulated_qtm=m.mocap.simulated_qtm,
                                     host=m.mocap.host, port=m.mocap.port, body=m.mocap.body,

@@ -148,6 +148,9 @@ class Info:
     role: str
     lease_holder: str
     mocap: Optional[Mocap] = None
+    # The estimator's calibrated region: the angle from rest 99 % of its training poses lie
+    # within. A self-sensing run more than 1 deg beyond it is refused.
+    estimator_covered_cone_deg: float = 0.0
     realtime: Optional[Realtime] = None
     raw: object = field(repr=False, compare=False, default=None)
 

@@ -8,6 +8,7 @@
 // one), and its last period. Two references for the arm's pose: the motion capture (the rig's
 // measurement, where it has a fresh frame) and the true tip (only a simulated rig knows it). The
 // reference's error and the self-sensing estimate's, each in all four.
+#include <array>
 #include <cmath>
 #include <cstddef>
 #include <limits>
@@ -79,6 +80,34 @@ class TrackingMetrics {
   TrackingWindows w_;
   // [what][window]: what = reference/estimate x mocap/truth; window = run, last period.
   Sum sums_[4][2];
+};
+
+/// The error by how far the reference is from rest (issue 13: a spiral to the cone's edge), in
+/// 5 deg bands of the reference's workspace angle, over the run after the lead-in. The reference
+/// against the true tip and the estimate against the true tip (the controller's share and the
+/// estimator's), and the reference against mocap for a rig without a true tip.
+struct ConeBand {
+  double from_deg = 0.0, to_deg = 0.0;
+  Rmse reference_vs_truth, estimate_vs_truth, reference_vs_mocap;
+};
+class ConeBandErrors {
+ public:
+  static constexpr double kBandDeg = 5.0;
+  static constexpr std::size_t kBands = 10;  ///< 0-50 deg: the 45 deg cone and the workspace fault's margin
+  explicit ConeBandErrors(double run_from_s = 0.0) : run_from_s_(run_from_s) {}
+  /// As TrackingMetrics::add. A reference beyond the last band counts in the last.
+  void add(double t_s, const Eigen::Vector3d& reference, const Eigen::Vector3d* estimate, const Eigen::Vector3d* mocap,
+           const Eigen::Vector3d* truth) noexcept;
+  /// The bands with at least one sample, from the centre out.
+  std::array<ConeBand, kBands> report(std::size_t& count) const noexcept;
+
+ private:
+  struct Sum {
+    double se = 0.0;
+    std::size_t n = 0;
+  };
+  double run_from_s_;
+  Sum sums_[kBands][3];
 };
 
 }  // namespace hasel::control

@@ -126,8 +126,13 @@ struct MotionLimits {
 ///   - the duration is not in (0, max_duration_s].
 /// One pass with a ring buffer: O(samples) time, O(window) memory. `cancelled`, when given, is
 /// polled and aborts the check (shutdown).
+/// What check_motion_limits saw of the executed reference.
+struct MotionSummary {
+  double max_angle_rad = 0.0;   ///< the largest angle from rest
+  double max_angle_at_s = 0.0;  ///< when
+};
 void check_motion_limits(const Trajectory& t, const MotionLimits& lim, double tick_s, const std::string& field,
-                         const std::atomic<bool>* cancelled = nullptr);
+                         const std::atomic<bool>* cancelled = nullptr, MotionSummary* summary = nullptr);
 
 /// Point on the sphere from tangent-plane coordinates at the rest pose.
 Eigen::Vector3d project_to_sphere(double u_mm, double v_mm, double l_m_mm);

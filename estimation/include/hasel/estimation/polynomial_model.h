@@ -51,6 +51,12 @@ struct FitMetrics {
   double covered_cone_deg = 0;
 };
 
+/// How far past covered_cone_deg a self-sensing run may go (shoulderd refuses one beyond). The
+/// covered cone is a 99th percentile, so it sits just inside the training's edge: 44.7 deg for
+/// the boot calibration, whose path reaches 45.0. One degree admits the edge the calibration
+/// itself drove and keeps out what the estimator has not seen (docs/EXPERIMENTS.md).
+inline constexpr double kCalibratedRegionMargin_deg = 1.0;
+
 /// What the training data was, kept in the model file.
 struct Provenance {
   std::string source;      ///< e.g. "shoulder-sim calibrate"

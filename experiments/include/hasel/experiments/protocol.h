@@ -21,7 +21,29 @@
 
 namespace hasel::experiments {
 
+/// How far and how long the estimator's calibration path goes (issue 13; docs/EXPERIMENTS.md,
+/// "Calibration coverage"): phase D of run_calibration and the live calibration's path, a spiral
+/// out to `cone_deg` and hops spread over that cone.
+struct CalibrationCoverage {
+  /// The angle from rest the path reaches: the whole workspace cone (control::kWorkspaceConeRad)
+  /// by default. Before issue 13 it was about 28 deg, and estimator_range latched at 37.8 deg.
+  double cone_deg = 45.0;
+  /// The hops' cone, just inside the edge the spiral has already been to (the spline through
+  /// them overshoots; the paths pull a hop in where it would leave the cone).
+  double hops_cone_deg = 45.0 - kHopsInside_deg;
+  int hops = 80;  ///< phase D's hops, 4 s apart (run_calibration; the live path fits its duration)
+  static constexpr double kHopsInside_deg = 1.0;
+  /// The coverage for a cone: its spiral to the edge, its hops kHopsInside_deg inside.
+  static CalibrationCoverage of(double cone_deg) {
+    CalibrationCoverage c;
+    c.cone_deg = cone_deg;
+    c.hops_cone_deg = cone_deg - kHopsInside_deg;
+    return c;
+  }
+};
+
 struct ProtocolConfig {
+  CalibrationCoverage calibration;
   drivers::sim::SimRigParams rig = drivers::sim::SimRigParams::paper_defaults();
   safety::SupervisorConfig supervisor;
   rig::RigLoopConfig loop;
@@ -66,6 +88,10 @@ struct CalibrationResult {
   std::vector<estimation::Sample> paper_training;  ///< A + B, to refit with the paper's mocap logs
   safety::SensingExpectation expectation;          ///< lock-in V_H against the lagged command (C + D)
   double simulated_s = 0;
+  /// The closed-loop phases (B, C, D) that latched a fault, e.g. "D latched saturation at 55.26 s
+  /// (...)": each was recorded up to its fault only, so the models (and the estimator's
+  /// covered_cone_deg) describe what the rig did, not what the path asked. Empty when none did.
+  std::vector<std::string> phase_faults;
 };
 
 /// The paper's recipe for its own model ([P] "Experiment Design"): the open-loop and mocap-feedback
@@ -90,10 +116,11 @@ struct LiveCalibrationSample {
 /// are not used.
 inline constexpr double kLiveCalibrationRest_s = 4.0;
 inline constexpr double kLiveCalibrationRestSettle_s = 1.5;
-/// The live calibration's covering path (joint space): a spiral out and back over the first 40 %,
-/// then random hops 4 s apart across the workspace disk (28 deg), back at rest at the end. The
-/// same recipe as phases C and D of run_calibration, fitted to `duration_s`.
-std::vector<control::Waypoint> live_calibration_waypoints(double l_m_mm, double duration_s, std::uint64_t seed);
+/// The live calibration's covering path (joint space): a spiral out to the coverage's cone and
+/// back over the first 40 %, then random hops 4 s apart across it, back at rest at the end. The
+/// same recipe as phase D of run_calibration, fitted to `duration_s`.
+std::vector<control::Waypoint> live_calibration_waypoints(double l_m_mm, double duration_s, std::uint64_t seed,
+                                                          const CalibrationCoverage& coverage = {});
 /// What a live calibration fits and loads.
 struct LiveCalibrationFit {
   estimation::PolynomialModel model;        ///< lock-in features, inverse-RC transform
@@ -129,6 +156,8 @@ struct TrackResult {
   double rmse_mm = 0;            ///< metrics.reference_last_period_vs_truth (the paper's measured period)
   double estimate_rmse_mm = 0;   ///< metrics.estimate_last_period_vs_truth (whatever the feedback)
   control::TrackingReport metrics;  ///< every named figure (control/tracking_metrics.h)
+  std::vector<control::ConeBand> cone_bands;  ///< the error by the reference's angle from rest
+  double max_reference_deg = 0;   ///< the reference's largest angle from rest
   double max_error_mm = 0;
   double paper_rmse_mm = -1;     ///< the paper's figure for this combination, where it has one
   double simulated_s = 0;
@@ -160,6 +189,20 @@ struct FaultRunResult {
 FaultRunResult run_fault_script(const ProtocolConfig& cfg, const CalibrationResult& cal,
                                 const drivers::sim::FaultScript& script, rig::Feedback feedback);
 
+/// The workspace test (issue 13): a spiral from the centre out to the cone's edge and back. The
+/// angle from rest rises as a half sine over the period while the tip turns about the rest axis.
+/// Not a paper trajectory: the paper's stay within about 20 deg.
+struct ConeSpiralSpec {
+  double period_s = 120.0;
+  double max_angle_deg = 45.0;  ///< control::kWorkspaceConeRad: the edge the motion limits allow
+  double turn_s = 24.0;         ///< one turn; 37 mm/s at the edge, the lemniscate's peak is ~20
+};
+/// The spiral as joint-space waypoints 0.1 s apart (what a client sends shoulderd as well).
+std::vector<control::Waypoint> cone_spiral(double l_m_mm, const ConeSpiralSpec& spec);
+
+/// "lemniscate", "star" (the paper's) or "spiral" (cone_spiral).
 std::unique_ptr<control::Trajectory> make_evaluation_trajectory(const std::string& name, double l_m_mm);
+/// Periods run of each: the spiral once, the paper's `repeats` times.
+int evaluation_repeats(const std::string& name, int repeats);
 
 }  // namespace hasel::experiments

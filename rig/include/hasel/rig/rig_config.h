@@ -86,6 +86,10 @@ struct RigConfig {
   /// rig.sensing.circuit_gain: V_AC at the DAQ per volt of the excitation's amplitude (the INA821's
   /// gain; [A] G = 1, as the simulated rig's). Only the referral uses it.
   double sensing_circuit_gain = 1.0;
+  /// calibration.cone_deg: how far from rest the calibration path goes, the boot calibration of
+  /// the simulated rig and Calibrate alike (issue 13). The whole 45 deg workspace cone by default;
+  /// a self-sensing run is refused beyond the region the estimator was fitted on.
+  double calibration_cone_deg = 45.0;
 };
 
 /// Throws InvalidArgument naming the key; IoError when the file cannot be read or parsed.

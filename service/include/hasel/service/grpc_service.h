@@ -120,7 +120,9 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   void submit(grpc::ServerUnaryReactor* r, std::unique_ptr<Command> c, hasel::shoulder::v1::CommandResponse* resp);
   /// The request's trajectory behind its lead-in from the current pose, checked against the
   /// motion limits. Throws InvalidArgument naming the field.
-  std::unique_ptr<control::Sequenced> build_trajectory(const hasel::shoulder::v1::RunTrajectoryRequest& req) const;
+  /// Validates and builds a run (check_motion_limits); `summary`: what the loop will execute.
+  std::unique_ptr<control::Sequenced> build_trajectory(const hasel::shoulder::v1::RunTrajectoryRequest& req,
+                                                       control::MotionSummary& summary) const;
  public:
   /// Stops the validation worker: a trajectory being validated is abandoned, and every request
   /// still waiting is answered UNAVAILABLE. Before the runtime stops (shutdown).

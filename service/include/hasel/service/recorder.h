@@ -69,6 +69,7 @@ class Recorder {
     std::FILE* csv = nullptr;
     double t_first = -1.0;
     control::TrackingMetrics metrics;
+    control::ConeBandErrors bands;  ///< the error by the reference's angle from rest (meta.json cone_bands)
   };
   void run();
   void write_pending_locked();  // mu_ held: the queue's one consumer at a time

@@ -129,6 +129,9 @@ struct Command {
   safety::ChannelLimits limits;                      // kLimits
   double lead_in_s = 0.0, duration_s = 0.0;          // kRun: for the recording and the answer
   double last_period_from_s = 0.0;                   // kRun: the last period's start (the metrics)
+  // kRun: the reference's largest angle from rest and when (validated). The loop refuses a
+  // self-sensing run that leaves the estimator's calibrated region (issue 13).
+  double max_angle_deg = 0.0, max_angle_at_s = 0.0;
   double rest_from_s = 0.0;                          // kCalibrate: trajectory time the rest phase starts
   std::uint32_t run_number = 0;                      // kRun/kCalibrate: the loop's number for the run it started
   drivers::sim::FaultScript script;                  // kInjectFault: swapped in; the old one comes back

@@ -1,0 +1,75 @@
+"""Self-sensing across the whole workspace through shoulderd (issue 13, item 1): the calibration
+covers the 45 deg cone, a spiral to its edge runs without a false trip, and a self-sensing run
+that would leave the estimator's calibrated region is refused before anything moves."""
+import json
+import math
+
+import pytest
+
+import hasel_shoulder as hs
+
+
+def cone_spiral(period_s=120.0, max_angle_deg=45.0, turn_s=24.0, l_m=100.0):
+    """experiments::cone_spiral (experiments/include/hasel/experiments/protocol.h): out to the
+    cone's edge and back, as task-space waypoints 0.1 s apart, the way a lab script sends it."""
+    pts = []
+    for k in range(int(round(period_s / 0.1)) + 1):
+        t = 0.1 * k
+        a = math.radians(max_angle_deg) * math.sin(math.pi * t / period_s)
+        b = 2 * math.pi * t / turn_s
+        pts.append((t, l_m * math.sin(a) * math.cos(b), l_m * math.sin(a) * math.sin(b), -l_m * math.cos(a)))
+    return hs.Waypoints(task=pts)
+
+
+def _meta(sh, run_id, tmp_path):
+    p = tmp_path / f"{run_id}-meta.json"
+    sh.download_run(run_id, str(p), file="meta.json")
+    return json.loads(p.read_text())
+
+
+def test_a_self_sensing_spiral_to_the_cone_edge_runs_without_a_false_trip(start_daemon, tmp_path):
+    d = start_daemon(args=["--feedback", "self-sensing"])
+    with hs.Shoulder(d.target) as sh:
+        covered = sh.info().estimator_covered_cone_deg
+        # The boot calibration's path reaches 45 deg; the covered cone is its 99th percentile.
+        assert covered >= 44.0, f"the boot calibration covers {covered:.1f} deg of the 45 deg cone"
+        with sh.control("workspace") as ctl:
+            ctl.arm()
+            r = ctl.run(cone_spiral(), wait=True)
+            # Before issue 13, estimator_range latched at 37.8 deg and sensing_model at 38.
+            assert r.status == "completed", r
+            meta = _meta(sh, r.run_id, tmp_path)
+    bands = {int(b["from_deg"]): b for b in meta["cone_bands"]}
+    assert sorted(bands) == list(range(0, 45, 5)), meta["cone_bands"]
+    for lo, b in bands.items():
+        # The estimator's own error against the true tip in every band of the cone: the
+        # calibration's coverage. shoulder-sim measures 0.10-0.79 mm on this spiral
+        # (docs/EXPERIMENTS.md, "Calibration coverage"); 1 mm is the issue's bound.
+        assert b["estimate_vs_truth_mm"] is not None and b["estimate_vs_truth_mm"] <= 1.0, (lo, b)
+        # The tracking error, reported per band; bounded here only by a runaway margin (the
+        # figures and the target are in docs/EXPERIMENTS.md).
+        assert b["reference_vs_truth_mm"] <= 5.0, (lo, b)
+
+
+def test_a_self_sensing_run_beyond_the_calibrated_region_is_refused_naming_the_angle(start_daemon, tmp_path):
+    cfg = tmp_path / "narrow.yaml"
+    cfg.write_text("calibration:\n  cone_deg: 25\n")
+    d = start_daemon(args=["--config", str(cfg), "--feedback", "self-sensing"])
+    with hs.Shoulder(d.target) as sh:
+        covered = sh.info().estimator_covered_cone_deg
+        assert 20.0 < covered < 26.0, f"calibration.cone_deg 25 gave a covered cone of {covered:.1f} deg"
+        with sh.control("workspace") as ctl:
+            ctl.arm()
+            before = sh.state()
+            # A circle of 70 mm in the tangent plane: atan(70 / 100) = 35 deg from rest.
+            with pytest.raises(hs.FailedPrecondition) as e:
+                ctl.run(hs.Circle(period_s=20.0, radius_mm=70.0), wait=False)
+            msg = str(e.value)
+            assert "angle_from_rest_deg: 35.0 deg" in msg and "calibrated region" in msg, msg
+            after = sh.state()
+            assert after.state == "armed" and after.sequence > before.sequence, after
+            assert max(abs(a - b) for a, b in zip(after.reference_mm, before.reference_mm)) < 1e-9, (before.reference_mm, after.reference_mm)
+            # Inside the region it runs; on mocap feedback the estimator is not in the loop.
+            assert ctl.run(hs.Circle(period_s=10.0, radius_mm=20.0), wait=True).status == "completed"
+            ctl.configure(feedback="mocap")
+            assert ctl.run(hs.Circle(period_s=20.0, radius_mm=70.0), wait=True).status == "completed"
