@@ -77,7 +77,9 @@ std::vector<SweepRun> run_sweep(const rig::RigConfig& base, const std::vector<Sw
         rig::merge_overrides(rc.sim_plant, points[i].overrides);
         auto cfg = protocol_config_from(rc, points[i].seed);
         cfg.out_dir.clear();  // a sweep writes its table, not a CSV per run
-        run.tracks = run_protocol_tracks(cfg, paper_combos()).tracks;
+        auto t = run_protocol_tracks(cfg, paper_combos());
+        run.tracks = std::move(t.tracks);
+        run.calibration_phase_faults = std::move(t.cal.phase_faults);
       } catch (const std::exception& e) {  // one bad point never ends the sweep
         run.error = e.what();
       }

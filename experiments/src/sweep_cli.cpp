@@ -155,6 +155,7 @@ int run_sweep_command(const SweepCliOptions& o) {
     for (const auto& r : runs) {
       nlohmann::ordered_json x = {{"seed", r.point.seed}, {"plant", r.point.label}};
       if (!r.error.empty()) x["error"] = r.error;
+      if (!r.calibration_phase_faults.empty()) x["calibration_phase_faults"] = r.calibration_phase_faults;
       auto t = nlohmann::ordered_json::array();
       for (const auto& tr : r.tracks) t.push_back(json_out::track_json(tr));
       x["tracking"] = t;

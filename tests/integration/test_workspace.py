@@ -65,6 +65,7 @@ def test_a_self_sensing_run_beyond_the_calibrated_region_is_refused_naming_the_a
             with pytest.raises(hs.FailedPrecondition) as e:
                 ctl.run(hs.Circle(period_s=20.0, radius_mm=70.0), wait=False)
             msg = str(e.value)
+            print("refused:", msg)
             assert "angle_from_rest_deg: 35.0 deg" in msg and "calibrated region" in msg, msg
             after = sh.state()
             assert after.state == "armed" and after.sequence > before.sequence, after

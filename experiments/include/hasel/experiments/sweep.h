@@ -43,6 +43,7 @@ struct SweepRun {
   SweepPoint point;
   std::vector<TrackResult> tracks;  ///< paper_combos() order
   std::string error;                ///< the run threw (an invalid rig): its message
+  std::vector<std::string> calibration_phase_faults;  ///< CalibrationResult::phase_faults
 };
 /// Runs every point on `jobs` threads (the paper protocol each), calling `progress(done, total)`
 /// from the thread that finished one. `base` is the rig config the points modify.
