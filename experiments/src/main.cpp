@@ -3,6 +3,7 @@
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -80,6 +81,32 @@ void print_table1(const std::vector<ex::Table1Result>& t) {
   for (const auto& r : t)
     std::printf("  %-10s        %4.0f g  %7.3f  %8.2f   %+5.2f %%\n", r.actuator.c_str(), r.load_g, r.displacement_mm,
                 r.paper_displacement_mm, r.error_pct);
+}
+
+/// CLI11's Range lets NaN through (every comparison with it is false): an outside test ran
+/// `--calibration-cone-deg nan` as the default. The number must be finite and in [lo, hi].
+CLI::Validator finite_in(double lo, double hi) {
+  auto g = [](double x) {
+    char b[32];
+    std::snprintf(b, sizeof b, "%g", x);
+    return std::string(b);
+  };
+  const std::string range = "[" + g(lo) + ", " + g(hi) + "]";
+  return CLI::Validator(
+      [lo, hi, range](std::string& s) -> std::string {
+        double v = 0.0;
+        try {
+          std::size_t used = 0;
+          v = std::stod(s, &used);
+          if (used != s.size()) return "'" + s + "' is not a number";
+        } catch (const std::exception&) {
+          return "'" + s + "' is not a number";
+        }
+        if (!std::isfinite(v) || v < lo || v > hi)
+          return s + " must be a finite number in " + range;
+        return "";
+      },
+      "FINITE in " + range);
 }
 
 int run(const std::string& cmd, const Options& o) {
@@ -249,15 +276,15 @@ int main(int argc, char** argv) {
   app.add_flag("--no-excitation-reference", o.no_excitation_reference,
                "the DAQ is not told the excitation (the paper's rig): the lock-in tracks the carrier");
   app.add_option("--detune", o.detune_fraction, "the generator runs at nominal x (1 + this), e.g. 0.005")
-      ->check(CLI::Range(-0.05, 0.05));
+      ->check(finite_in(-0.05, 0.05));
   app.add_option("--drift", o.drift_fraction, "slow sinusoidal frequency drift of the generator, amplitude as a fraction")
-      ->check(CLI::Range(-0.05, 0.05));
-  app.add_option("--drift-period-s", o.drift_period_s, "period of that drift, s")->check(CLI::Range(0.1, 1e6));
+      ->check(finite_in(-0.05, 0.05));
+  app.add_option("--drift-period-s", o.drift_period_s, "period of that drift, s")->check(finite_in(0.1, 1e6));
   app.add_flag("--refer-to-nominal-frequency", o.refer_to_nominal_frequency,
                "the lock-in refers each amplitude to the nominal carrier frequency through eq. 1");
   app.add_option("--calibration-cone-deg", o.calibration_cone_deg,
                  "how far from rest the calibration path goes, deg (default 45: the whole workspace cone)")
-      ->check(CLI::Range(10.0, 45.0));
+      ->check(finite_in(10.0, 45.0));
   app.add_option("--calibration-hops", o.calibration_hops,
                  "random hops, 4 s apart, in the calibration's phase D (default 80)")
       ->check(CLI::Range(0, 1000));
@@ -270,7 +297,7 @@ int main(int argc, char** argv) {
   track->add_option("--controller", o.controller, "paper | ff-pi");
   track->add_option("--extra-lag-ms", o.extra_lag_ms,
                     "perturb the plant: a second hydraulic lag of this many ms in every HASEL (0: the paper's plant)")
-      ->check(CLI::Range(0.0, 1000.0));
+      ->check(finite_in(0.0, 1000.0));
   app.add_subcommand("paper", "the whole protocol");
   ex::SweepCliOptions sw;
   auto* sweep = app.add_subcommand("sweep", "the paper protocol over seeds and sim.plant overrides, on every core");

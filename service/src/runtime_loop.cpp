@@ -81,16 +81,15 @@ void Runtime::execute(Command& c) {
       // extrapolates the estimator, and estimator_range latches mid-run with the arm out there.
       // Judged here, with the estimator and the feedback in effect, so that neither a Configure
       // nor a Calibrate after the validation can slip a run past it.
-      if (c.kind == CommandKind::kRun && loop_->feedback() == rig::Feedback::kSelfSensing) {
-        const double region_deg = model_->model.metrics().covered_cone_deg + estimation::kCalibratedRegionMargin_deg;
-        if (c.max_angle_deg > region_deg) {
-          r = safety::CommandResult::refused(
-              "refused: trajectory.angle_from_rest_deg: %.1f deg at t_s = %.2f, outside the estimator's calibrated region "
-              "(%.1f deg: covered_cone_deg %.1f + %.0f); calibrate over a wider cone (Calibrate) or run on mocap feedback",
-              c.max_angle_deg, c.max_angle_at_s, region_deg, model_->model.metrics().covered_cone_deg,
-              estimation::kCalibratedRegionMargin_deg);
-          break;
-        }
+      if (c.kind == CommandKind::kRun && loop_->feedback() == rig::Feedback::kSelfSensing &&
+          c.max_angle_deg > calibrated_region_deg()) {
+        r = safety::CommandResult::refused(
+            "refused: trajectory.angle_from_rest_deg: %.2f deg at t_s = %.2f, outside the estimator's calibrated region "
+            "(%.2f deg: covered_cone_deg %.2f + %.0f); widen it (calibration.cone_deg, now %.0f, then Calibrate) or run "
+            "on mocap feedback",
+            c.max_angle_deg, c.max_angle_at_s, calibrated_region_deg(), model_->model.metrics().covered_cone_deg,
+            estimation::kCalibratedRegionMargin_deg, cfg_.protocol.calibration.cone_deg);
+        break;
       }
       if (c.controller && c.settings_version != configures_) {
         r = safety::CommandResult::refused(
@@ -162,6 +161,23 @@ void Runtime::execute(Command& c) {
           loop_->feedback() != rig::Feedback::kSelfSensing) {
         r = safety::CommandResult::refused("%s", kNoRigEstimator);
         break;
+      }
+      // Nor onto self-sensing with the arm held outside the calibrated region (issue 13, an outside
+      // test): Armed on mocap at 35 deg, a Configure to self-sensing closed the loop on an estimate
+      // 1 deg off, and every run back was then refused for starting out there.
+      if (c.settings.feedback == rig::Feedback::kSelfSensing && loop_->feedback() != rig::Feedback::kSelfSensing &&
+          st == S::kArmed) {
+        const double at_deg = (rec_.mocap_valid ? control::workspace_angle_rad(rec_.phi_mocap_rad, rec_.theta_mocap_rad)
+                                                : control::workspace_angle_rad(rec_.p_est_mm)) *
+                              180.0 / std::numbers::pi;
+        if (!(at_deg <= calibrated_region_deg())) {
+          r = safety::CommandResult::refused(
+              "refused: feedback: the arm is %.2f deg from rest, outside the estimator's calibrated region (%.2f deg: "
+              "covered_cone_deg %.2f + %.0f); move it inside on mocap feedback first",
+              at_deg, calibrated_region_deg(), model_->model.metrics().covered_cone_deg,
+              estimation::kCalibratedRegionMargin_deg);
+          break;
+        }
       }
       loop_->set_feedback(c.settings.feedback);
       if (c.controller) {

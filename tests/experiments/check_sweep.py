@@ -83,6 +83,15 @@ def main(binary):
                        (["--seeds", "1", "--json-out", "/nonexistent/dir/x.json"], "--json-out")):
         r = subprocess.run([binary, "sweep", "--no-progress", *args], capture_output=True, text=True, timeout=60)
         check(r.returncode == 2 and want in r.stderr, f"sweep {' '.join(args)} is refused naming {want}: {r.stderr.strip()}")
+    # Regression (an outside test, issue 13): CLI11's Range let NaN through, and
+    # `--calibration-cone-deg nan` ran as the default. Every numeric option wants a finite number.
+    for args, want in ((["--calibration-cone-deg", "nan"], "--calibration-cone-deg: nan must be a finite number in [10, 45]"),
+                       (["--calibration-cone-deg", "abc"], "'abc' is not a number"),
+                       (["--detune", "nan"], "--detune: nan must be a finite number"),
+                       (["track", "--extra-lag-ms", "inf"], "--extra-lag-ms: inf must be a finite number")):
+        cmd = [binary, *args] + ([] if args[0] == "track" else ["table1"])
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+        check(r.returncode != 0 and want in r.stderr, f"{' '.join(args)} is refused: {r.returncode} {r.stderr.strip()}")
     return 1 if failures else 0
 
 

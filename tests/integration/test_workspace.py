@@ -66,7 +66,7 @@ def test_a_self_sensing_run_beyond_the_calibrated_region_is_refused_naming_the_a
                 ctl.run(hs.Circle(period_s=20.0, radius_mm=70.0), wait=False)
             msg = str(e.value)
             print("refused:", msg)
-            assert "angle_from_rest_deg: 35.0 deg" in msg and "calibrated region" in msg, msg
+            assert "angle_from_rest_deg: 34.99 deg" in msg and "calibrated region" in msg, msg
             after = sh.state()
             assert after.state == "armed" and after.sequence > before.sequence, after
             assert max(abs(a - b) for a, b in zip(after.reference_mm, before.reference_mm)) < 1e-9, (before.reference_mm, after.reference_mm)
@@ -74,3 +74,25 @@ def test_a_self_sensing_run_beyond_the_calibrated_region_is_refused_naming_the_a
             assert ctl.run(hs.Circle(period_s=10.0, radius_mm=20.0), wait=True).status == "completed"
             ctl.configure(feedback="mocap")
             assert ctl.run(hs.Circle(period_s=20.0, radius_mm=70.0), wait=True).status == "completed"
+
+
+def test_configure_refuses_self_sensing_with_the_arm_held_outside_the_calibrated_region(start_daemon, tmp_path):
+    """Regression (an outside test): Armed on mocap at 35 deg, Configure(self-sensing) was accepted
+    and closed the loop on an estimate 1 deg off; every run back was then refused for starting
+    out there."""
+    cfg = tmp_path / "narrow.yaml"
+    cfg.write_text("calibration:\n  cone_deg: 25\n")
+    d = start_daemon(args=["--config", str(cfg), "--feedback", "mocap"])
+    with hs.Shoulder(d.target) as sh:
+        with sh.control("workspace") as ctl:
+            ctl.arm()
+            assert ctl.run(hs.GoTo(phi_rad=math.radians(35.0), theta_rad=0.0, duration_s=5.0), wait=True).status == "completed"
+            with pytest.raises(hs.FailedPrecondition) as e:
+                ctl.configure(feedback="self-sensing")
+            msg = str(e.value)
+            assert "feedback: the arm is 3" in msg and "outside the estimator's calibrated region" in msg, msg
+            assert sh.info().feedback == "mocap" and sh.state().state == "armed"
+            # Back inside on mocap, the change is accepted.
+            assert ctl.run(hs.GoTo(phi_rad=0.0, theta_rad=0.0, duration_s=5.0), wait=True).status == "completed"
+            ctl.configure(feedback="self-sensing")
+            assert sh.info().feedback == "self-sensing"

@@ -357,6 +357,10 @@ class Runtime {
   rig::RigLoop* loop_ = nullptr;
   std::unique_ptr<estimation::LockInFrontEnd> fe_;
   std::unique_ptr<experiments::LiveCalibrationFit> model_;  // loop-owned after start()
+  /// The loop's only: the estimator in effect's covered cone plus kCalibratedRegionMargin_deg.
+  double calibrated_region_deg() const noexcept {
+    return model_->model.metrics().covered_cone_deg + estimation::kCalibratedRegionMargin_deg;
+  }
   std::unique_ptr<control::Controller> controller_;        // loop-owned after start()
   std::unique_ptr<control::Trajectory> trajectory_;        // loop-owned after start()
   std::unique_ptr<rig::RealtimeRunner> runner_;
