@@ -43,6 +43,19 @@ ShoulderService::ShoulderService(Runtime& rt, Authenticator auth)
 
 ShoulderService::~ShoulderService() { finish_streams(); }
 
+void ShoulderService::set_health(grpc::HealthCheckServiceInterface* h) {
+  // Regression (the busy-machine suite): the service name was first set by the fan-out thread's
+  // first round, and a health check that came before it got NOT_FOUND "service name unknown".
+  // Set here, before shoulderd says it listens; the fan-out thread sets it again on its first round.
+  if (h != nullptr) {
+    StateSample s;
+    const bool serving = !rt_.latest(s) ||
+                         (s.state != safety::SupervisorState::kFault && s.state != safety::SupervisorState::kEStopped);
+    h->SetServingStatus(kServiceName, serving);
+  }
+  health_.store(h);
+}
+
 void ShoulderService::start_fanout() {
   if (running_.exchange(true)) return;
   fanout_ = std::thread([this] {

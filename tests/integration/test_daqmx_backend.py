@@ -476,11 +476,18 @@ def calibrate(s, pb, h, runs_dir):
     return progress[-1]
 
 
-def host_stalled(before, after, fault):
+def host_stalled(before_info, after_info, fault):
     """Whether the loop's own counters show a host stall that the fault answered as it must: the
     timing budget's missed periods (loop_deadline) or a stall past the watchdog's bound
     (watchdog). Real time on a shared machine (a VM's stolen CPU, 40-65 ms with the loop thread
-    on-CPU, seen with perf sched) stalls now and then; a supervisor that faults then is right."""
+    on-CPU, seen with perf sched) stalls now and then; a supervisor that faults then is right.
+    mocap_lost too, when the QTM client counted a gap in the frames and the cameras lost nothing:
+    the fake's QTM server, a thread of this host, went without CPU for 100 ms (the busy-machine
+    suite, a 90 s Calibrate)."""
+    before, after = before_info.realtime, after_info.realtime
+    if fault == "mocap_lost":
+        return (after_info.mocap.gaps > before_info.mocap.gaps and
+                after_info.mocap.untracked == before_info.mocap.untracked)
     missed = after.missed_periods - before.missed_periods
     if fault == "loop_deadline":
         return missed >= min(after.deadline_misses_to_fault, after.deadline_misses_in_window)
@@ -496,18 +503,21 @@ def ride_out_host_stalls(s, pb, h, attempt, what, runs_dir, prepare=lambda: None
     fails at once and says what the loop did."""
     tries = []
     for k in range(attempts):
-        before = s.GetInfo(pb.GetInfoRequest()).realtime
+        before_info = s.GetInfo(pb.GetInfoRequest())
+        before = before_info.realtime
         try:
             return attempt()
         except AttemptFaulted as e:
-            after = s.GetInfo(pb.GetInfoRequest()).realtime
+            after_info = s.GetInfo(pb.GetInfoRequest())
+            after = after_info.realtime
             fault = latest(s, pb).latched_fault
             tries.append(str(e))
-            if not host_stalled(before, after, fault):
+            if not host_stalled(before_info, after_info, fault):
                 pytest.fail(f"{what}: {e}")
             print(f"{what}, attempt {k + 1}: the host stalled the loop and the supervisor latched {fault}, as it must "
                   f"({after.missed_periods - before.missed_periods} periods missed, longest stall "
-                  f"{after.longest_stall_s * 1e3:.1f} ms): reset and again")
+                  f"{after.longest_stall_s * 1e3:.1f} ms, {after_info.mocap.gaps - before_info.mocap.gaps} mocap gaps): "
+                  "reset and again")
             s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="a host stall in the test, not the rig"))
             st = wait_state(s, pb, {pb.SUPERVISOR_STATE_DISARMED})
             assert st.state == pb.SUPERVISOR_STATE_DISARMED, f"{what}: no reset after a host stall: {st.state}"

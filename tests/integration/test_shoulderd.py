@@ -342,6 +342,12 @@ def health(daemon, service):
     return {1: "SERVING", 2: "NOT_SERVING"}[reply[1]]
 
 
+def test_health_knows_the_service_as_soon_as_shoulderd_listens(daemon):
+    """Regression (the busy-machine suite): the service name was first registered by the fan-out
+    thread's first round; a check before it got NOT_FOUND "service name unknown"."""
+    assert health(daemon, "hasel.shoulder.v1.Shoulder") == "SERVING"
+
+
 def test_health_reports_not_serving_while_a_fault_is_latched(daemon, stubs):
     pb, rpc = stubs
     s = rpc.ShoulderStub(channel(daemon))

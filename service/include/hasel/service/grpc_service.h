@@ -50,7 +50,9 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   void start_fanout();
   /// grpc.health.v1: the fan-out thread reports this service NOT_SERVING while a fault or an
   /// e-stop is latched, SERVING otherwise.
-  void set_health(grpc::HealthCheckServiceInterface* h) { health_.store(h); }
+  /// The health service, registered at once with the rig's status (then the fan-out thread
+  /// keeps it following the latch).
+  void set_health(grpc::HealthCheckServiceInterface* h);
   static constexpr const char* kServiceName = "hasel.shoulder.v1.Shoulder";
   /// Ends every stream with OK and stops the fan-out thread (shutdown path).
   void finish_streams();
