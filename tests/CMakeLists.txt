@@ -114,5 +114,11 @@ add_test(NAME hardware.shoulderd_daqmx
   COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_daqmx_backend.py
           --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>
           --fake-nidaqmx $<TARGET_FILE:fake_nidaqmx>)
-set_tests_properties(hardware.shoulderd_daqmx PROPERTIES LABELS hardware TIMEOUT 400
+# The longest first (ctest starts the highest COST first; a clean clone has no cost data): the
+# daqmx file (about 190 s, real time) beside half A, then half B, with the short tests in the
+# slot the daqmx file frees. In number order the daqmx file started last, after A, and the run
+# waited for it alone: 330 s of ctest where this order should take about 275.
+set_tests_properties(integration.shoulderd_A PROPERTIES COST 200)
+set_tests_properties(integration.shoulderd_B PROPERTIES COST 150)
+set_tests_properties(hardware.shoulderd_daqmx PROPERTIES LABELS hardware TIMEOUT 400 COST 300
   ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/clients/python:${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")

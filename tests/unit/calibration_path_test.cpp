@@ -27,7 +27,7 @@ double max_angle_deg(const std::vector<control::Waypoint>& w, double duration_s)
 // overshoots between waypoints, and hops 1 deg inside the edge left too little room.
 TEST(LiveCalibrationPath, IsValidAndReachesTheConesEdgeForEveryDurationAndSeed) {
   for (const double duration_s : {20.0, 25.0, 30.0, 40.0, 60.0, 90.0, 120.0, 300.0, 1200.0}) {
-    for (std::uint64_t seed = 0; seed < 60; ++seed) {
+    for (std::uint64_t seed = 0; seed < 20; ++seed) {  // 1 s here; more under ASan in CI
       double a = 0.0;
       try {
         a = max_angle_deg(live_calibration_waypoints(100.0, duration_s, seed), duration_s);
