@@ -42,31 +42,24 @@ void ConeBandErrors::add(double t_s, const Eigen::Vector3d& reference, const Eig
   const double deg = workspace_angle_rad(reference) * 180.0 / std::numbers::pi;
   if (!std::isfinite(deg)) return;
   const auto b = std::min(kBands - 1, static_cast<std::size_t>(std::max(0.0, deg) / kBandDeg));
-  auto put = [](Sum& s, const Eigen::Vector3d& a, const Eigen::Vector3d& c) {
-    const double e2 = (a - c).squaredNorm();
-    if (!std::isfinite(e2)) return;
-    s.se += e2;
-    ++s.n;
-  };
   if (truth != nullptr) {
-    put(sums_[b][0], reference, *truth);
-    if (estimate != nullptr) put(sums_[b][1], *estimate, *truth);
+    sums_[b][0].add(reference, *truth);
+    if (estimate != nullptr) sums_[b][1].add(*estimate, *truth);
   }
-  if (mocap != nullptr) put(sums_[b][2], reference, *mocap);
+  if (mocap != nullptr) sums_[b][2].add(reference, *mocap);
 }
 
 std::array<ConeBand, ConeBandErrors::kBands> ConeBandErrors::report(std::size_t& count) const noexcept {
   std::array<ConeBand, kBands> out{};
   count = 0;
-  auto rmse = [](const Sum& s) { return s.n == 0 ? Rmse{} : Rmse{std::sqrt(s.se / static_cast<double>(s.n)), s.n}; };
   for (std::size_t b = 0; b < kBands; ++b) {
     if (sums_[b][0].n + sums_[b][1].n + sums_[b][2].n == 0) continue;
     auto& o = out[count++];
     o.from_deg = static_cast<double>(b) * kBandDeg;
     o.to_deg = o.from_deg + kBandDeg;
-    o.reference_vs_truth = rmse(sums_[b][0]);
-    o.estimate_vs_truth = rmse(sums_[b][1]);
-    o.reference_vs_mocap = rmse(sums_[b][2]);
+    o.reference_vs_truth = sums_[b][0].rmse();
+    o.estimate_vs_truth = sums_[b][1].rmse();
+    o.reference_vs_mocap = sums_[b][2].rmse();
   }
   return out;
 }

@@ -248,19 +248,6 @@ std::vector<Table1Result> run_table1(const ProtocolConfig& cfg) {
   return out;
 }
 
-/// For the open-loop phases: the limit-cycle checks (oscillation, saturation), the tracking
-/// error and the workspace check at their loosest bounds, every other check on (docs/SAFETY.md). They exist to stop a
-/// controller's runaway; open loop, a muscle against a slack antagonist swings the arm past the
-/// workspace fault's 50 deg on purpose, as on the paper's rig.
-ProtocolConfig open_loop_config(const ProtocolConfig& cfg) {
-  auto loose = cfg;
-  loose.supervisor.thresholds.oscillation_swing_mm = 1e6;
-  loose.supervisor.thresholds.saturation_alternations = 32;  // the most; 3 Hz gives 6 per 1 s window
-  loose.supervisor.thresholds.workspace_limit_deg = 180.0;  // the range test goes past 80 deg on purpose
-  loose.supervisor.thresholds.tracking_error_mm = 1e6;      // the reference is a hold no controller follows
-  return loose;
-}
-
 OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   // [P] "Ball Joint Design": 5.5 kV, 3 Hz sinusoid on a pair with half a period phase shift.
   OpenLoopResult res;
@@ -269,7 +256,10 @@ OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   // swinging +-40 deg about a hold at 0. The limit-cycle checks (oscillation, saturation) exist to
   // stop exactly that under a controller, so this characterisation runs with them at their
   // loosest bounds; every other check stays on (docs/SAFETY.md).
-  const auto loose = open_loop_config(cfg);
+  auto loose = cfg;
+  loose.supervisor.thresholds.oscillation_swing_mm = 1e6;
+  loose.supervisor.thresholds.saturation_alternations = 32;  // the most; 3 Hz gives 6 per 1 s window
+  loose.supervisor.thresholds.workspace_limit_deg = 180.0;  // the range test goes past 80 deg on purpose
   for (int pair = 0; pair < 2; ++pair) {
     Stack s(loose, 100 + static_cast<std::uint64_t>(pair));
     OpenLoopController ol([pair, f_Hz, V](double t) {
@@ -300,7 +290,7 @@ OpenLoopResult run_open_loop(const ProtocolConfig& cfg) {
   return res;
 }
 
-constexpr double kRestPhase_s = 3.0;
+constexpr double kRestPhase_s = 3.0;  // calibration phase R: the rest pose at 0 V
 /// Where the inverse actuator model is fitted: phase C's disk, the live calibration's samples
 /// within it too. Our controller's feedforward, not the estimator: that covers the whole cone.
 constexpr double kInverseModelCone_deg = 28.0;
@@ -309,7 +299,7 @@ constexpr double kInverseModelCone_deg = 28.0;
 /// workspace cone's edge. make_waypoints interpolates between the 0.1 s waypoints and overshoots
 /// a peak by a few 1e-4 deg, which validation rightly refuses (45.0003 deg, a live Calibrate).
 double spiral_edge_deg(double cone_deg) {
-  return std::min(cone_deg, control::kWorkspaceConeRad * 180.0 / std::numbers::pi - 0.2);
+  return std::min(cone_deg, control::kWorkspaceConeRad / kDegToRad - 0.2);
 }
 
 /// The spline through random hops (make_waypoints: Catmull-Rom) overshoots them: hops 1 deg
@@ -317,7 +307,7 @@ double spiral_edge_deg(double cone_deg) {
 /// from `first` on whose segment leaves `max_deg` 5 % towards rest, until none does; the spiral
 /// before `first` is left as it is.
 void pull_hops_inside(std::vector<control::Waypoint>& w, double l_m, std::size_t first, double max_deg) {
-  const double max_rad = max_deg / 180.0 * std::numbers::pi;
+  const double max_rad = max_deg * kDegToRad;
   for (int round = 0; round < 100; ++round) {
     const auto t = control::make_waypoints(l_m, w);
     bool inside = true;
@@ -338,7 +328,7 @@ std::string fmt_deg(double deg) {
   char b[32];
   std::snprintf(b, sizeof b, "%g deg", deg);
   return b;
-}  // calibration phase R: the rest pose at 0 V
+}
 
 CalibrationResult run_calibration(const ProtocolConfig& cfg) {
   CalibrationResult res;
@@ -394,7 +384,8 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
     // Known (issue 13; docs/EXPERIMENTS.md, "Calibration coverage"): a muscle at 5 kV against a
     // slack antagonist swings the arm past the workspace fault's 50 deg at 4.5 s, the supervisor
     // latches, and the phase goes on at rest. The paper model that reproduces the paper's
-    // figures was fitted on exactly that. Run whole (open_loop_config), the pulls reach 74 deg
+    // figures was fitted on exactly that. Run whole (the open-loop range test's loose checks,
+    // and tracking_error too), the pulls reach 74 deg
     // and the paper model's held-out RMSE grows from 1.7 / 3.5 deg (phi / theta) to 7.8 / 4.7;
     // kept to the cone, it has too few samples (R2 0.30). Kept, and said, until the paper
     // model's training is revisited.
@@ -474,7 +465,6 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg) {
                             expectation_samples.begin() + static_cast<long>(std::min(expectation_samples.size(), a_ticks)));
   res.expectation = safety::SensingExpectation::fit(expectation_samples);
   paper_samples.resize(paper_count);  // the paper's model: A and B only
-
   res.paper_training = paper_samples;
   lockin_samples.erase(lockin_samples.begin(), lockin_samples.begin() + static_cast<long>(paper_count));  // ours: C, D
   lockin_samples.insert(lockin_samples.end(), rest_samples.begin(), rest_samples.end());  // and R
@@ -539,7 +529,7 @@ LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>
     // The inverse actuator model from the poses the boot calibration fits it on (phase C's disk):
     // fitted on the whole cone's path, its tables bent towards the edge's co-contraction and our
     // lemniscate after a 90 s live calibration tracked 0.443 mm against the boot model's 0.402.
-    if (control::workspace_angle_rad(s.phi_mocap_rad, s.theta_mocap_rad) <= kInverseModelCone_deg / 180.0 * std::numbers::pi)
+    if (control::workspace_angle_rad(s.phi_mocap_rad, s.theta_mocap_rad) <= kInverseModelCone_deg * kDegToRad)
       inv.push_back({s.q_mocap_mm, s.commanded_kV});
   }
   const std::size_t min_samples = ticks_for(10.0, tick);

@@ -31,6 +31,19 @@ struct Rmse {
   bool known() const { return samples > 0; }
 };
 
+/// A root-mean-square being accumulated; non-finite errors are left out. Allocation-free.
+struct RmseSum {
+  double se = 0.0;
+  std::size_t n = 0;
+  void add(const Eigen::Vector3d& a, const Eigen::Vector3d& b) noexcept {
+    const double e2 = (a - b).squaredNorm();
+    if (!std::isfinite(e2)) return;
+    se += e2;
+    ++n;
+  }
+  Rmse rmse() const noexcept { return n == 0 ? Rmse{} : Rmse{std::sqrt(se / static_cast<double>(n)), n}; }
+};
+
 /// The named figures. `reference_*`: the reference against the arm; `estimate_*`: the
 /// self-sensing estimate against the arm (whatever the feedback).
 struct TrackingReport {
@@ -66,20 +79,9 @@ class TrackingMetrics {
   const TrackingWindows& windows() const { return w_; }
 
  private:
-  struct Sum {
-    double se = 0.0;
-    std::size_t n = 0;
-    void add(const Eigen::Vector3d& a, const Eigen::Vector3d& b) noexcept {
-      const double e2 = (a - b).squaredNorm();
-      if (!std::isfinite(e2)) return;
-      se += e2;
-      ++n;
-    }
-    Rmse rmse() const noexcept { return n == 0 ? Rmse{} : Rmse{std::sqrt(se / static_cast<double>(n)), n}; }
-  };
   TrackingWindows w_;
   // [what][window]: what = reference/estimate x mocap/truth; window = run, last period.
-  Sum sums_[4][2];
+  RmseSum sums_[4][2];
 };
 
 /// The error by how far the reference is from rest (issue 13: a spiral to the cone's edge), in
@@ -102,12 +104,8 @@ class ConeBandErrors {
   std::array<ConeBand, kBands> report(std::size_t& count) const noexcept;
 
  private:
-  struct Sum {
-    double se = 0.0;
-    std::size_t n = 0;
-  };
   double run_from_s_;
-  Sum sums_[kBands][3];
+  RmseSum sums_[kBands][3];  // [band][reference vs truth, estimate vs truth, reference vs mocap]
 };
 
 }  // namespace hasel::control
