@@ -511,7 +511,7 @@ LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>
   const double tick = cfg.loop.tick_s;
   const double lag_a = safety::sensing_lag_alpha(tick);  // the supervisor's 50 ms lag (run_calibration)
   const std::size_t skip = ticks_for(0.2, tick);
-  std::vector<estimation::Sample> est;
+  std::vector<estimation::Sample> est, paper;
   std::vector<control::InverseSample> inv;
   std::vector<safety::ExpectationSample> expect;
   PerChannel lagged{};
@@ -526,6 +526,9 @@ LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>
     expect.push_back({lagged, s.sensing_V});
     if (!s.mocap_valid) continue;
     est.push_back({s.sensing_V, s.phi_mocap_rad, s.theta_mocap_rad});
+    // The paper's model: its front end's features against the driven poses ([P]: it was fitted on
+    // mocap-feedback motion, never on the arm hanging at 0 V).
+    paper.push_back({s.paper_sensing_V, s.phi_mocap_rad, s.theta_mocap_rad});
     // The inverse actuator model from the poses the boot calibration fits it on (phase C's disk):
     // fitted on the whole cone's path, its tables bent towards the edge's co-contraction and our
     // lemniscate after a 90 s live calibration tracked 0.443 mm against the boot model's 0.402.
@@ -543,8 +546,16 @@ LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>
                          cfg.rig.sensing.ina_gain / std::numbers::sqrt2;
   estimation::Provenance prov{"shoulderd Calibrate", "lock-in", sequence, static_cast<double>(samples.size()) * tick, seed,
                               cfg.software_version};
-  return {estimation::PolynomialModel::fit(est, opt, prov), control::ActuatorInverseModel::fit(inv),
-          safety::SensingExpectation::fit(expect)};
+  LiveCalibrationFit fit{estimation::PolynomialModel::fit(est, opt, prov), control::ActuatorInverseModel::fit(inv),
+                         safety::SensingExpectation::fit(expect), std::nullopt};
+  if (paper.size() >= min_samples) {
+    estimation::FitOptions popt;  // as run_calibration fits it: no input transform
+    popt.sample_period_s = tick;
+    popt.seed = seed;
+    prov.front_end = "paper";
+    fit.paper_model = estimation::PolynomialModel::fit(paper, popt, prov);
+  }
+  return fit;
 }
 
 void refit_paper_model(CalibrationResult& cal, const std::vector<estimation::Sample>& logs, const ProtocolConfig& cfg) {
@@ -556,6 +567,25 @@ void refit_paper_model(CalibrationResult& cal, const std::vector<estimation::Sam
   auto prov = cal.paper_model.provenance();
   prov.sequence += "; + the paper controller's mocap-feedback logs of the lemniscate and the star";
   cal.paper_model = estimation::PolynomialModel::fit(all, opt, prov);
+}
+
+PaperMocapRuns run_paper_mocap_runs(const ProtocolConfig& cfg, const CalibrationResult& cal,
+                                    const std::array<bool, 2>& write_files) {
+  PaperMocapRuns out;
+  std::uint64_t stream = kFirstTrackStream;
+  std::size_t i = 0;
+  for (const char* t : {"lemniscate", "star"}) {
+    auto c = cfg;
+    if (!write_files[i++]) c.out_dir.clear();
+    out.runs.push_back(run_track(c, cal, t, rig::Feedback::kMocap, ControllerKind::kPaper, stream++, &out.logs));
+  }
+  return out;
+}
+
+estimation::PolynomialModel paper_model_with_its_run_logs(const ProtocolConfig& cfg, CalibrationResult cal) {
+  const auto pm = run_paper_mocap_runs(cfg, cal, {false, false});
+  refit_paper_model(cal, pm.logs, cfg);
+  return std::move(cal.paper_model);
 }
 
 std::unique_ptr<control::Controller> make_controller(const ControllerSpec& spec, const ProtocolConfig& cfg) {

@@ -31,27 +31,30 @@ ProtocolTracks run_protocol_tracks(const ProtocolConfig& cfg_in, const std::vect
     for (auto& h : cfg.rig.hasel) h.extra_lag_s = extra_lag_after_s;
   std::vector<TrackResult> done(combos.size());
   std::vector<bool> ran(combos.size(), false);
-  std::uint64_t stream = 300;  // each run's noise: the same streams as before this was shared
+  std::uint64_t stream = kFirstTrackStream;  // each run's noise: the same streams as before this was shared
   const auto is_paper_ss = [](const TrackCombo& c) {
     return c.controller == ControllerKind::kPaper && c.feedback == rig::Feedback::kSelfSensing;
   };
   if (std::any_of(combos.begin(), combos.end(), is_paper_ss)) {
     // The paper fitted its model on its mocap-feedback logs before the self-sensing runs.
-    std::vector<estimation::Sample> logs;
-    for (const char* t : {"lemniscate", "star"}) {
-      const TrackCombo mocap{t, rig::Feedback::kMocap, ControllerKind::kPaper};
-      const auto at = std::find(combos.begin(), combos.end(), mocap);
-      auto c2 = cfg;
-      if (at == combos.end()) c2.out_dir.clear();  // not asked for: no run files
-      auto r = run_track(c2, out.cal, t, rig::Feedback::kMocap, ControllerKind::kPaper, stream++, &logs);
-      out.simulated_s += r.simulated_s;
-      if (at != combos.end()) {
-        const auto k = static_cast<std::size_t>(at - combos.begin());
-        done[k] = std::move(r);
-        ran[k] = true;
-      }
+    const std::array<const char*, 2> names{"lemniscate", "star"};
+    std::array<std::ptrdiff_t, 2> at{};
+    std::array<bool, 2> asked{};
+    for (std::size_t i = 0; i < 2; ++i) {
+      const TrackCombo mocap{names[i], rig::Feedback::kMocap, ControllerKind::kPaper};
+      at[i] = std::find(combos.begin(), combos.end(), mocap) - combos.begin();
+      asked[i] = at[i] != static_cast<std::ptrdiff_t>(combos.size());  // not asked for: no run files
     }
-    refit_paper_model(out.cal, logs, cfg);
+    auto pm = run_paper_mocap_runs(cfg, out.cal, asked);
+    stream += 2;
+    for (std::size_t i = 0; i < 2; ++i) {
+      out.simulated_s += pm.runs[i].simulated_s;
+      if (!asked[i]) continue;
+      const auto k = static_cast<std::size_t>(at[i]);
+      done[k] = std::move(pm.runs[i]);
+      ran[k] = true;
+    }
+    refit_paper_model(out.cal, pm.logs, cfg);
   }
   for (std::size_t k = 0; k < combos.size(); ++k) {
     if (ran[k]) continue;

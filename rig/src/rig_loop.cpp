@@ -42,7 +42,8 @@ bool RigLoop::tick(TickRecord& out) {
   // 2. Estimate (self-sensing) and read the mocap.
   out.estimate_valid = false;
   if (daq_ok && model_ != nullptr) {
-    const auto e = estimation::estimate_pose(*model_, out.sensing_V, cfg_.l_m_mm);
+    const bool aux = estimator_input_ == EstimatorInput::kAuxFrontEnd && aux_front_end_ != nullptr;
+    const auto e = estimation::estimate_pose(*model_, aux ? out.sensing_aux_V : out.sensing_V, cfg_.l_m_mm);
     out.estimate_valid = e.valid;
     out.estimate_in_range = e.in_range;
     out.phi_est_rad = e.phi_rad;

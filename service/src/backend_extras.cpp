@@ -14,16 +14,19 @@ namespace {
 StartupModel calibrated_in_virtual_time(const experiments::ProtocolConfig& p, bool this_rig, const char* what) {
   // experiments::run_calibration: the paper's open-loop and mocap-feedback calibration sequences on
   // a simulated rig with p's parameters, in virtual time (about 2 s of CPU).
-  const auto cal = experiments::run_calibration(p);
+  auto cal = std::make_shared<experiments::CalibrationResult>(experiments::run_calibration(p));
   // Said at start-up: the estimator covers less than the path asked (GetInfo's covered cone says
   // how much), and a self-sensing run beyond it is refused.
-  for (const auto& f : cal.phase_faults) spdlog::warn("start-up calibration: phase {}", f);
+  for (const auto& f : cal->phase_faults) spdlog::warn("start-up calibration: phase {}", f);
   StartupModel m;
   m.fit = std::make_unique<experiments::LiveCalibrationFit>(
-      experiments::LiveCalibrationFit{cal.lockin_model, cal.inverse, cal.expectation});
+      experiments::LiveCalibrationFit{cal->lockin_model, cal->inverse, cal->expectation, std::nullopt});
   m.fitted_on_this_rig = this_rig;
+  // As shoulder-sim fits it for its self-sensing runs (one implementation): A + B and the logs of
+  // the paper controller's own mocap runs, on this calibration's rig.
+  if (this_rig) m.paper_model = [cal, p] { return experiments::paper_model_with_its_run_logs(p, *cal); };
   char buf[200];
-  std::snprintf(buf, sizeof buf, "%s, calibrated in virtual time (%.0f s simulated)", what, cal.simulated_s);
+  std::snprintf(buf, sizeof buf, "%s, calibrated in virtual time (%.0f s simulated)", what, cal->simulated_s);
   m.provenance = buf;
   return m;
 }

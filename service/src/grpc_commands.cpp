@@ -149,10 +149,40 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   if (rebuild) c->controller = rt_.build_controller(s);
   auto* r = ctx->DefaultReactor();
   c->completion = std::make_unique<Completion>(r, nullptr, resp);
-  Command* raw = c.release();
-  if (!rt_.submit(raw)) {
-    delete raw;  // and its completion
-    r->Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "the command queue is full; retry"));
+  const auto submit = [this, r](std::unique_ptr<Command> cmd) {
+    Command* raw = cmd.release();
+    if (!rt_.submit(raw)) {
+      delete raw;  // and its completion
+      r->Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "the command queue is full; retry"));
+    }
+  };
+  std::uint64_t generation = 0;
+  // While running the loop refuses any Configure: answered at once, as before, not after a fit.
+  StateSample now;
+  using S = safety::SupervisorState;
+  const bool running = rt_.latest(now) && (now.state == S::kArming || now.state == S::kRunning || now.state == S::kStopping);
+  if (running || !rt_.needs_paper_model(s, generation)) {
+    submit(std::move(c));
+    return r;
+  }
+  // The paper's controller on self-sensing estimates with the paper's model, which the simulated
+  // rig fits on first use (its own mocap runs in virtual time, ~0.7 s): on the work queue, never
+  // on a gRPC thread an e-stop or a heartbeat needs.
+  auto* held = c.release();
+  const bool posted = work_.post([this, r, held, generation, submit](bool cancelled) {
+    std::unique_ptr<Command> cmd(held);
+    if (cancelled) return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
+    try {
+      cmd->fit = rt_.startup_fit_with_paper_model();
+      cmd->model_generation = generation;
+    } catch (const Error& e) {
+      return r->Finish(grpc::Status(grpc::StatusCode::INTERNAL, std::string("the paper's model: ") + e.what()));
+    }
+    submit(std::move(cmd));
+  });
+  if (!posted) {
+    delete held;
+    r->Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "too many requests being prepared; retry"));
   }
   return r;
 }

@@ -97,8 +97,12 @@ std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::
   const auto start = main->sample(0.0);
   const Eigen::Vector3d p_from = tip_position_mm(rotation_from_euler(from.phi_rad, from.theta_rad), l_m);
   const double dist = (start.p_mm - p_from).norm();
-  const double lead_in_s = std::max(2.0, 1.875 * dist / (0.5 * lim.max_speed_mm_per_s));
-  auto seq = std::make_unique<control::Sequenced>(l_m, from, std::move(main), lead_in_s, 0.0, std::max(1, req.repeats()));
+  for (const auto& [field, v] : {std::pair{"lead_in_s", req.lead_in_s()}, std::pair{"settle_s", req.settle_s()}})
+    require(std::isfinite(v) && v >= 0.0 && v <= 60.0, field, v, "must be in [0, 60] s");
+  const double lead_in_s =
+      std::max(req.lead_in_s() > 0.0 ? req.lead_in_s() : 2.0, 1.875 * dist / (0.5 * lim.max_speed_mm_per_s));
+  auto seq = std::make_unique<control::Sequenced>(l_m, from, std::move(main), lead_in_s, req.settle_s(),
+                                                  std::max(1, req.repeats()));
   control::check_motion_limits(*seq, lim, rt_.config().protocol.loop.tick_s, "trajectory", &work_.cancel_flag(), &summary);
   return seq;
 }

@@ -53,6 +53,8 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   // the estimator, the inverse model and the sensing expectation on the live loop.
   auto startup = extras_->startup_model(p);
   model_ = std::move(startup.fit);
+  startup_fit_ = std::make_unique<const experiments::LiveCalibrationFit>(*model_);
+  startup_paper_fn_ = std::move(startup.paper_model);
   estimator_fitted_.store(startup.fitted_on_this_rig, std::memory_order_release);
   spdlog::info("start-up model: {}", startup.provenance);
   if (!backend_->activate()) throw IoError("backend " + backend_->info().name + ": cannot start: " + backend_->last_error());
@@ -98,7 +100,10 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   inverse_ = model_->inverse;
   for (std::size_t i = 0; i < kNumChannels; ++i) limits_[i] = p.supervisor.output.channel[i];
   controller_ = build_controller(settings_);
+  paper_fe_ = std::make_unique<estimation::PaperFrontEnd>(estimation::PaperFrontEndConfig{},
+                                                          backend_->daq().sample_rate_Hz(), p.loop.tick_s);
   loop_->set_front_end(fe_.get());
+  loop_->set_aux_front_end(paper_fe_.get());
   loop_->set_estimator(&model_->model);
   loop_->set_feedback(cfg.feedback);
   loop_->set_controller(controller_.get());
@@ -234,6 +239,18 @@ std::string Runtime::run_meta(const std::string& trajectory) const {
                        {"transport", m.transport}, {"qtm_version", m.stats.qtm_version}, {"frames", m.stats.frames},
                        {"untracked", m.stats.untracked}, {"gaps", m.stats.gaps}});
   j["estimator"] = nlohmann::ordered_json::parse(estimator_json());
+  // What the loop closes on: the paper's controller on self-sensing estimates with the paper's
+  // front end and model ([P]); every other self-sensing run with ours (lock-in, "estimator").
+  const bool paper_ss = s.controller == experiments::ControllerKind::kPaper && s.feedback == rig::Feedback::kSelfSensing;
+  j["estimator_in_loop"] = s.feedback == rig::Feedback::kMocap ? "none (mocap feedback)" : paper_ss ? "paper" : "lock-in";
+  if (paper_ss) {
+    std::string pj;
+    {
+      std::lock_guard<std::mutex> lock(settings_mu_);
+      pj = paper_estimator_json_;
+    }
+    if (!pj.empty()) j["estimator_paper"] = nlohmann::ordered_json::parse(pj);
+  }
   return j.dump(2);
 }
 
@@ -360,8 +377,38 @@ EulerAngles Runtime::current_pose() const {
   return e;
 }
 
+bool Runtime::needs_paper_model(const ControllerSettings& s, std::uint64_t& generation) const {
+  if (s.controller != experiments::ControllerKind::kPaper || s.feedback != rig::Feedback::kSelfSensing ||
+      !startup_paper_fn_)
+    return false;
+  std::lock_guard<std::mutex> lock(settings_mu_);
+  generation = model_generation_;
+  return model_generation_ == 0 && !paper_model_loaded_;
+}
+
+std::unique_ptr<experiments::LiveCalibrationFit> Runtime::startup_fit_with_paper_model() {
+  std::lock_guard<std::mutex> lock(paper_fit_mu_);
+  if (!startup_paper_) {
+    const auto t0 = std::chrono::steady_clock::now();
+    startup_paper_ = startup_paper_fn_();
+    spdlog::info("the paper's model: fitted on its own mocap runs in virtual time ({:.2f} s of CPU), test RMSE phi {:.3f} "
+                 "deg, theta {:.3f} deg",
+                 std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
+                 startup_paper_->metrics().test_rmse_phi_deg, startup_paper_->metrics().test_rmse_theta_deg);
+  }
+  auto fit = std::make_unique<experiments::LiveCalibrationFit>(*startup_fit_);
+  fit->paper_model = *startup_paper_;
+  return fit;
+}
+
 void Runtime::completed(const Command& c) {
   if (!c.ok()) return;
+  if (c.kind == CommandKind::kConfigure && c.fit_installed) {
+    const auto json = startup_paper_->to_json();  // what the installed fit's paper model is
+    std::lock_guard<std::mutex> lock(settings_mu_);
+    paper_model_loaded_ = true;
+    paper_estimator_json_ = json;
+  }
   // A run that brought its own controller (the paper's, on the Table II set for its shape) leaves
   // that set in effect, as Configure does.
   if (c.kind == CommandKind::kConfigure || (c.kind == CommandKind::kRun && c.settings_version != 0)) {

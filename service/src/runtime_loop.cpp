@@ -81,14 +81,20 @@ void Runtime::execute(Command& c) {
       // extrapolates the estimator, and estimator_range latches mid-run with the arm out there.
       // Judged here, with the estimator and the feedback in effect, so that neither a Configure
       // nor a Calibrate after the validation can slip a run past it.
+      // Our estimator's region only. The paper's model (the paper's controller on self-sensing) is
+      // the paper's, run as the paper ran it: fitted on its own lemniscate's mocap log, it covers
+      // 18.0 deg, the paper PID's arm 4.4 mm behind the lemniscate's 19.3 deg reference. Its
+      // estimator_range check guards it, as in shoulder-sim.
       if (c.kind == CommandKind::kRun && loop_->feedback() == rig::Feedback::kSelfSensing &&
-          c.max_angle_deg > calibrated_region_deg()) {
+          &estimator_for(loop_controller_, loop_->feedback()) == &model_->model &&
+          c.max_angle_deg > calibrated_region_deg(model_->model)) {
         r = safety::CommandResult::refused(
             "refused: trajectory.angle_from_rest_deg: %.2f deg at t_s = %.2f, outside the estimator's calibrated region "
             "(%.2f deg: covered_cone_deg %.2f + %.0f); widen it (calibration.cone_deg, now %.0f, then Calibrate) or run "
             "on mocap feedback",
-            c.max_angle_deg, c.max_angle_at_s, calibrated_region_deg(), model_->model.metrics().covered_cone_deg,
-            estimation::kCalibratedRegionMargin_deg, cfg_.protocol.calibration.cone_deg);
+            c.max_angle_deg, c.max_angle_at_s, calibrated_region_deg(model_->model),
+            model_->model.metrics().covered_cone_deg, estimation::kCalibratedRegionMargin_deg,
+            cfg_.protocol.calibration.cone_deg);
         break;
       }
       if (c.controller && c.settings_version != configures_) {
@@ -105,6 +111,7 @@ void Runtime::execute(Command& c) {
       if (c.kind == CommandKind::kCalibrate) {
         feedback_before_cal_ = loop_->feedback();
         loop_->set_feedback(rig::Feedback::kMocap);  // calibration closes the loop on mocap ([P])
+        select_estimator();
         calibrating_ = true;
         cal_rest_from_s_ = c.rest_from_s;
         cal_resting_ = false;
@@ -162,24 +169,47 @@ void Runtime::execute(Command& c) {
         r = safety::CommandResult::refused("%s", kNoRigEstimator);
         break;
       }
-      // Nor onto self-sensing with the arm held outside the calibrated region (issue 13, an outside
-      // test): Armed on mocap at 35 deg, a Configure to self-sensing closed the loop on an estimate
-      // 1 deg off, and every run back was then refused for starting out there.
-      if (c.settings.feedback == rig::Feedback::kSelfSensing && loop_->feedback() != rig::Feedback::kSelfSensing &&
-          st == S::kArmed) {
-        const double at_deg = (rec_.mocap_valid ? control::workspace_angle_rad(rec_.phi_mocap_rad, rec_.theta_mocap_rad)
-                                                : control::workspace_angle_rad(rec_.p_est_mm)) *
-                              180.0 / std::numbers::pi;
-        if (!(at_deg <= calibrated_region_deg())) {
+      {
+        // The fit this Configure brings (the start-up one with the paper's model) loads only onto the
+        // fit it extends: a Calibrate that loaded since has its own paper model.
+        const bool install = c.fit && c.model_generation == loop_model_generation_;
+        const experiments::LiveCalibrationFit& next = install ? *c.fit : *model_;
+        const bool paper_ss = c.settings.controller == experiments::ControllerKind::kPaper &&
+                              c.settings.feedback == rig::Feedback::kSelfSensing;
+        if (paper_ss && !next.paper_model) {
           r = safety::CommandResult::refused(
-              "refused: feedback: the arm is %.2f deg from rest, outside the estimator's calibrated region (%.2f deg: "
-              "covered_cone_deg %.2f + %.0f); move it inside on mocap feedback first",
-              at_deg, calibrated_region_deg(), model_->model.metrics().covered_cone_deg,
-              estimation::kCalibratedRegionMargin_deg);
+              "refused: controller: the paper's controller on self-sensing estimates with the paper's model (its own "
+              "front end's), which the loaded calibration does not have; run Calibrate, which fits it");
           break;
+        }
+        const estimation::PolynomialModel& est = paper_ss ? *next.paper_model : next.model;
+        // Nor onto self-sensing, or onto another estimator, with the arm held outside that
+        // estimator's calibrated region (issue 13, an outside test): Armed on mocap at 35 deg, a
+        // Configure to self-sensing closed the loop on an estimate 1 deg off, and every run back
+        // was then refused for starting out there.
+        const bool onto = loop_->feedback() != rig::Feedback::kSelfSensing ||
+                          &est != &estimator_for(loop_controller_, loop_->feedback());
+        if (c.settings.feedback == rig::Feedback::kSelfSensing && onto && st == S::kArmed) {
+          const double at_deg = (rec_.mocap_valid ? control::workspace_angle_rad(rec_.phi_mocap_rad, rec_.theta_mocap_rad)
+                                                  : control::workspace_angle_rad(rec_.p_est_mm)) *
+                                180.0 / std::numbers::pi;
+          if (!(at_deg <= calibrated_region_deg(est))) {
+            r = safety::CommandResult::refused(
+                "refused: feedback: the arm is %.2f deg from rest, outside the %s calibrated region (%.2f deg: "
+                "covered_cone_deg %.2f + %.0f); move it inside on mocap feedback first",
+                at_deg, paper_ss ? "paper model's" : "estimator's", calibrated_region_deg(est),
+                est.metrics().covered_cone_deg, estimation::kCalibratedRegionMargin_deg);
+            break;
+          }
+        }
+        if (install) {
+          std::swap(model_, c.fit);  // the start-up fit without the paper's model goes back in c
+          c.fit_installed = true;
         }
       }
       loop_->set_feedback(c.settings.feedback);
+      loop_controller_ = c.settings.controller;
+      select_estimator();
       if (c.controller) {
         std::swap(controller_, c.controller);
         controller_->reset();
@@ -194,8 +224,16 @@ void Runtime::execute(Command& c) {
                                            safety::to_string(st).data());
         break;
       }
+      if (loop_controller_ == experiments::ControllerKind::kPaper && loop_->feedback() == rig::Feedback::kSelfSensing &&
+          !c.fit->paper_model) {
+        r = safety::CommandResult::refused(
+            "refused: the paper's controller runs on self-sensing and this fit has no paper model; configure another "
+            "controller or feedback first");
+        break;
+      }
       std::swap(model_, c.fit);
-      loop_->set_estimator(&model_->model);
+      ++loop_model_generation_;
+      select_estimator();
       supervisor_->set_sensing_expectation(&model_->expectation);
       estimator_fitted_.store(true, std::memory_order_release);  // fitted on this rig, live
       if (c.controller) {
@@ -212,6 +250,12 @@ void Runtime::execute(Command& c) {
       break;
   }
   finish(c, r);
+}
+
+void Runtime::select_estimator() noexcept {
+  const auto& est = estimator_for(loop_controller_, loop_->feedback());
+  loop_->set_estimator(&est);
+  loop_->set_estimator_input(&est == &model_->model ? rig::EstimatorInput::kFrontEnd : rig::EstimatorInput::kAuxFrontEnd);
 }
 
 void Runtime::finish(Command& c, const safety::CommandResult& r) {
@@ -344,6 +388,7 @@ void Runtime::tick(std::uint32_t missed_periods) {
       experiments::LiveCalibrationSample cs;
       cs.at_rest = rec_.t_s >= cal_rest_from_s_ + experiments::kLiveCalibrationRestSettle_s;
       cs.sensing_V = rec_.sensing_V;
+      cs.paper_sensing_V = rec_.sensing_aux_V;
       cs.commanded_kV = rec_.commanded_kV;
       cs.q_mocap_mm = rec_.q_mocap_mm;
       cs.phi_mocap_rad = rec_.phi_mocap_rad;
@@ -354,6 +399,7 @@ void Runtime::tick(std::uint32_t missed_periods) {
     if (supervisor_->state() != safety::SupervisorState::kRunning) {
       calibrating_ = false;
       loop_->set_feedback(feedback_before_cal_);
+      select_estimator();
       if (cal_resting_) {  // Armed holds with the run's controller again, from 0 V and at rest
         controller_->reset();
         loop_->set_controller(controller_.get());

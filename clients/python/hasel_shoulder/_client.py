@@ -97,8 +97,8 @@ def _state(m) -> t.State:
                    latched_fault_channel=m.latched_fault_channel, tick_compute_s=m.tick_compute_s, overruns=m.overruns)
 
 
-def _trajectory_request(traj, repeats: int, lease_id: str):
-    r = pb.RunTrajectoryRequest(lease_id=lease_id, repeats=repeats)
+def _trajectory_request(traj, repeats: int, lease_id: str, lead_in_s: float = 0.0, settle_s: float = 0.0):
+    r = pb.RunTrajectoryRequest(lease_id=lease_id, repeats=repeats, lead_in_s=lead_in_s, settle_s=settle_s)
     if isinstance(traj, t.Lemniscate):
         r.lemniscate.CopyFrom(pb.Lemniscate(period_s=traj.period_s, half_width_mm=traj.half_width_mm,
                                             half_height_mm=traj.half_height_mm))
@@ -414,12 +414,14 @@ class Control:
         return _STATES[self._cmd("ResetFault", pb.ResetFaultRequest(lease_id=self.lease_id, reason=reason)).state]
 
     def run(self, trajectory, repeats: int = 0, wait: bool = True,
-            progress: Optional[Callable[[float, t.State], None]] = None, timeout_s: Optional[float] = None):
-        """Runs a trajectory (led in smoothly from the current pose). With `wait`, blocks until it
-        ends and returns a `RunResult` with the recorded RMSE; `progress(fraction, state)` is called
-        about ten times a second. Without `wait`, returns the run id at once. KeyboardInterrupt
-        while waiting cancels the run."""
-        r = self._cmd("RunTrajectory", _trajectory_request(trajectory, repeats, self.lease_id))
+            progress: Optional[Callable[[float, t.State], None]] = None, timeout_s: Optional[float] = None,
+            lead_in_s: float = 0.0, settle_s: float = 0.0):
+        """Runs a trajectory (led in smoothly from the current pose, over at least `lead_in_s`,
+        0: 2 s, then held at its start for `settle_s`). With `wait`, blocks until it ends and
+        returns a `RunResult` with the recorded RMSE; `progress(fraction, state)` is called about
+        ten times a second. Without `wait`, returns the run id at once. KeyboardInterrupt while
+        waiting cancels the run. shoulder-sim's protocol is lead_in_s=3, settle_s=2."""
+        r = self._cmd("RunTrajectory", _trajectory_request(trajectory, repeats, self.lease_id, lead_in_s, settle_s))
         if not wait:
             return r.run_id
         scale = self.sh.info().time_scale or 1.0

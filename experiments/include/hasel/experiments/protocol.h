@@ -2,6 +2,7 @@
 // The paper's experimental protocol on the simulated rig, in virtual time ([P] "Results and
 // Discussion"): Table I, the open-loop range test, calibration, then every trajectory x feedback x
 // controller combination.
+#include <array>
 #include <memory>
 #include <optional>
 #include <string>
@@ -103,6 +104,7 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg);
 /// One tick of a live calibration (shoulderd's Calibrate): what the loop saw, on mocap feedback.
 struct LiveCalibrationSample {
   PerChannel sensing_V{};      ///< the lock-in front end's output
+  PerChannel paper_sensing_V{};  ///< the paper front end's (the paper controller's self-sensing)
   PerChannel commanded_kV{};
   PerChannel q_mocap_mm{};     ///< T(x_mocap)
   double phi_mocap_rad = 0, theta_mocap_rad = 0;
@@ -126,6 +128,10 @@ struct LiveCalibrationFit {
   estimation::PolynomialModel model;        ///< lock-in features, inverse-RC transform
   control::ActuatorInverseModel inverse;
   safety::SensingExpectation expectation;
+  /// The paper's model on the paper front end's features: what the paper's controller estimates
+  /// from on self-sensing ([P]), fitted on the same path. Empty when none was fitted (shoulderd's
+  /// start-up fit on the simulated rig adds it on first use: paper_model_with_its_run_logs).
+  std::optional<estimation::PolynomialModel> paper_model;
 };
 /// Fits from consecutive samples (the first 0.2 s skipped: the front end's fill). Throws
 /// InvalidArgument when there are too few valid samples to fit.
@@ -171,6 +177,21 @@ struct TrackResult {
 TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, const std::string& trajectory,
                       rig::Feedback feedback, ControllerKind controller, std::uint64_t run_stream,
                       std::vector<estimation::Sample>* log = nullptr);
+
+/// The paper controller's mocap-feedback runs of the lemniscate and the star (noise streams
+/// kFirstTrackStream and the next), and their logs for refit_paper_model. `write_files[i]`: run i
+/// writes its CSV to cfg.out_dir.
+struct PaperMocapRuns {
+  std::vector<TrackResult> runs;  ///< lemniscate, star
+  std::vector<estimation::Sample> logs;
+};
+inline constexpr std::uint64_t kFirstTrackStream = 300;
+PaperMocapRuns run_paper_mocap_runs(const ProtocolConfig& cfg, const CalibrationResult& cal,
+                                    const std::array<bool, 2>& write_files);
+/// The paper's model as shoulder-sim's protocol fits it before the paper controller's self-sensing
+/// runs: cal's A + B with the logs of run_paper_mocap_runs. shoulderd's simulated rig fits it so,
+/// on first use, from its start-up calibration (about 0.7 s of CPU).
+estimation::PolynomialModel paper_model_with_its_run_logs(const ProtocolConfig& cfg, CalibrationResult cal);
 
 /// `shoulder-sim fault`: our controller tracks a slow circle; the script's faults fire at their
 /// times (simulated seconds since the rig started); the supervisor's response is measured.

@@ -22,6 +22,12 @@ namespace hasel::rig {
 
 enum class Feedback : std::uint8_t { kMocap, kSelfSensing };
 
+/// Which front end's output the estimator reads: the main one (also the supervisor's sensing
+/// checks and the recording) or the auxiliary one. shoulderd keeps the lock-in as the main front
+/// end and runs the paper's as the auxiliary, which the paper's controller estimates from on
+/// self-sensing ([P] Fig. 6B: its RMS chain and its own model).
+enum class EstimatorInput : std::uint8_t { kFrontEnd, kAuxFrontEnd };
+
 struct RigLoopConfig {
   double tick_s = 0.005;               ///< [P] 200 Hz
   double l_m_mm = 100.0;
@@ -58,6 +64,9 @@ class RigLoop {
   void set_front_end(estimation::SensingFrontEnd* fe) { front_end_ = fe; }
   void set_aux_front_end(estimation::SensingFrontEnd* fe) { aux_front_end_ = fe; }
   void set_estimator(const estimation::PolynomialModel* model) { model_ = model; }
+  /// The front end the estimator reads (the main one unless told otherwise).
+  void set_estimator_input(EstimatorInput i) { estimator_input_ = i; }
+  EstimatorInput estimator_input() const { return estimator_input_; }
   void set_controller(control::Controller* c) { controller_ = c; }
   /// Restarts trajectory time at 0. The reference limiter carries on from where it was, so a
   /// trajectory that starts elsewhere is reached at the motion limits, never as a step.
@@ -104,6 +113,7 @@ class RigLoop {
   estimation::SensingFrontEnd* front_end_ = nullptr;
   estimation::SensingFrontEnd* aux_front_end_ = nullptr;
   const estimation::PolynomialModel* model_ = nullptr;
+  EstimatorInput estimator_input_ = EstimatorInput::kFrontEnd;
   control::Controller* controller_ = nullptr;
   const control::Trajectory* trajectory_ = nullptr;
   control::ReferenceLimiter limiter_;

@@ -7,6 +7,7 @@
 // what only a simulator can do.
 #include <chrono>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -26,6 +27,11 @@ struct StartupModel {
   /// Fitted on the rig the loop drives: self-sensing and the sensing-model check need it.
   bool fitted_on_this_rig = false;
   std::string provenance;  ///< for the start-up log
+  /// The paper's model (the paper front end's), which only the paper controller on self-sensing
+  /// uses: fitted on first use, off the loop, because shoulder-sim's recipe for it runs the paper
+  /// controller's mocap runs (about 0.7 s of CPU that most start-ups would spend for nothing).
+  /// Empty where the start-up model was not fitted on this rig (hardware: Calibrate fits it).
+  std::function<estimation::PolynomialModel()> paper_model;
 };
 
 class BackendExtras {

@@ -16,6 +16,7 @@
 #include <boost/lockfree/spsc_queue.hpp>
 #include <chrono>
 #include <deque>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -123,6 +124,10 @@ struct Command {
   std::unique_ptr<experiments::LiveCalibrationFit> fit;
   ControllerSettings settings;                       // kConfigure, and kRun with a controller: in effect after it
   std::uint64_t settings_version = 0;                // kRun with a controller: the Configure it was built after
+  // kConfigure with a fit: the start-up fit with the paper's model (Runtime::startup_fit_with_paper_model),
+  // loaded only onto the fit it extends (none loaded since: this many live calibrations).
+  std::uint64_t model_generation = 0;
+  bool fit_installed = false;                        // kConfigure: the loop loaded c.fit
   std::string reason;                                // kReset
   std::string description;                           // kRun/kCalibrate: the request, for meta.json
   std::size_t channel = 0;                           // kLimits
@@ -310,6 +315,13 @@ class Runtime {
   MocapStatus mocap_status() const;
   /// Builds the controller `s` asks for, with the loaded inverse model (any non-loop thread).
   std::unique_ptr<control::Controller> build_controller(const ControllerSettings& s) const;
+  /// True when `s` runs the paper's controller on self-sensing and the loaded fit lacks the paper's
+  /// model but the start-up can fit it (the simulated rig, before any Calibrate): Configure then
+  /// brings startup_fit_with_paper_model() along, for the loaded fit of `generation` (any thread).
+  bool needs_paper_model(const ControllerSettings& s, std::uint64_t& generation) const;
+  /// The start-up fit with the paper's model, fitted on the first call (about 0.7 s of CPU; not
+  /// on the loop, nor on a gRPC thread) and kept. Throws Error when it cannot be fitted.
+  std::unique_ptr<experiments::LiveCalibrationFit> startup_fit_with_paper_model();
 
   /// Event history: appends (any thread) and reads the events after `after_sequence`.
   void post_event(EventKind kind, const std::string& text);
@@ -356,11 +368,30 @@ class Runtime {
   safety::Supervisor* supervisor_ = nullptr;
   rig::RigLoop* loop_ = nullptr;
   std::unique_ptr<estimation::LockInFrontEnd> fe_;
+  /// The paper's front end, the loop's auxiliary one: the paper controller estimates from it on
+  /// self-sensing, with the fit's paper model ([P]); everything else reads the lock-in.
+  std::unique_ptr<estimation::PaperFrontEnd> paper_fe_;
   std::unique_ptr<experiments::LiveCalibrationFit> model_;  // loop-owned after start()
-  /// The loop's only: the estimator in effect's covered cone plus kCalibratedRegionMargin_deg.
-  double calibrated_region_deg() const noexcept {
-    return model_->model.metrics().covered_cone_deg + estimation::kCalibratedRegionMargin_deg;
+  /// The loop's: the estimator a controller and feedback close the loop on. The paper's controller
+  /// on self-sensing uses the paper's model on the paper front end, as shoulder-sim runs it.
+  const estimation::PolynomialModel& estimator_for(experiments::ControllerKind k, rig::Feedback f) const noexcept {
+    return k == experiments::ControllerKind::kPaper && f == rig::Feedback::kSelfSensing && model_->paper_model
+               ? *model_->paper_model
+               : model_->model;
   }
+  /// The loop's: points the loop at the estimator and front end the settings in effect use.
+  void select_estimator() noexcept;
+  /// An estimator's covered cone plus kCalibratedRegionMargin_deg: where it may close the loop.
+  static double calibrated_region_deg(const estimation::PolynomialModel& m) noexcept {
+    return m.metrics().covered_cone_deg + estimation::kCalibratedRegionMargin_deg;
+  }
+  experiments::ControllerKind loop_controller_ = experiments::ControllerKind::kFfPi;  // the loop's: in effect
+  std::uint64_t loop_model_generation_ = 0;  // the loop's: live fits loaded
+  // The start-up fit, kept to extend with the paper's model, which is fitted on first use.
+  std::unique_ptr<const experiments::LiveCalibrationFit> startup_fit_;
+  std::function<estimation::PolynomialModel()> startup_paper_fn_;
+  std::mutex paper_fit_mu_;  // held while the paper's model is fitted
+  std::optional<estimation::PolynomialModel> startup_paper_;
   std::unique_ptr<control::Controller> controller_;        // loop-owned after start()
   std::unique_ptr<control::Trajectory> trajectory_;        // loop-owned after start()
   std::unique_ptr<rig::RealtimeRunner> runner_;
@@ -389,6 +420,9 @@ class Runtime {
   std::uint64_t configures_ = 1;        // the loop's: Configures executed, + 1
   estimation::FitMetrics metrics_;
   std::string estimator_json_;
+  std::uint64_t model_generation_ = 0;  // live fits loaded (guarded)
+  bool paper_model_loaded_ = false;     // the loaded fit has the paper's model (guarded)
+  std::string paper_estimator_json_;    // and its description, for meta.json (guarded)
   control::ActuatorInverseModel inverse_;  // a copy of the loaded one, to build controllers
   std::array<safety::ChannelLimits, kNumChannels> limits_{};
 

@@ -1,0 +1,109 @@
+"""The paper's controller through shoulderd (issue 13, item 2): on both feedbacks, the lemniscate
+and the star land within 5 % of shoulder-sim's figures for the same seed. On self-sensing it
+estimates as the paper did, with the paper's front end (band-pass, RMS, moving average) and the
+paper's model, fitted as shoulder-sim fits it. Before: shoulderd closed the paper PID on our
+lock-in estimator and every self-sensing run latched `oscillation` within seconds."""
+import json
+import pathlib
+import subprocess
+
+import pytest
+
+import hasel_shoulder as hs
+
+TRAJECTORIES = {"lemniscate": hs.Lemniscate, "star": hs.Star}
+
+
+@pytest.fixture(scope="module")
+def shoulder_sim_paper(request):
+    """shoulder-sim's figures for the paper's controller on seed 1: {(trajectory, feedback): mm}."""
+    sim = request.config.getoption("--shoulder-sim") or str(
+        pathlib.Path(request.config.getoption("--shoulderd")).parent / "shoulder-sim")
+    out = subprocess.run([sim, "--seed", "1", "--json", "--no-timing", "--no-plots", "paper"], check=True,
+                         capture_output=True, text=True, timeout=300).stdout
+    return {(t["trajectory"], t["feedback"]): t["rmse_mm"] for t in json.loads(out)["tracking"]
+            if t["controller"] == "paper"}
+
+
+def _meta(sh, run_id, tmp_path):
+    p = tmp_path / f"{run_id}-meta.json"
+    sh.download_run(run_id, str(p), file="meta.json")
+    return json.loads(p.read_text())
+
+
+@pytest.mark.parametrize("feedback", ["mocap", "self-sensing"])
+def test_the_paper_controller_tracks_as_in_shoulder_sim(start_daemon, shoulder_sim_paper, tmp_path, feedback):
+    # The plant advances one tick per loop tick whatever the wall clock does, so x50 changes
+    # nothing the figures depend on (on a busy host the loop only runs slower).
+    d = start_daemon(time_scale=50.0)
+    with hs.Shoulder(d.target) as sh, sh.control("paper") as ctl:
+        ctl.configure(controller="paper", feedback=feedback)
+        ctl.arm()
+        for name, make in TRAJECTORIES.items():
+            # shoulder-sim's protocol: a 3 s lead-in, 2 s held at the start, 4 periods, the 4th
+            # measured against the true tip. (shoulderd's default, a 2 s lead-in and no hold,
+            # warms the PID 3 s less: the star then measured 2 % worse on mocap, 4 % on
+            # self-sensing.)
+            r = ctl.run(make(), repeats=4, wait=True, lead_in_s=3.0, settle_s=2.0)
+            meta = _meta(sh, r.run_id, tmp_path)
+            got = meta["metrics"]["reference_last_period_vs_truth_mm"]
+            want = shoulder_sim_paper[(name, feedback)]
+            print(f"paper, {feedback}, {name}: shoulderd {got} mm, shoulder-sim {want:.3f} mm ({meta['status']})")
+            assert r.status == "completed", (name, feedback, r, meta.get("status"))
+            assert meta["controller"]["name"] == "paper", meta["controller"]
+            assert meta["controller"]["gain_set"] == f"table II: {name}, {feedback}", meta["controller"]
+            in_loop = "paper" if feedback == "self-sensing" else "none (mocap feedback)"
+            assert meta["estimator_in_loop"] == in_loop, meta["estimator_in_loop"]
+            if feedback == "self-sensing":
+                assert meta["estimator_paper"]["provenance"]["front_end"] == "paper", meta["estimator_paper"]["provenance"]
+            assert got is not None and abs(got - want) <= 0.05 * want, (
+                f"the paper's controller on {feedback}, {name}: shoulderd {got} mm against shoulder-sim's "
+                f"{want:.3f} mm for the same seed (the issue's bound: 5 %)")
+
+
+def test_ours_on_self_sensing_still_closes_on_the_lock_in_after_the_paper_ran(start_daemon, tmp_path):
+    """Switching back to our controller puts our estimator (lock-in) back in the loop."""
+    d = start_daemon(time_scale=50.0)
+    with hs.Shoulder(d.target) as sh, sh.control("paper") as ctl:
+        ctl.configure(controller="paper", feedback="self-sensing")
+        ctl.configure(controller="ff-pi")
+        ctl.arm()
+        r = ctl.run(hs.Circle(period_s=10.0, radius_mm=20.0), wait=True)
+        meta = _meta(sh, r.run_id, tmp_path)
+        assert r.status == "completed" and meta["estimator_in_loop"] == "lock-in", (r, meta["estimator_in_loop"])
+        assert "estimator_paper" not in meta
+        assert meta["metrics"]["reference_run_vs_truth_mm"] < 1.0, meta["metrics"]
+
+
+def test_a_lead_in_or_settle_out_of_range_is_refused_naming_the_field(start_daemon):
+    d = start_daemon()
+    with hs.Shoulder(d.target) as sh, sh.control("paper") as ctl:
+        ctl.arm()
+        before = sh.state()
+        for field, v in (("lead_in_s", float("nan")), ("settle_s", -1.0), ("settle_s", 61.0), ("lead_in_s", float("inf"))):
+            with pytest.raises(hs.InvalidArgument) as e:
+                ctl.run(hs.Lemniscate(), wait=False, **{field: v})
+            assert field in str(e.value) and "[0, 60] s" in str(e.value), (field, v, str(e.value))
+        after = sh.state()
+        assert after.state == "armed" and after.reference_mm == before.reference_mm, (before, after)
+        # In range, it runs: the answer's lead-in is the move plus the hold.
+        r = ctl.run(hs.Circle(period_s=5.0, radius_mm=10.0), wait=True, lead_in_s=3.0, settle_s=1.5)
+        assert r.status == "completed" and abs(r.lead_in_s - 4.5) < 1e-9, r
+
+
+def test_calibrate_fits_the_paper_model_too_and_the_paper_controller_closes_on_it(start_daemon, tmp_path):
+    """A live Calibrate fits the paper's model on its path's paper-front-end features (on hardware
+    the only source of one); the paper's self-sensing runs then close on it."""
+    d = start_daemon(time_scale=50.0)
+    with hs.Shoulder(d.target) as sh, sh.control("paper") as ctl:
+        ctl.configure(feedback="mocap")
+        ctl.arm()
+        cal = ctl.calibrate(duration_s=40.0)
+        assert cal.phase == "loaded", cal
+        ctl.configure(controller="paper", feedback="self-sensing")
+        r = ctl.run(hs.Hold(duration_s=2.0), wait=True)
+        meta = _meta(sh, r.run_id, tmp_path)
+        assert meta["estimator_in_loop"] == "paper", meta["estimator_in_loop"]
+        prov = meta["estimator_paper"]["provenance"]
+        assert prov["source"] == "shoulderd Calibrate" and prov["front_end"] == "paper", prov
+        assert r.status == "completed", (r, meta["status"])
