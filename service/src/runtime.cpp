@@ -391,7 +391,7 @@ std::unique_ptr<experiments::LiveCalibrationFit> Runtime::startup_fit_with_paper
   if (!startup_paper_) {
     const auto t0 = std::chrono::steady_clock::now();
     startup_paper_ = startup_paper_fn_();
-    spdlog::info("the paper's model: fitted on its own mocap runs in virtual time ({:.2f} s of CPU), test RMSE phi {:.3f} "
+    spdlog::info("the paper's model: fitted on its own mocap runs in virtual time in {:.2f} s, test RMSE phi {:.3f} "
                  "deg, theta {:.3f} deg",
                  std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
                  startup_paper_->metrics().test_rmse_phi_deg, startup_paper_->metrics().test_rmse_theta_deg);
