@@ -30,25 +30,42 @@ void PaperController::update(const ControlInput& in, PerChannel& request_kV) {
 
 FfPiController::FfPiController(const ActuatorInverseModel& model, const FfPiGains& g, const PerChannel& limit_kV,
                                double tick_s)
-    : model_(model), g_(g), limit_kV_(limit_kV), tick_s_(tick_s) {
+    : model_(model), g_(g), limit_kV_(limit_kV), tick_s_(tick_s),
+      rate_alpha_(g.derivative_tau_s > 0.0 ? 1.0 - std::exp(-tick_s / g.derivative_tau_s) : 1.0) {
   require(!model.empty(), "inverse_model", "empty", "ff-pi needs a fitted inverse actuator model (run calibration)");
   require(g.kp_kV_per_mm >= 0 && std::isfinite(g.kp_kV_per_mm), "kp_kV_per_mm", g.kp_kV_per_mm, "must be >= 0");
   require(g.ki_kV_per_mm_s >= 0 && std::isfinite(g.ki_kV_per_mm_s), "ki_kV_per_mm_s", g.ki_kV_per_mm_s, "must be >= 0");
   require(g.lookahead_s >= 0 && g.lookahead_s < 1.0, "lookahead_s", g.lookahead_s, "must be in [0, 1)");
+  require(g.kd_kV_s_per_mm >= 0 && std::isfinite(g.kd_kV_s_per_mm), "kd_kV_s_per_mm", g.kd_kV_s_per_mm, "must be >= 0");
+  require(g.derivative_tau_s >= 0 && g.derivative_tau_s <= 1.0, "derivative_tau_s", g.derivative_tau_s,
+          "must be in [0, 1] s");
 }
 
-void FfPiController::reset() { integ_kV_.fill(0.0); }
+void FfPiController::reset() {
+  integ_kV_.fill(0.0);
+  rate_mm_s_.fill(0.0);
+  have_last_ = false;
+}
 
 void FfPiController::update(const ControlInput& in, PerChannel& request_kV) {
+  bool valid = in.feedback_valid;
+  for (std::size_t i = 0; i < kNumChannels; ++i) valid = valid && std::isfinite(in.q_fb_mm[i]);
   for (std::size_t i = 0; i < kNumChannels; ++i) {
     const double ff = model_.voltage_kV(i, in.q_ref_ahead_mm[i]);
-    const double e = in.feedback_valid && std::isfinite(in.q_fb_mm[i]) ? in.q_ref_mm[i] - in.q_fb_mm[i] : 0.0;
-    const double unsat = ff + g_.kp_kV_per_mm * e + integ_kV_[i];
+    const double e = valid ? in.q_ref_mm[i] - in.q_fb_mm[i] : 0.0;
+    // The error's rate, low-passed: damping the joint's own friction does not supply on every rig
+    // (issue 13, item 6). Without feedback it decays; the first tick back has no rate.
+    const double de = valid && have_last_ ? (e - last_e_mm_[i]) / tick_s_ : 0.0;
+    rate_mm_s_[i] += rate_alpha_ * (de - rate_mm_s_[i]);
+    last_e_mm_[i] = e;
+    const double pd = g_.kp_kV_per_mm * e + g_.kd_kV_s_per_mm * rate_mm_s_[i];
+    const double unsat = ff + pd + integ_kV_[i];
     const bool high = unsat > limit_kV_[i] && e > 0.0, low = unsat < 0.0 && e < 0.0;
     if (!high && !low) integ_kV_[i] += g_.ki_kV_per_mm_s * e * tick_s_;
     integ_kV_[i] = std::clamp(integ_kV_[i], -limit_kV_[i], limit_kV_[i]);
-    request_kV[i] = std::clamp(ff + g_.kp_kV_per_mm * e + integ_kV_[i], 0.0, limit_kV_[i]);
+    request_kV[i] = std::clamp(ff + pd + integ_kV_[i], 0.0, limit_kV_[i]);
   }
+  have_last_ = valid;
 }
 
 }  // namespace hasel::control

@@ -22,7 +22,7 @@ std::string strip_black_box(std::string line) {
       return j.dump();
     }
   } catch (const nlohmann::json::exception&) {
-    // a torn last line after a kill: pass it on as it is
+    // not JSON (a line written by hand, or from a torn write that another line followed): as it is
   }
   return line;
 }
@@ -63,7 +63,10 @@ FaultLogPage FaultLogTail::read(std::uint32_t max_entries, bool include_black_bo
       }
       pos += got;
     }
-    page.total_entries = counted_entries_ + (line_has_text ? 1 : 0);  // a torn last line counts too
+    // A last line without its newline is not an entry yet: the log thread may be writing it (an
+    // e-stop's black box is tens of kB), or a kill tore it. Regression (a busy CI run): it was
+    // returned as it was, half a black box in a stripped page, and torn JSON to every client.
+    page.total_entries = counted_entries_;
     f.clear();
   }
 
@@ -71,7 +74,7 @@ FaultLogPage FaultLogTail::read(std::uint32_t max_entries, bool include_black_bo
   std::vector<std::string> newest_first;
   std::size_t bytes = 0;
   std::string carry;  // the start of a line whose beginning lies in an earlier block
-  std::uint64_t end = size;
+  std::uint64_t end = counted_bytes_;  // the end of the last whole line
   bool full = max_entries == 0;
   const auto take = [&](std::string line) {
     if (line.empty() || full) return;

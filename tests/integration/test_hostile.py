@@ -30,7 +30,8 @@ def test_every_client_string_is_bounded_with_a_clear_error(daemon, stubs):
     assert s.EStop(pb.EStopRequest(reason="x" * 100_000)).state == pb.SUPERVISOR_STATE_ESTOPPED
     assert latest(s, pb).state == pb.SUPERVISOR_STATE_ESTOPPED
     log = s.GetFaultLog(pb.GetFaultLogRequest())
-    assert all(len(line) < 4096 for line in log.json_lines)
+    long = [(len(line), line[:300]) for line in log.json_lines if len(line) >= 4096]
+    assert not long, long
 
 
 def test_names_cannot_forge_log_lines(start_daemon, stubs):

@@ -31,34 +31,70 @@ def _meta(sh, run_id, tmp_path):
     return json.loads(p.read_text())
 
 
+# Runs per figure, their mean compared. A run from rest repeats on mocap to 0.002 mm and the
+# self-sensing lemniscate to 0.2 % (five runs: 6.150-6.182 mm). The self-sensing star moves with
+# the sensing noise: the paper's controller is marginal there on its own model, and six runs from
+# rest measured 3.92-4.27 mm (sd 2.9 %); shoulder-sim's figure is one such draw. Five of those.
+RUNS = {("star", "self-sensing"): 5}
+# There the paper's controller can also run away from its own model: two star runs of about
+# thirty (seed 1) left the estimate far off (19 mm RMSE in one), and the supervisor latched `sensing_model` (the
+# channels' V_H no longer what their commands give). A run that latched a fault tracked nothing
+# after it, so it counts as a fault, not as a figure (shoulder-sim's sweep counts them so): at
+# most one of the five, and only one of the checks that catch a controller running away.
+RUNAWAY_FAULTS = {"fault: sensing_model", "fault: oscillation", "fault: saturation", "fault: estimator_range"}
+
+
+def _wait_at_rest(sh, timeout_s=30.0):
+    """Until the hanging arm's tip has stayed within 0.5 mm of rest for 20 reads (bounded)."""
+    import time
+    deadline, still = time.monotonic() + timeout_s, 0
+    while still < 20:
+        st = sh.state()
+        off = sum((a - b) ** 2 for a, b in zip(st.mocap_mm, (0.0, 0.0, -100.0))) ** 0.5
+        still = still + 1 if st.mocap_valid and off < 0.5 else 0
+        assert time.monotonic() < deadline, f"the arm did not come to rest: {off:.2f} mm off after {timeout_s} s ({st})"
+        time.sleep(0.005)
+
+
 @pytest.mark.parametrize("feedback", ["mocap", "self-sensing"])
 def test_the_paper_controller_tracks_as_in_shoulder_sim(start_daemon, shoulder_sim_paper, tmp_path, feedback):
-    # The plant advances one tick per loop tick whatever the wall clock does, so x50 changes
-    # nothing the figures depend on (on a busy host the loop only runs slower).
-    d = start_daemon(time_scale=50.0)
+    # The plant advances one tick per loop tick whatever the wall clock does, so the time scale
+    # changes nothing the figures depend on (on a busy host the loop only runs slower).
+    d = start_daemon(time_scale=200.0)
     with hs.Shoulder(d.target) as sh, sh.control("paper") as ctl:
         ctl.configure(controller="paper", feedback=feedback)
-        ctl.arm()
         for name, make in TRAJECTORIES.items():
-            # shoulder-sim's protocol: a 3 s lead-in, 2 s held at the start, 4 periods, the 4th
-            # measured against the true tip. (shoulderd's default, a 2 s lead-in and no hold,
-            # warms the PID 3 s less: the star then measured 2 % worse on mocap, 4 % on
-            # self-sensing.)
-            r = ctl.run(make(), repeats=4, wait=True, lead_in_s=3.0, settle_s=2.0)
-            meta = _meta(sh, r.run_id, tmp_path)
-            got = meta["metrics"]["reference_last_period_vs_truth_mm"]
+            got, faults = [], []
+            for _ in range(RUNS.get((name, feedback), 1)):
+                # As shoulder-sim runs it: from rest at 0 V, armed, a 3 s lead-in, 2 s held at
+                # the start, 4 periods, the 4th measured against the true tip. (shoulderd's
+                # default, a 2 s lead-in and no hold, warms the PID 3 s less: the star then
+                # measured 2 % worse on mocap, 4 % on self-sensing.)
+                _wait_at_rest(sh)
+                ctl.arm()
+                r = ctl.run(make(), repeats=4, wait=True, lead_in_s=3.0, settle_s=2.0)
+                if r.status != "completed" and RUNS.get((name, feedback), 1) > 1 and r.status in RUNAWAY_FAULTS:
+                    faults.append(r.status)
+                    assert len(faults) <= 1, f"{name}, {feedback}: runs ended {faults}"
+                    ctl.reset("the paper's controller ran away (test_paper_controller.py)")
+                    continue
+                ctl.disarm()
+                meta = _meta(sh, r.run_id, tmp_path)
+                assert r.status == "completed", (name, feedback, r, meta.get("status"))
+                assert meta["controller"]["name"] == "paper", meta["controller"]
+                assert meta["controller"]["gain_set"] == f"table II: {name}, {feedback}", meta["controller"]
+                in_loop = "paper" if feedback == "self-sensing" else "none (mocap feedback)"
+                assert meta["estimator_in_loop"] == in_loop, meta["estimator_in_loop"]
+                if feedback == "self-sensing":
+                    assert meta["estimator_paper"]["provenance"]["front_end"] == "paper", meta["estimator_paper"]["provenance"]
+                assert meta["metrics"]["reference_last_period_vs_truth_mm"] is not None, meta["metrics"]
+                got.append(meta["metrics"]["reference_last_period_vs_truth_mm"])
+            mean = sum(got) / len(got)
             want = shoulder_sim_paper[(name, feedback)]
-            print(f"paper, {feedback}, {name}: shoulderd {got} mm, shoulder-sim {want:.3f} mm ({meta['status']})")
-            assert r.status == "completed", (name, feedback, r, meta.get("status"))
-            assert meta["controller"]["name"] == "paper", meta["controller"]
-            assert meta["controller"]["gain_set"] == f"table II: {name}, {feedback}", meta["controller"]
-            in_loop = "paper" if feedback == "self-sensing" else "none (mocap feedback)"
-            assert meta["estimator_in_loop"] == in_loop, meta["estimator_in_loop"]
-            if feedback == "self-sensing":
-                assert meta["estimator_paper"]["provenance"]["front_end"] == "paper", meta["estimator_paper"]["provenance"]
-            assert got is not None and abs(got - want) <= 0.05 * want, (
-                f"the paper's controller on {feedback}, {name}: shoulderd {got} mm against shoulder-sim's "
-                f"{want:.3f} mm for the same seed (the issue's bound: 5 %)")
+            print(f"paper, {feedback}, {name}: shoulderd {mean:.3f} mm (runs {got}; faults {faults}), shoulder-sim {want:.3f} mm")
+            assert abs(mean - want) <= 0.05 * want, (
+                f"the paper's controller on {feedback}, {name}: shoulderd {mean:.3f} mm (the mean of {got}) against "
+                f"shoulder-sim's {want:.3f} mm for the same seed (the issue's bound: 5 %)")
 
 
 def test_ours_on_self_sensing_still_closes_on_the_lock_in_after_the_paper_ran(start_daemon, tmp_path):

@@ -46,7 +46,7 @@ TEST(FaultLogTail, NewestEntriesOldestFirstAndTheTotalKeptAcrossAppends) {
   EXPECT_EQ(p.json_lines.front(), R"({"event":"state","n":0})");
 }
 
-TEST(FaultLogTail, StripsBlackBoxesKeepsATornLastLineAndLinesLongerThanABlock) {
+TEST(FaultLogTail, StripsBlackBoxesLeavesOutALineStillBeingWrittenAndReadsLinesLongerThanABlock) {
   TempLog log;
   std::string box = R"({"event":"fault","code":"watchdog","black_box":[)";
   for (int i = 0; i < 40000; ++i) {  // ~230 KB, several blocks
@@ -56,14 +56,20 @@ TEST(FaultLogTail, StripsBlackBoxesKeepsATornLastLineAndLinesLongerThanABlock) {
   box += "]}\n";
   log.append(entry(0));
   log.append(box);
-  log.append(R"({"event":"sta)");  // killed mid-write
+  // Half of a fault's line: the log thread is writing it (or a kill tore it). Regression (a busy
+  // CI run): a page read then held the half line as it was, a black box in a stripped page.
+  log.append(box.substr(0, box.size() / 2));
   FaultLogTail tail(log.path.string());
   auto p = tail.read(10, false, 1 << 20);
-  ASSERT_EQ(p.json_lines.size(), 3u);
-  EXPECT_EQ(p.total_entries, 3u);
+  ASSERT_EQ(p.json_lines.size(), 2u);
+  EXPECT_EQ(p.total_entries, 2u);
   EXPECT_EQ(p.json_lines[0], R"({"event":"state","n":0})");
   EXPECT_EQ(p.json_lines[1], R"({"event":"fault","code":"watchdog"})");
-  EXPECT_EQ(p.json_lines[2], R"({"event":"sta)");
+  log.append(box.substr(box.size() / 2));  // the write completes
+  p = tail.read(10, false, 1 << 20);
+  ASSERT_EQ(p.json_lines.size(), 3u);
+  EXPECT_EQ(p.total_entries, 3u);
+  EXPECT_EQ(p.json_lines[2], R"({"event":"fault","code":"watchdog"})");
   p = tail.read(10, true, 1 << 20);
   ASSERT_EQ(p.json_lines.size(), 3u);
   EXPECT_EQ(p.json_lines[1] + "\n", box) << "a line of several blocks came back changed";

@@ -59,6 +59,8 @@ struct FfPiGains {
   double kp_kV_per_mm = 1.0;    ///< proportional on the tendon-space error
   double ki_kV_per_mm_s = 4.0;  ///< integral, per second (not per tick)
   double lookahead_s = 0.04;    ///< feedforward lead over the hydraulic lag and the loop delay
+  double kd_kV_s_per_mm = 0.0;  ///< derivative on the tendon-space error's rate (low-passed)
+  double derivative_tau_s = 0.02;  ///< the rate's first-order low-pass
 };
 
 /// Ours: feedforward from the identified inverse actuator model, plus PI in tendon space.
@@ -75,7 +77,10 @@ class FfPiController final : public Controller {
   FfPiGains g_;
   PerChannel limit_kV_{};
   double tick_s_;
+  double rate_alpha_;
   PerChannel integ_kV_{};
+  PerChannel last_e_mm_{}, rate_mm_s_{};
+  bool have_last_ = false;
 };
 
 }  // namespace hasel::control
