@@ -1,5 +1,8 @@
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <vector>
+
 #include "hasel/common/error.h"
 #include "hasel/control/controller.h"
 #include "hasel/control/pid.h"
@@ -69,6 +72,60 @@ TEST(PaperController, ConvertsAmplifierInputVoltsToKilovoltsPerChannel) {
 
 TEST(FfPiController, RefusesToRunWithoutAnInverseModel) {
   EXPECT_THROW(FfPiController(ActuatorInverseModel{}, {}, {5.5, 5.5, 5.5, 5.5}, 0.005), hasel::InvalidArgument);
+}
+
+namespace {
+ActuatorInverseModel linear_inverse() {
+  std::vector<InverseSample> s;
+  for (int i = 0; i < 400; ++i) {
+    const double q = 3.5 + 0.01 * i;
+    InverseSample x;
+    x.q_mm = {q, q, q, q};
+    x.hv_kV = {0.5 * q, 0.5 * q, 0.5 * q, 0.5 * q};
+    s.push_back(x);
+  }
+  return ActuatorInverseModel::fit(s);
+}
+/// The request on channel 0 for one tick with error e (reference 5 mm, feedback 5 - e).
+double request(FfPiController& c, double e, bool valid = true) {
+  ControlInput in;
+  in.q_ref_mm = in.q_ref_ahead_mm = {5, 5, 5, 5};
+  in.q_fb_mm = {5 - e, 5 - e, 5 - e, 5 - e};
+  in.feedback_valid = valid;
+  hasel::PerChannel kV{};
+  c.update(in, kV);
+  return kV[0];
+}
+}  // namespace
+
+TEST(FfPiController, TheDerivativeActsOnTheErrorsLowPassedRateAndNeverOnAGapInTheFeedback) {
+  const auto model = linear_inverse();
+  FfPiGains g;
+  g.ki_kV_per_mm_s = 0.0;
+  FfPiController pi(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
+  g.kd_kV_s_per_mm = 0.05;
+  g.derivative_tau_s = 0.0;  // no low-pass: the rate of one tick
+  FfPiController pd(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
+  // The first tick has no rate: PD equals PI.
+  EXPECT_DOUBLE_EQ(request(pd, 0.1), request(pi, 0.1));
+  // 0.1 mm more error in 5 ms: 20 mm/s, 1 kV at 0.05 kV s/mm on top of the proportional part.
+  EXPECT_NEAR(request(pd, 0.2) - request(pi, 0.2), 1.0, 1e-9);
+  // A tick without feedback, and the one after it, give no rate (no step from 0 to the error).
+  EXPECT_DOUBLE_EQ(request(pd, 0.0, false), request(pi, 0.0, false));
+  EXPECT_DOUBLE_EQ(request(pd, 0.2), request(pi, 0.2));
+  // reset() forgets the last error.
+  pd.reset();
+  pi.reset();
+  EXPECT_DOUBLE_EQ(request(pd, 0.3), request(pi, 0.3));
+  // With the low-pass (20 ms), one tick's rate passes only in part: 1 - exp(-5/20) of it.
+  g.derivative_tau_s = 0.02;
+  FfPiController lp(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
+  request(lp, 0.1);
+  request(pi, 0.1);
+  EXPECT_NEAR(request(lp, 0.2) - request(pi, 0.2), 1.0 * (1.0 - std::exp(-0.25)), 1e-9);
+  // Gains are validated.
+  g.kd_kV_s_per_mm = -1.0;
+  EXPECT_THROW(FfPiController(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005), hasel::InvalidArgument);
 }
 
 TEST(InverseModel, IsMonotoneAndTapersBelowTheData) {
