@@ -47,7 +47,7 @@ controller:
     kp_kV_per_mm: 1.0
     ki_kV_per_mm_s: 4.0
     lookahead_s: 0.04
-    kd_kV_s_per_mm: 0.0         # derivative on the error's rate, [0, 1]; 0.05 held all 20 seeds (docs/EXPERIMENTS.md, "Sweeps")
+    kd_kV_s_per_mm: 0.02        # derivative on the error's rate, [0, 1]: holds all 20 seeds and the plausible ranges (docs/EXPERIMENTS.md, "Sweeps")
     derivative_tau_s: 0.02      # the rate's low-pass, [0, 1] s
   paper:
     self_sensing_control_lowpass_tau_s: 0.01   # [P] a control low-pass for self-sensing; value ours

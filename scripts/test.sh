@@ -56,9 +56,7 @@ if [[ "${1:-}" == "--sanitize" ]]; then
 fi
 
 configure_build build
-# One slot more than cores: the daqmx file (hardware.shoulderd_daqmx, ~185 s) runs in real time
-# and mostly waits, so with -j $JOBS its slot held a core's worth of CPU idle for three minutes.
-ctest --test-dir build --output-on-failure -j "$((JOBS + 1))"
+ctest --test-dir build --output-on-failure -j "$JOBS"
 
 if command -v clang++ >/dev/null 2>&1; then
   mkdir -p build-fuzz

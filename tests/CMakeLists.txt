@@ -45,8 +45,7 @@ hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cp
 # (5.6 of its 8.6 minutes, the other core mostly idle). The halves tolerate each other as they
 # tolerate two busy processes (docs/PERFORMANCE.md): every daemon has its own port (0), runs dir
 # and temp files. The daqmx backend's file runs on its own below (label hardware).
-set(HASEL_INTEGRATION_A test_shoulderd.py test_qtm.py test_load.py test_startup.py test_runs.py test_workspace.py
-  test_paper_controller.py)
+set(HASEL_INTEGRATION_A test_shoulderd.py test_qtm.py test_load.py test_startup.py test_runs.py test_workspace.py)
 set(HASEL_INTEGRATION_B test_api.py test_cli.py test_hostile.py test_python_client.py test_security.py
   test_semantics.py test_envelope.py)
 foreach(half A B)
@@ -59,7 +58,8 @@ foreach(half A B)
 endforeach()
 # Every test file is in one half (a new one left out would never run).
 file(GLOB hasel_integration_files RELATIVE ${CMAKE_CURRENT_SOURCE_DIR}/integration ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_*.py)
-list(REMOVE_ITEM hasel_integration_files ${HASEL_INTEGRATION_A} ${HASEL_INTEGRATION_B} test_daqmx_backend.py)
+list(REMOVE_ITEM hasel_integration_files ${HASEL_INTEGRATION_A} ${HASEL_INTEGRATION_B} test_daqmx_backend.py
+  test_paper_controller.py)
 if(hasel_integration_files)
   message(FATAL_ERROR "tests/integration: ${hasel_integration_files} in neither half of integration.shoulderd (tests/CMakeLists.txt)")
 endif()
@@ -119,6 +119,13 @@ add_test(NAME hardware.shoulderd_daqmx
 # daqmx file (about 190 s, real time) beside half A, then half B, with the short tests in the
 # slot the daqmx file frees. In number order the daqmx file started last, after A, and the run
 # waited for it alone: 330 s of ctest where this order should take about 275.
+# The paper's controller against shoulder-sim (about 35 s of CPU): on its own, so that it fills
+# the slot the daqmx file frees instead of lengthening half A.
+add_test(NAME integration.paper_controller
+  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_paper_controller.py
+          --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>)
+set_tests_properties(integration.paper_controller PROPERTIES LABELS integration COST 100 TIMEOUT 600
+  ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/clients/python:${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
 set_tests_properties(integration.shoulderd_A PROPERTIES COST 200)
 set_tests_properties(integration.shoulderd_B PROPERTIES COST 150)
 set_tests_properties(hardware.shoulderd_daqmx PROPERTIES LABELS hardware TIMEOUT 400 COST 300

@@ -100,7 +100,7 @@ int cmd_run(const Client& c, const Options& o, const RunOptions& opt);
 // commands_config.cpp: the feedback, the controller and its gains; the simulated rig's faults.
 struct ConfigSetOptions {
   std::string feedback, controller;
-  std::optional<double> kp, ki, lookahead;
+  std::optional<double> kp, ki, lookahead, kd;
 };
 struct ConfigCommands {
   CLI::App* get;

@@ -25,6 +25,7 @@ ConfigCommands add_config(CLI::App& app, ConfigSetOptions& opt) {
   set->add_option("--kp", opt.kp, "ff-pi kp, kV/mm");
   set->add_option("--ki", opt.ki, "ff-pi ki, kV/(mm s)");
   set->add_option("--lookahead", opt.lookahead, "ff-pi lookahead, s");
+  set->add_option("--kd", opt.kd, "ff-pi kd, kV s/mm");
   return {get, set};
 }
 
@@ -32,7 +33,7 @@ int cmd_config_get(const Client& c, const Options& o) {
   const auto m = c.call("GetInfo", &pb::Shoulder::Stub::GetInfo, pb::GetInfoRequest());
   json j{{"feedback", m.feedback()}, {"controller", m.controller()},
          {"ff_pi", {{"kp_kV_per_mm", m.ff_pi_gains().kp_kv_per_mm()}, {"ki_kV_per_mm_s", m.ff_pi_gains().ki_kv_per_mm_s()},
-                    {"lookahead_s", m.ff_pi_gains().lookahead_s()}}}};
+                    {"lookahead_s", m.ff_pi_gains().lookahead_s()}, {"kd_kV_s_per_mm", m.ff_pi_gains().kd_kv_s_per_mm()}}}};
   json paper = json::array();
   for (const auto& g : m.paper_gains().channel())
     paper.push_back({{"kp_V_per_mm", g.kp_v_per_mm()}, {"ki_V_per_mm_tick", g.ki_v_per_mm_tick()},
@@ -41,9 +42,9 @@ int cmd_config_get(const Client& c, const Options& o) {
   j["paper_gain_set"] = m.paper_gain_set();
   if (o.json) std::cout << j.dump(2) << "\n";
   else
-    std::printf("feedback %s\ncontroller %s\nff-pi kp %g kV/mm, ki %g kV/(mm s), lookahead %g s\npaper gains %s\n",
+    std::printf("feedback %s\ncontroller %s\nff-pi kp %g kV/mm, ki %g kV/(mm s), lookahead %g s, kd %g kV s/mm\npaper gains %s\n",
                 m.feedback().c_str(), m.controller().c_str(), m.ff_pi_gains().kp_kv_per_mm(), m.ff_pi_gains().ki_kv_per_mm_s(),
-                m.ff_pi_gains().lookahead_s(), m.paper_gain_set().c_str());
+                m.ff_pi_gains().lookahead_s(), m.ff_pi_gains().kd_kv_s_per_mm(), m.paper_gain_set().c_str());
   return kFinished;
 }
 
@@ -56,19 +57,20 @@ int cmd_config_set(const Client& c, const Options& o, const ConfigSetOptions& op
   if (opt.feedback == "self-sensing") req.set_feedback(pb::FEEDBACK_SELF_SENSING);
   if (opt.controller == "paper") req.set_controller(pb::CONTROLLER_PAPER);
   if (opt.controller == "ff-pi") req.set_controller(pb::CONTROLLER_FF_PI);
-  if (opt.kp || opt.ki || opt.lookahead) {
+  if (opt.kp || opt.ki || opt.lookahead || opt.kd) {
     auto* g = req.mutable_ff_pi_gains();
     g->set_kp_kv_per_mm(opt.kp.value_or(info_now.ff_pi_gains().kp_kv_per_mm()));
     g->set_ki_kv_per_mm_s(opt.ki.value_or(info_now.ff_pi_gains().ki_kv_per_mm_s()));
     g->set_lookahead_s(opt.lookahead.value_or(info_now.ff_pi_gains().lookahead_s()));
+    g->set_kd_kv_s_per_mm(opt.kd.value_or(info_now.ff_pi_gains().kd_kv_s_per_mm()));
   }
   const auto r = c.call("Configure", &pb::Shoulder::Stub::Configure, req);
   if (o.json) std::cout << to_json(r) << "\n";
   else
-    std::printf("feedback %s, controller %s, ff-pi kp %g ki %g lookahead %g\n",
+    std::printf("feedback %s, controller %s, ff-pi kp %g ki %g lookahead %g kd %g\n",
                 r.feedback() == pb::FEEDBACK_MOCAP ? "mocap" : "self-sensing",
                 r.controller() == pb::CONTROLLER_PAPER ? "paper" : "ff-pi", r.ff_pi_gains().kp_kv_per_mm(),
-                r.ff_pi_gains().ki_kv_per_mm_s(), r.ff_pi_gains().lookahead_s());
+                r.ff_pi_gains().ki_kv_per_mm_s(), r.ff_pi_gains().lookahead_s(), r.ff_pi_gains().kd_kv_s_per_mm());
   std::fflush(stdout);
   l.release();  // a refused or unanswered release is an error (arm)
   return kFinished;

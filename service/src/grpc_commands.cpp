@@ -115,6 +115,7 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
       if (g.has_kp_kv_per_mm()) gain("ff_pi_gains.kp_kV_per_mm", s.ff_pi.kp_kV_per_mm = g.kp_kv_per_mm(), 20.0);
       if (g.has_ki_kv_per_mm_s()) gain("ff_pi_gains.ki_kV_per_mm_s", s.ff_pi.ki_kV_per_mm_s = g.ki_kv_per_mm_s(), 200.0);
       if (g.has_lookahead_s()) gain("ff_pi_gains.lookahead_s", s.ff_pi.lookahead_s = g.lookahead_s(), 0.5);
+      if (g.has_kd_kv_s_per_mm()) gain("ff_pi_gains.kd_kV_s_per_mm", s.ff_pi.kd_kV_s_per_mm = g.kd_kv_s_per_mm(), 1.0);
     }
     if (req->has_paper_gains()) {
       const auto& g = req->paper_gains();

@@ -35,6 +35,7 @@ inline void to_proto(const control::FfPiGains& g, pb::FfPiGains* m) {
   m->set_kp_kv_per_mm(g.kp_kV_per_mm);
   m->set_ki_kv_per_mm_s(g.ki_kV_per_mm_s);
   m->set_lookahead_s(g.lookahead_s);
+  m->set_kd_kv_s_per_mm(g.kd_kV_s_per_mm);
 }
 inline void to_proto(const control::PaperGainSet& g, pb::PaperGains* m) {
   m->clear_channel();

@@ -22,6 +22,13 @@ def test_configure_with_one_gain_leaves_the_others_as_they_were(daemon, stubs):
         # An explicit 0 is a value, not "unset".
         r = s.Configure(pb.ConfigureRequest(lease_id=h.lease, ff_pi_gains=pb.FfPiGains(ki_kV_per_mm_s=0)))
         assert r.ff_pi_gains.ki_kV_per_mm_s == 0 and r.ff_pi_gains.kp_kV_per_mm == 2
+        # The derivative (issue 13, item 6): on by default, set like the others, bounded.
+        assert before.kd_kV_s_per_mm == 0.02, before
+        r = s.Configure(pb.ConfigureRequest(lease_id=h.lease, ff_pi_gains=pb.FfPiGains(kd_kV_s_per_mm=0)))
+        assert r.ff_pi_gains.kd_kV_s_per_mm == 0 and r.ff_pi_gains.kp_kV_per_mm == 2, r
+        code, details = code_of(lambda: s.Configure(pb.ConfigureRequest(lease_id=h.lease, ff_pi_gains=pb.FfPiGains(kd_kV_s_per_mm=2))))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "ff_pi_gains.kd_kV_s_per_mm = 2" in details, (code, details)
+        assert s.GetInfo(pb.GetInfoRequest()).ff_pi_gains.kd_kV_s_per_mm == 0
         # Paper gains per channel the same way.
         paper = s.GetInfo(pb.GetInfoRequest()).paper_gains
         r = s.Configure(pb.ConfigureRequest(lease_id=h.lease, paper_gains=pb.PaperGains(

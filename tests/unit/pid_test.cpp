@@ -102,6 +102,7 @@ TEST(FfPiController, TheDerivativeActsOnTheErrorsLowPassedRateAndNeverOnAGapInTh
   const auto model = linear_inverse();
   FfPiGains g;
   g.ki_kV_per_mm_s = 0.0;
+  g.kd_kV_s_per_mm = 0.0;  // the default has one (0.02): this is the reference without
   FfPiController pi(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
   g.kd_kV_s_per_mm = 0.05;
   g.derivative_tau_s = 0.0;  // no low-pass: the rate of one tick

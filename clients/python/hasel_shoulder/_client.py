@@ -473,7 +473,7 @@ class Control:
                   ff_pi: Optional[dict] = None, paper: Optional[List[dict]] = None,
                   table_ii: Optional[bool] = None) -> dict:
         """Feedback ("mocap" | "self-sensing"), controller ("paper" | "ff-pi") and gains, only while
-        not running. `ff_pi` = {kp_kV_per_mm, ki_kV_per_mm_s, lookahead_s}; `paper` = 4 dicts of
+        not running. `ff_pi` = {kp_kV_per_mm, ki_kV_per_mm_s, lookahead_s, kd_kV_s_per_mm}; `paper` = 4 dicts of
         {kp_V_per_mm, ki_V_per_mm_tick, kd_V_tick_per_mm} (then Table II no longer applies);
         `table_ii=True`: the paper controller's gains follow Table II again (the set for the
         feedback and each run's shape; the default). Returns what is in effect."""
@@ -497,7 +497,7 @@ class Control:
         inv_ct = {v: k for k, v in _CONTROLLER.items()}
         return {"feedback": inv_fb.get(r.feedback), "controller": inv_ct.get(r.controller),
                 "ff_pi": {"kp_kV_per_mm": r.ff_pi_gains.kp_kV_per_mm, "ki_kV_per_mm_s": r.ff_pi_gains.ki_kV_per_mm_s,
-                          "lookahead_s": r.ff_pi_gains.lookahead_s},
+                          "lookahead_s": r.ff_pi_gains.lookahead_s, "kd_kV_s_per_mm": r.ff_pi_gains.kd_kV_s_per_mm},
                 "paper": [{"kp_V_per_mm": g.kp_V_per_mm, "ki_V_per_mm_tick": g.ki_V_per_mm_tick,
                            "kd_V_tick_per_mm": g.kd_V_tick_per_mm} for g in r.paper_gains.channel],
                 "table_ii": r.table_ii_gains}

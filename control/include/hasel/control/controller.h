@@ -59,7 +59,12 @@ struct FfPiGains {
   double kp_kV_per_mm = 1.0;    ///< proportional on the tendon-space error
   double ki_kV_per_mm_s = 4.0;  ///< integral, per second (not per tick)
   double lookahead_s = 0.04;    ///< feedforward lead over the hydraulic lag and the loop delay
-  double kd_kV_s_per_mm = 0.0;  ///< derivative on the tendon-space error's rate (low-passed)
+  /// Derivative on the tendon-space error's rate (low-passed): the damping the joint's own
+  /// friction does not supply on every plausible rig. Without it, the 6 of 20 seeds whose friction
+  /// drew below ~0.6x nominal latched on every run; with 0.02 none does, and seed 1 holds joint
+  /// friction 0.2-3x, a 15 ms extra HASEL lag and 16 ms of mocap latency; 0.05 latched at twice
+  /// the friction, 0.1 on 12 rigs (docs/EXPERIMENTS.md, "Sweeps"; issue 13, item 6).
+  double kd_kV_s_per_mm = 0.02;
   double derivative_tau_s = 0.02;  ///< the rate's first-order low-pass
 };
 
