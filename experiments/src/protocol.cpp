@@ -511,7 +511,7 @@ LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>
   const double tick = cfg.loop.tick_s;
   const double lag_a = safety::sensing_lag_alpha(tick);  // the supervisor's 50 ms lag (run_calibration)
   const std::size_t skip = ticks_for(0.2, tick);
-  std::vector<estimation::Sample> est, paper;
+  std::vector<estimation::Sample> est;
   std::vector<control::InverseSample> inv;
   std::vector<safety::ExpectationSample> expect;
   PerChannel lagged{};
@@ -526,9 +526,6 @@ LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>
     expect.push_back({lagged, s.sensing_V});
     if (!s.mocap_valid) continue;
     est.push_back({s.sensing_V, s.phi_mocap_rad, s.theta_mocap_rad});
-    // The paper's model: its front end's features against the driven poses ([P]: it was fitted on
-    // mocap-feedback motion, never on the arm hanging at 0 V).
-    paper.push_back({s.paper_sensing_V, s.phi_mocap_rad, s.theta_mocap_rad});
     // The inverse actuator model from the poses the boot calibration fits it on (phase C's disk):
     // fitted on the whole cone's path, its tables bent towards the edge's co-contraction and our
     // lemniscate after a 90 s live calibration tracked 0.443 mm against the boot model's 0.402.
@@ -546,16 +543,8 @@ LiveCalibrationFit fit_live_calibration(const std::vector<LiveCalibrationSample>
                          cfg.rig.sensing.ina_gain / std::numbers::sqrt2;
   estimation::Provenance prov{"shoulderd Calibrate", "lock-in", sequence, static_cast<double>(samples.size()) * tick, seed,
                               cfg.software_version};
-  LiveCalibrationFit fit{estimation::PolynomialModel::fit(est, opt, prov), control::ActuatorInverseModel::fit(inv),
-                         safety::SensingExpectation::fit(expect), std::nullopt};
-  if (paper.size() >= min_samples) {
-    estimation::FitOptions popt;  // as run_calibration fits it: no input transform
-    popt.sample_period_s = tick;
-    popt.seed = seed;
-    prov.front_end = "paper";
-    fit.paper_model = estimation::PolynomialModel::fit(paper, popt, prov);
-  }
-  return fit;
+  return {estimation::PolynomialModel::fit(est, opt, prov), control::ActuatorInverseModel::fit(inv),
+          safety::SensingExpectation::fit(expect), std::nullopt};
 }
 
 void refit_paper_model(CalibrationResult& cal, const std::vector<estimation::Sample>& logs, const ProtocolConfig& cfg) {

@@ -94,6 +94,10 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
+  if (configures_preparing_.load() > 0)
+    return done(ctx, grpc::Status(grpc::StatusCode::ABORTED,
+                                  "another Configure is being prepared (the paper's model is being fitted, about 0.6 s); "
+                                  "retry once it is answered"));
   auto s = rt_.settings();
   const auto before = s;
   // Validate everything first; a rejected request changes nothing.
@@ -157,25 +161,27 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
       r->Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "the command queue is full; retry"));
     }
   };
-  std::uint64_t generation = 0;
   // While running the loop refuses any Configure: answered at once, as before, not after a fit.
   StateSample now;
   using S = safety::SupervisorState;
   const bool running = rt_.latest(now) && (now.state == S::kArming || now.state == S::kRunning || now.state == S::kStopping);
-  if (running || !rt_.needs_paper_model(s, generation)) {
+  if (running || !rt_.needs_paper_model(s)) {
     submit(std::move(c));
     return r;
   }
   // The paper's controller on self-sensing estimates with the paper's model, which the simulated
   // rig fits on first use (its own mocap runs in virtual time, ~0.7 s): on the work queue, never
   // on a gRPC thread an e-stop or a heartbeat needs.
+  // Until this Configure is answered, another is refused: it would merge onto the settings from
+  // before this one and undo it. Regression (an outside test): a Configure sent during the fit
+  // was answered first, and the fitted one then took effect over it.
+  static_cast<Completion*>(c->completion.get())->preparing = std::make_shared<PreparingConfigure>(configures_preparing_);
   auto* held = c.release();
-  const bool posted = work_.post([this, r, held, generation, submit](bool cancelled) {
+  const bool posted = work_.post([this, r, held, submit](bool cancelled) {
     std::unique_ptr<Command> cmd(held);
     if (cancelled) return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
     try {
-      cmd->fit = rt_.startup_fit_with_paper_model();
-      cmd->model_generation = generation;
+      cmd->paper_model = rt_.startup_paper_model();
     } catch (const Error& e) {
       return r->Finish(grpc::Status(grpc::StatusCode::INTERNAL, std::string("the paper's model: ") + e.what()));
     }

@@ -1,4 +1,6 @@
 #pragma once
+#include <atomic>
+#include <memory>
 // What the service's translation units share (private to service/src): the proto conversions, the
 // completion of a command, small reactor helpers, and the stream writers.
 #include <spdlog/spdlog.h>
@@ -48,12 +50,25 @@ inline void to_proto(const control::PaperGainSet& g, pb::PaperGains* m) {
 }
 
 /// What a command's completion needs: the reactor to finish and the response to fill.
+/// Counts a Configure from the moment it goes to the work queue (the paper's model to fit) until
+/// its command is freed, after its settings took effect: meanwhile Configure refuses others.
+struct PreparingConfigure {
+  explicit PreparingConfigure(std::atomic<int>& n) : n_(n) { n_.fetch_add(1); }
+  ~PreparingConfigure() { n_.fetch_sub(1); }
+  PreparingConfigure(const PreparingConfigure&) = delete;
+  PreparingConfigure& operator=(const PreparingConfigure&) = delete;
+
+ private:
+  std::atomic<int>& n_;
+};
+
 struct Completion final : CommandCompletion {
   Completion(grpc::ServerUnaryReactor* r, pb::CommandResponse* resp, pb::ConfigureResponse* cfg = nullptr)
       : reactor(r), response(resp), configure(cfg) {}
   grpc::ServerUnaryReactor* reactor;
   pb::CommandResponse* response;
   pb::ConfigureResponse* configure;
+  std::shared_ptr<PreparingConfigure> preparing;  // a Configure that waited for the paper's model
 };
 
 inline std::string new_lease_id() {

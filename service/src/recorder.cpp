@@ -112,9 +112,12 @@ void Recorder::close_locked(File& f, const std::string& status) {
     const auto r = f.metrics.report();
     const auto& run = r.reference_run_vs_mocap;
     m << f.meta.substr(0, f.meta.size() - 1) << ",\n  \"status\": \"" << status << "\",\n  \"dropped_samples\": "
-      << dropped_.load() << ",\n  \"measured_from_s\": " << f.metrics.windows().run_from_s
-      << ",\n  \"last_period_from_s\": " << f.metrics.windows().last_period_from_s
-      << ",\n  \"measured_samples\": " << run.samples
+      << dropped_.load() << ",\n  \"measured_from_s\": " << f.metrics.windows().run_from_s << ",\n  \"last_period_from_s\": ";
+    // A calibration has no period (inf): null, so the file stays JSON. Regression (an outside
+    // test): `inf` was written and every JSON reader refused the calibration's meta.json.
+    if (std::isfinite(f.metrics.windows().last_period_from_s)) m << f.metrics.windows().last_period_from_s;
+    else m << "null";
+    m << ",\n  \"measured_samples\": " << run.samples
       // The same two as before: the whole run after the lead-in against mocap (-1: not known).
       << ",\n  \"rmse_vs_mocap_mm\": " << (run.known() ? run.mm : -1.0) << ",\n  \"estimate_rmse_vs_mocap_mm\": "
       << (r.estimate_run_vs_mocap.known() ? r.estimate_run_vs_mocap.mm : -1.0) << ",\n  \"metrics\": {";

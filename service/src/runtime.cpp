@@ -53,7 +53,6 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   // the estimator, the inverse model and the sensing expectation on the live loop.
   auto startup = extras_->startup_model(p);
   model_ = std::move(startup.fit);
-  startup_fit_ = std::make_unique<const experiments::LiveCalibrationFit>(*model_);
   startup_paper_fn_ = std::move(startup.paper_model);
   estimator_fitted_.store(startup.fitted_on_this_rig, std::memory_order_release);
   spdlog::info("start-up model: {}", startup.provenance);
@@ -378,16 +377,15 @@ EulerAngles Runtime::current_pose() const {
   return e;
 }
 
-bool Runtime::needs_paper_model(const ControllerSettings& s, std::uint64_t& generation) const {
+bool Runtime::needs_paper_model(const ControllerSettings& s) const {
   if (s.controller != experiments::ControllerKind::kPaper || s.feedback != rig::Feedback::kSelfSensing ||
       !startup_paper_fn_)
     return false;
   std::lock_guard<std::mutex> lock(settings_mu_);
-  generation = model_generation_;
-  return model_generation_ == 0 && !paper_model_loaded_;
+  return !paper_model_loaded_;
 }
 
-std::unique_ptr<experiments::LiveCalibrationFit> Runtime::startup_fit_with_paper_model() {
+estimation::PolynomialModel Runtime::startup_paper_model() {
   std::lock_guard<std::mutex> lock(paper_fit_mu_);
   if (!startup_paper_) {
     const auto t0 = std::chrono::steady_clock::now();
@@ -397,14 +395,12 @@ std::unique_ptr<experiments::LiveCalibrationFit> Runtime::startup_fit_with_paper
                  std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
                  startup_paper_->metrics().test_rmse_phi_deg, startup_paper_->metrics().test_rmse_theta_deg);
   }
-  auto fit = std::make_unique<experiments::LiveCalibrationFit>(*startup_fit_);
-  fit->paper_model = *startup_paper_;
-  return fit;
+  return *startup_paper_;
 }
 
 void Runtime::completed(const Command& c) {
   if (!c.ok()) return;
-  if (c.kind == CommandKind::kConfigure && c.fit_installed) {
+  if (c.kind == CommandKind::kConfigure && c.paper_model_installed) {
     const auto json = startup_paper_->to_json();  // what the installed fit's paper model is
     std::lock_guard<std::mutex> lock(settings_mu_);
     paper_model_loaded_ = true;

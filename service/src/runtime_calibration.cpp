@@ -168,8 +168,6 @@ void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
   }
   const auto metrics = c->fit->model.metrics();
   const auto json = c->fit->model.to_json();
-  const bool has_paper_model = c->fit->paper_model.has_value();
-  const auto paper_json = has_paper_model ? c->fit->paper_model->to_json() : std::string();
   const auto inverse = c->fit->inverse;
   control::ActuatorInverseModel model_inverse_before;
   {
@@ -201,9 +199,6 @@ void Runtime::calibration_worker(double duration_s, std::uint64_t seed) {
     std::lock_guard<std::mutex> lock(settings_mu_);
     metrics_ = metrics;
     estimator_json_ = json;
-    ++model_generation_;  // a Configure's start-up fit (with the paper's model) no longer applies
-    paper_model_loaded_ = has_paper_model;
-    paper_estimator_json_ = paper_json;
   }
   set_progress([&](CalibrationProgress& p) {
     p.phase = CalibrationPhase::kLoaded;

@@ -170,19 +170,21 @@ void Runtime::execute(Command& c) {
         break;
       }
       {
-        // The fit this Configure brings (the start-up one with the paper's model) loads only onto the
-        // fit it extends: a Calibrate that loaded since has its own paper model.
-        const bool install = c.fit && c.model_generation == loop_model_generation_;
-        const experiments::LiveCalibrationFit& next = install ? *c.fit : *model_;
+        // The paper's model this Configure brings goes into the loaded fit if it has none.
+        const bool install = c.paper_model && !model_->paper_model;
+        const estimation::PolynomialModel* paper = model_->paper_model ? &*model_->paper_model
+                                                   : c.paper_model   ? &*c.paper_model
+                                                                     : nullptr;
         const bool paper_ss = c.settings.controller == experiments::ControllerKind::kPaper &&
                               c.settings.feedback == rig::Feedback::kSelfSensing;
-        if (paper_ss && !next.paper_model) {
+        if (paper_ss && paper == nullptr) {
           r = safety::CommandResult::refused(
               "refused: controller: the paper's controller on self-sensing estimates with the paper's model (its own "
-              "front end's), which the loaded calibration does not have; run Calibrate, which fits it");
+              "front end's), fitted by the paper's recipe, which only the simulated rig runs (in virtual time); on "
+              "this rig run the paper's controller on mocap feedback");
           break;
         }
-        const estimation::PolynomialModel& est = paper_ss ? *next.paper_model : next.model;
+        const estimation::PolynomialModel& est = paper_ss ? *paper : model_->model;
         // Nor onto self-sensing, or onto another estimator, with the arm held outside that
         // estimator's calibrated region (issue 13, an outside test): Armed on mocap at 35 deg, a
         // Configure to self-sensing closed the loop on an estimate 1 deg off, and every run back
@@ -203,8 +205,8 @@ void Runtime::execute(Command& c) {
           }
         }
         if (install) {
-          std::swap(model_, c.fit);  // the start-up fit without the paper's model goes back in c
-          c.fit_installed = true;
+          std::swap(model_->paper_model, c.paper_model);  // moves, no allocation: c keeps an empty one
+          c.paper_model_installed = true;
         }
       }
       loop_->set_feedback(c.settings.feedback);
@@ -224,15 +226,10 @@ void Runtime::execute(Command& c) {
                                            safety::to_string(st).data());
         break;
       }
-      if (loop_controller_ == experiments::ControllerKind::kPaper && loop_->feedback() == rig::Feedback::kSelfSensing &&
-          !c.fit->paper_model) {
-        r = safety::CommandResult::refused(
-            "refused: the paper's controller runs on self-sensing and this fit has no paper model; configure another "
-            "controller or feedback first");
-        break;
-      }
+      // The paper's model stays: it is the paper's recipe's, not this calibration's path's (a paper
+      // model fitted on our path ran away under the paper's PID; an outside test).
+      if (!c.fit->paper_model) std::swap(c.fit->paper_model, model_->paper_model);
       std::swap(model_, c.fit);
-      ++loop_model_generation_;
       select_estimator();
       supervisor_->set_sensing_expectation(&model_->expectation);
       estimator_fitted_.store(true, std::memory_order_release);  // fitted on this rig, live
@@ -388,7 +385,6 @@ void Runtime::tick(std::uint32_t missed_periods) {
       experiments::LiveCalibrationSample cs;
       cs.at_rest = rec_.t_s >= cal_rest_from_s_ + experiments::kLiveCalibrationRestSettle_s;
       cs.sensing_V = rec_.sensing_V;
-      cs.paper_sensing_V = rec_.sensing_aux_V;
       cs.commanded_kV = rec_.commanded_kV;
       cs.q_mocap_mm = rec_.q_mocap_mm;
       cs.phi_mocap_rad = rec_.phi_mocap_rad;

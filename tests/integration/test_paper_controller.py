@@ -127,19 +127,57 @@ def test_a_lead_in_or_settle_out_of_range_is_refused_naming_the_field(start_daem
         assert r.status == "completed" and abs(r.lead_in_s - 4.5) < 1e-9, r
 
 
-def test_calibrate_fits_the_paper_model_too_and_the_paper_controller_closes_on_it(start_daemon, tmp_path):
-    """A live Calibrate fits the paper's model on its path's paper-front-end features (on hardware
-    the only source of one); the paper's self-sensing runs then close on it."""
+def test_after_calibrate_the_paper_controller_keeps_the_papers_model_and_tracks(start_daemon, tmp_path):
+    """Regression (an outside test): a live Calibrate fitted a paper model on its own path (our
+    controller's co-contracted regime), and the paper's PID then ran away on it (`oscillation` on
+    the lemniscate and the star, 17 mm). The paper's model is its recipe's and stays across a
+    Calibrate. Also: a calibration's meta.json is JSON (it held `inf`)."""
     d = start_daemon(time_scale=50.0)
     with hs.Shoulder(d.target) as sh, sh.control("paper") as ctl:
         ctl.configure(feedback="mocap")
         ctl.arm()
         cal = ctl.calibrate(duration_s=40.0)
         assert cal.phase == "loaded", cal
+        runs = sh.runs()
+        assert len(runs) == 1, runs  # the calibration's own recording
+        meta_cal = _meta(sh, runs[0].run_id, tmp_path)  # json.loads refused its `inf`
+        assert meta_cal["last_period_from_s"] is None, meta_cal["last_period_from_s"]
+        ctl.disarm()
+        _wait_at_rest(sh)
         ctl.configure(controller="paper", feedback="self-sensing")
-        r = ctl.run(hs.Hold(duration_s=2.0), wait=True)
+        ctl.arm()
+        r = ctl.run(hs.Lemniscate(), repeats=1, wait=True, lead_in_s=3.0, settle_s=2.0)
         meta = _meta(sh, r.run_id, tmp_path)
         assert meta["estimator_in_loop"] == "paper", meta["estimator_in_loop"]
         prov = meta["estimator_paper"]["provenance"]
-        assert prov["source"] == "shoulderd Calibrate" and prov["front_end"] == "paper", prov
+        assert prov["front_end"] == "paper" and "mocap-feedback logs" in prov["sequence"], prov
         assert r.status == "completed", (r, meta["status"])
+        assert meta["metrics"]["reference_run_vs_truth_mm"] < 15.0, meta["metrics"]
+
+
+def test_a_configure_sent_while_another_waits_for_the_papers_model_is_refused_not_undone(start_daemon):
+    """Regression (an outside test): the first Configure(paper, self-sensing) waits ~0.6 s for the
+    paper's model; a second one sent meanwhile was answered first and then undone by the first."""
+    import threading
+    d = start_daemon(time_scale=50.0)
+    with hs.Shoulder(d.target) as sh, sh.control("paper") as ctl:
+        first = {}
+        t = threading.Thread(target=lambda: first.update(ctl.configure(controller="paper", feedback="self-sensing")))
+        t.start()
+        refused, second = 0, None
+        while t.is_alive():
+            try:
+                second = ctl.configure(ff_pi={"kd_kV_s_per_mm": 0.05})
+            except hs.ShoulderError as e:
+                assert "another Configure is being prepared" in str(e), str(e)
+                refused += 1
+                continue
+            break
+        t.join()
+        assert first["controller"] == "paper" and first["feedback"] == "self-sensing", first
+        # What was answered is what is in effect: an acknowledged kd is never undone.
+        last = ctl.configure()
+        assert last["controller"] == "paper" and last["feedback"] == "self-sensing", last
+        if second is not None:
+            assert second["ff_pi"]["kd_kV_s_per_mm"] == 0.05 and last["ff_pi"]["kd_kV_s_per_mm"] == 0.05, (second, last)
+        print(f"{refused} Configures refused while the first was prepared; the second {'answered' if second else 'never sent'}")

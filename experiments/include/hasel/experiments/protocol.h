@@ -104,7 +104,6 @@ CalibrationResult run_calibration(const ProtocolConfig& cfg);
 /// One tick of a live calibration (shoulderd's Calibrate): what the loop saw, on mocap feedback.
 struct LiveCalibrationSample {
   PerChannel sensing_V{};      ///< the lock-in front end's output
-  PerChannel paper_sensing_V{};  ///< the paper front end's (the paper controller's self-sensing)
   PerChannel commanded_kV{};
   PerChannel q_mocap_mm{};     ///< T(x_mocap)
   double phi_mocap_rad = 0, theta_mocap_rad = 0;
@@ -129,8 +128,10 @@ struct LiveCalibrationFit {
   control::ActuatorInverseModel inverse;
   safety::SensingExpectation expectation;
   /// The paper's model on the paper front end's features: what the paper's controller estimates
-  /// from on self-sensing ([P]), fitted on the same path. Empty when none was fitted (shoulderd's
-  /// start-up fit on the simulated rig adds it on first use: paper_model_with_its_run_logs).
+  /// from on self-sensing ([P]), fitted by the paper's recipe (paper_model_with_its_run_logs:
+  /// shoulderd's simulated rig adds it on first use). fit_live_calibration leaves it empty: its
+  /// path is our controller's co-contracted regime, and a paper model fitted on it ran away under
+  /// the paper's PID (an outside test: `oscillation` on the lemniscate and the star, 17 mm).
   std::optional<estimation::PolynomialModel> paper_model;
 };
 /// Fits from consecutive samples (the first 0.2 s skipped: the front end's fill). Throws

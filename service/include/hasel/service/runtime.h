@@ -124,10 +124,9 @@ struct Command {
   std::unique_ptr<experiments::LiveCalibrationFit> fit;
   ControllerSettings settings;                       // kConfigure, and kRun with a controller: in effect after it
   std::uint64_t settings_version = 0;                // kRun with a controller: the Configure it was built after
-  // kConfigure with a fit: the start-up fit with the paper's model (Runtime::startup_fit_with_paper_model),
-  // loaded only onto the fit it extends (none loaded since: this many live calibrations).
-  std::uint64_t model_generation = 0;
-  bool fit_installed = false;                        // kConfigure: the loop loaded c.fit
+  // kConfigure: the paper's model (Runtime::startup_paper_model), for a loaded fit without one.
+  std::optional<estimation::PolynomialModel> paper_model;
+  bool paper_model_installed = false;                // kConfigure: the loop took c.paper_model
   std::string reason;                                // kReset
   std::string description;                           // kRun/kCalibrate: the request, for meta.json
   std::size_t channel = 0;                           // kLimits
@@ -316,12 +315,12 @@ class Runtime {
   /// Builds the controller `s` asks for, with the loaded inverse model (any non-loop thread).
   std::unique_ptr<control::Controller> build_controller(const ControllerSettings& s) const;
   /// True when `s` runs the paper's controller on self-sensing and the loaded fit lacks the paper's
-  /// model but the start-up can fit it (the simulated rig, before any Calibrate): Configure then
-  /// brings startup_fit_with_paper_model() along, for the loaded fit of `generation` (any thread).
-  bool needs_paper_model(const ControllerSettings& s, std::uint64_t& generation) const;
-  /// The start-up fit with the paper's model, fitted on the first call (about 0.7 s of CPU; not
-  /// on the loop, nor on a gRPC thread) and kept. Throws Error when it cannot be fitted.
-  std::unique_ptr<experiments::LiveCalibrationFit> startup_fit_with_paper_model();
+  /// model but the start-up can fit it (the simulated rig): Configure then brings
+  /// startup_paper_model() along (any thread).
+  bool needs_paper_model(const ControllerSettings& s) const;
+  /// The paper's model by the paper's recipe, fitted on the first call (0.6 s; not on the loop,
+  /// nor on a gRPC thread) and kept. Throws Error when it cannot be fitted.
+  estimation::PolynomialModel startup_paper_model();
 
   /// Event history: appends (any thread) and reads the events after `after_sequence`.
   void post_event(EventKind kind, const std::string& text);
@@ -386,9 +385,7 @@ class Runtime {
     return m.metrics().covered_cone_deg + estimation::kCalibratedRegionMargin_deg;
   }
   experiments::ControllerKind loop_controller_ = experiments::ControllerKind::kFfPi;  // the loop's: in effect
-  std::uint64_t loop_model_generation_ = 0;  // the loop's: live fits loaded
-  // The start-up fit, kept to extend with the paper's model, which is fitted on first use.
-  std::unique_ptr<const experiments::LiveCalibrationFit> startup_fit_;
+  // The paper's model by the paper's recipe, fitted on first use (the simulated rig only).
   std::function<estimation::PolynomialModel()> startup_paper_fn_;
   std::mutex paper_fit_mu_;  // held while the paper's model is fitted
   std::optional<estimation::PolynomialModel> startup_paper_;
@@ -420,7 +417,6 @@ class Runtime {
   std::uint64_t configures_ = 1;        // the loop's: Configures executed, + 1
   estimation::FitMetrics metrics_;
   std::string estimator_json_;
-  std::uint64_t model_generation_ = 0;  // live fits loaded (guarded)
   bool paper_model_loaded_ = false;     // the loaded fit has the paper's model (guarded)
   std::string paper_estimator_json_;    // and its description, for meta.json (guarded)
   control::ActuatorInverseModel inverse_;  // a copy of the loaded one, to build controllers
