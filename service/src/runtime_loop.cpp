@@ -205,7 +205,7 @@ void Runtime::execute(Command& c) {
           }
         }
         if (install) {
-          std::swap(model_->paper_model, c.paper_model);  // moves, no allocation: c keeps an empty one
+          model_->paper_model.swap(c.paper_model);  // moves, no allocation: c keeps an empty one
           c.paper_model_installed = true;
         }
       }
@@ -228,7 +228,7 @@ void Runtime::execute(Command& c) {
       }
       // The paper's model stays: it is the paper's recipe's, not this calibration's path's (a paper
       // model fitted on our path ran away under the paper's PID; an outside test).
-      if (!c.fit->paper_model) std::swap(c.fit->paper_model, model_->paper_model);
+      if (!c.fit->paper_model) c.fit->paper_model.swap(model_->paper_model);
       std::swap(model_, c.fit);
       select_estimator();
       supervisor_->set_sensing_expectation(&model_->expectation);

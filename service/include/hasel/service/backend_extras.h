@@ -30,7 +30,8 @@ struct StartupModel {
   /// The paper's model (the paper front end's), which only the paper controller on self-sensing
   /// uses: fitted on first use, off the loop, because shoulder-sim's recipe for it runs the paper
   /// controller's mocap runs (about 0.7 s of CPU that most start-ups would spend for nothing).
-  /// Empty where the start-up model was not fitted on this rig (hardware: Calibrate fits it).
+  /// Empty where the start-up model was not fitted on this rig: on hardware no virtual-time
+  /// recipe runs, and the paper's controller on self-sensing is refused (Calibrate fits ours only).
   std::function<estimation::PolynomialModel()> paper_model;
 };
 
