@@ -34,6 +34,10 @@ set_tests_properties(experiments.paper_acceptance PROPERTIES LABELS experiments 
 add_test(NAME experiments.sweep
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/experiments/check_sweep.py $<TARGET_FILE:shoulder-sim>)
 set_tests_properties(experiments.sweep PROPERTIES LABELS experiments TIMEOUT 600)
+# ff-pi's feedback fade-in: the rigs that latched at the start of every self-sensing run track.
+add_test(NAME experiments.engage
+  COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/experiments/check_engage.py $<TARGET_FILE:shoulder-sim> ${PROJECT_SOURCE_DIR})
+set_tests_properties(experiments.engage PROPERTIES LABELS experiments TIMEOUT 300)
 
 set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim nlohmann_json::nlohmann_json)
 hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cpp safety/supervisor_checks_test.cpp

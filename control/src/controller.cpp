@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <numbers>
 
 #include "hasel/common/error.h"
 
@@ -39,20 +40,26 @@ FfPiController::FfPiController(const ActuatorInverseModel& model, const FfPiGain
   require(g.kd_kV_s_per_mm >= 0 && std::isfinite(g.kd_kV_s_per_mm), "kd_kV_s_per_mm", g.kd_kV_s_per_mm, "must be >= 0");
   require(g.derivative_tau_s >= 0 && g.derivative_tau_s <= 1.0, "derivative_tau_s", g.derivative_tau_s,
           "must be in [0, 1] s");
+  require(g.engage_s >= 0 && g.engage_s <= 5.0, "engage_s", g.engage_s, "must be in [0, 5] s");
 }
 
 void FfPiController::reset() {
   integ_kV_.fill(0.0);
   rate_mm_s_.fill(0.0);
   have_last_ = false;
+  ticks_since_reset_ = 0;
 }
 
 void FfPiController::update(const ControlInput& in, PerChannel& request_kV) {
   bool valid = in.feedback_valid;
   for (std::size_t i = 0; i < kNumChannels; ++i) valid = valid && std::isfinite(in.q_fb_mm[i]);
+  // The feedback's weight since the reset: 0 on the first tick, 1 from engage_s on (FfPiGains).
+  const double x = g_.engage_s > 0.0 ? static_cast<double>(ticks_since_reset_) * tick_s_ / g_.engage_s : 1.0;
+  const double w = x >= 1.0 ? 1.0 : 0.5 - 0.5 * std::cos(std::numbers::pi * x);
+  if (x < 1.0) ++ticks_since_reset_;
   for (std::size_t i = 0; i < kNumChannels; ++i) {
     const double ff = model_.voltage_kV(i, in.q_ref_ahead_mm[i]);
-    const double e = valid ? in.q_ref_mm[i] - in.q_fb_mm[i] : 0.0;
+    const double e = valid ? w * (in.q_ref_mm[i] - in.q_fb_mm[i]) : 0.0;
     // The error's rate, low-passed: damping the joint's own friction does not supply on every rig
     // (issue 13, item 6). Without feedback it decays; the first tick back has no rate.
     const double de = valid && have_last_ ? (e - last_e_mm_[i]) / tick_s_ : 0.0;

@@ -217,7 +217,7 @@ std::string Runtime::run_meta(const std::string& trajectory) const {
   if (s.controller == experiments::ControllerKind::kFfPi) {
     j["controller"] = {{"name", "ff-pi"}, {"kp_kV_per_mm", s.ff_pi.kp_kV_per_mm}, {"ki_kV_per_mm_s", s.ff_pi.ki_kV_per_mm_s},
                        {"lookahead_s", s.ff_pi.lookahead_s}, {"kd_kV_s_per_mm", s.ff_pi.kd_kV_s_per_mm},
-                       {"derivative_tau_s", s.ff_pi.derivative_tau_s}};
+                       {"derivative_tau_s", s.ff_pi.derivative_tau_s}, {"engage_s", s.ff_pi.engage_s}};
   } else {
     auto g = nlohmann::ordered_json::array();
     for (const auto& c : s.paper.gains)

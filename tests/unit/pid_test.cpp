@@ -103,6 +103,7 @@ TEST(FfPiController, TheDerivativeActsOnTheErrorsLowPassedRateAndNeverOnAGapInTh
   FfPiGains g;
   g.ki_kV_per_mm_s = 0.0;
   g.kd_kV_s_per_mm = 0.0;  // the default has one (0.02): this is the reference without
+  g.engage_s = 0.0;        // full feedback from the first tick (the fade-in has its own test)
   FfPiController pi(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
   g.kd_kV_s_per_mm = 0.05;
   g.derivative_tau_s = 0.0;  // no low-pass: the rate of one tick
@@ -127,6 +128,37 @@ TEST(FfPiController, TheDerivativeActsOnTheErrorsLowPassedRateAndNeverOnAGapInTh
   // Gains are validated.
   g.kd_kV_s_per_mm = -1.0;
   EXPECT_THROW(FfPiController(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005), hasel::InvalidArgument);
+}
+
+TEST(FfPiController, AfterAResetTheFeedbackFadesInWhileTheFeedforwardActsAtOnce) {
+  // Regression (issue 13): at full gain from the first tick, the PI kicked on the estimate's swing
+  // while the first kV took up the slack tendons; on seed 40 the kick latched `oscillation`.
+  const auto model = linear_inverse();
+  FfPiGains g;
+  g.kd_kV_s_per_mm = 0.0;
+  g.ki_kV_per_mm_s = 0.0;
+  g.kp_kV_per_mm = 1.0;
+  g.engage_s = 0.5;  // 100 ticks of 5 ms
+  FfPiController c(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
+  const double ff = request(c, 0.0);  // tick 0: the feedforward alone
+  c.reset();
+  EXPECT_DOUBLE_EQ(request(c, 2.0), ff) << "a 2 mm error on the first tick after a reset moved the request";
+  // Half way (tick 50) the weight is 1/2; from tick 100 on it is 1.
+  for (int k = 1; k < 50; ++k) request(c, 2.0);
+  EXPECT_NEAR(request(c, 2.0) - ff, 0.5 * 2.0, 1e-9);
+  for (int k = 51; k < 100; ++k) request(c, 2.0);
+  EXPECT_NEAR(request(c, 2.0) - ff, 2.0, 1e-12);
+  EXPECT_NEAR(request(c, 2.0) - ff, 2.0, 1e-12);
+  // A reset starts the fade again; engage_s 0 is full feedback at once; the range is validated.
+  c.reset();
+  EXPECT_DOUBLE_EQ(request(c, 2.0), ff);
+  g.engage_s = 0.0;
+  FfPiController now(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
+  EXPECT_NEAR(request(now, 2.0) - ff, 2.0, 1e-12);
+  for (const double bad : {-0.1, 5.1, std::nan("")}) {
+    g.engage_s = bad;
+    EXPECT_THROW(FfPiController(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005), hasel::InvalidArgument) << bad;
+  }
 }
 
 TEST(InverseModel, IsMonotoneAndTapersBelowTheData) {

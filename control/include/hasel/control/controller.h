@@ -57,7 +57,11 @@ class PaperController final : public Controller {
 
 struct FfPiGains {
   double kp_kV_per_mm = 1.0;    ///< proportional on the tendon-space error
-  double ki_kV_per_mm_s = 4.0;  ///< integral, per second (not per tick)
+  /// Integral, per second (not per tick). 7: the largest that keeps every plausible-range result
+  /// below (60 rigs, joint friction 0.2-3x, a 15 ms extra lag, 16 ms of mocap latency); 8 lost
+  /// the 15 ms lag and the 0.2x friction. Against 4, it halves the lag at the cone's edge, where
+  /// the per-muscle inverse model misses the holding voltage by up to 0.4 kV (docs/EXPERIMENTS.md).
+  double ki_kV_per_mm_s = 7.0;
   double lookahead_s = 0.04;    ///< feedforward lead over the hydraulic lag and the loop delay
   /// Derivative on the tendon-space error's rate (low-passed): the damping the joint's own
   /// friction does not supply on every plausible rig. Without it, the 6 of 20 seeds whose friction
@@ -66,6 +70,13 @@ struct FfPiGains {
   /// the friction, 0.1 on 12 rigs (docs/EXPERIMENTS.md, "Sweeps"; issue 13, item 6).
   double kd_kV_s_per_mm = 0.02;
   double derivative_tau_s = 0.02;  ///< the rate's first-order low-pass
+  /// After a reset (arming, a new controller, a calibration phase) the feedback terms fade in over
+  /// this long, a raised cosine from 0 to 1, while the feedforward takes up the co-contraction.
+  /// Why: at 0 V the tendons hang slack, and while the first kV zip the pouches against slack
+  /// tendons the sensing pouches report their own contraction, not the pose. The estimate then
+  /// swings by tens of mm for ~0.1 s with the arm still at rest; at full gain the PI kicked on it,
+  /// and on 1 rig in 20 the kick latched `oscillation` (issue 13; docs/EXPERIMENTS.md, "Sweeps").
+  double engage_s = 0.5;
 };
 
 /// Ours: feedforward from the identified inverse actuator model, plus PI in tendon space.
@@ -86,6 +97,7 @@ class FfPiController final : public Controller {
   PerChannel integ_kV_{};
   PerChannel last_e_mm_{}, rate_mm_s_{};
   bool have_last_ = false;
+  long ticks_since_reset_ = 0;
 };
 
 }  // namespace hasel::control
