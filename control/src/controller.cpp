@@ -22,6 +22,13 @@ void PaperController::reset() {
   for (auto& p : pid_) p.reset();
 }
 
+void PaperController::take_over(const ControlInput& in, const PerChannel& held_kV) {
+  for (std::size_t i = 0; i < kNumChannels; ++i) {
+    const double e = in.feedback_valid ? in.q_ref_mm[i] - in.q_fb_mm[i] : 0.0;
+    pid_[i].take_over(e, held_kV[i] / gain_kV_per_V_[i]);
+  }
+}
+
 void PaperController::update(const ControlInput& in, PerChannel& request_kV) {
   for (std::size_t i = 0; i < kNumChannels; ++i) {
     const double e = in.feedback_valid ? in.q_ref_mm[i] - in.q_fb_mm[i] : 0.0;
@@ -50,13 +57,37 @@ void FfPiController::reset() {
   ticks_since_reset_ = 0;
 }
 
-void FfPiController::update(const ControlInput& in, PerChannel& request_kV) {
+double FfPiController::feedback_weight() const {
+  // 0 on the first tick after a reset, 1 from engage_s on, a raised cosine between (FfPiGains).
+  const double x = g_.engage_s > 0.0 ? static_cast<double>(ticks_since_reset_) * tick_s_ / g_.engage_s : 1.0;
+  return x >= 1.0 ? 1.0 : 0.5 - 0.5 * std::cos(std::numbers::pi * x);
+}
+
+bool FfPiController::feedback_ok(const ControlInput& in) const {
   bool valid = in.feedback_valid;
   for (std::size_t i = 0; i < kNumChannels; ++i) valid = valid && std::isfinite(in.q_fb_mm[i]);
-  // The feedback's weight since the reset: 0 on the first tick, 1 from engage_s on (FfPiGains).
-  const double x = g_.engage_s > 0.0 ? static_cast<double>(ticks_since_reset_) * tick_s_ / g_.engage_s : 1.0;
-  const double w = x >= 1.0 ? 1.0 : 0.5 - 0.5 * std::cos(std::numbers::pi * x);
-  if (x < 1.0) ++ticks_since_reset_;
+  return valid;
+}
+
+void FfPiController::take_over(const ControlInput& in, const PerChannel& held_kV) {
+  const bool valid = feedback_ok(in);
+  const double w = feedback_weight();
+  for (std::size_t i = 0; i < kNumChannels; ++i) {
+    const double e = valid ? w * (in.q_ref_mm[i] - in.q_fb_mm[i]) : 0.0;
+    const double held = std::isfinite(held_kV[i]) ? std::clamp(held_kV[i], 0.0, limit_kV_[i]) : 0.0;
+    // update() on this tick: ff + kp e + (integ + ki e dt), with no rate yet.
+    const double ff = model_.voltage_kV(i, in.q_ref_ahead_mm[i]);
+    integ_kV_[i] = std::clamp(held - ff - (g_.kp_kV_per_mm + g_.ki_kV_per_mm_s * tick_s_) * e, -limit_kV_[i], limit_kV_[i]);
+    rate_mm_s_[i] = 0.0;
+    last_e_mm_[i] = e;
+  }
+  have_last_ = valid;
+}
+
+void FfPiController::update(const ControlInput& in, PerChannel& request_kV) {
+  const bool valid = feedback_ok(in);
+  const double w = feedback_weight();
+  if (w < 1.0) ++ticks_since_reset_;
   for (std::size_t i = 0; i < kNumChannels; ++i) {
     const double ff = model_.voltage_kV(i, in.q_ref_ahead_mm[i]);
     const double e = valid ? w * (in.q_ref_mm[i] - in.q_fb_mm[i]) : 0.0;

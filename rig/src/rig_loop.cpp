@@ -109,6 +109,10 @@ bool RigLoop::tick(TickRecord& out) {
       // is not a measurement. The controller then holds its integrators and runs on feedforward.
       ci.feedback_valid = ss ? out.estimate_valid && out.estimate_in_range : out.mocap_valid;
       ci.q_fb_mm = ss ? out.q_est_mm : out.q_mocap_mm;
+      if (take_over_) {
+        controller_->take_over(ci, supervisor_.commanded_kV());
+        take_over_ = false;
+      }
       controller_->update(ci, out.request_kV);
     }
   }

@@ -65,6 +65,7 @@ void Runtime::execute(Command& c) {
         loop_->set_trajectory(trajectory_.get());
         loop_->reset_reference(trajectory_->sample(0.0).p_mm);
         controller_->reset();
+        loop_->cancel_take_over();
       }
       break;
     case CommandKind::kDisarm:
@@ -116,7 +117,9 @@ void Runtime::execute(Command& c) {
         cal_rest_from_s_ = c.rest_from_s;
         cal_resting_ = false;
       }
-      controller_->reset();
+      // The run starts from the pose Armed holds: the controller takes the held voltages over
+      // (a reset here dropped the integrators, and a run from 33 deg sagged 7 mm; issue 13).
+      loop_->take_over_on_next_tick();
       r = supervisor_->start_running();
       if (!r.ok && c.controller) {  // the run's controller goes back with it
         std::swap(controller_, c.controller);
@@ -212,9 +215,9 @@ void Runtime::execute(Command& c) {
       loop_->set_feedback(c.settings.feedback);
       loop_controller_ = c.settings.controller;
       select_estimator();
-      if (c.controller) {
+      if (c.controller) {  // the new controller takes over what Armed holds, bumpless
         std::swap(controller_, c.controller);
-        controller_->reset();
+        loop_->take_over_on_next_tick();
         loop_->set_controller(controller_.get());
       }
       c.settings_version = ++configures_;
@@ -233,9 +236,9 @@ void Runtime::execute(Command& c) {
       select_estimator();
       supervisor_->set_sensing_expectation(&model_->expectation);
       estimator_fitted_.store(true, std::memory_order_release);  // fitted on this rig, live
-      if (c.controller) {
+      if (c.controller) {  // the new controller takes over what Armed holds, bumpless
         std::swap(controller_, c.controller);
-        controller_->reset();
+        loop_->take_over_on_next_tick();
         loop_->set_controller(controller_.get());
       }
       break;
@@ -398,6 +401,7 @@ void Runtime::tick(std::uint32_t missed_periods) {
       select_estimator();
       if (cal_resting_) {  // Armed holds with the run's controller again, from 0 V and at rest
         controller_->reset();
+        loop_->cancel_take_over();
         loop_->set_controller(controller_.get());
         cal_resting_ = false;
       }

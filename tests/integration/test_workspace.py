@@ -42,13 +42,18 @@ def test_a_self_sensing_spiral_to_the_cone_edge_runs_without_a_false_trip(start_
     bands = {int(b["from_deg"]): b for b in meta["cone_bands"]}
     assert sorted(bands) == list(range(0, 45, 5)), meta["cone_bands"]
     for lo, b in bands.items():
+        print(f"{lo}-{lo + 5} deg: reference {b['reference_vs_truth_mm']:.2f} mm, estimate {b['estimate_vs_truth_mm']:.2f} mm")
+    for lo, b in bands.items():
         # The estimator's own error against the true tip in every band of the cone: the
-        # calibration's coverage. shoulder-sim measures 0.10-0.79 mm on this spiral
-        # (docs/EXPERIMENTS.md, "Calibration coverage"); 1 mm is the issue's bound.
+        # calibration's coverage. 1 mm is the issue's bound.
         assert b["estimate_vs_truth_mm"] is not None and b["estimate_vs_truth_mm"] <= 1.0, (lo, b)
-        # The tracking error, reported per band; bounded here only by a runaway margin (the
-        # figures and the target are in docs/EXPERIMENTS.md).
-        assert b["reference_vs_truth_mm"] <= 5.0, (lo, b)
+        # The issue's target, tracking within 1 mm in every band. Through shoulderd the 40-45 deg
+        # band measured 0.92-0.97 mm over nine runs (the busier the host, the higher; shoulder-sim:
+        # 0.93), so that band is held to 1.2 mm: a check of the target that a noise draw cannot
+        # flip. At ki 4 shoulder-sim measured 1.21 mm at 35-40 deg, which fails it. Figures:
+        # docs/EXPERIMENTS.md, "The workspace spiral".
+        bound = 1.2 if lo >= 40 else 1.0
+        assert b["reference_vs_truth_mm"] <= bound, (lo, b, bound)
 
 
 def test_a_self_sensing_run_beyond_the_calibrated_region_is_refused_naming_the_angle(start_daemon, tmp_path):
@@ -96,3 +101,40 @@ def test_configure_refuses_self_sensing_with_the_arm_held_outside_the_calibrated
             assert ctl.run(hs.GoTo(phi_rad=0.0, theta_rad=0.0, duration_s=5.0), wait=True).status == "completed"
             ctl.configure(feedback="self-sensing")
             assert sh.info().feedback == "self-sensing"
+
+
+def _hold_error_mm(sh, run_id, tmp_path, first_s):
+    """The largest distance between the reference and the mocap tip over a run's first `first_s`."""
+    import csv
+    p = tmp_path / f"{run_id}.csv"
+    sh.download_run(run_id, str(p))
+    rows = list(csv.DictReader(open(p)))
+    t0 = float(rows[0]["t_s"])
+    return max(math.dist([float(r[f"ref_{a}_mm"]) for a in "xyz"], [float(r[f"mocap_{a}_mm"]) for a in "xyz"])
+               for r in rows if float(r["t_s"]) - t0 < first_s)
+
+
+@pytest.mark.parametrize("feedback", ["mocap", "self-sensing"])
+def test_a_run_and_a_new_controller_take_over_a_pose_held_away_from_rest_without_a_sag(start_daemon, tmp_path, feedback):
+    """Regression (issue 13): a run reset the controller at its start. Held at 33 deg from rest
+    after a GoTo, the next run's first second sagged 7.4 mm on mocap (6.9 on self-sensing) as
+    the integrators that held the pose were dropped; with the feedback fade-in it was 13 mm. A
+    Configure to another controller while Armed there dropped the arm the same way."""
+    d = start_daemon(args=["--feedback", feedback])
+    with hs.Shoulder(d.target) as sh:
+        with sh.control("take-over") as ctl:
+            ctl.arm()
+            pose = dict(phi_rad=0.5, theta_rad=0.3)  # 33 deg from rest
+            assert ctl.run(hs.GoTo(duration_s=3.0, **pose), wait=True).status == "completed"
+            r = ctl.run(hs.Hold(duration_s=2.0, **pose), wait=True)
+            assert r.status == "completed", r
+            sag = _hold_error_mm(sh, r.run_id, tmp_path, 1.0)
+            print(f"{feedback}: a run from the held pose, largest error in its first second {sag:.3f} mm")
+            assert sag < 1.0, f"the arm left the held pose by {sag:.2f} mm at the start of the next run"
+            if feedback == "mocap":  # the paper's controller takes over ours (it runs on mocap anywhere)
+                ctl.configure(controller="paper")
+                r = ctl.run(hs.Hold(duration_s=2.0, **pose), wait=True)
+                assert r.status == "completed", r
+                sag = _hold_error_mm(sh, r.run_id, tmp_path, 1.0)
+                print(f"after Configure(paper): largest error in the first second {sag:.3f} mm")
+                assert sag < 2.0, f"the paper's controller let the held pose go by {sag:.2f} mm"

@@ -96,6 +96,22 @@ double request(FfPiController& c, double e, bool valid = true) {
   c.update(in, kV);
   return kV[0];
 }
+/// A pose held 0.1-0.2 mm off its reference in tendon space, and the voltages holding it.
+ControlInput held_pose_input() {
+  ControlInput in;
+  in.q_ref_mm = in.q_ref_ahead_mm = {5, 5, 5, 5};
+  in.q_fb_mm = {4.9, 5.1, 5.0, 4.8};
+  return in;
+}
+constexpr hasel::PerChannel kHeld_kV{3.1, 2.2, 4.0, 0.0};
+/// take_over() then update() on the same input must request exactly the held voltages.
+hasel::PerChannel expect_takes_over(hasel::control::Controller& c, const ControlInput& in) {
+  c.take_over(in, kHeld_kV);
+  hasel::PerChannel kV{};
+  c.update(in, kV);
+  for (std::size_t i = 0; i < 4; ++i) EXPECT_NEAR(kV[i], kHeld_kV[i], 1e-9) << c.name() << " channel " << i;
+  return kV;
+}
 }  // namespace
 
 TEST(FfPiController, TheDerivativeActsOnTheErrorsLowPassedRateAndNeverOnAGapInTheFeedback) {
@@ -159,6 +175,40 @@ TEST(FfPiController, AfterAResetTheFeedbackFadesInWhileTheFeedforwardActsAtOnce)
     g.engage_s = bad;
     EXPECT_THROW(FfPiController(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005), hasel::InvalidArgument) << bad;
   }
+}
+
+TEST(FfPiController, TakingOverAHeldPoseRequestsTheHeldVoltagesOnItsFirstTick) {
+  // Regression (issue 13): a run from a pose held away from rest reset the controller, dropping
+  // the integrators that held it; the arm sagged 7 mm (13 mm with the fade-in).
+  const auto model = linear_inverse();
+  FfPiGains g;  // the defaults: kd, and the fade-in part way
+  FfPiController c(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
+  for (int k = 0; k < 30; ++k) request(c, 0.05);  // 30 ticks into the fade
+  ControlInput in = held_pose_input();
+  hasel::PerChannel kV = expect_takes_over(c, in);
+  // From there the loop acts as before: a larger error pulls harder, no derivative kick.
+  hasel::PerChannel kV2{};
+  in.q_fb_mm = {4.8, 5.1, 5.0, 4.8};
+  c.update(in, kV2);
+  EXPECT_GT(kV2[0], kV[0]);
+  EXPECT_LT(kV2[0] - kV[0], 0.2);
+  // A held voltage beyond the limit, or not finite, is taken as the limit or 0.
+  FfPiController d(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
+  d.take_over(in, {9.0, std::nan(""), 1.0, 1.0});
+  d.update(in, kV);
+  EXPECT_NEAR(kV[0], 5.5, 1e-9);
+  EXPECT_NEAR(kV[1], 0.0, 1e-9);
+}
+
+TEST(PaperController, TakingOverAHeldPoseRequestsTheHeldVoltagesOnItsFirstTick) {
+  PaperController c(table_ii_gains(PaperRun::kLemniscateMocap), {2000, 1000, 1000, 1000}, {5.5, 5.5, 5.5, 5.5}, 0.5);
+  ControlInput in = held_pose_input();
+  hasel::PerChannel kV = expect_takes_over(c, in);
+  // A reset starts from 0 V again.
+  c.reset();
+  in.q_fb_mm = in.q_ref_mm;
+  c.update(in, kV);
+  for (std::size_t i = 0; i < 4; ++i) EXPECT_NEAR(kV[i], 0.0, 1e-12);
 }
 
 TEST(InverseModel, IsMonotoneAndTapersBelowTheData) {

@@ -28,6 +28,16 @@ class Controller {
   virtual std::string_view name() const = 0;
   /// How far ahead the controller wants the reference (0 for none).
   virtual double lookahead_s() const { return 0.0; }
+  /// Bumpless transfer: takes over an arm that is being held by `held_kV` (what the amplifiers
+  /// were last commanded), so that update() with `in` on the same tick requests the same. A run
+  /// that starts away from rest and a new controller while Armed start here: a reset() there
+  /// dropped the integrators that held the pose, and the arm sagged 7 mm before the loop caught
+  /// it (issue 13). reset() is for a start from 0 V. Allocation-free, never throws.
+  virtual void take_over(const ControlInput& in, const PerChannel& held_kV) {
+    (void)in;
+    (void)held_kV;
+    reset();
+  }
 };
 
 /// Requests 0 V on every channel: the arm hangs at rest on slack tendons. The live calibration's
@@ -48,6 +58,7 @@ class PaperController final : public Controller {
                   double output_lowpass_alpha);
   void reset() override;
   void update(const ControlInput& in, PerChannel& request_kV) override;
+  void take_over(const ControlInput& in, const PerChannel& held_kV) override;
   std::string_view name() const override { return "paper"; }
 
  private:
@@ -85,6 +96,8 @@ class FfPiController final : public Controller {
   FfPiController(const ActuatorInverseModel& model, const FfPiGains& g, const PerChannel& limit_kV, double tick_s);
   void reset() override;
   void update(const ControlInput& in, PerChannel& request_kV) override;
+  /// The integrators take the held voltage over; the fade-in carries on where it was.
+  void take_over(const ControlInput& in, const PerChannel& held_kV) override;
   std::string_view name() const override { return "ff-pi"; }
   double lookahead_s() const override { return g_.lookahead_s; }
 
@@ -98,6 +111,8 @@ class FfPiController final : public Controller {
   PerChannel last_e_mm_{}, rate_mm_s_{};
   bool have_last_ = false;
   long ticks_since_reset_ = 0;
+  double feedback_weight() const;
+  bool feedback_ok(const ControlInput& in) const;
 };
 
 }  // namespace hasel::control

@@ -48,6 +48,16 @@ class PaperPid {
     return out_;  // never negative: a HASEL only pulls, and the supervisor clamps again
   }
   void reset() { integ_ = e_prev_ = out_ = 0.0; primed_ = false; }
+  /// Bumpless transfer: the next update(e_mm) returns u_V (within [0, output_max]): the integrator
+  /// takes up what the proportional and this tick's integral part do not, the filter starts at it.
+  void take_over(double e_mm, double u_V) {
+    if (!std::isfinite(e_mm)) e_mm = 0.0;
+    u_V = std::isfinite(u_V) ? std::clamp(u_V, 0.0, u_max_) : 0.0;
+    integ_ = std::clamp(u_V - (g_.kp_V_per_mm + g_.ki_V_per_mm_tick) * e_mm, -u_max_, u_max_);
+    e_prev_ = e_mm;
+    primed_ = true;
+    out_ = u_V;
+  }
   double integrator() const { return integ_; }
 
  private:

@@ -68,6 +68,12 @@ class RigLoop {
   void set_estimator_input(EstimatorInput i) { estimator_input_ = i; }
   EstimatorInput estimator_input() const { return estimator_input_; }
   void set_controller(control::Controller* c) { controller_ = c; }
+  /// On its next control tick the controller takes over from what the amplifiers were last
+  /// commanded (Controller::take_over): a run that starts from a held pose, a new controller
+  /// while Armed. Arming from 0 V resets the controller instead.
+  void take_over_on_next_tick() { take_over_ = true; }
+  /// A start from 0 V after all (arming): the controller was reset, nothing to take over.
+  void cancel_take_over() { take_over_ = false; }
   /// Restarts trajectory time at 0. The reference limiter carries on from where it was, so a
   /// trajectory that starts elsewhere is reached at the motion limits, never as a step.
   void set_trajectory(const control::Trajectory* t) { trajectory_ = t; traj_tick_ = 0; }
@@ -115,6 +121,7 @@ class RigLoop {
   const estimation::PolynomialModel* model_ = nullptr;
   EstimatorInput estimator_input_ = EstimatorInput::kFrontEnd;
   control::Controller* controller_ = nullptr;
+  bool take_over_ = false;
   const control::Trajectory* trajectory_ = nullptr;
   control::ReferenceLimiter limiter_;
   std::uint64_t limited_ticks_ = 0;
