@@ -186,10 +186,13 @@ std::string Runtime::estimator_json() const {
   return estimator_json_;
 }
 
-std::string Runtime::run_meta(const std::string& trajectory) const {
+std::string Runtime::run_meta(const std::string& trajectory, bool calibration) const {
   nlohmann::ordered_json j;
   const auto& p = cfg_.protocol;
-  const auto s = settings();
+  auto s = settings();
+  // An outside test found a calibration's meta.json naming the selected feedback (self-sensing)
+  // while the calibration ran, as it always does, on mocap ([P]).
+  if (calibration) s.feedback = rig::Feedback::kMocap;
   j["software_version"] = p.software_version;
   j["api_version"] = "hasel.shoulder.v1";
   {

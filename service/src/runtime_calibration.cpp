@@ -106,7 +106,7 @@ CalibrationStart Runtime::start_calibration(double duration_s, std::uint64_t see
     std::string error;
     // A calibration is a recorded run too; it has no period (the last-period figures stay unknown).
     const control::TrackingWindows w{2.0, std::numeric_limits<double>::infinity()};
-    if (recorder_->begin_run(c->run_number, run_meta(c->description), w, error).empty()) {
+    if (recorder_->begin_run(c->run_number, run_meta(c->description, true), w, error).empty()) {
       ramp_down("recording failed: " + error + "; the calibration is stopped and the rig ramps down");
       set_progress([&](CalibrationProgress& p) { p.phase = CalibrationPhase::kFailed; p.message = "recording failed: " + error; });
       cal_busy_ = false;

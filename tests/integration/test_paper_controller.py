@@ -155,6 +155,21 @@ def test_after_calibrate_the_paper_controller_keeps_the_papers_model_and_tracks(
         assert meta["metrics"]["reference_run_vs_truth_mm"] < 15.0, meta["metrics"]
 
 
+def test_a_calibrations_meta_json_names_the_mocap_feedback_it_ran_on(start_daemon, tmp_path):
+    """Regression (an outside test): with self-sensing selected, a Calibrate's meta.json said
+    `feedback: self-sensing` and the lock-in estimator in the loop, while the calibration closes
+    the loop on mocap, as the paper's did."""
+    d = start_daemon(time_scale=50.0)
+    with hs.Shoulder(d.target) as sh, sh.control("cal") as ctl:
+        ctl.configure(feedback="self-sensing")
+        ctl.arm()
+        assert ctl.calibrate(duration_s=20.0).phase == "loaded"
+        meta = _meta(sh, sh.runs()[0].run_id, tmp_path)
+        assert meta["feedback"] == "mocap" and meta["estimator_in_loop"] == "none (mocap feedback)", \
+            (meta["feedback"], meta["estimator_in_loop"])
+        assert sh.info().feedback == "self-sensing"  # the selection itself is unchanged
+
+
 def test_a_configure_sent_while_another_waits_for_the_papers_model_is_refused_not_undone(start_daemon):
     """Regression (an outside test): the first Configure(paper, self-sensing) waits ~0.6 s for the
     paper's model; a second one sent meanwhile was answered first and then undone by the first."""

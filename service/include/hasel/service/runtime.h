@@ -296,8 +296,9 @@ class Runtime {
   void reset_loop_statistics() { runner_->reset_statistics(); }
   Recorder& recorder() { return *recorder_; }
   const std::string& fault_log_path() const { return log_->path(); }
-  /// meta.json for a run, without its status (the recorder adds it).
-  std::string run_meta(const std::string& trajectory) const;
+  /// meta.json for a run, without its status (the recorder adds it). A calibration closes the loop
+  /// on mocap whatever feedback is selected, and its meta.json says so.
+  std::string run_meta(const std::string& trajectory, bool calibration = false) const;
   double l_m_mm() const { return cfg_.protocol.loop.l_m_mm; }
   /// The loop's current pose estimate for a lead-in (any thread; from the slot).
   EulerAngles current_pose() const;
