@@ -32,12 +32,22 @@ if [[ "${1:-}" == "--asan" ]]; then
   cmake --build build-asan -j "$JOBS" --target unit_tests safety_tests service_unit_tests qtm_unit_tests service_request_fuzz
   export UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 ASAN_OPTIONS=detect_leaks=1
   # Each binary in one process (ctest would start one per test, and every safety test's process
-  # would calibrate the simulated rig again, which under ASan takes a minute).
+  # would calibrate the simulated rig again, which under ASan takes a minute). Two lanes side by
+  # side, one per core (CI's 20-minute budget): safety_tests alone takes as long as the rest.
+  lane() { for t in "$@"; do build-asan/bin/$t --gtest_brief=1 >build-asan/$t.log 2>&1 || return 1; done; }
+  lane safety_tests qtm_unit_tests & lane_a=$!
+  lane unit_tests service_unit_tests & lane_b=$!
+  rc_a=0; rc_b=0
+  wait $lane_a || rc_a=$?
+  wait $lane_b || rc_b=$?
   for t in unit_tests service_unit_tests qtm_unit_tests safety_tests; do
-    build-asan/bin/$t --gtest_brief=1 >build-asan/$t.log 2>&1 \
-      || { tail -80 build-asan/$t.log; echo "asan: $t failed (build-asan/$t.log)"; exit 1; }
-    echo "asan: $(grep -E '^\[  PASSED  \]' build-asan/$t.log) ($t)"
+    if grep -qE '^\[  PASSED  \]' build-asan/$t.log 2>/dev/null && ! grep -qE '^\[  FAILED  \]' build-asan/$t.log; then
+      echo "asan: $(grep -E '^\[  PASSED  \]' build-asan/$t.log) ($t)"
+    else
+      tail -80 build-asan/$t.log 2>/dev/null; echo "asan: $t failed or did not run (build-asan/$t.log)"; exit 1
+    fi
   done
+  [[ $rc_a == 0 && $rc_b == 0 ]] || { echo "asan: a lane failed (lanes: $rc_a, $rc_b)"; exit 1; }
   rm -rf build-asan/request_corpus && cp -r tests/fuzz/request_corpus build-asan/request_corpus
   # Leaks are off for the fuzzer: the rig and its server live for the whole process by design.
   ASAN_OPTIONS=detect_leaks=0 build-asan/bin/service_request_fuzz -max_total_time="${FUZZ_SECONDS:-20}" -timeout=10 \

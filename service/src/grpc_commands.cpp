@@ -110,7 +110,7 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   if (req->controller() == pb::CONTROLLER_PAPER) s.controller = experiments::ControllerKind::kPaper;
   if (req->controller() == pb::CONTROLLER_FF_PI) s.controller = experiments::ControllerKind::kFfPi;
   auto gain = [&](const std::string& field, double v, double hi) {
-    require(std::isfinite(v) && v >= 0.0 && v <= hi, field, v, "must be in [0, " + std::to_string(hi) + "]");
+    require(std::isfinite(v) && v >= 0.0 && v <= hi, field, v, "must be in [0, " + format_number(hi) + "]");
   };
   try {
     // Gains are proto3 `optional`: a field the request does not set stays as it is.

@@ -4,6 +4,8 @@
 // to exist without an inverse model.
 #include <gtest/gtest.h>
 
+#include <limits>
+
 #include "hasel/common/error.h"
 #include "hasel/experiments/protocol.h"
 
@@ -66,3 +68,16 @@ TEST(ControllerFactory, OursNeedsAnInverseModel) {
 }
 
 }  // namespace
+
+TEST(FieldMessage, ShowsANumberSoThatItReadsBackAsTheValueThatFailed) {
+  // Regression (an outside test): 60.0000001 was refused as "lead_in_s = 60: must be in [0, 60] s".
+  EXPECT_EQ(hasel::field_message("lead_in_s", 60.0000001, "must be in [0, 60] s"),
+            "lead_in_s = 60.0000001: must be in [0, 60] s");
+  // Values six digits give back keep their short form; so do integers and non-finite values.
+  EXPECT_EQ(hasel::field_message("kd", 0.05, "r"), "kd = 0.05: r");
+  EXPECT_EQ(hasel::field_message("t", 9.3e9, "r"), "t = 9.3e+09: r");
+  EXPECT_EQ(hasel::field_message("n", 200, "r"), "n = 200: r");
+  EXPECT_EQ(hasel::format_number(-0.01), "-0.01");
+  EXPECT_EQ(hasel::format_number(1.0 / 3.0), "0.3333333333333333");
+  EXPECT_EQ(hasel::format_number(std::numeric_limits<double>::infinity()), "inf");
+}
