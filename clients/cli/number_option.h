@@ -4,7 +4,7 @@
 // and Range let NaN through (every comparison with it is false), and a NaN or huge value then
 // went through an undefined float-to-integer cast or a loop that never ends. Options only sent on
 // to the server (run's shape, calibrate --duration-s, config set's gains) are its to check: it
-// names the field.
+// names the field. A gain must still be a number a double holds as written (kKpRange below).
 #include <CLI/CLI.hpp>
 
 namespace hasel::cli {
@@ -23,6 +23,14 @@ inline constexpr NumberRange kHoldRange{0.0, true, 7 * 24 * 3600.0, "seconds"}; 
 inline constexpr NumberRange kDurationRange{0.0, false, 7 * 24 * 3600.0, "seconds"};  // stream --duration
 // Updates per rig second (0: every tick); the server sends every tick at its loop rate and above.
 inline constexpr NumberRange kRateRange{0.0, true, 10000.0, "Hz"};
+
+// config set's gains: only "a number a double holds as written" here, the range is the server's
+// to check (it names the field). An outside test found `--kd ''` and `--kd 1e-400` sent as 0.
+inline constexpr double kAnyDouble = 1.0e300;
+inline constexpr NumberRange kKpRange{-kAnyDouble, true, kAnyDouble, "kV/mm"};
+inline constexpr NumberRange kKiRange{-kAnyDouble, true, kAnyDouble, "kV/(mm s)"};
+inline constexpr NumberRange kLookaheadRange{-kAnyDouble, true, kAnyDouble, "seconds"};
+inline constexpr NumberRange kKdRange{-kAnyDouble, true, kAnyDouble, "kV s/mm"};
 
 /// "'TEXT' REASON" when TEXT is not a number in r, "" when it is. CLI11 puts "--option: " before
 /// the message and exits 2 (kUsage) on it.

@@ -113,13 +113,14 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
     require(std::isfinite(v) && v >= 0.0 && v <= hi, field, v, "must be in [0, " + format_number(hi) + "]");
   };
   try {
-    // Gains are proto3 `optional`: a field the request does not set stays as it is.
+    // Gains are proto3 `optional`: a field the request does not set stays as it is. "+ 0.0" makes
+    // a -0 sent by a client the 0 it means (an outside test saw "kd -0" echoed back).
     if (req->has_ff_pi_gains()) {
       const auto& g = req->ff_pi_gains();
-      if (g.has_kp_kv_per_mm()) gain("ff_pi_gains.kp_kV_per_mm", s.ff_pi.kp_kV_per_mm = g.kp_kv_per_mm(), 20.0);
-      if (g.has_ki_kv_per_mm_s()) gain("ff_pi_gains.ki_kV_per_mm_s", s.ff_pi.ki_kV_per_mm_s = g.ki_kv_per_mm_s(), 200.0);
-      if (g.has_lookahead_s()) gain("ff_pi_gains.lookahead_s", s.ff_pi.lookahead_s = g.lookahead_s(), 0.5);
-      if (g.has_kd_kv_s_per_mm()) gain("ff_pi_gains.kd_kV_s_per_mm", s.ff_pi.kd_kV_s_per_mm = g.kd_kv_s_per_mm(), 1.0);
+      if (g.has_kp_kv_per_mm()) gain("ff_pi_gains.kp_kV_per_mm", s.ff_pi.kp_kV_per_mm = g.kp_kv_per_mm() + 0.0, 20.0);
+      if (g.has_ki_kv_per_mm_s()) gain("ff_pi_gains.ki_kV_per_mm_s", s.ff_pi.ki_kV_per_mm_s = g.ki_kv_per_mm_s() + 0.0, 200.0);
+      if (g.has_lookahead_s()) gain("ff_pi_gains.lookahead_s", s.ff_pi.lookahead_s = g.lookahead_s() + 0.0, 0.5);
+      if (g.has_kd_kv_s_per_mm()) gain("ff_pi_gains.kd_kV_s_per_mm", s.ff_pi.kd_kV_s_per_mm = g.kd_kv_s_per_mm() + 0.0, 1.0);
     }
     if (req->has_paper_gains()) {
       const auto& g = req->paper_gains();

@@ -270,6 +270,18 @@ def test_timeout_must_be_finite_positive_and_bounded(daemon, ctl):
     assert ctl(daemon, "--timeout", "0.5", "status").returncode == 0
 
 
+def test_config_set_refuses_a_gain_that_is_not_a_number_a_double_holds(daemon, ctl):
+    # Regression (an outside test): `--kd ''` and `--kd 1e-400` were sent as kd 0 and accepted.
+    before = ctl(daemon, "--json", "config", "get")
+    for flag, value, reason in [("--kd", "", "is not a number"), ("--kd", "1e-400", "is not a number"),
+                                ("--kp", "1e400", "is not a number"), ("--ki", "nan", "is not finite"),
+                                ("--lookahead", "soon", "is not a number")]:
+        r = ctl(daemon, "config", "set", flag, value)
+        assert r.returncode == 2, (flag, value, r.returncode, r.stdout, r.stderr)
+        assert f"{flag}: '{value}' {reason}" in r.stderr, (flag, value, r.stderr)
+    assert ctl(daemon, "--json", "config", "get").stdout == before.stdout
+
+
 SEEDED_LOG = [
     # What a reader may meet in an older or hand-edited safety log: keys missing, null where a NaN
     # was written (JSON has none), a wrong type, a line that is not an object, one that is not JSON.
