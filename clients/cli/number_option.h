@@ -24,13 +24,17 @@ inline constexpr NumberRange kDurationRange{0.0, false, 7 * 24 * 3600.0, "second
 // Updates per rig second (0: every tick); the server sends every tick at its loop rate and above.
 inline constexpr NumberRange kRateRange{0.0, true, 10000.0, "Hz"};
 
-// config set's gains: only "a number a double holds as written" here, the range is the server's
+// config set's gains and run's shape: only "a number a double holds as written" here, the range is the server's
 // to check (it names the field). An outside test found `--kd ''` and `--kd 1e-400` sent as 0.
 inline constexpr double kAnyDouble = 1.0e300;
 inline constexpr NumberRange kKpRange{-kAnyDouble, true, kAnyDouble, "kV/mm"};
 inline constexpr NumberRange kKiRange{-kAnyDouble, true, kAnyDouble, "kV/(mm s)"};
 inline constexpr NumberRange kLookaheadRange{-kAnyDouble, true, kAnyDouble, "seconds"};
 inline constexpr NumberRange kKdRange{-kAnyDouble, true, kAnyDouble, "kV s/mm"};
+// run's shape, likewise (an outside test: `--duration-s 1e-400` was sent as 0, `0x10` as 16).
+inline constexpr NumberRange kSecondsAsWritten{-kAnyDouble, true, kAnyDouble, "seconds"};
+inline constexpr NumberRange kMmAsWritten{-kAnyDouble, true, kAnyDouble, "mm"};
+inline constexpr NumberRange kRadAsWritten{-kAnyDouble, true, kAnyDouble, "radians"};
 
 /// "'TEXT' REASON" when TEXT is not a number in r, "" when it is. CLI11 puts "--option: " before
 /// the message and exits 2 (kUsage) on it.

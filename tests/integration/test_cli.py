@@ -282,6 +282,19 @@ def test_config_set_refuses_a_gain_that_is_not_a_number_a_double_holds(daemon, c
     assert ctl(daemon, "--json", "config", "get").stdout == before.stdout
 
 
+def test_run_refuses_a_shape_number_that_is_not_a_number_a_double_holds(daemon, ctl):
+    # Regression (an outside test): `--duration-s 1e-400` was sent as 0 (the server then named 0,
+    # not the value sent) and `--duration-s 0x10` ran a 16 s hold.
+    for args, flag, value in [(["hold", "--duration-s", "0x10"], "--duration-s", "0x10"),
+                              (["hold", "--duration-s", "1e-400"], "--duration-s", "1e-400"),
+                              (["circle", "--period-s", "10", "--radius-mm", ""], "--radius-mm", ""),
+                              (["goto", "--phi-rad", "1,5", "--duration-s", "2"], "--phi-rad", "1,5")]:
+        r = ctl(daemon, "run", *args)
+        assert r.returncode == 2, (args, r.returncode, r.stdout, r.stderr)
+        assert f"{flag}: '{value}' is not a number" in r.stderr, (args, r.stderr)
+    assert ctl(daemon, "runs", "list").stdout.count("\n") <= 1  # nothing ran
+
+
 SEEDED_LOG = [
     # What a reader may meet in an older or hand-edited safety log: keys missing, null where a NaN
     # was written (JSON has none), a wrong type, a line that is not an object, one that is not JSON.
