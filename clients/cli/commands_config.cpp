@@ -23,10 +23,10 @@ ConfigCommands add_config(CLI::App& app, ConfigSetOptions& opt) {
   auto* set = config->add_subcommand("set", "change them (only while not running)");
   set->add_option("--feedback", opt.feedback, "mocap | self-sensing")->check(CLI::IsMember({"mocap", "self-sensing"}));
   set->add_option("--controller", opt.controller, "paper | ff-pi")->check(CLI::IsMember({"paper", "ff-pi"}));
-  set->add_option("--kp", opt.kp, "ff-pi kp, kV/mm")->check(number_in(kKpRange, "KV_PER_MM"));
-  set->add_option("--ki", opt.ki, "ff-pi ki, kV/(mm s)")->check(number_in(kKiRange, "KV_PER_MM_S"));
-  set->add_option("--lookahead", opt.lookahead, "ff-pi lookahead, s")->check(number_in(kLookaheadRange, "SECONDS"));
-  set->add_option("--kd", opt.kd, "ff-pi kd, kV s/mm")->check(number_in(kKdRange, "KV_S_PER_MM"));
+  set->add_option("--kp", opt.kp, "ff-pi kp, kV/mm")->check(number_as_written("kV/mm", "KV_PER_MM"));
+  set->add_option("--ki", opt.ki, "ff-pi ki, kV/(mm s)")->check(number_as_written("kV/(mm s)", "KV_PER_MM_S"));
+  set->add_option("--lookahead", opt.lookahead, "ff-pi lookahead, s")->check(number_as_written("seconds", "SECONDS"));
+  set->add_option("--kd", opt.kd, "ff-pi kd, kV s/mm")->check(number_as_written("kV s/mm", "KV_S_PER_MM"));
   return {get, set};
 }
 

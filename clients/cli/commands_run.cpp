@@ -139,15 +139,15 @@ CLI::App* add_run(CLI::App& app, RunOptions& opt) {
   run->add_option("trajectory", opt.shape, "lemniscate | star | circle | hold | goto | waypoints")
       ->required()
       ->check(CLI::IsMember({"lemniscate", "star", "circle", "hold", "goto", "waypoints"}));
-  run->add_option("--period-s", opt.period_s, "lemniscate, star, circle")->check(number_in(kSecondsAsWritten, "SECONDS"));
-  run->add_option("--half-width-mm", opt.half_width_mm, "lemniscate")->check(number_in(kMmAsWritten, "MM"));
-  run->add_option("--half-height-mm", opt.half_height_mm, "lemniscate")->check(number_in(kMmAsWritten, "MM"));
-  run->add_option("--outer-radius-mm", opt.outer_mm, "star")->check(number_in(kMmAsWritten, "MM"));
-  run->add_option("--inner-radius-mm", opt.inner_mm, "star")->check(number_in(kMmAsWritten, "MM"));
-  run->add_option("--radius-mm", opt.radius_mm, "circle")->check(number_in(kMmAsWritten, "MM"));
-  run->add_option("--phi-rad", opt.phi_rad, "hold, goto")->check(number_in(kRadAsWritten, "RAD"));
-  run->add_option("--theta-rad", opt.theta_rad, "hold, goto")->check(number_in(kRadAsWritten, "RAD"));
-  run->add_option("--duration-s", opt.duration_s, "hold, goto")->check(number_in(kSecondsAsWritten, "SECONDS"));
+  run->add_option("--period-s", opt.period_s, "lemniscate, star, circle")->check(number_as_written("seconds", "SECONDS"));
+  run->add_option("--half-width-mm", opt.half_width_mm, "lemniscate")->check(number_as_written("mm", "MM"));
+  run->add_option("--half-height-mm", opt.half_height_mm, "lemniscate")->check(number_as_written("mm", "MM"));
+  run->add_option("--outer-radius-mm", opt.outer_mm, "star")->check(number_as_written("mm", "MM"));
+  run->add_option("--inner-radius-mm", opt.inner_mm, "star")->check(number_as_written("mm", "MM"));
+  run->add_option("--radius-mm", opt.radius_mm, "circle")->check(number_as_written("mm", "MM"));
+  run->add_option("--phi-rad", opt.phi_rad, "hold, goto")->check(number_as_written("radians", "RAD"));
+  run->add_option("--theta-rad", opt.theta_rad, "hold, goto")->check(number_as_written("radians", "RAD"));
+  run->add_option("--duration-s", opt.duration_s, "hold, goto")->check(number_as_written("seconds", "SECONDS"));
   run->add_option("--file", opt.file, "waypoints: CSV with t_s,phi_rad,theta_rad or t_s,x_mm,y_mm,z_mm");
   run->add_option("--repeats", opt.repeats, "run the shape this many times back to back");
   run->add_flag("--wait", opt.wait, "show progress; end with the run's RMSE and recording");

@@ -4,7 +4,7 @@
 // and Range let NaN through (every comparison with it is false), and a NaN or huge value then
 // went through an undefined float-to-integer cast or a loop that never ends. Options only sent on
 // to the server (run's shape, calibrate --duration-s, config set's gains) are its to check: it
-// names the field. A gain must still be a number a double holds as written (kKpRange below).
+// names the field. A gain must still be a number a double holds as written (number_as_written below).
 #include <CLI/CLI.hpp>
 
 namespace hasel::cli {
@@ -24,17 +24,9 @@ inline constexpr NumberRange kDurationRange{0.0, false, 7 * 24 * 3600.0, "second
 // Updates per rig second (0: every tick); the server sends every tick at its loop rate and above.
 inline constexpr NumberRange kRateRange{0.0, true, 10000.0, "Hz"};
 
-// config set's gains and run's shape: only "a number a double holds as written" here, the range is the server's
-// to check (it names the field). An outside test found `--kd ''` and `--kd 1e-400` sent as 0.
-inline constexpr double kAnyDouble = 1.0e300;
-inline constexpr NumberRange kKpRange{-kAnyDouble, true, kAnyDouble, "kV/mm"};
-inline constexpr NumberRange kKiRange{-kAnyDouble, true, kAnyDouble, "kV/(mm s)"};
-inline constexpr NumberRange kLookaheadRange{-kAnyDouble, true, kAnyDouble, "seconds"};
-inline constexpr NumberRange kKdRange{-kAnyDouble, true, kAnyDouble, "kV s/mm"};
-// run's shape, likewise (an outside test: `--duration-s 1e-400` was sent as 0, `0x10` as 16).
-inline constexpr NumberRange kSecondsAsWritten{-kAnyDouble, true, kAnyDouble, "seconds"};
-inline constexpr NumberRange kMmAsWritten{-kAnyDouble, true, kAnyDouble, "mm"};
-inline constexpr NumberRange kRadAsWritten{-kAnyDouble, true, kAnyDouble, "radians"};
+// config set's gains and run's shape: only "a number a double holds as written" here, the range
+// is the server's to check (it names the field). An outside test found `--kd ''`, `--kd 1e-400`
+// and `run hold --duration-s 1e-400` sent as 0, and `--duration-s 0x10` read as 16.
 
 /// "'TEXT' REASON" when TEXT is not a number in r, "" when it is. CLI11 puts "--option: " before
 /// the message and exits 2 (kUsage) on it.
@@ -42,5 +34,8 @@ std::string check_number(const std::string& text, const NumberRange& r);
 
 /// check_number as a CLI11 validator; type_name is what --help shows (SECONDS, HZ).
 CLI::Validator number_in(const NumberRange& r, const char* type_name);
+
+/// A finite number a double holds as written, in `unit`, any value: the server checks the range.
+CLI::Validator number_as_written(const char* unit, const char* type_name);
 
 }  // namespace hasel::cli

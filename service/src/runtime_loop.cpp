@@ -117,14 +117,14 @@ void Runtime::execute(Command& c) {
         cal_rest_from_s_ = c.rest_from_s;
         cal_resting_ = false;
       }
-      // The run starts from the pose Armed holds: the controller takes the held voltages over
-      // (a reset here dropped the integrators, and a run from 33 deg sagged 7 mm; issue 13).
-      loop_->take_over_on_next_tick();
       r = supervisor_->start_running();
       if (!r.ok && c.controller) {  // the run's controller goes back with it
         std::swap(controller_, c.controller);
         loop_->set_controller(controller_.get());
       }
+      // The run starts from the pose Armed holds: the controller takes the held voltages over
+      // (a reset here dropped the integrators, and a run from 33 deg sagged 7 mm; issue 13).
+      if (r.ok) loop_->take_over_on_next_tick();
       if (r.ok) {
         c.run_number = active_run_ = ++run_seq_;
         run_cancelled_ = false;
