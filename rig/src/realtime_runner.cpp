@@ -57,7 +57,10 @@ bool kernel_is_preempt_rt() {
 
 std::string RealtimeStatus::summary() const {
   return std::string("kernel ") + (preempt_rt ? "PREEMPT_RT" : "not PREEMPT_RT (use the standard timing profile)") +
-         ", SCHED_FIFO " + (fifo_granted ? "granted" : "refused") + ", mlockall " + (mlock_granted ? "granted" : "refused") +
+         ", SCHED_FIFO " +
+         (fifo_skipped_for_time_scale ? "not asked for (faster than real time, the loop never idles)"
+                                      : fifo_granted ? "granted" : "refused") +
+         ", mlockall " + (mlock_granted ? "granted" : "refused") +
          ", loop CPUs " + affinity + (pinned ? " (pinned)" : "");
 }
 
@@ -125,7 +128,13 @@ void RealtimeRunner::run() {
     status_.mlock_granted = rc == 0;
     if (rc != 0) warnings_.push_back(std::string("mlockall failed (") + std::strerror(rc) + "): pages may fault in the loop");
   }
-  if (cfg_.request_fifo) {
+  // A faster-than-real-time loop (a simulated rig under --time-scale) computes tick after tick
+  // with no idle time between them. At SCHED_FIFO it would hold its core against everything else
+  // at normal priority, the threads serving its own clients included: two such daemons on a
+  // 2-core host left a client's heartbeat unanswered past the 0.5 s dead-man. Its time is
+  // virtual, so a real-time priority buys it nothing; it runs at normal priority.
+  status_.fifo_skipped_for_time_scale = cfg_.request_fifo && cfg_.time_scale != 1.0;
+  if (cfg_.request_fifo && !status_.fifo_skipped_for_time_scale) {
     int rc = 0;
     if (cfg_.set_fifo_call) {
       rc = cfg_.set_fifo_call(cfg_.fifo_priority);

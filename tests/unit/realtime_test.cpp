@@ -162,6 +162,28 @@ TEST(RealtimeRunner, NoWarningWhenThePrivilegesAreGranted) {
   r.stop();
 }
 
+// Before the fix, a loop under --time-scale 200 took SCHED_FIFO 80 as root and ran flat out at
+// 96 % of a core; two such daemons in CI starved a client's heartbeat past the dead-man.
+TEST(RealtimeRunner, AFasterThanRealTimeLoopNeverAsksForSchedFifo) {
+  auto c = config(1ms);
+  c.time_scale = 200.0;
+  c.request_fifo = true;
+  c.lock_memory_call = [] { return 0; };
+  int asked = 0;
+  c.set_fifo_call = [&](int) {
+    ++asked;
+    return 0;
+  };
+  std::atomic<int> n{0};
+  rig::RealtimeRunner r([&](bool) { ++n; }, c);
+  EXPECT_TRUE(r.start().empty()) << "not asking is not a refusal: nothing to warn about";
+  r.stop();
+  EXPECT_EQ(asked, 0) << "a loop that never idles would hold its core against the host's other threads";
+  EXPECT_FALSE(r.status().fifo_granted);
+  EXPECT_TRUE(r.status().fifo_skipped_for_time_scale);
+  EXPECT_NE(r.status().summary().find("SCHED_FIFO not asked for"), std::string::npos) << r.status().summary();
+}
+
 struct Payload {
   std::uint64_t seq;
   std::array<double, 40> values;

@@ -36,7 +36,7 @@ class LatencyHistogram {
 struct RealtimeConfig {
   std::chrono::nanoseconds period{std::chrono::milliseconds(5)};  ///< [P] 200 Hz; up to 1 kHz
   double time_scale = 1.0;   ///< > 1 runs a simulated rig faster than real time: the wall period is period / scale
-  bool request_fifo = true;  ///< ask for SCHED_FIFO
+  bool request_fifo = true;  ///< ask for SCHED_FIFO (at time_scale 1 only: see run())
   int fifo_priority = 80;
   bool lock_memory = true;   ///< ask for mlockall(MCL_CURRENT | MCL_FUTURE)
   /// The privilege calls, injectable so a test can refuse them even when it runs as root. Each
@@ -55,6 +55,7 @@ struct RealtimeConfig {
 struct RealtimeStatus {
   bool preempt_rt = false;     ///< the kernel is PREEMPT_RT (/sys/kernel/realtime, or uname -v)
   bool fifo_granted = false;   ///< SCHED_FIFO took
+  bool fifo_skipped_for_time_scale = false;  ///< time_scale > 1: never asked (the loop never idles)
   bool mlock_granted = false;  ///< mlockall took
   bool pinned = false;         ///< the requested core took
   std::string affinity;        ///< the loop thread's CPUs, e.g. "0-1" or "1"
