@@ -46,8 +46,24 @@ constexpr const char* kNoRigEstimator =
     "refused: self-sensing needs an estimator fitted on this rig; run Calibrate (it closes the loop on mocap) first";
 }  // namespace
 
+// What the amplifiers hold passes to the controller in charge from the next tick (a run's start,
+// a new controller while Armed). Held by an engaged controller, they are a pose held: the
+// controller takes them over, bumpless. Held by one still engaging after arming from 0 V, they
+// are that start-up's first volts: the controller in charge (the same one, or a new one from its
+// reset) engages from where it is, the feedforward's co-contraction at once. Regression (issue
+// 13): arm() then run() at once on self-sensing took over ~0 V as the pose held; the integrators
+// cancelled the feedforward, the GoTo's error wound up on slack tendons, and runs ended 10.9 mm
+// RMSE or latched `oscillation`.
+void Runtime::hand_over(bool held_by_engaged_controller) noexcept {
+  if (held_by_engaged_controller)
+    loop_->take_over_on_next_tick();
+  else
+    loop_->cancel_take_over();
+}
+
 void Runtime::execute(Command& c) {
   auto r = safety::CommandResult::accepted();
+  bool held_by_engaged = true;
   using S = safety::SupervisorState;
   const S st = supervisor_->state();
   switch (c.kind) {
@@ -103,6 +119,7 @@ void Runtime::execute(Command& c) {
             "refused: Configure changed the controller while this run was validated; run it again");
         break;
       }
+      held_by_engaged = controller_->engaged();
       std::swap(trajectory_, c.trajectory);
       loop_->set_trajectory(trajectory_.get());
       if (c.controller) {  // the paper's, on the Table II set for this run's shape (issue 13)
@@ -124,7 +141,8 @@ void Runtime::execute(Command& c) {
       }
       // The run starts from the pose Armed holds: the controller takes the held voltages over
       // (a reset here dropped the integrators, and a run from 33 deg sagged 7 mm; issue 13).
-      if (r.ok) loop_->take_over_on_next_tick();
+      // Not while the Armed controller still engages after arming (hand_over()).
+      if (r.ok) hand_over(held_by_engaged);
       if (r.ok) {
         c.run_number = active_run_ = ++run_seq_;
         run_cancelled_ = false;
@@ -199,10 +217,14 @@ void Runtime::execute(Command& c) {
                                                   : control::workspace_angle_rad(rec_.p_est_mm)) *
                                 180.0 / std::numbers::pi;
           if (!(at_deg <= calibrated_region_deg(est))) {
+            // Name what the request changed: the feedback, or (already on self-sensing) the
+            // controller that brings another estimator. Regression (an outside test): a
+            // controller-only Configure was refused naming `feedback`.
             r = safety::CommandResult::refused(
-                "refused: feedback: the arm is %.2f deg from rest, outside the %s calibrated region (%.2f deg: "
+                "refused: %s: the arm is %.2f deg from rest, outside the %s calibrated region (%.2f deg: "
                 "covered_cone_deg %.2f + %.0f); move it inside on mocap feedback first",
-                at_deg, paper_ss ? "paper model's" : "estimator's", calibrated_region_deg(est),
+                loop_->feedback() != rig::Feedback::kSelfSensing ? "feedback" : "controller", at_deg,
+                paper_ss ? "paper model's" : "estimator's", calibrated_region_deg(est),
                 est.metrics().covered_cone_deg, estimation::kCalibratedRegionMargin_deg);
             break;
           }
@@ -216,8 +238,9 @@ void Runtime::execute(Command& c) {
       loop_controller_ = c.settings.controller;
       select_estimator();
       if (c.controller) {  // the new controller takes over what Armed holds, bumpless
+        const bool engaged = controller_->engaged();
         std::swap(controller_, c.controller);
-        loop_->take_over_on_next_tick();
+        hand_over(engaged);
         loop_->set_controller(controller_.get());
       }
       c.settings_version = ++configures_;
@@ -237,8 +260,9 @@ void Runtime::execute(Command& c) {
       supervisor_->set_sensing_expectation(&model_->expectation);
       estimator_fitted_.store(true, std::memory_order_release);  // fitted on this rig, live
       if (c.controller) {  // the new controller takes over what Armed holds, bumpless
+        const bool engaged = controller_->engaged();
         std::swap(controller_, c.controller);
-        loop_->take_over_on_next_tick();
+        hand_over(engaged);
         loop_->set_controller(controller_.get());
       }
       break;

@@ -103,6 +103,22 @@ def test_configure_refuses_self_sensing_with_the_arm_held_outside_the_calibrated
             assert sh.info().feedback == "self-sensing"
 
 
+def test_a_controller_change_that_brings_an_estimator_not_covering_the_arm_is_refused_naming_the_controller(start_daemon):
+    """Regression (an outside test): on self-sensing, held 40 deg from rest, Configure(controller=
+    paper) brings the paper's model, calibrated on the paper's smaller paths. The refusal named
+    `feedback`, a field the request did not set."""
+    d = start_daemon(args=["--feedback", "self-sensing"])
+    with hs.Shoulder(d.target) as sh:
+        with sh.control("workspace") as ctl:
+            ctl.arm()
+            assert ctl.run(hs.GoTo(phi_rad=math.radians(40.0), theta_rad=0.0, duration_s=5.0), wait=True).status == "completed"
+            with pytest.raises(hs.FailedPrecondition) as e:
+                ctl.configure(controller="paper")
+            msg = str(e.value)
+            assert "controller: the arm is 4" in msg and "outside the paper model's calibrated region" in msg, msg
+            assert sh.info().controller == "ff-pi" and sh.state().state == "armed", (sh.info(), sh.state())
+
+
 def _hold_error_mm(sh, run_id, tmp_path, first_s):
     """The largest distance between the reference and the mocap tip over a run's first `first_s`."""
     import csv
@@ -138,3 +154,24 @@ def test_a_run_and_a_new_controller_take_over_a_pose_held_away_from_rest_without
                 sag = _hold_error_mm(sh, r.run_id, tmp_path, 1.0)
                 print(f"after Configure(paper): largest error in the first second {sag:.3f} mm")
                 assert sag < 2.0, f"the paper's controller let the held pose go by {sag:.2f} mm"
+
+
+@pytest.mark.parametrize("feedback", ["mocap", "self-sensing"])
+def test_a_run_sent_right_after_arm_engages_from_rest_instead_of_taking_over_its_first_volts(start_daemon, feedback):
+    """Regression (issue 13): arm() and at once run() started the run while ff-pi's feedback still
+    faded in after arming from 0 V. The run took over the amplifiers' first volts as a pose held:
+    the integrators cancelled the feedforward's co-contraction, the error wound up on slack
+    tendons, and a 2 s GoTo to 32 deg on self-sensing latched `oscillation` when the run came
+    within 2 ms of the Arm, and ended 10.8 mm and 7.0 mm RMSE 5 and 10 ms after it (1.1 mm from
+    20 ms on). In real time (time scale 1) the run comes a round trip after the Arm: inside that
+    window unless the host stalls, when the test passes without testing (it cannot fail falsely).
+    The CI's daqmx test met it too: its self-sensing lemniscate right after a live Calibrate
+    tracked 2.49 mm against 0.34."""
+    d = start_daemon(time_scale=1.0, args=["--feedback", feedback])
+    with hs.Shoulder(d.target) as sh:
+        with sh.control("arm-then-run") as ctl:
+            ctl.arm()
+            r = ctl.run(hs.GoTo(phi_rad=math.radians(30.0), theta_rad=0.2, duration_s=2.0), wait=True)
+            print(f"{feedback}: arm() then run() at once: {r}")
+            assert r.status == "completed", r
+            assert r.rmse_mm < 3.0, f"a GoTo sent right after arm() tracked {r.rmse_mm:.2f} mm RMSE ({r})"

@@ -177,6 +177,26 @@ TEST(FfPiController, AfterAResetTheFeedbackFadesInWhileTheFeedforwardActsAtOnce)
   }
 }
 
+TEST(FfPiController, IsEngagedOnlyOnceItsFeedbackActsInFull) {
+  // What a run's start asks before taking the held voltages over (Runtime::hand_over). Regression
+  // (issue 13): a run sent right after Arm took ff-pi's first volts over as a pose held.
+  const auto model = linear_inverse();
+  FfPiGains g;
+  g.engage_s = 0.5;  // 100 ticks of 5 ms
+  FfPiController c(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005);
+  EXPECT_FALSE(c.engaged()) << "a new controller starts as from a reset";
+  for (int k = 0; k < 99; ++k) request(c, 1.0);
+  EXPECT_FALSE(c.engaged()) << "99 of the fade-in's 100 ticks";
+  request(c, 1.0);
+  EXPECT_TRUE(c.engaged());
+  c.reset();
+  EXPECT_FALSE(c.engaged());
+  g.engage_s = 0.0;
+  EXPECT_TRUE(FfPiController(model, g, {5.5, 5.5, 5.5, 5.5}, 0.005).engaged());
+  PaperController paper(table_ii_gains(PaperRun::kLemniscateMocap), {2000, 1000, 1000, 1000}, {5.5, 5.5, 5.5, 5.5}, 0.5);
+  EXPECT_TRUE(paper.engaged()) << "no fade-in: what it holds is always its own";
+}
+
 TEST(FfPiController, TakingOverAHeldPoseRequestsTheHeldVoltagesOnItsFirstTick) {
   // Regression (issue 13): a run from a pose held away from rest reset the controller, dropping
   // the integrators that held it; the arm sagged 7 mm (13 mm with the fade-in).

@@ -38,6 +38,10 @@ class Controller {
     (void)held_kV;
     reset();
   }
+  /// True once the voltages it commands are a pose held (its feedback acts in full), so that a
+  /// take-over can carry them on. False while it engages after a reset from 0 V (ff-pi's fade-in):
+  /// those voltages are its own start-up, and a take-over of them held the arm near 0 V.
+  virtual bool engaged() const { return true; }
 };
 
 /// Requests 0 V on every channel: the arm hangs at rest on slack tendons. The live calibration's
@@ -100,6 +104,7 @@ class FfPiController final : public Controller {
   void take_over(const ControlInput& in, const PerChannel& held_kV) override;
   std::string_view name() const override { return "ff-pi"; }
   double lookahead_s() const override { return g_.lookahead_s; }
+  bool engaged() const override { return feedback_weight() >= 1.0; }
 
  private:
   ActuatorInverseModel model_;

@@ -381,6 +381,8 @@ class Runtime {
   }
   /// The loop's: points the loop at the estimator and front end the settings in effect use.
   void select_estimator() noexcept;
+  /// Loop thread: the held voltages pass to the controller in charge (runtime_loop.cpp).
+  void hand_over(bool held_by_engaged_controller) noexcept;
   /// An estimator's covered cone plus kCalibratedRegionMargin_deg: where it may close the loop.
   static double calibrated_region_deg(const estimation::PolynomialModel& m) noexcept {
     return m.metrics().covered_cone_deg + estimation::kCalibratedRegionMargin_deg;
