@@ -20,6 +20,7 @@ hasel_test(unit_tests unit
   unit/sim_rig_test.cpp
   unit/rig_config_test.cpp
   unit/realtime_test.cpp
+  unit/rest_monitor_test.cpp
   unit/wake_signal_test.cpp
   unit/controller_factory_test.cpp
   unit/rig_assembly_test.cpp

@@ -12,7 +12,34 @@ grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const
   c->kind = CommandKind::kArm;
   // Armed holds the rest pose, where the arm hangs at 0 V: arming never moves the arm.
   c->trajectory = control::make_hold(rt_.l_m_mm(), 0.0, 0.0, 3599.0);
-  return command(ctx, req->lease_id(), std::move(c), resp);
+  if (rt_.arm_at_rest()) return command(ctx, req->lease_id(), std::move(c), resp);
+  // The arm still moves (it swings back to rest for ~1 s after a ramp-down): the Arm waits for it
+  // to hang still, up to kArmWaitForRest_s of rig time, off gRPC's threads; the loop then judges
+  // it (and refuses it, saying why, if the arm still moves). Regression (an outside test): an Arm
+  // right after a Disarm was accepted while the arm swung, and a run sent at once started 12-17 mm
+  // off its reference.
+  grpc::Status denied;
+  if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
+  auto* r = ctx->DefaultReactor();
+  auto* held = c.release();
+  const bool posted = settle_.post([this, r, held, req, resp, ctx](bool cancelled) {
+    std::unique_ptr<Command> cmd(held);
+    if (cancelled) return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
+    StateSample at;
+    const double from_s = rt_.latest(at) ? at.t_s : 0.0;
+    const auto wall_until = std::chrono::steady_clock::now() + std::chrono::seconds(10);  // a stalled loop
+    while (!rt_.arm_at_rest() && !ctx->IsCancelled() && !settle_.cancel_flag().load() &&
+           std::chrono::steady_clock::now() < wall_until && (!rt_.latest(at) || at.t_s - from_s < kArmWaitForRest_s))
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    grpc::Status lost;  // the lease may have ended while it waited
+    if (!may_command(ctx, req->lease_id(), Role::kOperator, lost)) return r->Finish(lost);
+    submit(r, std::move(cmd), resp);
+  });
+  if (!posted) {
+    delete held;
+    r->Finish(grpc::Status(grpc::StatusCode::RESOURCE_EXHAUSTED, "another Arm is waiting for the arm to hang still; retry"));
+  }
+  return r;
 }
 
 grpc::ServerUnaryReactor* ShoulderService::Disarm(CallbackServerContext* ctx, const pb::DisarmRequest* req,

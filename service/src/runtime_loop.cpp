@@ -72,6 +72,23 @@ void Runtime::execute(Command& c) {
         r = safety::CommandResult::refused("%s", kNoRigEstimator);
         break;
       }
+      if (st == S::kDisarmed) {  // arming never moves the arm: it must hang still first
+        const double t = std::chrono::duration<double>(rig_time()).count();
+        if (!rest_.at_rest(t)) {
+          if (rest_.seen(t))
+            r = safety::CommandResult::refused(
+                "refused: arming needs the arm hanging still: by mocap it has been still for %.2f s of the %.2f s "
+                "needed (its last step %.1f mm, beyond the %.1f mm still band); it swings back to rest after a "
+                "ramp-down and settles on its own at 0 V",
+                rest_.still_for_s(t), rest_.needed_s(t), rest_.last_move_mm(), rest_.config().band_mm);
+          else
+            r = safety::CommandResult::refused(
+                "refused: arming needs the arm hanging still: without mocap nothing sees it, so the outputs must "
+                "have held 0 V for %.1f s; they have for %.2f s",
+                rest_.needed_s(t), rest_.still_for_s(t));
+          break;
+        }
+      }
       r = supervisor_->arm(loop_->feedback() == rig::Feedback::kSelfSensing, true);
       if (r.ok && c.trajectory) {
         // Arming never moves the arm. Disarmed has held 0 V, so the arm hangs at rest: Armed holds
@@ -391,6 +408,13 @@ void Runtime::tick(std::uint32_t missed_periods) {
       finish(c, supervisor_->reset(c.reason));  // on blocks the restarted devices delivered
   }
   loop_->tick(rec_);
+  {
+    bool zero = true;
+    for (const double kV : rec_.commanded_kV) zero = zero && std::abs(kV) <= 1e-6;
+    const double t = std::chrono::duration<double>(rig_time()).count();
+    rest_.update(t, zero, rec_.mocap_valid, rec_.p_mocap_mm);
+    arm_at_rest_.store(rest_.at_rest(t), std::memory_order_release);
+  }
   // A DAQ-paced loop waits in its read. A read that fails at once (an overflowed, removed or
   // invalid task: latched, 0 V, HV off) waits for nothing, and the loop spun at ~50k ticks/s on a
   // core, its history and subscribers flooded with the same failure, until a reset. Such a tick

@@ -175,3 +175,28 @@ def test_a_run_sent_right_after_arm_engages_from_rest_instead_of_taking_over_its
             print(f"{feedback}: arm() then run() at once: {r}")
             assert r.status == "completed", r
             assert r.rmse_mm < 3.0, f"a GoTo sent right after arm() tracked {r.rmse_mm:.2f} mm RMSE ({r})"
+
+
+def test_an_arm_right_after_a_disarm_waits_for_the_arm_to_hang_still(start_daemon, tmp_path):
+    """Regression (an outside test): an Arm sent as the ramp-down from 32 deg ended was accepted
+    while the arm swung back to rest (> 1 mm from it for ~0.9 s of rig time, at up to 290 mm/s),
+    and a run sent at once started 12-17 mm off its reference. The Arm now waits, bounded, until
+    mocap shows the arm still (rig/rest_monitor.h)."""
+    d = start_daemon(args=["--feedback", "mocap"])
+    with hs.Shoulder(d.target) as sh:
+        with sh.control("arm-after-disarm") as ctl:
+            ctl.arm()
+            assert ctl.run(hs.GoTo(phi_rad=math.radians(30.0), theta_rad=0.2, duration_s=3.0), wait=True).status == "completed"
+            ctl.disarm()
+            ended = sh.wait_state(["disarmed"])
+            off_then = math.dist(ended.mocap_mm, (0.0, 0.0, -100.0))
+            ctl.arm()
+            armed = sh.state()
+            print(f"disarmed with the tip {off_then:.1f} mm from rest; Armed {armed.t_s - ended.t_s:.2f} s of rig time later")
+            assert off_then > 2.0, f"the test needs the arm still swinging when Disarmed is reached ({off_then:.2f} mm)"
+            assert armed.t_s - ended.t_s > 0.3, "the Arm did not wait for the arm to hang still"
+            r = ctl.run(hs.Circle(period_s=10.0, radius_mm=20.0), wait=True)
+            assert r.status == "completed", r
+            start_err = _hold_error_mm(sh, r.run_id, tmp_path, 0.5)
+            print(f"a run sent at once: largest error in its first 0.5 s {start_err:.2f} mm")
+            assert start_err < 2.0, f"the run started {start_err:.2f} mm off its reference (12-17 mm before the fix)"

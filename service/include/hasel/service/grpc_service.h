@@ -131,8 +131,12 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   void stop_work() {
     work_.stop();
     files_.stop();
+    settle_.stop();
   }
   static constexpr std::size_t kMaxPendingValidations = 4;
+  /// How long an Arm waits for the arm to hang still (rig time): three times the ~0.9 s it swings
+  /// back after a ramp-down from the cone's edge, within the clients' 10 s deadline at time scale 1.
+  static constexpr double kArmWaitForRest_s = 3.0;
 
  private:
   void fanout();
@@ -172,6 +176,10 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   /// never hold the callback threads that heartbeats, leases and e-stops need.
   static constexpr std::size_t kMaxPendingFileReads = 8;
   WorkQueue files_{kMaxPendingFileReads};
+  /// Arms waiting for the arm to hang still (Arm): a worker of their own, so a wait never holds a
+  /// run's validation or a fit. Only the lease holder arms, so two is plenty.
+  static constexpr std::size_t kMaxPendingArms = 2;
+  WorkQueue settle_{kMaxPendingArms};
   FaultLogTail fault_log_tail_{rt_.fault_log_path()};  // files_ only
   grpc::Status busy_files() const;
 };

@@ -30,6 +30,7 @@
 #include "hasel/experiments/protocol.h"
 #include "hasel/rig/realtime_runner.h"
 #include "hasel/rig/rig_assembly.h"
+#include "hasel/rig/rest_monitor.h"
 #include "hasel/common/seqlock.h"
 #include "hasel/common/wake_signal.h"
 #include "hasel/safety/fault_log.h"
@@ -293,6 +294,9 @@ class Runtime {
   TimingTally timing_tally() const {
     return {late_held_.load(std::memory_order_relaxed), wd_trips_at_rest_.load(std::memory_order_relaxed)};
   }
+  /// Any thread: as of the last tick, the arm hangs still and an Arm would not be refused for
+  /// moving (rig/rest_monitor.h). The Arm handler waits on it, bounded.
+  bool arm_at_rest() const { return arm_at_rest_.load(std::memory_order_acquire); }
   void reset_loop_statistics() { runner_->reset_statistics(); }
   Recorder& recorder() { return *recorder_; }
   const std::string& fault_log_path() const { return log_->path(); }
@@ -363,6 +367,8 @@ class Runtime {
   std::unique_ptr<drivers::qtm::QtmClient> qtm_;
   bool qtm_was_connected_ = false;  // the log thread's, for the connect/lost events
   std::atomic<std::uint64_t> late_held_{0}, wd_trips_at_rest_{0};  // the supervisor's, published per tick
+  rig::RestMonitor rest_;                     // the loop's: is the arm still (Arm)?
+  std::atomic<bool> arm_at_rest_{false};      // rest_, published per tick
   std::unique_ptr<rig::RigAssembly> assembly_;  // the watchdog, the supervisor and the loop, wired
   safety::Watchdog* watchdog_ = nullptr;
   safety::Supervisor* supervisor_ = nullptr;
