@@ -44,10 +44,10 @@ safety:
     arming_ticks: 10                # consecutive clean self-test ticks before Armed
 controller:
   ff_pi:                        # ours: inverse-model feedforward + PI in tendon space
-    kp_kV_per_mm: 1.0
-    ki_kV_per_mm_s: 7.0         # the largest that holds every plausible range on 60 rigs (docs/EXPERIMENTS.md, "Sweeps")
+    kp_kV_per_mm: 1.0           # [0, 2]: larger gains never held a run on the 20 plausible rigs (docs/EXPERIMENTS.md, "Gain limits")
+    ki_kV_per_mm_s: 7.0         # [0, 20]; 7 is the largest that holds every plausible range on 60 rigs (docs/EXPERIMENTS.md, "Sweeps")
     lookahead_s: 0.04
-    kd_kV_s_per_mm: 0.02        # derivative on the error's rate, [0, 1]: holds all 20 seeds and the plausible ranges (docs/EXPERIMENTS.md, "Sweeps")
+    kd_kV_s_per_mm: 0.02        # derivative on the error's rate, [0, 0.15]: holds all 20 seeds and the plausible ranges (docs/EXPERIMENTS.md, "Sweeps")
     derivative_tau_s: 0.02      # the rate's low-pass, [0, 1] s
     engage_s: 0.5               # after arming or a new controller the feedback fades in over this, [0, 5] s: slack tendons fool self-sensing
   paper:

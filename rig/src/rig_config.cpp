@@ -187,10 +187,10 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     only_keys(k, "controller", {"ff_pi", "paper"});
     if (const auto f = k["ff_pi"]) {
       only_keys(f, "controller.ff_pi", {"kp_kV_per_mm", "ki_kV_per_mm_s", "lookahead_s", "kd_kV_s_per_mm", "derivative_tau_s", "engage_s"});
-      c.ff_pi.kp_kV_per_mm = number(f["kp_kV_per_mm"], "controller.ff_pi.kp_kV_per_mm", 0.0, 20.0, c.ff_pi.kp_kV_per_mm);
-      c.ff_pi.ki_kV_per_mm_s = number(f["ki_kV_per_mm_s"], "controller.ff_pi.ki_kV_per_mm_s", 0.0, 200.0, c.ff_pi.ki_kV_per_mm_s);
+      c.ff_pi.kp_kV_per_mm = number(f["kp_kV_per_mm"], "controller.ff_pi.kp_kV_per_mm", 0.0, control::kFfPiMaxKp_kV_per_mm, c.ff_pi.kp_kV_per_mm);
+      c.ff_pi.ki_kV_per_mm_s = number(f["ki_kV_per_mm_s"], "controller.ff_pi.ki_kV_per_mm_s", 0.0, control::kFfPiMaxKi_kV_per_mm_s, c.ff_pi.ki_kV_per_mm_s);
       c.ff_pi.lookahead_s = number(f["lookahead_s"], "controller.ff_pi.lookahead_s", 0.0, 0.5, c.ff_pi.lookahead_s);
-      c.ff_pi.kd_kV_s_per_mm = number(f["kd_kV_s_per_mm"], "controller.ff_pi.kd_kV_s_per_mm", 0.0, 1.0, c.ff_pi.kd_kV_s_per_mm);
+      c.ff_pi.kd_kV_s_per_mm = number(f["kd_kV_s_per_mm"], "controller.ff_pi.kd_kV_s_per_mm", 0.0, control::kFfPiMaxKd_kV_s_per_mm, c.ff_pi.kd_kV_s_per_mm);
       c.ff_pi.derivative_tau_s = number(f["derivative_tau_s"], "controller.ff_pi.derivative_tau_s", 0.0, 1.0, c.ff_pi.derivative_tau_s);
       c.ff_pi.engage_s = number(f["engage_s"], "controller.ff_pi.engage_s", 0.0, 5.0, c.ff_pi.engage_s);
     }

@@ -136,18 +136,19 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   if (req->feedback() == pb::FEEDBACK_SELF_SENSING) s.feedback = rig::Feedback::kSelfSensing;
   if (req->controller() == pb::CONTROLLER_PAPER) s.controller = experiments::ControllerKind::kPaper;
   if (req->controller() == pb::CONTROLLER_FF_PI) s.controller = experiments::ControllerKind::kFfPi;
-  auto gain = [&](const std::string& field, double v, double hi) {
-    require(std::isfinite(v) && v >= 0.0 && v <= hi, field, v, "must be in [0, " + format_number(hi) + "]");
+  auto gain = [&](const std::string& field, double v, double hi, const char* why = "") {
+    require(std::isfinite(v) && v >= 0.0 && v <= hi, field, v, "must be in [0, " + format_number(hi) + "]" + why);
   };
+  constexpr const char* kUnstable = ": beyond it no plausible rig held a run (docs/EXPERIMENTS.md, \"Gain limits\")";
   try {
     // Gains are proto3 `optional`: a field the request does not set stays as it is. "+ 0.0" makes
     // a -0 sent by a client the 0 it means (an outside test saw "kd -0" echoed back).
     if (req->has_ff_pi_gains()) {
       const auto& g = req->ff_pi_gains();
-      if (g.has_kp_kv_per_mm()) gain("ff_pi_gains.kp_kV_per_mm", s.ff_pi.kp_kV_per_mm = g.kp_kv_per_mm() + 0.0, 20.0);
-      if (g.has_ki_kv_per_mm_s()) gain("ff_pi_gains.ki_kV_per_mm_s", s.ff_pi.ki_kV_per_mm_s = g.ki_kv_per_mm_s() + 0.0, 200.0);
+      if (g.has_kp_kv_per_mm()) gain("ff_pi_gains.kp_kV_per_mm", s.ff_pi.kp_kV_per_mm = g.kp_kv_per_mm() + 0.0, control::kFfPiMaxKp_kV_per_mm, kUnstable);
+      if (g.has_ki_kv_per_mm_s()) gain("ff_pi_gains.ki_kV_per_mm_s", s.ff_pi.ki_kV_per_mm_s = g.ki_kv_per_mm_s() + 0.0, control::kFfPiMaxKi_kV_per_mm_s, kUnstable);
       if (g.has_lookahead_s()) gain("ff_pi_gains.lookahead_s", s.ff_pi.lookahead_s = g.lookahead_s() + 0.0, 0.5);
-      if (g.has_kd_kv_s_per_mm()) gain("ff_pi_gains.kd_kV_s_per_mm", s.ff_pi.kd_kV_s_per_mm = g.kd_kv_s_per_mm() + 0.0, 1.0);
+      if (g.has_kd_kv_s_per_mm()) gain("ff_pi_gains.kd_kV_s_per_mm", s.ff_pi.kd_kV_s_per_mm = g.kd_kv_s_per_mm() + 0.0, control::kFfPiMaxKd_kV_s_per_mm, kUnstable);
     }
     if (req->has_paper_gains()) {
       const auto& g = req->paper_gains();

@@ -29,6 +29,13 @@ def test_configure_with_one_gain_leaves_the_others_as_they_were(daemon, stubs):
         code, details = code_of(lambda: s.Configure(pb.ConfigureRequest(lease_id=h.lease, ff_pi_gains=pb.FfPiGains(kd_kV_s_per_mm=2))))
         assert code == grpc.StatusCode.INVALID_ARGUMENT and "ff_pi_gains.kd_kV_s_per_mm = 2" in details, (code, details)
         assert s.GetInfo(pb.GetInfoRequest()).ff_pi_gains.kd_kV_s_per_mm == 0
+        # Regression (an outside test): kd 0.3-1 was accepted and every run then latched. The
+        # ranges end where the 20 plausible rigs stop holding runs (docs/EXPERIMENTS.md).
+        for field, v, hi in (("kp_kV_per_mm", 4.0, "2"), ("ki_kV_per_mm_s", 28.0, "20"), ("kd_kV_s_per_mm", 0.3, "0.15")):
+            code, details = code_of(lambda: s.Configure(pb.ConfigureRequest(lease_id=h.lease, ff_pi_gains=pb.FfPiGains(**{field: v}))))
+            assert code == grpc.StatusCode.INVALID_ARGUMENT, (field, code, details)
+            assert f"ff_pi_gains.{field} = {v:g}" in details and f"must be in [0, {hi}]" in details and "no plausible rig" in details, details
+        assert s.GetInfo(pb.GetInfoRequest()).ff_pi_gains.kd_kV_s_per_mm == 0
         # Paper gains per channel the same way.
         paper = s.GetInfo(pb.GetInfoRequest()).paper_gains
         r = s.Configure(pb.ConfigureRequest(lease_id=h.lease, paper_gains=pb.PaperGains(

@@ -258,3 +258,17 @@ TEST(RigConfig, TheCalibrationConeIsValidatedAndReachesBothCalibrations) {
   EXPECT_NE(error_of("calibration: {cone_deg: 5}").find("calibration.cone_deg = 5"), std::string::npos);
   EXPECT_NE(error_of("calibration: {cone: 30}").find("calibration.cone"), std::string::npos);
 }
+
+TEST(RigConfig, FfPiGainsThatNoPlausibleRigHoldsAreRefusedNamingTheKey) {
+  // Regression (an outside test): kd 0.3-1 kV s/mm was accepted and every run latched.
+  for (const auto& [key, bad] : {std::pair{"kp_kV_per_mm", "4"}, {"ki_kV_per_mm_s", "28"}, {"kd_kV_s_per_mm", "0.3"}}) {
+    try {
+      parse_rig_config(std::string("controller:\n  ff_pi:\n    ") + key + ": " + bad + "\n");
+      ADD_FAILURE() << key << " " << bad << " was accepted";
+    } catch (const hasel::InvalidArgument& e) {
+      EXPECT_NE(std::string(e.what()).find(std::string("controller.ff_pi.") + key), std::string::npos) << e.what();
+    }
+  }
+  const auto at_limits = parse_rig_config("controller:\n  ff_pi:\n    kp_kV_per_mm: 2\n    ki_kV_per_mm_s: 20\n    kd_kV_s_per_mm: 0.15\n");
+  EXPECT_DOUBLE_EQ(at_limits.ff_pi.kd_kV_s_per_mm, hasel::control::kFfPiMaxKd_kV_s_per_mm);
+}

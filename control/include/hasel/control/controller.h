@@ -94,6 +94,14 @@ struct FfPiGains {
   double engage_s = 0.5;
 };
 
+/// The largest ff-pi gains a rig config or a Configure accepts. At each, swept alone from the
+/// defaults over the 20 plausible rigs of `shoulder-sim sweep --seeds 1-20`, only 1-2 of 80 runs
+/// still held (the rest latched oscillation or saturation); at kp 4, ki 28 or kd 0.2 none did.
+/// Larger gains could never run, only latch (docs/EXPERIMENTS.md, "Gain limits").
+inline constexpr double kFfPiMaxKp_kV_per_mm = 2.0;
+inline constexpr double kFfPiMaxKi_kV_per_mm_s = 20.0;
+inline constexpr double kFfPiMaxKd_kV_s_per_mm = 0.15;
+
 /// Ours: feedforward from the identified inverse actuator model, plus PI in tendon space.
 class FfPiController final : public Controller {
  public:
