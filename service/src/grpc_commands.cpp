@@ -31,6 +31,12 @@ grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const
     while (!rt_.arm_at_rest() && !ctx->IsCancelled() && !settle_.cancel_flag().load() &&
            std::chrono::steady_clock::now() < wall_until && (!rt_.latest(at) || at.t_s - from_s < kArmWaitForRest_s))
       std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    // Nobody is left to arm for: a shutdown (its ramp-down would follow an Arm sent now) or a
+    // client that gave up on its call.
+    if (settle_.cancel_flag().load())
+      return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
+    if (ctx->IsCancelled())
+      return r->Finish(grpc::Status(grpc::StatusCode::CANCELLED, "the client cancelled the Arm while it waited for the arm to hang still"));
     grpc::Status lost;  // the lease may have ended while it waited
     if (!may_command(ctx, req->lease_id(), Role::kOperator, lost)) return r->Finish(lost);
     submit(r, std::move(cmd), resp);

@@ -200,3 +200,28 @@ def test_an_arm_right_after_a_disarm_waits_for_the_arm_to_hang_still(start_daemo
             start_err = _hold_error_mm(sh, r.run_id, tmp_path, 0.5)
             print(f"a run sent at once: largest error in its first 0.5 s {start_err:.2f} mm")
             assert start_err < 2.0, f"the run started {start_err:.2f} mm off its reference (12-17 mm before the fix)"
+
+
+def test_an_arm_given_up_on_while_it_waits_for_the_arm_to_hang_still_never_arms(start_daemon):
+    """An Arm whose client gave up (its deadline) while the swinging arm settled is answered
+    CANCELLED and never reaches the loop: nobody would be there to run or disarm it. Real time,
+    so the wait (~1 s of swing) outlasts the 50 ms deadline."""
+    import time
+    pb = hs._client.pb
+    d = start_daemon(time_scale=1.0, args=["--feedback", "mocap"])
+    with hs.Shoulder(d.target) as sh:
+        with sh.control("gives-up") as ctl:
+            ctl.arm()
+            assert ctl.run(hs.GoTo(phi_rad=math.radians(30.0), theta_rad=0.2, duration_s=2.0), wait=True).status == "completed"
+            ctl.disarm()
+            sh.wait_state(["disarmed"])
+            with pytest.raises(hs.ShoulderError) as e:
+                sh._call("Arm", pb.ArmRequest(lease_id=ctl.lease_id), timeout_s=0.05)
+            assert e.value.code == "DEADLINE_EXCEEDED", e.value
+            t_end = time.monotonic() + 3.0  # three times the swing-out
+            while time.monotonic() < t_end:
+                st = sh.state()
+                assert st.state == "disarmed", f"an Arm its client had given up on armed the rig: {st.state}"
+                time.sleep(0.02)
+            ctl.arm()  # the lease holder can still arm, once the arm hangs still
+            assert sh.wait_state(["armed"]).state == "armed"
