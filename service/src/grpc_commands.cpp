@@ -5,6 +5,11 @@ namespace hasel::service {
 
 // ---- commands -----------------------------------------------------------------------------------
 
+bool ShoulderService::arm_may_go() const {
+  StateSample now;
+  return rt_.arm_at_rest() && !(rt_.latest(now) && now.state == safety::SupervisorState::kStopping);
+}
+
 grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const pb::ArmRequest* req,
                                                pb::CommandResponse* resp) {
   if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
@@ -12,31 +17,38 @@ grpc::ServerUnaryReactor* ShoulderService::Arm(CallbackServerContext* ctx, const
   c->kind = CommandKind::kArm;
   // Armed holds the rest pose, where the arm hangs at 0 V: arming never moves the arm.
   c->trajectory = control::make_hold(rt_.l_m_mm(), 0.0, 0.0, 3599.0);
-  if (rt_.arm_at_rest()) return command(ctx, req->lease_id(), std::move(c), resp);
-  // The arm still moves (it swings back to rest for ~1 s after a ramp-down): the Arm waits for it
-  // to hang still, up to kArmWaitForRest_s of rig time, off gRPC's threads; the loop then judges
-  // it (and refuses it, saying why, if the arm still moves). Regression (an outside test): an Arm
-  // right after a Disarm was accepted while the arm swung, and a run sent at once started 12-17 mm
-  // off its reference.
+  if (arm_may_go()) return command(ctx, req->lease_id(), std::move(c), resp);
+  // A ramp-down is under way, or the arm still moves (it swings back to rest for ~1 s after one):
+  // the Arm waits for both to end, up to kArmWaitForRest_s of rig time, off gRPC's threads; the
+  // loop then judges it (and refuses it, saying why, if the arm still moves). Regressions (outside
+  // tests): an Arm right after a Disarm was accepted while the arm swung, and a run sent at once
+  // started 12-17 mm off its reference; an Arm sent during the ramp-down was refused or, when the
+  // swing made it wait, accepted, by timing.
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
   auto* r = ctx->DefaultReactor();
   auto* held = c.release();
-  const bool posted = settle_.post([this, r, held, req, resp, ctx](bool cancelled) {
+  const std::uint64_t disarms = disarms_.load();
+  const bool posted = settle_.post([this, r, held, req, resp, ctx, disarms](bool cancelled) {
     std::unique_ptr<Command> cmd(held);
     if (cancelled) return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
     StateSample at;
     const double from_s = rt_.latest(at) ? at.t_s : 0.0;
     const auto wall_until = std::chrono::steady_clock::now() + std::chrono::seconds(10);  // a stalled loop
-    while (!rt_.arm_at_rest() && !ctx->IsCancelled() && !settle_.cancel_flag().load() &&
+    while (!arm_may_go() && !ctx->IsCancelled() && !settle_.cancel_flag().load() && disarms_.load() == disarms &&
            std::chrono::steady_clock::now() < wall_until && (!rt_.latest(at) || at.t_s - from_s < kArmWaitForRest_s))
       std::this_thread::sleep_for(std::chrono::milliseconds(1));
-    // Nobody is left to arm for: a shutdown (its ramp-down would follow an Arm sent now) or a
-    // client that gave up on its call.
+    // Nobody is left to arm for: a shutdown (its ramp-down would follow an Arm sent now), a client
+    // that gave up on its call, or a Disarm or e-stop sent since, the operator's later word.
+    // Regression (an outside test): a Disarm sent during the wait was answered, and the rig then
+    // armed, 2.4-2.6 kV on every muscle.
     if (settle_.cancel_flag().load())
       return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
     if (ctx->IsCancelled())
       return r->Finish(grpc::Status(grpc::StatusCode::CANCELLED, "the client cancelled the Arm while it waited for the arm to hang still"));
+    if (disarms_.load() != disarms)
+      return r->Finish(grpc::Status(grpc::StatusCode::ABORTED,
+                                    "a Disarm or an e-stop came while this Arm waited for the arm to hang still; not armed"));
     grpc::Status lost;  // the lease may have ended while it waited
     if (!may_command(ctx, req->lease_id(), Role::kOperator, lost)) return r->Finish(lost);
     submit(r, std::move(cmd), resp);
@@ -53,7 +65,12 @@ grpc::ServerUnaryReactor* ShoulderService::Disarm(CallbackServerContext* ctx, co
   if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   auto c = std::make_unique<Command>();
   c->kind = CommandKind::kDisarm;
-  return command(ctx, req->lease_id(), std::move(c), resp);
+  grpc::Status denied;
+  if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
+  disarms_.fetch_add(1);  // an Arm waiting for the arm to hang still gives up (Arm)
+  auto* r = ctx->DefaultReactor();
+  submit(r, std::move(c), resp);
+  return r;
 }
 
 grpc::ServerUnaryReactor* ShoulderService::Cancel(CallbackServerContext* ctx, const pb::CancelRequest* req,
@@ -264,6 +281,7 @@ grpc::ServerUnaryReactor* ShoulderService::EStop(CallbackServerContext* ctx, con
   StateSample before;
   const bool have = rt_.latest(before);
   rt_.estop();  // never waits; lease or not: the amplifiers are zeroed here
+  disarms_.fetch_add(1);  // an Arm waiting for the arm to hang still gives up (Arm)
   rt_.post_event(EventKind::kEStop, "e-stop by '" + sanitize(id->name, 64) + "'" + (req->reason().empty() ? "" : ": " + sanitize(req->reason(), 1024)));
   resp->set_state(pb::SUPERVISOR_STATE_ESTOPPED);
   resp->set_message("e-stop: the amplifiers' enable line is down; reset with a reason to continue");

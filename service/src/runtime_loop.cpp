@@ -47,15 +47,22 @@ constexpr const char* kNoRigEstimator =
 }  // namespace
 
 // What the amplifiers hold passes to the controller in charge from the next tick (a run's start,
-// a new controller while Armed). Held by an engaged controller, they are a pose held: the
-// controller takes them over, bumpless. Held by one still engaging after arming from 0 V, they
-// are that start-up's first volts: the controller in charge (the same one, or a new one from its
-// reset) engages from where it is, the feedforward's co-contraction at once. Regression (issue
-// 13): arm() then run() at once on self-sensing took over ~0 V as the pose held; the integrators
-// cancelled the feedforward, the GoTo's error wound up on slack tendons, and runs ended 10.9 mm
-// RMSE or latched `oscillation`.
-void Runtime::hand_over(bool held_by_engaged_controller) noexcept {
-  if (held_by_engaged_controller)
+// a new controller while Armed). The controller in charge takes them over, bumpless, when they
+// are a pose held that it can carry on (carries_over); otherwise it engages from its reset, the
+// feedforward's co-contraction at once.
+// - Held by a controller still engaging after arming from 0 V, they are that start-up's first
+//   volts. Regression (issue 13): arm() then run() at once on self-sensing took ~0 V over as the
+//   pose held; the integrators cancelled the feedforward, the GoTo's error wound up on slack
+//   tendons, and runs ended 10.9 mm RMSE or latched `oscillation`.
+// - Held by the paper's PID, they are not co-contracted, and ff-pi taking them over held ~0 V for
+//   good. Regression (an outside test): Armed on paper, Configure(ff-pi), then a self-sensing
+//   lemniscate latched `oscillation` (21.9 mm; 0.3 mm armed on ff-pi).
+bool Runtime::carries_over(const control::Controller& from, const control::Controller& to) noexcept {
+  return from.engaged() && (from.co_contracts() || !to.co_contracts());
+}
+
+void Runtime::hand_over(bool carry) noexcept {
+  if (carry)
     loop_->take_over_on_next_tick();
   else
     loop_->cancel_take_over();
@@ -63,7 +70,7 @@ void Runtime::hand_over(bool held_by_engaged_controller) noexcept {
 
 void Runtime::execute(Command& c) {
   auto r = safety::CommandResult::accepted();
-  bool held_by_engaged = true;
+  bool carry = true;
   using S = safety::SupervisorState;
   const S st = supervisor_->state();
   switch (c.kind) {
@@ -78,7 +85,7 @@ void Runtime::execute(Command& c) {
           if (rest_.seen(t))
             r = safety::CommandResult::refused(
                 "refused: arming needs the arm hanging still: by mocap it has been still for %.2f s of the %.2f s "
-                "needed (its last step %.1f mm, beyond the %.1f mm still band); it swings back to rest after a "
+                "needed (its last step %.2f mm, beyond the %.2f mm still band); it swings back to rest after a "
                 "ramp-down and settles on its own at 0 V",
                 rest_.still_for_s(t), rest_.needed_s(t), rest_.last_move_mm(), rest_.config().band_mm);
           else
@@ -136,7 +143,7 @@ void Runtime::execute(Command& c) {
             "refused: Configure changed the controller while this run was validated; run it again");
         break;
       }
-      held_by_engaged = controller_->engaged();
+      carry = carries_over(*controller_, c.controller ? *c.controller : *controller_);
       std::swap(trajectory_, c.trajectory);
       loop_->set_trajectory(trajectory_.get());
       if (c.controller) {  // the paper's, on the Table II set for this run's shape (issue 13)
@@ -159,7 +166,7 @@ void Runtime::execute(Command& c) {
       // The run starts from the pose Armed holds: the controller takes the held voltages over
       // (a reset here dropped the integrators, and a run from 33 deg sagged 7 mm; issue 13).
       // Not while the Armed controller still engages after arming (hand_over()).
-      if (r.ok) hand_over(held_by_engaged);
+      if (r.ok) hand_over(carry);
       if (r.ok) {
         c.run_number = active_run_ = ++run_seq_;
         run_cancelled_ = false;
@@ -255,9 +262,9 @@ void Runtime::execute(Command& c) {
       loop_controller_ = c.settings.controller;
       select_estimator();
       if (c.controller) {  // the new controller takes over what Armed holds, bumpless
-        const bool engaged = controller_->engaged();
+        const bool carries = carries_over(*controller_, *c.controller);
         std::swap(controller_, c.controller);
-        hand_over(engaged);
+        hand_over(carries);
         loop_->set_controller(controller_.get());
       }
       c.settings_version = ++configures_;
@@ -277,9 +284,9 @@ void Runtime::execute(Command& c) {
       supervisor_->set_sensing_expectation(&model_->expectation);
       estimator_fitted_.store(true, std::memory_order_release);  // fitted on this rig, live
       if (c.controller) {  // the new controller takes over what Armed holds, bumpless
-        const bool engaged = controller_->engaged();
+        const bool carries = carries_over(*controller_, *c.controller);
         std::swap(controller_, c.controller);
-        hand_over(engaged);
+        hand_over(carries);
         loop_->set_controller(controller_.get());
       }
       break;

@@ -42,6 +42,10 @@ class Controller {
   /// take-over can carry them on. False while it engages after a reset from 0 V (ff-pi's fade-in):
   /// those voltages are its own start-up, and a take-over of them held the arm near 0 V.
   virtual bool engaged() const { return true; }
+  /// True when it holds every pose co-contracted (ff-pi's feedforward: ~2.5 kV a muscle at rest).
+  /// Voltages held without it (the paper's PID holds rest near 0 V) are no pose it can take
+  /// over: its integrators would cancel its feedforward for good (Runtime::carries_over).
+  virtual bool co_contracts() const { return false; }
 };
 
 /// Requests 0 V on every channel: the arm hangs at rest on slack tendons. The live calibration's
@@ -113,6 +117,7 @@ class FfPiController final : public Controller {
   std::string_view name() const override { return "ff-pi"; }
   double lookahead_s() const override { return g_.lookahead_s; }
   bool engaged() const override { return feedback_weight() >= 1.0; }
+  bool co_contracts() const override { return true; }
 
  private:
   ActuatorInverseModel model_;

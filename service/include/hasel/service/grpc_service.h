@@ -180,6 +180,9 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   /// run's validation or a fit. Only the lease holder arms, so two is plenty.
   static constexpr std::size_t kMaxPendingArms = 2;
   WorkQueue settle_{kMaxPendingArms};
+  std::atomic<std::uint64_t> disarms_{0};  // Disarms and e-stops so far: a waiting Arm gives up on one
+  /// No ramp-down under way and the arm hanging still: an Arm goes to the loop at once.
+  bool arm_may_go() const;
   FaultLogTail fault_log_tail_{rt_.fault_log_path()};  // files_ only
   grpc::Status busy_files() const;
 };

@@ -387,8 +387,11 @@ class Runtime {
   }
   /// The loop's: points the loop at the estimator and front end the settings in effect use.
   void select_estimator() noexcept;
-  /// Loop thread: the held voltages pass to the controller in charge (runtime_loop.cpp).
-  void hand_over(bool held_by_engaged_controller) noexcept;
+  /// Loop thread: the held voltages pass to the controller in charge (runtime_loop.cpp): taken
+  /// over when `carry`, else it engages from its reset.
+  void hand_over(bool carry) noexcept;
+  /// Whether `to` can take over what `from` holds, bumpless (runtime_loop.cpp).
+  static bool carries_over(const control::Controller& from, const control::Controller& to) noexcept;
   /// An estimator's covered cone plus kCalibratedRegionMargin_deg: where it may close the loop.
   static double calibrated_region_deg(const estimation::PolynomialModel& m) noexcept {
     return m.metrics().covered_cone_deg + estimation::kCalibratedRegionMargin_deg;
