@@ -144,10 +144,16 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   if (auto bad = check_request_strings(*req); !bad.ok()) return done(ctx, bad);
   grpc::Status denied;
   if (!may_command(ctx, req->lease_id(), Role::kOperator, denied)) return done(ctx, denied);
-  if (configures_preparing_.load() > 0)
+  // One Configure at a time, from here until its settings are in effect: each merges onto the
+  // settings it reads here, so one that read them before another took effect would undo it.
+  // Regression (the suite on a busy host): a Configure(kd) that slipped in between a
+  // Configure(paper)'s read and its claim was answered kd 0.05, then undone to 0.02.
+  int idle = 0;
+  if (!configures_preparing_.compare_exchange_strong(idle, 1))
     return done(ctx, grpc::Status(grpc::StatusCode::ABORTED,
-                                  "another Configure is being prepared (the paper's model is being fitted, about 0.6 s); "
-                                  "retry once it is answered"));
+                                  "another Configure is being prepared or taking effect (the paper's model may be being "
+                                  "fitted, about 0.6 s); retry once it is answered"));
+  auto claim = std::make_shared<PreparingConfigure>(configures_preparing_, PreparingConfigure::Adopt{});
   auto s = rt_.settings();
   const auto before = s;
   // Validate everything first; a rejected request changes nothing.
@@ -206,6 +212,7 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   if (rebuild) c->controller = rt_.build_controller(s);
   auto* r = ctx->DefaultReactor();
   c->completion = std::make_unique<Completion>(r, nullptr, resp);
+  static_cast<Completion*>(c->completion.get())->preparing = std::move(claim);  // released once in effect
   const auto submit = [this, r](std::unique_ptr<Command> cmd) {
     Command* raw = cmd.release();
     if (!rt_.submit(raw)) {
@@ -224,10 +231,9 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   // The paper's controller on self-sensing estimates with the paper's model, which the simulated
   // rig fits on first use (its own mocap runs in virtual time, ~0.7 s): on the work queue, never
   // on a gRPC thread an e-stop or a heartbeat needs.
-  // Until this Configure is answered, another is refused: it would merge onto the settings from
-  // before this one and undo it. Regression (an outside test): a Configure sent during the fit
-  // was answered first, and the fitted one then took effect over it.
-  static_cast<Completion*>(c->completion.get())->preparing = std::make_shared<PreparingConfigure>(configures_preparing_);
+  // Until this Configure is answered, another is refused (the claim above): it would merge onto
+  // the settings from before this one and undo it. Regression (an outside test): a Configure sent
+  // during the fit was answered first, and the fitted one then took effect over it.
   auto* held = c.release();
   const bool posted = work_.post([this, r, held, submit](bool cancelled) {
     std::unique_ptr<Command> cmd(held);

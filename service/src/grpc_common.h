@@ -54,6 +54,9 @@ inline void to_proto(const control::PaperGainSet& g, pb::PaperGains* m) {
 /// its command is freed, after its settings took effect: meanwhile Configure refuses others.
 struct PreparingConfigure {
   explicit PreparingConfigure(std::atomic<int>& n) : n_(n) { n_.fetch_add(1); }
+  struct Adopt {};
+  /// Takes over a count the caller already made (a compare-exchange that claimed it).
+  PreparingConfigure(std::atomic<int>& n, Adopt) : n_(n) {}
   ~PreparingConfigure() { n_.fetch_sub(1); }
   PreparingConfigure(const PreparingConfigure&) = delete;
   PreparingConfigure& operator=(const PreparingConfigure&) = delete;
@@ -68,7 +71,7 @@ struct Completion final : CommandCompletion {
   grpc::ServerUnaryReactor* reactor;
   pb::CommandResponse* response;
   pb::ConfigureResponse* configure;
-  std::shared_ptr<PreparingConfigure> preparing;  // a Configure that waited for the paper's model
+  std::shared_ptr<PreparingConfigure> preparing;  // a Configure's claim, until its settings took effect
 };
 
 inline std::string new_lease_id() {

@@ -410,6 +410,9 @@ def test_an_estop_during_a_resets_device_restart_stays_latched(fake_rig, start_d
             pytest.fail(f"the reset's device restart never started (the loop kept publishing states); the reset "
                         f"answered {answer.get('r')}; {what_the_loop_did(s, pb, tmp_path / 'runs')}")
         e = s.EStop(pb.EStopRequest(reason="the door opened during the restart"))
+        # On a very busy host the e-stop can land after the 2 s window (two `yes` loops beside the
+        # suite: none of its writes fell inside it); then there is nothing to count inside it.
+        inside = s.GetInfo(pb.GetInfoRequest()).devices_restarting
         t.join(timeout=30)
         assert not t.is_alive(), "ResetFault did not answer"
         code, details = answer["r"]
@@ -422,8 +425,8 @@ def test_an_estop_during_a_resets_device_restart_stays_latched(fake_rig, start_d
         # (it never waits); nothing else touched the devices meanwhile (an outside test counted
         # the e-stop's writes as the loop's, 4 per e-stop).
         lines = fake_rig.lines()
-        assert lines["calls_during_restart"] == 0 and lines["safe_writes_during_restart"] > 0, \
-            {k: lines[k] for k in ("calls_during_restart", "safe_writes_during_restart")}
+        assert lines["calls_during_restart"] == 0 and (lines["safe_writes_during_restart"] > 0 or not inside), \
+            ({k: lines[k] for k in ("calls_during_restart", "safe_writes_during_restart")}, f"e-stop inside the restart: {inside}")
         fake_rig.switches("")
         s.ResetFault(pb.ResetFaultRequest(lease_id=h.lease, reason="door closed, e-stop checked"))
         st = wait_state(s, pb, {pb.SUPERVISOR_STATE_DISARMED})

@@ -66,6 +66,20 @@ def test_leaving_control_on_an_exception_disarms_and_releases(daemon):
             assert ctl.lease_id
 
 
+def test_leaving_control_waits_out_the_ramp_down_so_the_next_command_finds_the_rig_disarmed(start_daemon):
+    """Regression (an outside test): leaving the block returned while the rig was still Stopping,
+    and a Configure sent straight after was refused "(state stopping)". Real time: the ramp-down
+    of the co-contraction lasts ~0.13 s of wall time."""
+    d = start_daemon(time_scale=1.0, args=["--feedback", "mocap"])
+    with hs.Shoulder(d.target) as sh:
+        with sh.control("first") as ctl:
+            ctl.arm()
+        assert sh.state().state == "disarmed", sh.state()
+        with sh.control("second") as ctl:
+            ctl.configure(controller="paper")  # refused while Stopping
+            assert sh.info().controller == "paper"
+
+
 def test_keyboard_interrupt_while_waiting_cancels_the_run_and_disarms(daemon):
     with hs.Shoulder(daemon.target) as sh:
         with pytest.raises(KeyboardInterrupt):

@@ -368,9 +368,12 @@ class Control:
             st = self.sh.state().state
             if st == "running":
                 self._try("Cancel", pb.CancelRequest(lease_id=self.lease_id))
-            if st in ("arming", "armed", "running"):
-                self._try("Disarm", pb.DisarmRequest(lease_id=self.lease_id))
-        except ShoulderError:
+            if st in ("arming", "armed", "running") and self._try("Disarm", pb.DisarmRequest(lease_id=self.lease_id)):
+                # Until the ramp-down ends, still heartbeating: a script that goes on (a Configure,
+                # another control()) finds the rig Disarmed, not Stopping. Regression (an outside
+                # test): a Configure right after the block was refused "(state stopping)".
+                self.sh.wait_state({"disarmed", "fault", "estopped"}, 5.0)
+        except (ShoulderError, TimeoutError):
             pass
         finally:
             self._stop.set()
