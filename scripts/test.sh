@@ -35,6 +35,7 @@ if [[ "${1:-}" == "--asan" ]]; then
   # would calibrate the simulated rig again, which under ASan takes a minute). Two lanes side by
   # side, one per core (CI's 20-minute budget): safety_tests alone takes as long as the rest.
   lane() { for t in "$@"; do build-asan/bin/$t --gtest_brief=1 >build-asan/$t.log 2>&1 || return 1; done; }
+  rm -f build-asan/{unit_tests,service_unit_tests,qtm_unit_tests,safety_tests}.log  # no earlier run's PASSED line
   lane safety_tests qtm_unit_tests & lane_a=$!
   lane unit_tests service_unit_tests & lane_b=$!
   rc_a=0; rc_b=0

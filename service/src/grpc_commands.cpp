@@ -148,12 +148,11 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   // settings it reads here, so one that read them before another took effect would undo it.
   // Regression (the suite on a busy host): a Configure(kd) that slipped in between a
   // Configure(paper)'s read and its claim was answered kd 0.05, then undone to 0.02.
-  int idle = 0;
-  if (!configures_preparing_.compare_exchange_strong(idle, 1))
+  auto claim = ConfigureClaim::try_take(configure_claimed_);
+  if (!claim)
     return done(ctx, grpc::Status(grpc::StatusCode::ABORTED,
                                   "another Configure is being prepared or taking effect (the paper's model may be being "
                                   "fitted, about 0.6 s); retry once it is answered"));
-  auto claim = std::make_shared<PreparingConfigure>(configures_preparing_, PreparingConfigure::Adopt{});
   auto s = rt_.settings();
   const auto before = s;
   // Validate everything first; a rejected request changes nothing.
@@ -212,7 +211,7 @@ grpc::ServerUnaryReactor* ShoulderService::Configure(CallbackServerContext* ctx,
   if (rebuild) c->controller = rt_.build_controller(s);
   auto* r = ctx->DefaultReactor();
   c->completion = std::make_unique<Completion>(r, nullptr, resp);
-  static_cast<Completion*>(c->completion.get())->preparing = std::move(claim);  // released once in effect
+  static_cast<Completion*>(c->completion.get())->claim = std::move(claim);  // released once in effect
   const auto submit = [this, r](std::unique_ptr<Command> cmd) {
     Command* raw = cmd.release();
     if (!rt_.submit(raw)) {

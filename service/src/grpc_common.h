@@ -49,29 +49,32 @@ inline void to_proto(const control::PaperGainSet& g, pb::PaperGains* m) {
   }
 }
 
-/// What a command's completion needs: the reactor to finish and the response to fill.
-/// Counts a Configure from the moment it goes to the work queue (the paper's model to fit) until
-/// its command is freed, after its settings took effect: meanwhile Configure refuses others.
-struct PreparingConfigure {
-  explicit PreparingConfigure(std::atomic<int>& n) : n_(n) { n_.fetch_add(1); }
-  struct Adopt {};
-  /// Takes over a count the caller already made (a compare-exchange that claimed it).
-  PreparingConfigure(std::atomic<int>& n, Adopt) : n_(n) {}
-  ~PreparingConfigure() { n_.fetch_sub(1); }
-  PreparingConfigure(const PreparingConfigure&) = delete;
-  PreparingConfigure& operator=(const PreparingConfigure&) = delete;
+/// The one Configure slot (Configure): held from the moment a Configure reads the settings until
+/// its command is freed, after its settings took effect; meanwhile Configure refuses others.
+class ConfigureClaim {
+ public:
+  /// The slot, or nullptr when another Configure holds it.
+  static std::unique_ptr<ConfigureClaim> try_take(std::atomic<bool>& held) {
+    bool idle = false;
+    return held.compare_exchange_strong(idle, true) ? std::unique_ptr<ConfigureClaim>(new ConfigureClaim(held)) : nullptr;
+  }
+  ~ConfigureClaim() { held_.store(false); }
+  ConfigureClaim(const ConfigureClaim&) = delete;
+  ConfigureClaim& operator=(const ConfigureClaim&) = delete;
 
  private:
-  std::atomic<int>& n_;
+  explicit ConfigureClaim(std::atomic<bool>& held) : held_(held) {}
+  std::atomic<bool>& held_;
 };
 
+/// What a command's completion needs: the reactor to finish and the response to fill.
 struct Completion final : CommandCompletion {
   Completion(grpc::ServerUnaryReactor* r, pb::CommandResponse* resp, pb::ConfigureResponse* cfg = nullptr)
       : reactor(r), response(resp), configure(cfg) {}
   grpc::ServerUnaryReactor* reactor;
   pb::CommandResponse* response;
   pb::ConfigureResponse* configure;
-  std::shared_ptr<PreparingConfigure> preparing;  // a Configure's claim, until its settings took effect
+  std::unique_ptr<ConfigureClaim> claim;  // a Configure's, until its settings took effect
 };
 
 inline std::string new_lease_id() {

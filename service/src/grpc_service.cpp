@@ -108,11 +108,11 @@ void ShoulderService::fanout() {
       std::unique_ptr<Command> own(c);  // frees whatever the command replaced, here, not in the loop
       // Every command this service submits carries its own Completion (or none).
       auto* cmp = static_cast<Completion*>(c->completion.get());
-      // A Configure that waited for the paper's model stops holding others off now that its
+      // A Configure releases its claim (ConfigureClaim) now that its
       // settings are in effect, before its answer goes out: a client that retries once answered is
       // never refused for it. (Released when the command was freed, after the answer, a quick next
       // Configure was refused ABORTED: a clean-clone run.)
-      if (cmp != nullptr) cmp->preparing.reset();
+      if (cmp != nullptr) cmp->claim.reset();
       std::string run_id, record_error;
       if (c->kind == CommandKind::kRun && c->ok()) {
         // The loop is already pushing this run's ticks (and may have ended it); the recorder holds

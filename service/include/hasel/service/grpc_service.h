@@ -170,7 +170,7 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   static constexpr std::size_t kMaxPerRound = 4096;
   std::vector<StateSample> new_states_;   // fan-out thread only
   std::thread fanout_;
-  std::atomic<int> configures_preparing_{0};  // 1 while a Configure is prepared or taking effect (Configure)
+  std::atomic<bool> configure_claimed_{false};  // a Configure is prepared or taking effect (ConfigureClaim)
   WorkQueue work_{kMaxPendingValidations};  // RunTrajectory's build and validation, off gRPC's threads
   /// GetFaultLog's and ListRuns's file reads: one worker of their own, so observers reading files
   /// never hold the callback threads that heartbeats, leases and e-stops need.
