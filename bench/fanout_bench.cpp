@@ -16,6 +16,8 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <condition_variable>
+#include <mutex>
 #include <thread>
 #include <vector>
 
@@ -43,26 +45,60 @@ struct Client {
   std::thread thread;
   std::atomic<bool> measuring{false};
   std::vector<float> latency_us;
-  std::uint64_t received = 0, gaps = 0, first = 0, last = 0;
+  std::uint64_t received = 0, gaps = 0, first = 0, last = 0, prev = 0;
 
-  void run() {
+  /// One received state: its latency and sequence.
+  void on_state(const pb::RigState& m) {
+    const std::int64_t now = steady_ns();
+    if (!measuring.load(std::memory_order_relaxed)) {
+      prev = m.sequence();
+      return;
+    }
+    if (received == 0) first = m.sequence();
+    if (prev != 0 && m.sequence() != prev + 1) ++gaps;
+    prev = last = m.sequence();
+    ++received;
+    latency_us.push_back(static_cast<float>(static_cast<double>(now - m.published_steady_ns()) * 1e-3));
+  }
+  /// The blocking API: a thread per client, blocked in Read().
+  void run_sync() {
     auto reader = stub->StreamState(&ctx, pb::StreamStateRequest());
     pb::RigState m;
-    std::uint64_t prev = 0;
-    while (reader->Read(&m)) {
-      const std::int64_t now = steady_ns();
-      if (!measuring.load(std::memory_order_relaxed)) {
-        prev = m.sequence();
-        continue;
-      }
-      if (received == 0) first = m.sequence();
-      if (prev != 0 && m.sequence() != prev + 1) ++gaps;
-      prev = last = m.sequence();
-      ++received;
-      latency_us.push_back(static_cast<float>(static_cast<double>(now - m.published_steady_ns()) * 1e-3));
-    }
+    while (reader->Read(&m)) on_state(m);
     reader->Finish();
   }
+};
+
+/// The callback API: no thread of its own; gRPC's threads deliver each state (OnReadDone).
+class CallbackReader final : public grpc::ClientReadReactor<pb::RigState> {
+ public:
+  explicit CallbackReader(Client* c) : c_(c) {
+    c_->stub->async()->StreamState(&c_->ctx, &req_, this);
+    StartRead(&m_);
+    StartCall();
+  }
+  void OnReadDone(bool ok) override {
+    if (!ok) return;
+    c_->on_state(m_);
+    StartRead(&m_);
+  }
+  void OnDone(const grpc::Status&) override {
+    std::lock_guard<std::mutex> lock(mu_);
+    done_ = true;
+    cv_.notify_all();
+  }
+  void wait() {
+    std::unique_lock<std::mutex> lock(mu_);
+    cv_.wait(lock, [this] { return done_; });
+  }
+
+ private:
+  Client* c_;
+  pb::StreamStateRequest req_;
+  pb::RigState m_;
+  std::mutex mu_;
+  std::condition_variable cv_;
+  bool done_ = false;
 };
 
 double quantile(std::vector<float> v, double p) {
@@ -80,10 +116,13 @@ int main(int argc, char** argv) {
   double rate = 200.0, phase_s = 20.0;
   std::string subs_list = "0,1,32,100";
   bool json = false;
+  std::string client_api = "sync";
   app.add_option("--rate-Hz", rate, "loop rate (200..1000)");
   app.add_option("--phase-s", phase_s, "measured seconds per subscriber count");
   app.add_option("--subscribers", subs_list, "comma-separated subscriber counts, in order");
   app.add_flag("--json", json, "one JSON object instead of a table");
+  app.add_option("--client-api", client_api, "the subscribers' gRPC API: sync (a thread each, blocked in Read) or callback")
+      ->check(CLI::IsMember({"sync", "callback"}));
   CLI11_PARSE(app, argc, argv);
 
   auto rc = rig::load_rig_config(HASEL_SOURCE_DIR "/config/sim-rig.yaml");
@@ -148,6 +187,7 @@ int main(int argc, char** argv) {
   nlohmann::ordered_json out;
   out["rate_Hz"] = rate;
   out["phase_s"] = phase_s;
+  out["client_api"] = client_api;
   out["phases"] = nlohmann::ordered_json::array();
   std::stringstream list(subs_list);
   if (!json)
@@ -162,7 +202,11 @@ int main(int argc, char** argv) {
       c->latency_us.reserve(static_cast<std::size_t>(phase_s * rate * 1.2));
       clients.push_back(std::move(c));
     }
-    for (auto& c : clients) c->thread = std::thread([p = c.get()] { p->run(); });
+    std::vector<std::unique_ptr<CallbackReader>> readers;
+    for (auto& c : clients) {
+      if (client_api == "sync") c->thread = std::thread([p = c.get()] { p->run_sync(); });
+      else readers.push_back(std::make_unique<CallbackReader>(c.get()));
+    }
     // The slow subscriber: subscribes, never reads.
     grpc::ClientContext slow_ctx;
     auto slow_stub = pb::Shoulder::NewStub(own_channel(target, 100000 + n));
@@ -183,7 +227,9 @@ int main(int argc, char** argv) {
     const std::size_t served = svc.subscribers();
     for (auto& c : clients) c->ctx.TryCancel();
     if (slow) slow_ctx.TryCancel();
-    for (auto& c : clients) c->thread.join();
+    for (auto& c : clients)
+      if (c->thread.joinable()) c->thread.join();
+    for (auto& r : readers) r->wait();
     std::vector<float> lat;
     double min_frac = n > 0 ? 1.0 : 0.0, sum_frac = 0.0;
     std::uint64_t gaps = 0;

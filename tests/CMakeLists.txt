@@ -71,7 +71,7 @@ endif()
 
 set(HASEL_TEST_LIBS hasel::service)
 hasel_test(service_unit_tests unit unit/auth_test.cpp unit/recorder_test.cpp unit/request_limits_test.cpp
-  unit/fault_log_tail_test.cpp unit/backend_extras_test.cpp unit/state_pick_test.cpp)
+  unit/fault_log_tail_test.cpp unit/backend_extras_test.cpp unit/state_pick_test.cpp unit/encoded_ticks_test.cpp)
 
 set(HASEL_TEST_LIBS hasel::drivers_qtm hasel::drivers_sim)
 hasel_test(qtm_unit_tests unit unit/qtm_protocol_test.cpp unit/qtm_loopback_test.cpp)

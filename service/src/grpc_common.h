@@ -171,17 +171,21 @@ class PolledWriter : public grpc::ServerWriteReactor<Msg>, public Subscriber {
 /// as the previous one is done. A slow client therefore drops its oldest pending samples (the
 /// sequence numbers show the gap) and never holds more than kPending: it cannot delay the loop,
 /// the fan-out thread or another client.
-class StateWriter final : public PolledWriter<pb::RigState> {
+class StateWriter final : public PolledWriter<grpc::ByteBuffer> {
  public:
   static constexpr std::size_t kPending = 32;
   /// `after_sequence`: the newest tick published when the request arrived (StatePick says why).
   StateWriter(ShoulderService* svc, std::uint64_t every_n_ticks, std::optional<std::uint64_t> after_sequence)
       : PolledWriter(svc), pick_(every_n_ticks, after_sequence) {}
   void poll(const FanoutFrame& f) override {
-    if (f.new_states == nullptr || f.new_states->empty()) return;
+    if (f.encoded == nullptr || f.encoded->size() == 0) return;
     std::lock_guard<std::mutex> lock(mu_);
     if (finished_ || finish_after_write_) return;
-    for (const auto& s : *f.new_states) pick_.offer(s);
+    // Only the ticks this client is sent are encoded, and each once for all clients.
+    for (std::size_t i = 0; i < f.encoded->size(); ++i) {
+      const auto seq = f.encoded->tick(i).sequence;
+      if (pick_.wants(seq)) pick_.offer(EncodedTick{seq, f.encoded->bytes(i)});
+    }
     if (!in_flight_) next_locked();
   }
   void OnWriteDone(bool ok) override {
@@ -193,13 +197,18 @@ class StateWriter final : public PolledWriter<pb::RigState> {
   }
 
  private:
+  /// A tick on the wire: a reference to the bytes the fan-out encoded once.
+  struct EncodedTick {
+    std::uint64_t sequence = 0;
+    grpc::ByteBuffer bytes;
+  };
   void next_locked() {
     if (finished_ || !pick_.take(next_)) return;
-    to_proto(next_, msg_);
+    msg_ = std::move(next_.bytes);
     write_locked();
   }
-  StatePick<StateSample, kPending> pick_;
-  StateSample next_{};
+  StatePick<EncodedTick, kPending> pick_;
+  EncodedTick next_{};
 };
 
 /// Events in order; a client that falls more than the history behind sees a sequence gap.

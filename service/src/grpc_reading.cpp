@@ -1,5 +1,6 @@
 // The observer's calls: GetInfo, the streams, the fault log, the runs and their downloads.
 #include "grpc_common.h"
+#include "hasel/service/parse_errors.h"
 
 namespace hasel::service {
 
@@ -138,18 +139,27 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
   return done(ctx, grpc::Status::OK);
 }
 
-grpc::ServerWriteReactor<pb::RigState>* ShoulderService::StreamState(CallbackServerContext* ctx,
-                                                                     const pb::StreamStateRequest* req) {
-  if (auto bad = check_request_strings(*req); !bad.ok()) return new FinishedWriter<pb::RigState>(bad);
+grpc::ServerWriteReactor<grpc::ByteBuffer>* ShoulderService::StreamState(CallbackServerContext* ctx,
+                                                                        const grpc::ByteBuffer* raw) {
+  using Refused = FinishedWriter<grpc::ByteBuffer>;
+  // A raw method (EncodedTicks): the request arrives as bytes and is parsed here.
+  pb::StreamStateRequest parsed;
+  const pb::StreamStateRequest* req = &parsed;
+  {
+    grpc::ByteBuffer copy(*raw);  // Deserialize consumes its buffer
+    if (!grpc::SerializationTraits<pb::StreamStateRequest>::Deserialize(&copy, &parsed).ok())
+      return new Refused(invalid(kUnparseableRequest));  // as gRPC's own parse failures (parse_errors.h)
+  }
+  if (auto bad = check_request_strings(*req); !bad.ok()) return new Refused(bad);
   grpc::Status denied;
-  if (!authorize(ctx, Role::kObserver, denied)) return new FinishedWriter<pb::RigState>(denied);
+  if (!authorize(ctx, Role::kObserver, denied)) return new Refused(denied);
   const double rate = req->rate_hz();
   if (!std::isfinite(rate) || rate < 0.0)
-    return new FinishedWriter<pb::RigState>(invalid(field_message("rate_Hz", rate, "must be finite and >= 0 (0: every tick)")));
+    return new Refused(invalid(field_message("rate_Hz", rate, "must be finite and >= 0 (0: every tick)")));
   // Below this the tick interval would not fit an integer (1e-300 Hz once gave an unspecified
   // llround): a stream that would never send is refused, not left open.
   if (rate > 0.0 && rate < kMinStreamRate_Hz)
-    return new FinishedWriter<pb::RigState>(
+    return new Refused(
         invalid(field_message("rate_Hz", rate, "must be 0 (every tick) or at least 0.001 Hz (one state per 1000 s)")));
   // In rig time: rate_Hz = 50 on the 200 Hz loop is every 4th tick (under --time-scale the wall
   // rate is that times the scale).

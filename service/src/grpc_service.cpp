@@ -97,6 +97,25 @@ void ShoulderService::add_subscriber(Subscriber* s) {
                          "too many subscribers (" + std::to_string(kMaxSubscribers) + ")"));
 }
 
+void EncodedTicks::reset(const std::vector<StateSample>* ticks) {
+  ticks_ = ticks;
+  // assign() keeps the capacity: after the first rounds the fan-out allocates no vectors here.
+  bytes_.resize(ticks->size());
+  encoded_.assign(ticks->size(), false);
+}
+
+const grpc::ByteBuffer& EncodedTicks::bytes(std::size_t i) {
+  if (!encoded_[i]) {
+    to_proto((*ticks_)[i], msg_);
+    bool own = false;
+    bytes_[i].Clear();
+    if (!grpc::SerializationTraits<pb::RigState>::Serialize(msg_, &bytes_[i], &own).ok()) bytes_[i].Clear();
+    encoded_[i] = true;
+    ++encodings_;
+  }
+  return bytes_[i];
+}
+
 void ShoulderService::fanout() {
   FanoutFrame f;
   while (running_.load()) {
@@ -168,6 +187,8 @@ void ShoulderService::fanout() {
     StateSample ns;
     while (new_states_.size() < kMaxPerRound && rt_.pop_state(ns)) new_states_.push_back(ns);
     f.new_states = &new_states_;
+    encoded_.reset(&new_states_);
+    f.encoded = &encoded_;
     // A run ended in these ticks: its file is closed with its status before any client sees the
     // state that follows (a client that saw Armed finds the run completed in ListRuns).
     if (std::any_of(new_states_.begin(), new_states_.end(), [](const StateSample& x) { return x.run_end != 0; }))

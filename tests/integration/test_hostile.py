@@ -89,6 +89,17 @@ def test_an_unparseable_request_is_invalid_argument_with_a_message(daemon, stubs
     for body in (b"\xff\xff\xff", b"\x0a\x02\xff\xfe"):  # not protobuf; lease_id not UTF-8
         code, details = code_of(lambda: arm(body))
         assert code == grpc.StatusCode.INVALID_ARGUMENT and "cannot be parsed" in details, (body, code, details)
+    # The same for StreamState, whose handler parses its own request (it is a raw method: the
+    # fan-out encodes each tick once for every subscriber).
+    stream = ch.unary_stream("/hasel.shoulder.v1.Shoulder/StreamState", request_serializer=None, response_deserializer=None)
+    for body in (b"\xff\xff\xff", b"\x09\x00"):  # not protobuf; rate_hz (a double) cut short
+        code, details = code_of(lambda: list(stream(body, timeout=5)))
+        assert code == grpc.StatusCode.INVALID_ARGUMENT and "cannot be parsed" in details, (body, code, details)
+    # Well-formed bytes stream RigStates, as with the generated stub.
+    it = stream(stubs[0].StreamStateRequest(rate_Hz=50).SerializeToString(), timeout=5)
+    first = stubs[0].RigState.FromString(next(it))
+    assert first.sequence > 0 and first.t_s > 0, first
+    it.cancel()
     # A method the service does not have stays UNIMPLEMENTED.
     nope = ch.unary_unary("/hasel.shoulder.v1.Shoulder/Nope", request_serializer=None, response_deserializer=None)
     assert code_of(lambda: nope(b""))[0] == grpc.StatusCode.UNIMPLEMENTED

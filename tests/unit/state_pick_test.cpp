@@ -50,5 +50,16 @@ TEST(StatePick, ASlowClientKeepsTheNewestAndTheSequenceShowsTheGap) {
   EXPECT_EQ(taken(p), (std::vector<std::uint64_t>{10}));
 }
 
+
+TEST(StatePick, WantsSaysWhetherAnOfferWouldBeKeptWithoutTakingIt) {
+  StatePick<Tick, 4> p(2, 3);
+  EXPECT_FALSE(p.wants(3));  // at the floor
+  EXPECT_TRUE(p.wants(4));
+  EXPECT_EQ(p.size(), 0u);  // asking keeps nothing
+  p.offer({4});
+  EXPECT_FALSE(p.wants(5));  // one in every 2
+  EXPECT_TRUE(p.wants(6));
+}
+
 }  // namespace
 }  // namespace hasel::service

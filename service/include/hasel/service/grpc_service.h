@@ -13,6 +13,7 @@
 #include <vector>
 
 #include <grpcpp/health_check_service_interface.h>
+#include <grpcpp/support/byte_buffer.h>
 
 #include "hasel/service/auth.h"
 #include "hasel/service/runtime.h"
@@ -23,8 +24,31 @@
 namespace hasel::service {
 
 /// What the fan-out thread read this round, shared by every subscriber.
+/// This round's ticks, each converted and serialized at most once for every state subscriber
+/// (issue 14, item 4: with 32 subscribers the fan-out had encoded each tick 32 times). Fan-out
+/// thread only: the subscribers are polled one after the other.
+class EncodedTicks {
+ public:
+  void reset(const std::vector<StateSample>* ticks);
+  std::size_t size() const { return ticks_ == nullptr ? 0 : ticks_->size(); }
+  const StateSample& tick(std::size_t i) const { return (*ticks_)[i]; }
+  /// The wire bytes of tick i (a RigState), encoded on first use this round. Copies of the
+  /// buffer share its slices by reference count.
+  const grpc::ByteBuffer& bytes(std::size_t i);
+  /// How many ticks were encoded since construction (for the tests: one per tick, not per client).
+  std::uint64_t encodings() const { return encodings_; }
+
+ private:
+  const std::vector<StateSample>* ticks_ = nullptr;
+  std::vector<grpc::ByteBuffer> bytes_;
+  std::vector<bool> encoded_;
+  hasel::shoulder::v1::RigState msg_;
+  std::uint64_t encodings_ = 0;
+};
+
 struct FanoutFrame {
   const std::vector<StateSample>* new_states = nullptr;  // every tick since the last round, in order
+  EncodedTicks* encoded = nullptr;                       // the same ticks, on the wire
   bool have_state = false;
   StateSample state;
   std::uint64_t state_version = 0;
@@ -42,7 +66,10 @@ class Subscriber {
   virtual void finish(const grpc::Status& st) = 0;
 };
 
-class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackService {
+// StreamState is a raw method: its writers send ByteBuffers that the fan-out encoded once per
+// tick (EncodedTicks). The wire format is RigState's, unchanged for clients.
+class ShoulderService final
+    : public hasel::shoulder::v1::Shoulder::WithRawCallbackMethod_StreamState<hasel::shoulder::v1::Shoulder::CallbackService> {
  public:
   ShoulderService(Runtime& rt, Authenticator auth);
   ~ShoulderService() override;
@@ -61,8 +88,7 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   using CallbackServerContext = grpc::CallbackServerContext;
   grpc::ServerUnaryReactor* GetInfo(CallbackServerContext*, const hasel::shoulder::v1::GetInfoRequest*,
                                     hasel::shoulder::v1::RigInfo*) override;
-  grpc::ServerWriteReactor<hasel::shoulder::v1::RigState>* StreamState(
-      CallbackServerContext*, const hasel::shoulder::v1::StreamStateRequest*) override;
+  grpc::ServerWriteReactor<grpc::ByteBuffer>* StreamState(CallbackServerContext*, const grpc::ByteBuffer*) override;
   grpc::ServerWriteReactor<hasel::shoulder::v1::Event>* StreamEvents(
       CallbackServerContext*, const hasel::shoulder::v1::StreamEventsRequest*) override;
   grpc::ServerWriteReactor<hasel::shoulder::v1::Waveform>* StreamWaveform(
@@ -169,6 +195,7 @@ class ShoulderService final : public hasel::shoulder::v1::Shoulder::CallbackServ
   std::unique_ptr<WaveformSample> wave_;  // fan-out thread only
   static constexpr std::size_t kMaxPerRound = 4096;
   std::vector<StateSample> new_states_;   // fan-out thread only
+  EncodedTicks encoded_;                  // fan-out thread only
   std::thread fanout_;
   std::atomic<bool> configure_claimed_{false};  // a Configure is prepared or taking effect (ConfigureClaim)
   WorkQueue work_{kMaxPendingValidations};  // RunTrajectory's build and validation, off gRPC's threads

@@ -5,6 +5,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <optional>
+#include <utility>
 
 namespace hasel::service {
 
@@ -23,22 +24,27 @@ class StatePick {
   StatePick(std::uint64_t every_n_ticks, std::optional<std::uint64_t> after_sequence)
       : every_(every_n_ticks == 0 ? 1 : every_n_ticks), after_(after_sequence) {}
 
-  void offer(const Sample& s) {
-    if (after_ && s.sequence <= *after_) return;
-    if (have_last_ && s.sequence < last_sequence_ + every_) return;
+  /// Whether a tick with this sequence would be kept if offered now (so a caller can skip
+  /// preparing one that would not be).
+  bool wants(std::uint64_t sequence) const {
+    if (after_ && sequence <= *after_) return false;
+    return !(have_last_ && sequence < last_sequence_ + every_);
+  }
+  void offer(Sample s) {
+    if (!wants(s.sequence)) return;
     have_last_ = true;
     last_sequence_ = s.sequence;
     if (count_ == N) {  // drop the oldest: the sequence numbers show the gap
       head_ = (head_ + 1) % N;
       --count_;
     }
-    ring_[(head_ + count_) % N] = s;
+    ring_[(head_ + count_) % N] = std::move(s);
     ++count_;
   }
   /// The oldest kept tick, removed; false if none is kept.
   bool take(Sample& out) {
     if (count_ == 0) return false;
-    out = ring_[head_];
+    out = std::move(ring_[head_]);
     head_ = (head_ + 1) % N;
     --count_;
     return true;
