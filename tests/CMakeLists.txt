@@ -11,6 +11,7 @@ set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim nlohmann_js
 hasel_test(unit_tests unit
   unit/kinematics_test.cpp
   unit/trajectory_test.cpp
+  unit/setpoint_follower_test.cpp
   unit/tracking_metrics_test.cpp
   unit/polynomial_model_test.cpp
   unit/front_end_test.cpp

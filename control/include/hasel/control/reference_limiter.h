@@ -33,6 +33,7 @@ class ReferenceLimiter {
   /// True when the last step's output differs from its target (the limits acted).
   bool limiting() const { return limiting_; }
   const Eigen::Vector3d& velocity_mm_per_s() const { return v_; }
+  const Eigen::Vector3d& position_mm() const { return p_; }
   const ReferenceLimits& limits() const { return lim_; }
 
  private:

@@ -30,6 +30,14 @@ class Trajectory {
   /// An upper bound of the tip's speed over the whole trajectory, where the shape gives one in
   /// closed form (check_motion_limits then checks it as well as the samples).
   virtual std::optional<double> speed_bound_mm_per_s() const { return std::nullopt; }
+  /// The loop calls this once per tick, before sample(t_s). A planned trajectory is a function of
+  /// time and ignores it; a live one (LiveTrajectory: teleoperation) steps its filter here.
+  virtual void advance(double /*t_s*/) const {}
+  /// Whether the reference comes from a client live (it is followed, not validated in advance).
+  virtual bool live() const { return false; }
+  /// The loop calls this when the run starts, with its reference's position: a live trajectory
+  /// starts there, at rest. A planned one starts where its validation said.
+  virtual void begin_at(const Eigen::Vector3d& /*p_mm*/) const {}
 };
 
 /// The workspace: a cone of this half-angle around the rest pose (0, 0, -l_m) ([P] +-40 deg of
