@@ -60,7 +60,10 @@ service:
     accel_window_s: 0.1         # a polyline corner (the star) is a velocity step; HASELs lag ~10 ms
     max_points: 100000          # waypoints per request
     sphere_tolerance_mm: 1.0    # task-space waypoints off the sphere of radius l_m by more: rejected
-    max_duration_s: 3600        # a whole request, repeats included
+    max_duration_s: 3600        # a whole request, repeats included; a teleop session too
+  teleop:                       # the live-setpoint stream (docs/SERVICE.md, "Teleoperation")
+    hold_after_s: 0.25          # no setpoint for this long (rig time): the arm stops and holds, [0.02, 10]
+    max_jerk_mm_per_s3: 50000   # the setpoint filter's jerk; speed and acceleration are motion_limits', [100, 1e7]
 calibration:
   cone_deg: 45                  # how far from rest the calibration path goes (boot and Calibrate); a self-sensing run beyond the estimator's covered cone (+1 deg) is refused (docs/EXPERIMENTS.md)
 sim:

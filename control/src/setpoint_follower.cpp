@@ -185,9 +185,10 @@ void LiveTrajectory::advance(double t_s) const {
     mailbox_->used.store(count, std::memory_order_relaxed);
   } else if (!holding_ && t_s - last_new_s_ > hold_after_s_) {
     // The stream stalled: stop as soon as the limits allow and hold there, not at a setpoint that
-    // may be long out of date.
+    // may be long out of date; but never past the last setpoint, when it is nearer than that.
     holding_ = true;
-    target_ = filter_.stopping_point();
+    const Eigen::Vector3d stop = filter_.stopping_point(), p = filter_.position_mm();
+    if ((stop - p).norm() < (target_ - p).norm()) target_ = stop;
   }
   mailbox_->holding.store(holding_, std::memory_order_relaxed);
   filter_.step(target_);

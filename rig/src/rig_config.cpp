@@ -202,7 +202,14 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     }
   }
   if (const auto s = root["service"]) {
-    only_keys(s, "service", {"deadman_s", "motion_limits", "event_history"});
+    only_keys(s, "service", {"deadman_s", "motion_limits", "event_history", "teleop"});
+    if (const auto t = s["teleop"]) {
+      const std::string p = "service.teleop";
+      only_keys(t, p, {"hold_after_s", "max_jerk_mm_per_s3"});
+      c.teleop.hold_after_s = number(t["hold_after_s"], p + ".hold_after_s", 0.02, 10.0, c.teleop.hold_after_s);
+      c.teleop.max_jerk_mm_per_s3 =
+          number(t["max_jerk_mm_per_s3"], p + ".max_jerk_mm_per_s3", 100.0, 1e7, c.teleop.max_jerk_mm_per_s3);
+    }
     c.deadman_s = number(s["deadman_s"], "service.deadman_s", 0.02, 60.0, c.deadman_s);
     if (const auto h = s["event_history"]) {
       const std::string p = "service.event_history";

@@ -90,6 +90,7 @@ bool RigLoop::tick(TickRecord& out) {
   out.reference_limited = false;
   if (trajectory_ != nullptr) {
     // The last line behind validation: the controller's reference never exceeds the motion limits.
+    trajectory_->advance(out.t_s);  // a live trajectory (teleop) reads its setpoints here
     out.p_ref_mm = limiter_.step(trajectory_->sample(out.t_s).p_mm);
     out.reference_limited = limiter_.limiting();
     if (out.reference_limited) ++limited_ticks_;

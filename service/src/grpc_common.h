@@ -9,6 +9,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <numbers>
 #include <random>
@@ -75,6 +76,9 @@ struct Completion final : CommandCompletion {
   pb::CommandResponse* response;
   pb::ConfigureResponse* configure;
   std::unique_ptr<ConfigureClaim> claim;  // a Configure's, until its settings took effect
+  /// Instead of a unary answer (Teleop): called on the fan-out thread once the loop has run the
+  /// command and, for an accepted run, its recording is open (run_id) or failed (record_error).
+  std::function<void(const Command&, const std::string& run_id, const std::string& record_error)> on_answer;
 };
 
 inline std::string new_lease_id() {

@@ -141,6 +141,7 @@ void ShoulderService::fanout() {
         // A run that cannot be recorded does not go on: nothing of it would be kept.
         if (run_id.empty()) rt_.ramp_down("recording failed: " + record_error + "; the run is stopped and the rig ramps down");
       }
+      if (cmp != nullptr && cmp->on_answer) cmp->on_answer(*c, run_id, record_error);
       if (cmp != nullptr && cmp->reactor != nullptr) {
         const std::string msg(c->message_view());
         if (cmp->response != nullptr) {

@@ -153,6 +153,7 @@ int main(int argc, char** argv) {
     cfg.runs_dir = runs_dir;
     cfg.deadman_s = rc.deadman_s;
     cfg.motion_limits = rc.motion_limits;
+    cfg.teleop = rc.teleop;
     cfg.event_history_max_events = rc.event_history_max_events;
     cfg.event_history_max_bytes = rc.event_history_max_bytes;
     cfg.mocap = rc.mocap;

@@ -30,6 +30,7 @@ std::string_view to_string(EventKind k) {
     case EventKind::kMocap: return "mocap";
     case EventKind::kRecording: return "recording";
     case EventKind::kRecovery: return "recovery";
+    case EventKind::kTeleop: return "teleop";
   }
   return "unknown";
 }

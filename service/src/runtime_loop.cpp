@@ -146,6 +146,8 @@ void Runtime::execute(Command& c) {
       carry = carries_over(*controller_, c.controller ? *c.controller : *controller_);
       std::swap(trajectory_, c.trajectory);
       loop_->set_trajectory(trajectory_.get());
+      // A live run (teleop) starts at rest on the reference Armed holds: nothing steps.
+      trajectory_->begin_at(loop_->reference_mm());
       if (c.controller) {  // the paper's, on the Table II set for this run's shape (issue 13)
         std::swap(controller_, c.controller);
         loop_->set_controller(controller_.get());

@@ -174,5 +174,23 @@ TEST(SetpointMailbox, KeepsTheNewestSetpointToFloatPrecision) {
   EXPECT_NEAR(theta, 0.25, 1e-7);
 }
 
+TEST(LiveTrajectory, AStallWhileItStillChasesTheLastSetpointNeverHoldsPastIt) {
+  // A joystick swept to 30 deg in 0.3 s, then silence: the filter is still on its way, at speed;
+  // its stopping point along that speed lies 0.84 deg past the setpoint (measured before the
+  // fix), and the hold is the setpoint.
+  auto box = std::make_shared<SetpointMailbox>();
+  LiveTrajectory t(kLm, kDt, {}, {0.0, 0.0}, 3600.0, 0.2, box);
+  t.begin_at(tip(0, 0));
+  double s = 0.0, furthest = 0.0;
+  for (int k = 0; k < 400; ++k) {
+    if (k < 60) box->put(0.0, 0.5236 * (k + 1) / 60.0, std::chrono::steady_clock::now());
+    t.advance(s);
+    furthest = std::max(furthest, workspace_angle_rad(t.sample(s).p_mm));
+    s += kDt;
+  }
+  EXPECT_TRUE(box->holding.load());
+  EXPECT_LE(furthest, 0.5236 + 1e-6) << "the hold went past the last setpoint";
+}
+
 }  // namespace
 }  // namespace hasel::control

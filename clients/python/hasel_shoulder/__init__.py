@@ -13,6 +13,7 @@ generated stubs on the path: PYTHONPATH=clients/python:build/python (docs/PYTHON
 """
 from ._client import (Aborted, Control, FailedPrecondition, InvalidArgument, PermissionDenied, Shoulder,
                       ShoulderError, TOKEN_ENV, Unauthenticated, Unavailable)
+from ._teleop import Teleop, TeleopFeedback
 from ._types import (CHANNELS, CalibrationProgress, Channel, Circle, Event, GoTo, Hold, Info, Lemniscate, Mocap, Realtime,
                      RunResult, RunSummary, Star, State, Tls, Waypoints)
 
@@ -20,4 +21,4 @@ __version__ = "0.1.0"
 __all__ = ["Shoulder", "Control", "ShoulderError", "Unauthenticated", "PermissionDenied", "FailedPrecondition",
            "InvalidArgument", "Unavailable", "Aborted", "TOKEN_ENV", "CHANNELS", "CalibrationProgress", "Channel",
            "Circle", "Event", "GoTo", "Hold", "Info", "Lemniscate", "Mocap", "Realtime", "RunResult", "RunSummary", "Star", "State", "Tls",
-           "Waypoints"]
+           "Teleop", "TeleopFeedback", "Waypoints"]

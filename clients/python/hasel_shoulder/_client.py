@@ -517,6 +517,15 @@ class Control:
         """Simulated rig only: a fault script (config/faults format; `t SECONDS` counts from now)."""
         return _STATES[self._cmd("InjectFault", pb.InjectFaultRequest(lease_id=self.lease_id, script=script, clear=clear)).state]
 
+    def teleop(self, hold_after_s: float = 0.0, state_rate_hz: float = 0.0):
+        """A live-setpoint session (a context manager; `Teleop`): armed, send `joint()` or `task()`
+        setpoints and read `feedback`. `hold_after_s`: with no setpoint for this long the arm stops
+        and holds (0: the rig config's, 0.25 s); `state_rate_hz`: feedback per second (0: 50)."""
+        from ._teleop import Teleop
+        if self.lost is not None:
+            raise self.lost
+        return Teleop(self, hold_after_s=hold_after_s, state_rate_hz=state_rate_hz)
+
     def set_limits(self, channel: str, limit_kV: float, slew_kV_per_s: float) -> str:
         """Admin: lowers a channel's limit (or restores it up to 5.5 kV), only while disarmed."""
         return _STATES[self._cmd("SetLimits", pb.SetLimitsRequest(lease_id=self.lease_id, channel=channel,

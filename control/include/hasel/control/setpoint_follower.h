@@ -26,6 +26,12 @@ struct SetpointLimits {
   double cone_half_angle_rad = kWorkspaceConeRad;  ///< never beyond (the estimator's region on self-sensing)
 };
 
+/// service.teleop in the rig config (docs/SERVICE.md, "Teleoperation").
+struct TeleopConfig {
+  double hold_after_s = 0.25;             ///< no setpoint for this long (rig time): stop and hold
+  double max_jerk_mm_per_s3 = 50000.0;    ///< full acceleration (1000 mm/s^2) in 20 ms; HASELs lag ~10 ms
+};
+
 class SetpointFilter {
  public:
   /// Throws InvalidArgument naming the field for a non-positive limit, tick or radius.

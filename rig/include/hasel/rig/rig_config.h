@@ -10,6 +10,7 @@
 #include "hasel/common/channels.h"
 #include "hasel/control/controller.h"
 #include "hasel/control/kinematics.h"
+#include "hasel/control/setpoint_follower.h"
 #include "hasel/control/trajectory.h"
 #include "hasel/drivers/qtm/qtm_client.h"
 #include "hasel/drivers/daqmx/daqmx_config.h"
@@ -70,6 +71,7 @@ struct RigConfig {
   SimPlantOverrides sim_plant;           ///< sim.plant: the simulated rig's plant, overridden
   double deadman_s = 0.5;                ///< service.deadman_s: lease heartbeat timeout (docs/SAFETY.md)
   control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts
+  control::TeleopConfig teleop;          ///< service.teleop: the live-setpoint stream
   /// service.event_history: the StreamEvents history's bound, whatever clients send.
   std::size_t event_history_max_events = 1000;
   std::size_t event_history_max_bytes = 4 * 1024 * 1024;

@@ -79,6 +79,8 @@ class RigLoop {
   void set_trajectory(const control::Trajectory* t) { trajectory_ = t; traj_tick_ = 0; }
   /// The reference starts again at rest at p (where the arm is), e.g. on arming.
   void reset_reference(const Eigen::Vector3d& p_mm) { limiter_.reset(p_mm); }
+  /// Where the reference is now (the limiter's output): a live run starts from here.
+  const Eigen::Vector3d& reference_mm() const { return limiter_.position_mm(); }
   /// Ticks on which the limiter changed the trajectory's reference.
   std::uint64_t reference_limited_ticks() const { return limited_ticks_; }
   void set_feedback(Feedback f) { feedback_ = f; }

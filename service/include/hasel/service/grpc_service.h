@@ -127,6 +127,8 @@ class ShoulderService final
                                      hasel::shoulder::v1::ListRunsResponse*) override;
   grpc::ServerWriteReactor<hasel::shoulder::v1::FileChunk>* DownloadRun(
       CallbackServerContext*, const hasel::shoulder::v1::DownloadRunRequest*) override;
+  grpc::ServerBidiReactor<hasel::shoulder::v1::TeleopRequest, hasel::shoulder::v1::TeleopFeedback>* Teleop(
+      CallbackServerContext*) override;
 
   void unregister(Subscriber* s);
   /// Registers a stream with the fan-out thread, or finishes it RESOURCE_EXHAUSTED when there
@@ -138,6 +140,7 @@ class ShoulderService final
   Runtime& runtime() { return rt_; }
 
  private:
+  friend class TeleopStream;  // grpc_teleop.cpp: the lease checks and the command path
   /// The caller's identity if it authenticates and has at least `min`; else the status to return.
   std::optional<Identity> authorize(CallbackServerContext* ctx, Role min, grpc::Status& denied) const;
   /// authorize() plus the lease check, for commands.

@@ -156,7 +156,7 @@ struct Command {
 /// the rest from the service. The API names them (to_string); nothing parses them back.
 enum class EventKind : std::uint8_t {
   kState, kFault, kReset, kLimits, kRefused,  // the supervisor's, through the safety log
-  kLease, kCalibration, kEStop, kInject, kMocap, kRecording, kRecovery,
+  kLease, kCalibration, kEStop, kInject, kMocap, kRecording, kRecovery, kTeleop,
 };
 std::string_view to_string(EventKind k);
 EventKind event_kind(safety::LoggedEntry::Kind k);
@@ -202,6 +202,7 @@ struct RuntimeConfig {
   double deadman_s = 0.5;
   rig::Feedback feedback = rig::Feedback::kSelfSensing;
   control::MotionLimits motion_limits;
+  control::TeleopConfig teleop;
   rig::MocapConfig mocap;  ///< the simulated rig's cameras in process, or a QTM (docs/MOCAP.md)
   rig::SimPlantOverrides sim_plant;  ///< sim.plant as the config gave it (in the protocol's rig already): for meta.json
   std::string runs_dir = "runs";
