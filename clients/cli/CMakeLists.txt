@@ -8,6 +8,7 @@ add_executable(shoulderctl
   commands_runs.cpp
   commands_motion.cpp
   commands_run.cpp
+  commands_jog.cpp
   commands_config.cpp)
 target_link_libraries(shoulderctl PRIVATE hasel::common hasel::proto gRPC::grpc++ nlohmann_json::nlohmann_json hasel::warnings)
 if(TARGET CLI11::CLI11)

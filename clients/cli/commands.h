@@ -97,6 +97,13 @@ struct RunOptions {
 CLI::App* add_run(CLI::App& app, RunOptions& opt);
 int cmd_run(const Client& c, const Options& o, const RunOptions& opt);
 
+// commands_jog.cpp: live setpoints from the keyboard (Teleop).
+struct JogOptions {
+  double step_deg = 1.0, rate_hz = 50.0, max_deg = 40.0;
+};
+CLI::App* add_jog(CLI::App& app, JogOptions& opt);
+int cmd_jog(const Client& c, const Options& o, const JogOptions& opt);
+
 // commands_config.cpp: the feedback, the controller and its gains; the simulated rig's faults.
 struct ConfigSetOptions {
   std::string feedback, controller;

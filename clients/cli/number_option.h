@@ -23,6 +23,10 @@ inline constexpr NumberRange kHoldRange{0.0, true, 7 * 24 * 3600.0, "seconds"}; 
 inline constexpr NumberRange kDurationRange{0.0, false, 7 * 24 * 3600.0, "seconds"};  // stream --duration
 // Updates per rig second (0: every tick); the server sends every tick at its loop rate and above.
 inline constexpr NumberRange kRateRange{0.0, true, 10000.0, "Hz"};
+// jog: a key press's step, the setpoints sent per second, how far from rest the keys go.
+inline constexpr NumberRange kJogStepRange{0.1, true, 10.0, "degrees"};
+inline constexpr NumberRange kJogRateRange{1.0, true, 200.0, "Hz"};
+inline constexpr NumberRange kJogMaxRange{1.0, true, 44.0, "degrees"};
 
 // config set's gains and run's shape: only "a number a double holds as written" here, the range
 // is the server's to check (it names the field). An outside test found `--kd ''`, `--kd 1e-400`

@@ -70,6 +70,7 @@ int main(int argc, char** argv) {
   RunsDownloadOptions runs_download_o;
   ConfigSetOptions config_set_o;
   InjectOptions inject_o;
+  JogOptions jog_o;
   auto* info = add_info(app);
   auto* status = add_status(app);
   auto* watch = add_watch(app, watch_o);
@@ -85,6 +86,7 @@ int main(int argc, char** argv) {
   const auto runs = add_runs(app, runs_download_o);
   const auto config = add_config(app, config_set_o);
   auto* inject = add_inject(app, inject_o);
+  auto* jog = add_jog(app, jog_o);
 
   try {
     app.parse(argc, argv);
@@ -113,6 +115,7 @@ int main(int argc, char** argv) {
     else if (config.get->parsed()) rc = cmd_config_get(c, o);
     else if (config.set->parsed()) rc = cmd_config_set(c, o, config_set_o);
     else if (inject->parsed()) rc = cmd_inject(c, inject_o);
+    else if (jog->parsed()) rc = cmd_jog(c, o, jog_o);
     if (rc != kFinished) return rc;
     return g_interrupted ? kInterrupted : kOk;
   } catch (const RpcFailure& f) {

@@ -487,3 +487,37 @@ def test_faults_json_skips_a_torn_line(start_daemon, ctl, tmp_path):
     assert any(isinstance(e, dict) and e.get("to") == "estopped" for e in j["entries"]), j["entries"]
     assert len(j["entries"]) == j["total_entries"] - 1, j  # all but the torn line
     assert "skipped 1 safety-log line that is not JSON" in r.stderr, r.stderr
+
+
+def test_jog_steps_the_arm_from_the_keys_and_quitting_holds_then_disarms(start_daemon, ctl):
+    import math
+    import hasel_shoulder as hs
+    d = start_daemon(time_scale=1.0)
+    p = subprocess.Popen([ctl.binary, "--target", d.target, "jog", "--step-deg", "5"], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert p.stdout.readline().decode().startswith("jogging"), p.stderr.read()
+        with hs.Shoulder(d.target) as sh:
+            wait_until("the jog session running", lambda: sh.state().state == "running", 10)
+            p.stdin.write(b"\x1b[D\x1b[D\x1b[D\x1b[A")  # left x3: theta +15 deg; up: phi +5 deg
+            p.stdin.flush()
+            want = (-100 * math.sin(math.radians(15)), 100 * math.sin(math.radians(5)) * math.cos(math.radians(15)),
+                    -100 * math.cos(math.radians(5)) * math.cos(math.radians(15)))
+            far = lambda: math.dist(sh.state().mocap_mm, want)  # noqa: E731
+            wait_until(f"the arm within 1.5 mm of {want} (it is {far():.2f} mm off)", lambda: far() < 1.5, 10)
+            p.stdin.write(b"q")
+            p.stdin.close()
+            assert p.wait(20) == 0, p.stderr.read()
+            out = p.stdout.read().decode()
+            assert re.search(r"jog ended: run \S+, \d+ setpoints \(0 refused\)", out), out
+            runs = sh.runs()
+            assert runs[-1].status == "cancelled", runs  # q: the arm stopped and held, then the lease went
+            wait_until("the rig disarmed after jog", lambda: sh.state().state == "disarmed", 10)
+    finally:
+        p.kill()
+
+
+def test_jog_refuses_a_step_out_of_range_naming_the_option(start_daemon, ctl):
+    d = start_daemon(time_scale=5.0)
+    r = ctl(d, "jog", "--step-deg", "20")
+    assert r.returncode == 2 and "--step-deg" in r.stderr and "20" in r.stderr, r.stderr
