@@ -69,8 +69,9 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
     self_.reset();  // freed here, or by the session's command once the loop has answered it
   }
 
-  void finish(const grpc::Status& st) override {  // shutdown (finish_streams)
+  void finish(const grpc::Status& st) override {  // shutdown, or the subscriber list was full
     std::lock_guard<std::mutex> lock(mu_);
+    end_session_locked("the teleop stream was ended by shoulderd: " + st.error_message());
     finish_locked(st);
   }
 
@@ -195,10 +196,14 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
     if (auto bad = check_request_strings(in_); !bad.ok()) return refuse_locked(bad.error_message());
     if (in_.hold_after_s() != 0.0 || in_.state_rate_hz() != 0.0)
       return refuse_locked("hold_after_s, state_rate_Hz: set them in the first message only");
-    // The lease still ours: a stolen or expired lease ends the session (its run ramps down).
+    // The lease still ours, or the stream ends here and this setpoint never reaches the loop. A
+    // steal takes the rig over as it is (the run goes on, holding once the setpoints stop, for the
+    // new holder to Cancel); an expired lease has ramped the rig down already.
     grpc::Status denied;
     if (!svc_->may_command(ctx_, lease_id_, Role::kOperator, denied)) {
-      end_session_locked("teleop: the lease was lost");
+      lease_lost_ = true;
+      svc_->runtime().post_event(EventKind::kTeleop, "a setpoint from a client that lost the lease ended its stream: " +
+                                                         denied.error_message());
       return finish_locked(denied);
     }
     if (in_.setpoint_case() != pb::TeleopRequest::SETPOINT_NOT_SET) setpoint_locked();
@@ -253,7 +258,7 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
   // ---- ending --------------------------------------------------------------------------------------
   /// The stream is ending: a session whose run still runs ramps down, as the dead-man does.
   void end_session_locked(const std::string& why) {
-    if (!submitted_ || client_gone_) return;
+    if (!submitted_ || client_gone_ || lease_lost_) return;
     client_gone_ = true;
     gone_why_ = why;
     if (started_) ramp_down_locked(why, false);
@@ -322,7 +327,7 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
   std::uint64_t every_ = 4, last_sent_ = 0;
   std::uint32_t run_number_ = 0;
   bool submitted_ = false, answered_ = false, started_ = false, seen_run_ = false, ended_ = false;
-  bool client_gone_ = false, have_sent_ = false;
+  bool client_gone_ = false, have_sent_ = false, lease_lost_ = false;
   bool done_ = false, finished_ = false, in_flight_ = false, finish_after_write_ = false;
   grpc::Status final_;
 };

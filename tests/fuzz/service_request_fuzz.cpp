@@ -19,6 +19,7 @@
 #include <memory>
 #include <mutex>
 #include <string>
+#include <string_view>
 
 #include "hasel/experiments/protocol.h"
 #include "hasel/service/grpc_service.h"
@@ -48,6 +49,8 @@ const Method kMethods[] = {
     {"InjectFault", &pb::InjectFaultRequest::default_instance()},
     {"GetFaultLog", &pb::GetFaultLogRequest::default_instance()},
     {"ListRuns", &pb::ListRunsRequest::default_instance()},
+    // A stream: the bytes are up to 16 messages, each a length byte and that many bytes (Rig::teleop).
+    {"Teleop", &pb::TeleopRequest::default_instance()},
 };
 constexpr std::size_t kNumMethods = sizeof(kMethods) / sizeof(kMethods[0]);
 
@@ -99,6 +102,29 @@ struct Rig {
     std::unique_lock<std::mutex> lock(mu);
     cv.wait(lock, [&] { return done; });
   }
+  /// A Teleop stream of the messages in `bytes` (each a length byte, then that many bytes; those
+  /// that do not parse as a TeleopRequest are skipped: the typed stream sends only messages). The
+  /// first gets the lease unless `own_lease`. The stream then ends, as a client's would.
+  void teleop(const std::string& bytes, bool own_lease) {
+    grpc::ClientContext ctx;
+    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
+    auto s = stub->Teleop(&ctx);
+    std::size_t at = 0;
+    for (int n = 0; n < 16 && at < bytes.size(); ++n) {
+      const std::size_t len = static_cast<unsigned char>(bytes[at++]);
+      pb::TeleopRequest m;
+      const bool ok = m.ParseFromString(bytes.substr(at, len));
+      at += len;
+      if (!ok) continue;
+      if (n == 0 && !own_lease) m.set_lease_id(lease);
+      if (!s->Write(m)) break;
+    }
+    s->WritesDone();
+    pb::TeleopFeedback f;
+    while (s->Read(&f)) {
+    }
+    s->Finish();
+  }
   void keep_armable() {
     hasel::service::StateSample s;
     if (!runtime->latest(s)) return;
@@ -149,6 +175,11 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   if (size < 1) return 0;
   const Method& m = kMethods[data[0] % kNumMethods];
   std::string bytes(reinterpret_cast<const char*>(data + 1), size - 1);
+  if (std::string_view(m.name) == "Teleop") {
+    rig->teleop(bytes, (data[0] & 0x80) != 0);
+    rig->keep_armable();
+    return 0;
+  }
   std::unique_ptr<google::protobuf::Message> msg(m.prototype->New());
   if (msg->ParseFromString(bytes)) {
     // Most inputs carry the real lease, so validation is reached; a set bit in the first byte

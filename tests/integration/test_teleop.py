@@ -13,6 +13,7 @@ import grpc
 import pytest
 
 import hasel_shoulder as hs
+from test_security import TOKENS, tokens_file  # noqa: F401 (a fixture)
 
 L_M = 100.0
 DT = 0.005  # the loop's tick (200 Hz)
@@ -283,3 +284,41 @@ def test_task_space_setpoints_on_self_sensing_are_held_to_the_estimators_calibra
         assert len(tp.refusals) == 1 and tp.refusals[0][0] == 3, tp.refusals
         assert "estimator's calibrated region" in tp.refusals[0][1] and "self-sensing" in tp.refusals[0][1], tp.refusals
         assert tp.feedback.setpoints_received == 1, tp.feedback
+
+
+def test_after_a_steal_the_old_holders_next_setpoint_ends_its_stream_and_never_moves_the_arm(start_daemon, tokens_file):
+    d = start_daemon(time_scale=2.0, args=["--tokens", str(tokens_file)])
+    op = hs.Shoulder(d.target, token=TOKENS["operator"])
+    adm = hs.Shoulder(d.target, token=TOKENS["admin"])
+    try:
+        ctl = op.control("operator").__enter__()
+        ctl.arm()
+        tp = ctl.teleop(hold_after_s=0.2).__enter__()
+        tp.joint(0.0, 0.2)
+        tp.wait_used()
+        pb = hs._client.pb
+        lease = adm._call("StealLease", pb.StealLeaseRequest(client_name="admin", reason="test: take over")).lease_id
+        stop = threading.Event()
+
+        def beat():  # the new holder's dead-man
+            while not stop.wait(0.05):
+                adm._call("Heartbeat", pb.HeartbeatRequest(lease_id=lease))
+        threading.Thread(target=beat, daemon=True).start()
+        time.sleep(0.5)  # the setpoints stopped: the session holds
+        held = adm.state()
+        tp.joint(0.0, -0.3)  # the old holder's next setpoint
+        deadline = time.monotonic() + 5
+        while not tp.ended and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert tp.ended and tp.error is not None and tp.error.code == "PERMISSION_DENIED", tp.error
+        time.sleep(0.5)
+        now = adm.state()
+        assert now.state == "running" and now.latched_fault == "none", now  # the rig as the steal found it
+        assert _dist(now.reference_mm, held.reference_mm) < 1e-3, "the old holder's setpoint moved the reference"
+        tp.close()
+        time.sleep(0.3)
+        assert adm.state().latched_fault == "none", "the old holder's stream ending ramped the rig down"
+        stop.set()
+    finally:
+        op.close()
+        adm.close()
