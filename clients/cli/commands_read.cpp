@@ -69,6 +69,9 @@ int cmd_info(const Client& c, const Options& o) {
               m.backend().c_str(), m.time_scale());
   std::printf("loop %.0f Hz, sensing %.0f Hz, l_m %.1f mm, dead-man %.3f s\n", m.loop_rate_hz(), m.sensing_rate_hz(),
               m.l_m_mm(), m.deadman_s());
+  std::printf("motion limits %.0f mm/s, %.0f mm/s^2; teleop: jerk %.0f mm/s^3, hold after %.2f s without a setpoint\n",
+              m.motion_limits().max_speed_mm_per_s(), m.motion_limits().max_accel_mm_per_s2(),
+              m.teleop().max_jerk_mm_per_s3(), m.teleop().hold_after_s());
   for (const auto& ch : m.channels())
     std::printf("  %-7s %-12s gain %6.0f V/V  limit %.2f kV  slew %.0f kV/s\n", ch.name().c_str(),
                 ch.amplifier().c_str(), ch.amplifier_gain_v_per_v(), ch.limit_kv(), ch.slew_kv_per_s());

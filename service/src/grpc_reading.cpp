@@ -78,6 +78,8 @@ grpc::ServerUnaryReactor* ShoulderService::GetInfo(CallbackServerContext* ctx, c
   lim->set_cone_half_angle_rad(control::kWorkspaceConeRad);
   lim->set_max_duration_s(ml.max_duration_s);
   info->set_deadman_s(cfg.deadman_s);
+  info->mutable_teleop()->set_hold_after_s(cfg.teleop.hold_after_s);
+  info->mutable_teleop()->set_max_jerk_mm_per_s3(cfg.teleop.max_jerk_mm_per_s3);
   {  // issue 11, item 12: the loop's host and timing bounds
     const auto& rs = rt_.runner().status();  // written before start() returned
     const auto& th = p.supervisor.thresholds;

@@ -59,8 +59,10 @@ def test_info_status_and_json(daemon, ctl):
     # The backend's devices, what paces the loop and whether the estimator was fitted on this rig
     # (GetInfo had them; the text view left them out).
     assert "device " in r.stdout and "pacing: the host clock" in r.stdout and "fitted on this rig" in r.stdout, r.stdout
+    assert "teleop: jerk 50000 mm/s^3, hold after 0.25 s" in r.stdout, r.stdout
     j = json.loads(ctl(daemon, "--json", "info").stdout)
     assert j["loop_rate_Hz"] == 200.0 and len(j["channels"]) == 4
+    assert j["teleop"] == {"hold_after_s": 0.25, "max_jerk_mm_per_s3": 50000.0}, j.get("teleop")
     r = ctl(daemon, "status")
     assert r.returncode == 0 and r.stdout.startswith("disarmed")
     j = json.loads(ctl(daemon, "--json", "status").stdout)

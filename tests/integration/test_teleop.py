@@ -70,7 +70,9 @@ def _check_the_envelope(states, info):
     vmax, amax, jmax = max(map(norm, v)), max(map(norm, a)), max(map(norm, j))
     assert vmax <= ml.max_speed_mm_per_s * 1.001, f"the reference reached {vmax:.1f} mm/s"
     assert amax <= ml.max_accel_mm_per_s2 * 1.001, f"the reference reached {amax:.0f} mm/s^2"
-    assert jmax <= 50000 * 1.001, f"the reference's jerk reached {jmax:.0f} mm/s^3 (service.teleop.max_jerk_mm_per_s3)"
+    jlim = info.teleop.max_jerk_mm_per_s3
+    assert jlim > 0, info.teleop
+    assert jmax <= jlim * 1.001, f"the reference's jerk reached {jmax:.0f} mm/s^3 (service.teleop.max_jerk_mm_per_s3 {jlim:.0f})"
     worst_angle = max(_angle_deg(x) for x in p)
     assert worst_angle <= 45.0 + 1e-6, f"the reference went {worst_angle:.2f} deg from rest"
     slew = max(c.slew_kV_per_s for c in info.channels)

@@ -62,6 +62,20 @@ TEST(RigConfig, TheServiceSectionSetsTheDeadmanAndTheMotionLimits) {
   EXPECT_NE(error_of("service: {motion_limit: {}}").find("service.motion_limit"), std::string::npos);
 }
 
+TEST(RigConfig, TheTeleopSectionSetsTheHoldAndTheJerkAndRefusesValuesOutOfRangeNamingTheKey) {
+  const auto c = hasel::rig::load_rig_config(HASEL_SOURCE_DIR "/config/sim-rig.yaml");
+  EXPECT_DOUBLE_EQ(c.teleop.hold_after_s, 0.25);
+  EXPECT_DOUBLE_EQ(c.teleop.max_jerk_mm_per_s3, 50000.0);
+  const auto d = parse_rig_config("service: {teleop: {hold_after_s: 1.5, max_jerk_mm_per_s3: 8000}}");
+  EXPECT_DOUBLE_EQ(d.teleop.hold_after_s, 1.5);
+  EXPECT_DOUBLE_EQ(d.teleop.max_jerk_mm_per_s3, 8000.0);
+  EXPECT_NE(error_of("service: {teleop: {hold_after_s: 0}}").find("service.teleop.hold_after_s = 0"), std::string::npos);
+  EXPECT_NE(error_of("service: {teleop: {hold_after_s: .inf}}").find("service.teleop.hold_after_s"), std::string::npos);
+  EXPECT_NE(error_of("service: {teleop: {max_jerk_mm_per_s3: 1e9}}").find("service.teleop.max_jerk_mm_per_s3"),
+            std::string::npos);
+  EXPECT_NE(error_of("service: {teleop: {jerk: 1}}").find("service.teleop.jerk"), std::string::npos);
+}
+
 TEST(RigConfig, TheQtmProfileExtendsTheSimRigWithQtmMocap) {
   using hasel::rig::MocapSource;
   const auto base = hasel::rig::load_rig_config(HASEL_SOURCE_DIR "/config/sim-rig.yaml");

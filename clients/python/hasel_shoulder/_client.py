@@ -208,6 +208,7 @@ class Shoulder:
                                           wake_jitter_p99_s=m.realtime.wake_jitter_p99_s,
                                           wake_jitter_max_s=m.realtime.wake_jitter_max_s,
                                           compute_p99_s=m.realtime.compute_p99_s, compute_max_s=m.realtime.compute_max_s),
+                      teleop_hold_after_s=m.teleop.hold_after_s, teleop_max_jerk_mm_per_s3=m.teleop.max_jerk_mm_per_s3,
                       raw=m)
 
     def state(self) -> t.State:

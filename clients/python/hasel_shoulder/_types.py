@@ -152,6 +152,9 @@ class Info:
     # within. A self-sensing run more than 1 deg beyond it is refused.
     estimator_covered_cone_deg: float = 0.0
     realtime: Optional[Realtime] = None
+    # Teleop (docs/SERVICE.md, "Teleoperation"): the default stall hold, rig s, and the filter's jerk limit.
+    teleop_hold_after_s: float = 0.0
+    teleop_max_jerk_mm_per_s3: float = 0.0
     raw: object = field(repr=False, compare=False, default=None)
 
 
