@@ -335,7 +335,7 @@ class Control:
         return self
 
     def _beat(self) -> None:
-        # A beat every fifth of the dead-man time (50 ms of the default 250 ms), each call with a
+        # A beat every fifth of the dead-man time (100 ms of the default 0.5 s), each call with a
         # deadline of a quarter of it, retried at once when it times out or the channel blips: a
         # busy client has four more tries before the lease expires, and a hung call never holds
         # the next beat back.
