@@ -5,9 +5,12 @@
 #include <gtest/gtest.h>
 
 #include <atomic>
+#include <cmath>
 #include <cstdlib>
+#include <functional>
 #include <new>
 
+#include "hasel/control/setpoint_follower.h"
 #include "hasel/drivers/sim/sim_rig.h"
 #include "hasel/experiments/protocol.h"
 
@@ -68,8 +71,10 @@ TEST(TickAllocation, TheCounterSeesAnAllocation) {
   EXPECT_EQ(n, 1);  // the test below would be empty if the override were not in effect
 }
 
-/// Runs a calibrated rig on a self-sensing lemniscate and counts the allocations of its ticks.
-void expect_no_tick_allocates(const experiments::ProtocolConfig& cfg, bool expect_tracking) {
+/// Runs a calibrated rig on a self-sensing lemniscate (or `live`, with `before_tick(k)` called
+/// before each counted tick) and counts the allocations of its ticks.
+void expect_no_tick_allocates(const experiments::ProtocolConfig& cfg, bool expect_tracking,
+                              const control::Trajectory* live = nullptr, const std::function<void(int)>& before_tick = {}) {
   const auto cal = experiments::run_calibration(cfg);
   auto params = cfg.rig;
   params.run_stream = 901;
@@ -84,7 +89,7 @@ void expect_no_tick_allocates(const experiments::ProtocolConfig& cfg, bool expec
   loop.set_estimator(&cal.lockin_model);
   loop.set_feedback(rig::Feedback::kSelfSensing);
   loop.set_controller(&ctl);
-  loop.set_trajectory(traj.get());
+  loop.set_trajectory(live != nullptr ? live : traj.get());
   rig::TickRecord rec;
   ASSERT_TRUE(supervisor.arm(true, true).ok);
   for (int k = 0; k < 1000 && supervisor.state() == SupervisorState::kArming; ++k) loop.tick(rec);
@@ -96,7 +101,10 @@ void expect_no_tick_allocates(const experiments::ProtocolConfig& cfg, bool expec
   long steady = 0;
   {
     Counting c;
-    for (int k = 0; k < 4000; ++k) loop.tick(rec);  // 20 s of a lemniscate on self-sensing feedback
+    for (int k = 0; k < 4000; ++k) {  // 20 s of a lemniscate (or the live run) on self-sensing feedback
+      if (before_tick) before_tick(k);
+      loop.tick(rec);
+    }
     steady = c.count();
   }
   EXPECT_EQ(supervisor.state(), SupervisorState::kRunning) << safety::to_string(supervisor.latched().code);
@@ -115,6 +123,22 @@ void expect_no_tick_allocates(const experiments::ProtocolConfig& cfg, bool expec
 
 TEST(TickAllocation, SteadyStateTicksAllocateNothing) {
   expect_no_tick_allocates(experiments::default_protocol_config(1), false);
+}
+
+// A teleop session (issue 14): the loop reads the mailbox, steps the jerk-limited filter, holds
+// on a stall and resumes, all in the tick. The setpoints go in between ticks, as gRPC's thread
+// would put them.
+TEST(TickAllocation, ATeleopSessionsTicksAllocateNothing) {
+  const auto cfg = experiments::default_protocol_config(1);
+  auto box = std::make_shared<control::SetpointMailbox>();
+  const control::LiveTrajectory live(cfg.loop.l_m_mm, cfg.loop.tick_s, {}, {0.0, 0.0}, 3600.0, 0.25, box);
+  expect_no_tick_allocates(cfg, false, &live, [&](int k) {
+    // A circle of 15 deg for 10 s at 50 setpoints a second, then silence (a hold), then one more.
+    if (k < 2000 && k % 4 == 0)
+      box->put(0.26 * std::sin(k * 0.005), 0.26 * std::cos(k * 0.005) - 0.26, std::chrono::steady_clock::now());
+    if (k == 3500) box->put(0.0, 0.0, std::chrono::steady_clock::now());
+  });
+  EXPECT_GE(box->used.load(), 500u) << "the loop did not follow the setpoints";
 }
 
 // The paper's rig: no excitation reference, the generator 0.5 % off and drifting, the lock-in
