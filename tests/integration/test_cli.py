@@ -523,3 +523,40 @@ def test_jog_refuses_a_step_out_of_range_naming_the_option(start_daemon, ctl):
     d = start_daemon(time_scale=5.0)
     r = ctl(d, "jog", "--step-deg", "20")
     assert r.returncode == 2 and "--step-deg" in r.stderr and "20" in r.stderr, r.stderr
+
+
+def test_jog_in_a_real_terminal_reads_arrow_keys_unechoed_and_restores_the_terminal(start_daemon, ctl):
+    """The same through a pseudo-terminal: the character mode (no echo, no line buffering) and
+    the terminal's settings put back when jog ends."""
+    import math
+    import pty
+    import termios
+    import hasel_shoulder as hs
+    d = start_daemon(time_scale=1.0)
+    master, slave = pty.openpty()
+    before = termios.tcgetattr(slave)
+    p = subprocess.Popen([ctl.binary, "--target", d.target, "jog", "--step-deg", "10"], stdin=slave,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert p.stdout.readline().decode().startswith("jogging"), p.stderr.read()
+        with hs.Shoulder(d.target) as sh:
+            wait_until("the jog session running", lambda: sh.state().state == "running", 10)
+            wait_until("jog's character mode", lambda: not termios.tcgetattr(slave)[3] & termios.ICANON, 5)
+            os.write(master, b"\x1b[B")  # down: phi -10 deg, at once (no Enter)
+            want = (0.0, -100 * math.sin(math.radians(10)), -100 * math.cos(math.radians(10)))
+            far = lambda: math.dist(sh.state().mocap_mm, want)  # noqa: E731
+            wait_until(f"the arm within 1.5 mm of {want} (it is {far():.2f} mm off)", lambda: far() < 1.5, 10)
+            os.write(master, b"q")
+            assert p.wait(20) == 0, p.stderr.read()
+        after = termios.tcgetattr(slave)
+        assert after[3] == before[3], "jog left the terminal's local modes changed (echo, canonical)"
+        os.set_blocking(master, False)
+        try:
+            echoed = os.read(master, 4096)
+        except BlockingIOError:
+            echoed = b""
+        assert b"q" not in echoed and b"[B" not in echoed, f"the keys were echoed: {echoed!r}"
+    finally:
+        p.kill()
+        os.close(master)
+        os.close(slave)
