@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <bit>
 #include <cmath>
+#include <numbers>
 
 #include "hasel/common/error.h"
 #include "hasel/common/rotation.h"
@@ -174,8 +175,13 @@ void LiveTrajectory::advance(double t_s) const {
   double phi = 0.0, theta = 0.0;
   std::uint64_t count = 0;
   std::int64_t received_ns = 0;
-  if (mailbox_->get(phi, theta, count, received_ns) && count != seen_) {
-    seen_ = count;
+  const bool fresh = mailbox_->get(phi, theta, count, received_ns) && count != seen_;
+  // The stream validates every setpoint; the loop still never follows one that is not a joint
+  // pose (non-finite, or more than a quarter turn): it keeps the last target.
+  const bool sane = std::isfinite(phi) && std::isfinite(theta) && std::abs(phi) <= std::numbers::pi / 2.0 &&
+                    std::abs(theta) <= std::numbers::pi / 2.0;
+  if (fresh) seen_ = count;
+  if (fresh && sane) {
     last_new_s_ = t_s;
     holding_ = false;
     target_ = filter_.admissible(tip_position_mm(rotation_from_euler(phi, theta), l_m_));

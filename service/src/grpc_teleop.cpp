@@ -220,6 +220,11 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
       if (!std::isfinite(j.phi_rad())) return refuse_locked(field_message(at + ": joint.phi_rad", j.phi_rad(), "must be finite"));
       if (!std::isfinite(j.theta_rad()))
         return refuse_locked(field_message(at + ": joint.theta_rad", j.theta_rad(), "must be finite"));
+      // Joint angles, not turns: the cone check below sees cos(phi) cos(theta), which repeats
+      // every turn, and 1e8 rad passed it as some angle inside the cone (an outside test).
+      for (const auto& [name, v] : {std::pair{": joint.phi_rad", j.phi_rad()}, std::pair{": joint.theta_rad", j.theta_rad()}})
+        if (std::abs(v) > std::numbers::pi / 2.0)
+          return refuse_locked(field_message(at + name, v, "must be within +-pi/2 rad (a joint angle, not a number of turns)"));
       e = {j.phi_rad(), j.theta_rad()};
     } else {
       const auto& t = in_.task();

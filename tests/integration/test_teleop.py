@@ -126,21 +126,28 @@ def test_a_bad_setpoint_is_refused_on_the_stream_naming_it_and_never_moves_the_a
             tp.task(0.0, 0.0, -90.0)                 # 10 mm inside the sphere
             tp.task(float("nan"), 0.0, -100.0)
             tp.task(-75.0, 0.0, -66.14378)           # on the sphere, 48.6 deg from rest
+            # Turns, not joint angles. Regression (an outside test): cos(phi) cos(theta) repeats
+            # every turn, so 1e8 rad passed the cone check, and as a float it was another angle:
+            # the arm went to the cone's edge.
+            tp.joint(100000004.07, 0.0)
+            tp.joint(0.0, 2 * math.pi + 0.1)
             deadline = time.monotonic() + 5
-            while len(tp.refusals) < 6 and time.monotonic() < deadline:
+            while len(tp.refusals) < 8 and time.monotonic() < deadline:
                 time.sleep(0.01)
             time.sleep(0.2)
             after = sh.state()
             f = tp.feedback
         reasons = dict(tp.refusals)
-        assert sorted(reasons) == [2, 3, 4, 5, 6, 7], tp.refusals
+        assert sorted(reasons) == [2, 3, 4, 5, 6, 7, 8, 9], tp.refusals
         assert "joint.phi_rad = nan: must be finite" in reasons[2], reasons[2]
         assert "joint.theta_rad = inf: must be finite" in reasons[3], reasons[3]
         assert "46.00 deg from rest" in reasons[4] and "workspace cone" in reasons[4], reasons[4]
         assert "10.00 mm off the sphere" in reasons[5], reasons[5]
         assert "task = (nan, 0, -100): must be finite" in reasons[6], reasons[6]
         assert "48.59 deg from rest" in reasons[7], reasons[7]
-        assert f.setpoints_received == 0 and f.setpoints_refused == 6, f
+        assert "joint.phi_rad = 100000004.07: must be within +-pi/2 rad" in reasons[8], reasons[8]
+        assert "joint.theta_rad = 6.38" in reasons[9] and "+-pi/2" in reasons[9], reasons[9]
+        assert f.setpoints_received == 0 and f.setpoints_refused == 8, f
         moved = _dist(before.mocap_mm, after.mocap_mm)
         assert moved < 0.3, f"refused setpoints moved the arm {moved:.2f} mm"
         assert _dist(before.reference_mm, after.reference_mm) < 1e-9, "the reference moved"

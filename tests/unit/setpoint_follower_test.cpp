@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <limits>
 #include <string>
 #include <numbers>
 #include <random>
@@ -158,6 +159,24 @@ TEST(LiveTrajectory, FollowsTheMailboxAndHoldsWhereItCanStopWhenTheSetpointsStal
   box->put(0.0, 0.0, std::chrono::steady_clock::now());
   tick();
   EXPECT_FALSE(box->holding.load());
+}
+
+TEST(LiveTrajectory, NeverFollowsAMailboxValueThatIsNotAJointPose) {
+  // The stream refuses these; the loop does not trust it. 1e39 rad is inf as a float, and a
+  // non-finite pose once became the rest pose (admissible()'s fallback): the arm would have moved.
+  auto box = std::make_shared<SetpointMailbox>();
+  LiveTrajectory t(kLm, kDt, {}, {0.0, 0.0}, 3600.0, 10.0, box);
+  t.begin_at(tip(0, 0));
+  double s = 0.0;
+  box->put(0.0, 0.3, std::chrono::steady_clock::now());
+  for (int k = 0; k < 400; ++k, s += kDt) t.advance(s);
+  const Eigen::Vector3d there = t.sample(s).p_mm;
+  ASSERT_NEAR((there - tip(0.0, 0.3)).norm(), 0.0, 1e-3);
+  for (const double bad : {1e39, std::numeric_limits<double>::quiet_NaN(), 2.0}) {
+    box->put(bad, 0.0, std::chrono::steady_clock::now());
+    for (int k = 0; k < 200; ++k, s += kDt) t.advance(s);
+    EXPECT_NEAR((t.sample(s).p_mm - there).norm(), 0.0, 1e-3) << "followed phi = " << bad;
+  }
 }
 
 TEST(SetpointMailbox, KeepsTheNewestSetpointToFloatPrecision) {
