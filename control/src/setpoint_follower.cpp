@@ -167,11 +167,19 @@ void LiveTrajectory::begin_at(const Eigen::Vector3d& p_mm) const {
   target_ = filter_.position_mm();
   // The setpoints already in the mailbox count from the start (they were sent for this session).
   last_new_s_ = t_s_ = 0.0;
-  holding_ = false;
+  holding_ = stopped_ = stop_placed_ = false;
 }
 
 void LiveTrajectory::advance(double t_s) const {
   t_s_ = t_s;
+  if (stopped_) {  // Cancel: where it can stop from here, jerk-limited, and nothing after
+    if (!stop_placed_) target_ = filter_.stopping_point();
+    stop_placed_ = true;
+    holding_ = true;
+    mailbox_->holding.store(true, std::memory_order_relaxed);
+    filter_.step(target_);
+    return;
+  }
   double phi = 0.0, theta = 0.0;
   std::uint64_t count = 0;
   std::int64_t received_ns = 0;

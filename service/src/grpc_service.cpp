@@ -265,6 +265,11 @@ std::optional<Identity> ShoulderService::authorize(CallbackServerContext* ctx, R
   return id;
 }
 
+bool ShoulderService::lease_is(const std::string& lease_id) {
+  std::lock_guard<std::mutex> lock(lease_mu_);
+  return !lease_id_.empty() && constant_time_equal(lease_id, lease_id_);
+}
+
 bool ShoulderService::may_command(CallbackServerContext* ctx, const std::string& lease_id, Role min, grpc::Status& denied) {
   const auto id = authorize(ctx, min, denied);
   if (!id) return false;

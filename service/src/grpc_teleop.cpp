@@ -264,6 +264,13 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
   /// The stream is ending: a session whose run still runs ramps down, as the dead-man does.
   void end_session_locked(const std::string& why) {
     if (!submitted_ || client_gone_ || lease_lost_) return;
+    // An admin stole the lease: the rig is the new holder's now, as the steal found it, and this
+    // stream's end is no reason to ramp it down. (An outside test: closing the robbed stream
+    // latched deadman on the new holder's rig.)
+    if (!svc_->lease_is(lease_id_)) {
+      lease_lost_ = true;
+      return;
+    }
     client_gone_ = true;
     gone_why_ = why;
     if (started_) ramp_down_locked(why, false);

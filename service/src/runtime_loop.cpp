@@ -180,8 +180,15 @@ void Runtime::execute(Command& c) {
         r = safety::CommandResult::refused("refused: nothing is running (state %s)", safety::to_string(st).data());
         break;
       }
-      std::swap(trajectory_, c.trajectory);
-      loop_->set_trajectory(trajectory_.get());
+      if (trajectory_ && trajectory_->live()) {
+        // A teleop session stops through its own filter, jerk-limited, and then holds: swapping
+        // in the hold at the pose below made the reference limiter brake at full acceleration in
+        // one tick, 4 mm past it and back (an outside test: 240 000 mm/s^3 at 91 mm/s).
+        trajectory_->stop_following();
+      } else {
+        std::swap(trajectory_, c.trajectory);
+        loop_->set_trajectory(trajectory_.get());
+      }
       supervisor_->finish_running();  // hold where it is
       run_cancelled_ = true;
       break;

@@ -55,11 +55,11 @@ class Recorder:
         return self.states
 
 
-def _check_the_envelope(states, info):
+def _check_the_envelope(states, info, when=("running",)):
     """Speed, acceleration and jerk of the reference the loop followed, tick to tick, and every
     tick's step of commanded kV: within the limits, with failure messages that say what it did."""
     ml = info.motion_limits
-    ticks = [s for s in states if s.state == "running"]
+    ticks = [s for s in states if s.state in when]
     seqs = [s.sequence for s in ticks]
     assert all(b - a == 1 for a, b in zip(seqs, seqs[1:])), "the state stream had gaps; the differences below need every tick"
     p = [s.reference_mm for s in ticks]
@@ -329,5 +329,70 @@ def test_after_a_steal_the_old_holders_next_setpoint_ends_its_stream_and_never_m
         assert adm.state().latched_fault == "none", "the old holder's stream ending ramped the rig down"
         stop.set()
     finally:
+        op.close()
+        adm.close()
+
+
+def test_cancel_at_full_speed_stops_within_the_jerk_limit_without_coming_back(start_daemon):
+    """Regression (an outside test): Cancel swapped in a hold at the pose of that tick, and the
+    reference limiter braked at full acceleration in one tick (240 000 mm/s^3 at 91 mm/s), ran
+    3.9 mm past it and came back. A session now stops through its own filter."""
+    d = start_daemon(time_scale=2.0)
+    with hs.Shoulder(d.target) as sh, sh.control("cancel") as ctl:
+        info = sh._call("GetInfo", hs._client.pb.GetInfoRequest())
+        ctl.arm()
+        rec = Recorder(sh)
+        with ctl.teleop(hold_after_s=5.0) as tp:
+            tp.joint(0.0, math.radians(40))  # far: the filter reaches full speed
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:
+                s = sh.state()
+                if _angle_deg(s.reference_mm) > 15.0:
+                    break
+                time.sleep(0.002)
+            ctl.cancel()
+            deadline = time.monotonic() + 5
+            while not tp.ended and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert tp.ended and tp.error is None, tp.error
+            time.sleep(0.5)
+        states = rec.stop()
+        assert sh.state().state == "armed"
+        _check_the_envelope(states, info, when=("running", "armed"))
+        # Along the direction it moved, the reference only ever went forward: no overshoot and back.
+        ticks = [s for s in states if s.state in ("running", "armed") and s.sequence >= states[0].sequence]
+        xs = [s.reference_mm[0] for s in ticks]  # theta > 0 moves the tip toward -x
+        back = max((b - a for a, b in zip(xs, xs[1:])), default=0.0)
+        assert back <= 1e-6, f"the reference came back {back:.4f} mm in one tick after the Cancel"
+        assert _angle_deg(ticks[-1].reference_mm) < 40.0, "it should stop short of the setpoint, not go on to it"
+
+
+def test_a_robbed_stream_that_just_closes_leaves_the_new_holders_rig_alone(start_daemon, tokens_file):
+    """Regression (an outside test): after a steal, the old holder closing its stream (leaving
+    teleop(), a half-close, kill -9) latched deadman on the admin's rig."""
+    d = start_daemon(time_scale=2.0, args=["--tokens", str(tokens_file)])
+    op = hs.Shoulder(d.target, token=TOKENS["operator"])
+    adm = hs.Shoulder(d.target, token=TOKENS["admin"])
+    pb = hs._client.pb
+    stop = threading.Event()
+    try:
+        ctl = op.control("operator").__enter__()
+        ctl.arm()
+        tp = ctl.teleop(hold_after_s=0.2).__enter__()
+        tp.joint(0.0, 0.2)
+        tp.wait_used()
+        lease = adm._call("StealLease", pb.StealLeaseRequest(client_name="admin", reason="test: take over")).lease_id
+
+        def beat():
+            while not stop.wait(0.05):
+                adm._call("Heartbeat", pb.HeartbeatRequest(lease_id=lease))
+        threading.Thread(target=beat, daemon=True).start()
+        tp.close()  # no setpoint after the steal: the stream just ends
+        time.sleep(0.5)
+        s = adm.state()
+        assert s.state == "running" and s.latched_fault == "none", s
+        assert adm._call("Cancel", pb.CancelRequest(lease_id=lease)).state == pb.SUPERVISOR_STATE_ARMED
+    finally:
+        stop.set()
         op.close()
         adm.close()

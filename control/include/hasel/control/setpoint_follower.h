@@ -95,6 +95,8 @@ class LiveTrajectory final : public Trajectory {
   void advance(double t_s) const override;
   /// Starts the filter at rest at p (the loop's reference when the session begins).
   void begin_at(const Eigen::Vector3d& p_mm) const override;
+  /// From the next tick: no more setpoints; it brakes to its stopping point and holds there.
+  void stop_following() const override { stopped_ = true; }
 
  private:
   mutable SetpointFilter filter_;
@@ -103,7 +105,7 @@ class LiveTrajectory final : public Trajectory {
   mutable Eigen::Vector3d target_;
   mutable std::uint64_t seen_ = 0;
   mutable double last_new_s_ = 0.0, t_s_ = 0.0;
-  mutable bool holding_ = false;
+  mutable bool holding_ = false, stopped_ = false, stop_placed_ = false;
 };
 
 }  // namespace hasel::control

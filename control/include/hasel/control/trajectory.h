@@ -38,6 +38,8 @@ class Trajectory {
   /// The loop calls this when the run starts, with its reference's position: a live trajectory
   /// starts there, at rest. A planned one starts where its validation said.
   virtual void begin_at(const Eigen::Vector3d& /*p_mm*/) const {}
+  /// A live trajectory stops taking setpoints, brakes within its limits and holds (Cancel).
+  virtual void stop_following() const {}
 };
 
 /// The workspace: a cone of this half-angle around the rest pose (0, 0, -l_m) ([P] +-40 deg of

@@ -143,6 +143,8 @@ class ShoulderService final
   friend class TeleopStream;  // grpc_teleop.cpp: the lease checks and the command path
   /// The caller's identity if it authenticates and has at least `min`; else the status to return.
   std::optional<Identity> authorize(CallbackServerContext* ctx, Role min, grpc::Status& denied) const;
+  /// Whether `lease_id` is the lease held now (constant-time compare).
+  bool lease_is(const std::string& lease_id);
   /// authorize() plus the lease check, for commands.
   bool may_command(CallbackServerContext* ctx, const std::string& lease_id, Role min, grpc::Status& denied);
   grpc::ServerUnaryReactor* command(CallbackServerContext* ctx, const std::string& lease_id, std::unique_ptr<Command> c,
