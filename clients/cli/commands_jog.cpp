@@ -117,7 +117,7 @@ int cmd_jog(const Client& c, const Options& o, const JogOptions& opt) {
     pb::TeleopFeedback m;
     while (stream->Read(&m)) {
       if (m.started()) started = true;
-      if (!m.refused().empty()) std::fprintf(stderr, "\nshoulderctl: jog: refused: %s\n", m.refused().c_str());
+      for (const auto& r : m.refusals()) std::fprintf(stderr, "\nshoulderctl: jog: refused: %s\n", r.reason().c_str());
       std::lock_guard<std::mutex> lock(mu);
       last = m;
     }
@@ -208,7 +208,7 @@ int cmd_jog(const Client& c, const Options& o, const JogOptions& opt) {
   if (o.json) std::printf("%s\n", to_json(end).c_str());
   else
     std::printf("\njog ended: run %s, %llu setpoints (%llu refused)\n", end.run_id().c_str(),
-                static_cast<unsigned long long>(end.setpoints_received()),
+                static_cast<unsigned long long>(end.setpoints_accepted()),
                 static_cast<unsigned long long>(end.setpoints_refused()));
   std::fflush(stdout);
   if (estopped) return kRunNotCompleted;

@@ -31,7 +31,10 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
     {
       std::lock_guard<std::mutex> lock(mu_);
       if (!ok) {  // the client ended its side, or went away
-        end_session_locked("the client ended the teleop stream");
+        // gRPC ends the read alike when the client half-closes and when a message does not parse
+        // (a raw method, as StreamState's, would tell them apart, but a bidirectional method's raw
+        // and typed handlers cannot both be declared on the generated service).
+        end_session_locked("the teleop stream ended (the client closed it, or sent a message that does not parse)");
         return finish_locked(grpc::Status::OK);
       }
       if (finished_ || finish_after_write_) return;
@@ -254,8 +257,9 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
 
   void refuse_locked(const std::string& why) {
     ++refused_;
-    // One refusal per feedback message, each at once; a client refused faster than the feedback
-    // goes out loses the oldest reasons (the count says how many were refused).
+    // Every refusal goes in the next feedback message, which is due at once. Bounded: a client
+    // refused more than this between two messages loses the oldest reasons (the count says how
+    // many). An outside test lost reasons above ~200 refusals/s when each message carried one.
     if (refusals_.size() == kMaxPendingRefusals) refusals_.pop_front();
     refusals_.emplace_back(messages_, why);
   }
@@ -293,7 +297,7 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
     to_proto(s, *out_.mutable_state());
     out_.set_started(started_);
     out_.set_run_id(run_id_);
-    out_.set_setpoints_received(received_);
+    out_.set_setpoints_accepted(received_);
     out_.set_setpoints_refused(refused_);
     if (mailbox_) {
       out_.set_setpoints_used(mailbox_->used.load(std::memory_order_relaxed));
@@ -301,11 +305,12 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
       const auto ns = mailbox_->last_latency_ns.load(std::memory_order_relaxed);
       out_.set_setpoint_to_tick_s(ns >= 0 ? static_cast<double>(ns) * 1e-9 : 0.0);
     }
-    if (!refusals_.empty()) {
-      out_.set_refused_index(refusals_.front().first);
-      out_.set_refused(refusals_.front().second);
-      refusals_.pop_front();
+    for (const auto& [index, reason] : refusals_) {
+      auto* r = out_.add_refusals();
+      r->set_index(index);
+      r->set_reason(reason);
     }
+    refusals_.clear();
     have_sent_ = true;
     last_sent_ = s.sequence;
     in_flight_ = true;
@@ -330,7 +335,7 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
   pb::TeleopRequest in_;
   pb::TeleopFeedback out_;
   std::string lease_id_, run_id_, gone_why_;
-  static constexpr std::size_t kMaxPendingRefusals = 16;
+  static constexpr std::size_t kMaxPendingRefusals = 64;
   std::deque<std::pair<std::uint64_t, std::string>> refusals_;
   std::shared_ptr<control::SetpointMailbox> mailbox_;
   double cone_deg_ = 0.0;

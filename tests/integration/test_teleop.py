@@ -147,7 +147,7 @@ def test_a_bad_setpoint_is_refused_on_the_stream_naming_it_and_never_moves_the_a
         assert "48.59 deg from rest" in reasons[7], reasons[7]
         assert "joint.phi_rad = 100000004.07: must be within +-pi/2 rad" in reasons[8], reasons[8]
         assert "joint.theta_rad = 6.38" in reasons[9] and "+-pi/2" in reasons[9], reasons[9]
-        assert f.setpoints_received == 0 and f.setpoints_refused == 8, f
+        assert f.setpoints_accepted == 0 and f.setpoints_refused == 8, f
         moved = _dist(before.mocap_mm, after.mocap_mm)
         assert moved < 0.3, f"refused setpoints moved the arm {moved:.2f} mm"
         assert _dist(before.reference_mm, after.reference_mm) < 1e-9, "the reference moved"
@@ -200,7 +200,7 @@ def test_the_stream_ending_mid_session_ramps_the_rig_down_as_the_dead_man_does(s
         while max(sh.state().commanded_kV) > 1e-9 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert max(sh.state().commanded_kV) <= 1e-9, sh.state().commanded_kV
-        assert _teleop_events(sh)[-1].endswith("the client ended the teleop stream; ramping down"), _teleop_events(sh)
+        assert _teleop_events(sh)[-1].startswith("the teleop stream ended (the client closed it"), _teleop_events(sh)
 
 
 def _teleop_events(sh):
@@ -292,7 +292,7 @@ def test_task_space_setpoints_on_self_sensing_are_held_to_the_estimators_calibra
                 time.sleep(0.01)
         assert len(tp.refusals) == 1 and tp.refusals[0][0] == 3, tp.refusals
         assert "estimator's calibrated region" in tp.refusals[0][1] and "self-sensing" in tp.refusals[0][1], tp.refusals
-        assert tp.feedback.setpoints_received == 1, tp.feedback
+        assert tp.feedback.setpoints_accepted == 1, tp.feedback
 
 
 def test_after_a_steal_the_old_holders_next_setpoint_ends_its_stream_and_never_moves_the_arm(start_daemon, tokens_file):
@@ -396,3 +396,47 @@ def test_a_robbed_stream_that_just_closes_leaves_the_new_holders_rig_alone(start
         stop.set()
         op.close()
         adm.close()
+
+
+def test_every_refusal_of_a_fast_stream_of_bad_setpoints_is_reported(start_daemon):
+    """Regression (an outside test): one reason went out per feedback message, so above ~200 bad
+    setpoints a second most reasons were lost (21 % reported at 1000/s)."""
+    d = start_daemon(time_scale=1.0)
+    with hs.Shoulder(d.target) as sh, sh.control("flood") as ctl:
+        ctl.arm()
+        with ctl.teleop(hold_after_s=5.0) as tp:
+            t0 = time.monotonic()
+            for k in range(300):
+                tp.joint(float("nan"), 0.0)
+                if k % 50 == 49:  # the client's queue holds 64: let each burst go out before the next
+                    until = time.monotonic() + 5
+                    while tp.sent < k + 2 and time.monotonic() < until:
+                        time.sleep(0.001)
+            rate = 300 / (time.monotonic() - t0)
+            deadline = time.monotonic() + 10
+            while (tp.feedback.setpoints_refused < 300 or len(tp.refusals) < 300) and time.monotonic() < deadline:
+                time.sleep(0.01)
+        assert tp.feedback.setpoints_refused == 300, tp.feedback
+        assert len(tp.refusals) == 300, f"{len(tp.refusals)} of 300 reasons reported at {rate:.0f} refusals/s"
+        assert [i for i, _ in tp.refusals] == list(range(2, 302)), tp.refusals[:3]
+
+
+def test_a_python_session_that_ended_refuses_further_setpoints_instead_of_queueing_them(start_daemon):
+    """Regression (an outside test): after the session ended, joint() queued setpoints that went
+    nowhere, and wait_used() timed out instead of saying so."""
+    d = start_daemon(time_scale=5.0)
+    with hs.Shoulder(d.target) as sh, sh.control("ended") as ctl:
+        ctl.arm()
+        with ctl.teleop(hold_after_s=5.0) as tp:
+            tp.joint(0.0, 0.1)
+            tp.wait_used()
+            ctl.cancel()  # ended from outside the session's own exit
+            deadline = time.monotonic() + 5
+            while not tp.ended and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert tp.ended and tp.error is None
+            with pytest.raises(RuntimeError, match="has ended"):
+                tp.joint(0.0, 0.2)
+            with pytest.raises(RuntimeError, match="has ended"):
+                tp.wait_used(1.0)
+        assert sh.state().state == "armed"

@@ -18,9 +18,9 @@ class TeleopFeedback:
     state: t.State
     started: bool
     run_id: str
-    setpoints_received: int
+    setpoints_accepted: int
     setpoints_refused: int
-    setpoints_used: int      # the newest setpoint the loop has acted on, counted like setpoints_received
+    setpoints_used: int      # the newest setpoint the loop has acted on, counted like setpoints_accepted
     holding: bool            # the setpoints stalled: the arm stopped and holds its pose
     setpoint_to_tick_s: float
 
@@ -73,6 +73,8 @@ class Teleop:
     def _put(self, m) -> None:
         if self.error is not None:
             raise self.error
+        if self._ended.is_set():  # e.g. Cancel from elsewhere, or the session's duration ran out
+            raise RuntimeError("the teleop session has ended; setpoints go nowhere (start a new teleop())")
         with self._cv:
             if self._closed:
                 raise RuntimeError("the teleop session is closed")
@@ -97,9 +99,8 @@ class Teleop:
         from ._client import _error, _state
         try:
             for m in self._call:
-                if m.refused:
-                    self.refusals.append((m.refused_index, m.refused))
-                self.feedback = TeleopFeedback(_state(m.state), m.started, m.run_id, m.setpoints_received,
+                self.refusals.extend((r.index, r.reason) for r in m.refusals)
+                self.feedback = TeleopFeedback(_state(m.state), m.started, m.run_id, m.setpoints_accepted,
                                                m.setpoints_refused, m.setpoints_used, m.holding, m.setpoint_to_tick_s)
                 if m.started:
                     self._started.set()
@@ -122,10 +123,12 @@ class Teleop:
             f = self.feedback
             if self.error is not None:
                 raise self.error
+            if self._ended.is_set():
+                raise RuntimeError(f"the teleop session has ended (feedback: {f})")
             with self._cv:
                 queued = len(self._queue)
-            if f is not None and queued == 0 and f.setpoints_used == f.setpoints_received and \
-                    f.setpoints_received + f.setpoints_refused >= self.sent - 1:
+            if f is not None and queued == 0 and f.setpoints_used == f.setpoints_accepted and \
+                    f.setpoints_accepted + f.setpoints_refused >= self.sent - 1:
                 return f
             time.sleep(0.01)
         raise TimeoutError(f"the loop had not acted on the setpoints within {timeout_s} s (feedback: {self.feedback})")
