@@ -9,6 +9,8 @@
 #include <filesystem>
 #include <fstream>
 
+#include <nlohmann/json.hpp>
+
 #include "hasel/common/error.h"
 #include "hasel/common/thread_name.h"
 #include "hasel/service/runtime.h"
@@ -23,10 +25,43 @@ Recorder::~Recorder() { stop(); }
 
 void Recorder::start() {
   if (running_.exchange(true)) return;
+  close_orphans();
   thread_ = std::thread([this] {
     name_this_thread("hasel-recorder");
     run();
   });
+}
+
+std::size_t Recorder::close_orphans() {
+  // A run still "running" at start-up was left open by a shoulderd that was killed (the rig lock
+  // keeps two off one runs directory, so no other process is writing it). Its rows are all there,
+  // up to the last flush; only its status was never written. Regression (an outside test): such
+  // runs were listed "running" forever, after a restart too.
+  std::size_t closed = 0;
+  std::error_code ec;
+  for (const auto& e : std::filesystem::directory_iterator(runs_dir_, ec)) {
+    std::error_code entry_ec;
+    const auto meta = e.path() / "meta.json";
+    if (!e.is_directory(entry_ec) || !std::filesystem::exists(meta, entry_ec)) continue;
+    nlohmann::json j;
+    try {
+      std::ifstream m(meta);
+      j = nlohmann::json::parse(m);
+    } catch (const nlohmann::json::exception&) {
+      continue;  // ListRuns says "unreadable meta.json"; nothing here to mend
+    }
+    if (!j.is_object() || j.value("status", "") != "running") continue;
+    j["status"] = "interrupted";
+    j["interrupted_note"] = "shoulderd stopped without closing this run (killed or crashed); closed at the next start-up";
+    const auto tmp = e.path() / "meta.json.tmp";
+    {
+      std::ofstream m(tmp);
+      m << j.dump(2) << "\n";
+    }
+    std::filesystem::rename(tmp, meta, entry_ec);
+    if (!entry_ec) ++closed;
+  }
+  return closed;
 }
 
 void Recorder::stop() {

@@ -53,6 +53,24 @@ std::string run_status(const fs::path& meta) {
   return at == std::string::npos ? "" : t.substr(at + 11, t.find('"', at + 11) - at - 11);
 }
 
+TEST(Recorder, ARunAKilledShoulderdLeftRunningIsMarkedInterruptedAtTheNextStart) {
+  const auto d = fresh_dir("orphans");
+  fs::create_directories(d / "20261224T010000Z-1");
+  fs::create_directories(d / "20261224T010100Z-2");
+  std::ofstream(d / "20261224T010000Z-1" / "meta.json") << "{\"trajectory\": \"teleop\",\n  \"status\": \"running\"\n}\n";
+  std::ofstream(d / "20261224T010100Z-2" / "meta.json") << "{\"status\": \"completed\"}\n";
+  Recorder r(d.string());
+  r.start();
+  r.stop();
+  EXPECT_EQ(run_status(d / "20261224T010000Z-1" / "meta.json"), "interrupted");
+  EXPECT_EQ(run_status(d / "20261224T010100Z-2" / "meta.json"), "completed");
+  std::ifstream m(d / "20261224T010000Z-1" / "meta.json");
+  std::stringstream ss;
+  ss << m.rdbuf();
+  EXPECT_NE(ss.str().find("\"trajectory\": \"teleop\""), std::string::npos) << ss.str();
+  EXPECT_NE(ss.str().find("interrupted_note"), std::string::npos) << ss.str();
+}
+
 TEST(Recorder, ARunsDirectoryThatCannotBeCreatedIsAnErrorNotAnException) {
   // Root ignores permissions, so the runs directory's parent is a regular file instead.
   const auto base = fresh_dir("recorder-unwritable");

@@ -35,7 +35,12 @@ class Recorder {
  public:
   explicit Recorder(std::string runs_dir);
   ~Recorder();
+  /// Starts the recorder's thread; first closes the runs a killed shoulderd left "running"
+  /// (close_orphans).
   void start();
+  /// Every run in the runs directory whose meta.json still says "running" is marked
+  /// "interrupted", with a note. Returns how many. Only at start-up, before this process runs any.
+  std::size_t close_orphans();
   /// Writes out what is queued; a run still open ends "interrupted".
   void stop();
 
