@@ -3,6 +3,7 @@
 // smooth whatever the keys do. A sender thread streams the setpoint at --rate, so holding still
 // is a setpoint too, not a stall; the stream's end (q, end of input, Ctrl-C) cancels first, so
 // the arm stops and holds before the lease is released and the rig disarms.
+#include <poll.h>
 #include <termios.h>
 #include <unistd.h>
 
@@ -48,8 +49,12 @@ class RawTerminal {
 
 enum class Key { kNone, kUp, kDown, kLeft, kRight, kCentre, kEStop, kQuit, kEnd };
 
-/// One key from stdin; kNone after 0.1 s without one on a terminal.
+/// One key from stdin; kNone after 0.1 s without one, from a terminal or a pipe alike, so that
+/// a session the rig ended is noticed while no key comes (a pipe's read blocked: jog then never
+/// exited after another client's e-stop).
 Key read_key() {
+  pollfd p{STDIN_FILENO, POLLIN, 0};
+  if (poll(&p, 1, 100) <= 0) return Key::kNone;
   char ch = 0;
   const auto n = read(STDIN_FILENO, &ch, 1);
   if (n == 0) return isatty(STDIN_FILENO) ? Key::kNone : Key::kEnd;
@@ -157,21 +162,24 @@ int cmd_jog(const Client& c, const Options& o, const JogOptions& opt) {
       }
       {
         std::lock_guard<std::mutex> lock(mu);
-        // Up/down: phi (about x), left/right: theta (about y); held to --max-deg from rest.
-        if (k == Key::kUp) phi_deg += opt.step_deg;
-        if (k == Key::kDown) phi_deg -= opt.step_deg;
-        if (k == Key::kRight) theta_deg -= opt.step_deg;  // theta > 0 moves the tip toward -x
-        if (k == Key::kLeft) theta_deg += opt.step_deg;
-        if (k == Key::kCentre) phi_deg = theta_deg = 0.0;
-        const double angle =
-            std::acos(std::cos(phi_deg * kDegToRad) * std::cos(theta_deg * kDegToRad)) / kDegToRad;
-        if (angle > opt.max_deg) {
-          const double f = opt.max_deg / angle;
-          phi_deg *= f;
-          theta_deg *= f;
+        // Up/down: phi (about x), left/right: theta (about y). A press that would take the
+        // setpoint beyond --max-deg from rest is ignored: scaling it back onto the circle moved
+        // the other angle too (an outside test: theta keys changed phi).
+        double phi = phi_deg, theta = theta_deg;
+        if (k == Key::kUp) phi += opt.step_deg;
+        if (k == Key::kDown) phi -= opt.step_deg;
+        if (k == Key::kRight) theta -= opt.step_deg;  // theta > 0 moves the tip toward -x
+        if (k == Key::kLeft) theta += opt.step_deg;
+        if (k == Key::kCentre) phi = theta = 0.0;
+        const double angle = std::acos(std::cos(phi * kDegToRad) * std::cos(theta * kDegToRad)) / kDegToRad;
+        if (angle <= opt.max_deg + 1e-9) {
+          phi_deg = phi;
+          theta_deg = theta;
         }
       }
-      if (!o.json && std::chrono::steady_clock::now() >= next_print) {
+      // The status line on a terminal only: from a pipe, reads block until the next key and the
+      // line went stale (an outside test).
+      if (!o.json && isatty(STDIN_FILENO) && std::chrono::steady_clock::now() >= next_print) {
         std::lock_guard<std::mutex> lock(mu);
         const auto& s = last.state();
         std::printf("\rsetpoint phi %+6.1f theta %+6.1f deg | %s | tip %+6.1f %+6.1f %+6.1f mm %s   ", phi_deg, theta_deg,
@@ -212,6 +220,12 @@ int cmd_jog(const Client& c, const Options& o, const JogOptions& opt) {
                 static_cast<unsigned long long>(end.setpoints_refused()));
   std::fflush(stdout);
   if (estopped) return kRunNotCompleted;
+  // The session ended by the rig leaving Running (a fault, anyone's e-stop, a Disarm): as for a
+  // run that ended other than completed (docs/CLI.md). It was exit 5 (an outside test).
+  if (st.error_code() == grpc::StatusCode::ABORTED) {
+    std::fprintf(stderr, "shoulderctl: jog: %s\n", st.error_message().c_str());
+    return kRunNotCompleted;
+  }
   if (!st.ok() && st.error_code() != grpc::StatusCode::CANCELLED) throw RpcFailure{"Teleop", st};
   l.release();
   return kFinished;

@@ -194,11 +194,12 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
 
   // ---- every later message: a setpoint ----------------------------------------------------------
   void later_locked() {
+    const std::string at = "setpoint " + std::to_string(messages_) + ": ";
+    if (auto bad = check_request_strings(in_); !bad.ok()) return refuse_locked(at + bad.error_message());
     if (!in_.lease_id().empty() && in_.lease_id() != lease_id_)
-      return refuse_locked("lease_id: a later message may leave it empty or repeat the session's, not name another");
-    if (auto bad = check_request_strings(in_); !bad.ok()) return refuse_locked(bad.error_message());
+      return refuse_locked(at + "lease_id: a later message may leave it empty or repeat the session's, not name another");
     if (in_.hold_after_s() != 0.0 || in_.state_rate_hz() != 0.0)
-      return refuse_locked("hold_after_s, state_rate_Hz: set them in the first message only");
+      return refuse_locked(at + "hold_after_s, state_rate_Hz: set them in the first message only");
     // The lease still ours, or the stream ends here and this setpoint never reaches the loop. A
     // steal takes the rig over as it is (the run goes on, holding once the setpoints stop, for the
     // new holder to Cancel); an expired lease has ramped the rig down already.

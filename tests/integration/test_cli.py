@@ -560,3 +560,21 @@ def test_jog_in_a_real_terminal_reads_arrow_keys_unechoed_and_restores_the_termi
         p.kill()
         os.close(master)
         os.close(slave)
+
+
+def test_jog_ended_by_another_clients_estop_exits_1_saying_why(start_daemon, ctl):
+    """Regression (an outside test): it exited 5, as for a refused command; CLI.md gives 1 for a
+    run that ended other than completed."""
+    import hasel_shoulder as hs
+    d = start_daemon(time_scale=2.0)
+    p = subprocess.Popen([ctl.binary, "--target", d.target, "jog"], stdin=subprocess.PIPE,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        assert p.stdout.readline().decode().startswith("jogging"), p.stderr.read()
+        with hs.Shoulder(d.target) as sh:
+            wait_until("the jog session running", lambda: sh.state().state == "running", 10)
+            sh.estop("test: someone else's e-stop")
+            assert p.wait(20) == 1, p.stderr.read()
+            assert "estopped" in p.stderr.read().decode()
+    finally:
+        p.kill()
