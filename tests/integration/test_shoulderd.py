@@ -1,5 +1,6 @@
 """shoulderd end to end over gRPC on loopback: leases, commands, status codes, e-stop, dead-man,
 streaming, tracking, shutdown. Behaviour is asserted; measured times are printed, not asserted."""
+import json
 import re
 import threading
 import time
@@ -276,14 +277,18 @@ def test_after_kill_9_the_recording_reads_back_whole_but_its_last_100_ms(request
     print(f"kill -9: last recorded tick {seqs[-1]}, last streamed tick {seq_at_kill}")
     assert seqs[-1] >= seq_at_kill - ticks_per_100ms
     assert meta["status"] == "running"  # it never got to write a final status
-    # A restart after the kill comes up disarmed at 0 V, with the old run still on disk.
+    # A restart after the kill comes up disarmed at 0 V, with the old run still on disk, now
+    # marked interrupted (it was listed "running" forever: an outside test), its rows untouched.
+    csv_before = (d / "state.csv").read_bytes()
     from conftest import Daemon
     d2 = Daemon(request.config.getoption("--shoulderd"), daemon.runs_dir)
     try:
         st = latest(rpc.ShoulderStub(channel(d2)), pb)
         assert st.state == pb.SUPERVISOR_STATE_DISARMED and list(st.commanded_kV) == [0.0] * 4
         runs = rpc.ShoulderStub(channel(d2)).ListRuns(pb.ListRunsRequest()).runs
-        assert [r.run_id for r in runs] == [d.name] and runs[0].status == "running"
+        assert [r.run_id for r in runs] == [d.name] and runs[0].status == "interrupted", runs
+        assert (d / "state.csv").read_bytes() == csv_before
+        assert "killed or crashed" in json.loads((d / "meta.json").read_text())["interrupted_note"]
     finally:
         assert d2.stop() == 0
 
