@@ -208,6 +208,11 @@ void LiveTrajectory::advance(double t_s) const {
   filter_.step(target_);
 }
 
+bool LiveTrajectory::stopped() const {
+  return stopped_ && stop_placed_ && filter_.velocity_mm_per_s().norm() < 0.5 &&
+         (filter_.position_mm() - target_).norm() < 0.05;
+}
+
 TrajectoryPoint LiveTrajectory::sample(double t_s) const {
   TrajectoryPoint out;
   const double ahead = std::max(0.0, t_s - t_s_);

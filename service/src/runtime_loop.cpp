@@ -172,6 +172,7 @@ void Runtime::execute(Command& c) {
       if (r.ok) {
         c.run_number = active_run_ = ++run_seq_;
         run_cancelled_ = false;
+        live_stopping_ = false;
         run_interrupted_ = false;
       }
       break;
@@ -180,17 +181,22 @@ void Runtime::execute(Command& c) {
         r = safety::CommandResult::refused("refused: nothing is running (state %s)", safety::to_string(st).data());
         break;
       }
+      run_cancelled_ = true;
       if (trajectory_ && trajectory_->live()) {
         // A teleop session stops through its own filter, jerk-limited, and then holds: swapping
         // in the hold at the pose below made the reference limiter brake at full acceleration in
-        // one tick, 4 mm past it and back (an outside test: 240 000 mm/s^3 at 91 mm/s).
+        // one tick, 4 mm past it and back (an outside test: 240 000 mm/s^3 at 91 mm/s). The run
+        // goes on, recorded, until the arm is at rest (tick()): ended at once, the rig said
+        // Armed while the reference coasted 16 mm, and a run sent then braked at 4x the jerk
+        // limit (the next outside test).
         trajectory_->stop_following();
-      } else {
-        std::swap(trajectory_, c.trajectory);
-        loop_->set_trajectory(trajectory_.get());
+        live_stop_from_s_ = rec_.t_s;
+        live_stopping_ = true;
+        break;
       }
+      std::swap(trajectory_, c.trajectory);
+      loop_->set_trajectory(trajectory_.get());
       supervisor_->finish_running();  // hold where it is
-      run_cancelled_ = true;
       break;
     case CommandKind::kReset:
       if (backend_->needs_recovery() && (st == S::kFault || st == S::kEStopped) && !c.reason.empty()) {
@@ -442,6 +448,13 @@ void Runtime::tick(std::uint32_t missed_periods) {
   extras_->after_tick();  // the simulated QTM: this block's camera frames go out
   if (supervisor_->state() == safety::SupervisorState::kRunning && trajectory_ && rec_.t_s >= trajectory_->duration_s())
     supervisor_->finish_running();
+  // A cancelled teleop session ends once its filter has brought the arm to rest (at most 3 s).
+  if (live_stopping_ && supervisor_->state() == safety::SupervisorState::kRunning && trajectory_ &&
+      (trajectory_->stopped() || rec_.t_s - live_stop_from_s_ > kLiveStopLimit_s)) {
+    supervisor_->finish_running();
+    live_stopping_ = false;
+  }
+  if (supervisor_->state() != safety::SupervisorState::kRunning) live_stopping_ = false;
 
   if (calibrating_) {
     if (rec_.state == safety::SupervisorState::kRunning && !cal_resting_ && rec_.t_s >= cal_rest_from_s_) {

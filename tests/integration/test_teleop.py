@@ -365,6 +365,17 @@ def test_cancel_at_full_speed_stops_within_the_jerk_limit_without_coming_back(st
         back = max((b - a for a, b in zip(xs, xs[1:])), default=0.0)
         assert back <= 1e-6, f"the reference came back {back:.4f} mm in one tick after the Cancel"
         assert _angle_deg(ticks[-1].reference_mm) < 40.0, "it should stop short of the setpoint, not go on to it"
+        # The session ends (Armed) only once the arm is at rest: the coast is part of the run, and
+        # nothing can start while it brakes. Regression (the second outside test): Armed came on
+        # the next tick at 91 mm/s, the reference coasted 16 mm unrecorded, and a run sent then
+        # braked at 4x the jerk limit.
+        last_running = max(i for i, s in enumerate(ticks) if s.state == "running")
+        first_armed = last_running + 1
+        assert first_armed < len(ticks) and ticks[first_armed].state == "armed", ticks[last_running:last_running + 2]
+        v = _dist(ticks[first_armed].reference_mm, ticks[first_armed - 1].reference_mm) / DT
+        assert v < 1.0, f"the rig said Armed with the reference moving at {v:.1f} mm/s"
+        drift = _dist(ticks[first_armed].reference_mm, ticks[-1].reference_mm)
+        assert drift < 0.1, f"the reference moved {drift:.3f} mm after the session ended"
 
 
 def test_a_robbed_stream_that_just_closes_leaves_the_new_holders_rig_alone(start_daemon, tokens_file):
@@ -391,7 +402,8 @@ def test_a_robbed_stream_that_just_closes_leaves_the_new_holders_rig_alone(start
         time.sleep(0.5)
         s = adm.state()
         assert s.state == "running" and s.latched_fault == "none", s
-        assert adm._call("Cancel", pb.CancelRequest(lease_id=lease)).state == pb.SUPERVISOR_STATE_ARMED
+        adm._call("Cancel", pb.CancelRequest(lease_id=lease))
+        assert adm.wait_state({"armed"}, 5).state == "armed"
     finally:
         stop.set()
         op.close()

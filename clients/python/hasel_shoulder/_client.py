@@ -356,7 +356,8 @@ class Control:
 
     def _lose(self, e: ShoulderError) -> None:
         self.lost = e
-        log.error("the command lease of '%s' was lost: %s. The rig ramps down; commands on this Control "
+        log.error("the command lease of '%s' was lost: %s. The rig ramps down if the dead-man expired (a steal leaves it to "
+                  "the new holder); commands on this Control "
                   "raise until a new lease is taken.", self.client_name, e.details)
         if self.on_lease_lost is not None:
             try:

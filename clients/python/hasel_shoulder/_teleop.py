@@ -123,13 +123,13 @@ class Teleop:
             f = self.feedback
             if self.error is not None:
                 raise self.error
-            if self._ended.is_set():
-                raise RuntimeError(f"the teleop session has ended (feedback: {f})")
             with self._cv:
                 queued = len(self._queue)
             if f is not None and queued == 0 and f.setpoints_used == f.setpoints_accepted and \
                     f.setpoints_accepted + f.setpoints_refused >= self.sent - 1:
                 return f
+            if self._ended.is_set():
+                raise RuntimeError(f"the teleop session has ended (feedback: {f})")
             time.sleep(0.01)
         raise TimeoutError(f"the loop had not acted on the setpoints within {timeout_s} s (feedback: {self.feedback})")
 

@@ -97,6 +97,7 @@ class LiveTrajectory final : public Trajectory {
   void begin_at(const Eigen::Vector3d& p_mm) const override;
   /// From the next tick: no more setpoints; it brakes to its stopping point and holds there.
   void stop_following() const override { stopped_ = true; }
+  bool stopped() const override;
 
  private:
   mutable SetpointFilter filter_;

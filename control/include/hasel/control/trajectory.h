@@ -40,6 +40,8 @@ class Trajectory {
   virtual void begin_at(const Eigen::Vector3d& /*p_mm*/) const {}
   /// A live trajectory stops taking setpoints, brakes within its limits and holds (Cancel).
   virtual void stop_following() const {}
+  /// After stop_following(): it has come to rest (within 0.05 mm and 0.5 mm/s of its hold).
+  virtual bool stopped() const { return false; }
 };
 
 /// The workspace: a cone of this half-angle around the rest pose (0, 0, -l_m) ([P] +-40 deg of

@@ -419,6 +419,9 @@ class Runtime {
   // The loop's runs: numbered as they start; the one in progress, and whether it was cancelled.
   std::uint32_t run_seq_ = 0, active_run_ = 0;
   bool run_cancelled_ = false;
+  bool live_stopping_ = false;           // a cancelled teleop session braking to rest (loop thread)
+  double live_stop_from_s_ = 0.0;
+  static constexpr double kLiveStopLimit_s = 3.0;  // from full speed it takes ~0.6 s
   bool run_interrupted_ = false;  // the shutdown's Disarm came mid-run
   std::atomic<bool> log_thread_running_{false};
   std::thread log_thread_;
