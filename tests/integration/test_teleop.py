@@ -449,6 +449,5 @@ def test_a_python_session_that_ended_refuses_further_setpoints_instead_of_queuei
             assert tp.ended and tp.error is None
             with pytest.raises(RuntimeError, match="has ended"):
                 tp.joint(0.0, 0.2)
-            with pytest.raises(RuntimeError, match="has ended"):
-                tp.wait_used(1.0)
+            assert tp.wait_used(1.0).setpoints_used == 1  # every setpoint was used before the end
         assert sh.state().state == "armed"
