@@ -288,6 +288,10 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
     StateSample now;
     if (ended_) return;
     if (!now_started && (!rt.latest(now) || now.run != run_number_ || now.state != S::kRunning)) return;
+    // Cancelled: the loop is braking the session to rest and ends it then; a client that closes
+    // its stream right after the Cancel's answer has nothing left to ramp down. (Regression, the
+    // suite on a busy host: jog's close raced the end of the braking and latched deadman.)
+    if (mailbox_ && mailbox_->stopping.load(std::memory_order_acquire)) return;
     rt.deadman_expired();
     rt.post_event(EventKind::kTeleop, why + "; ramping down");
     spdlog::warn("teleop: {}; ramping down", why);

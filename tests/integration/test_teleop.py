@@ -451,3 +451,22 @@ def test_a_python_session_that_ended_refuses_further_setpoints_instead_of_queuei
                 tp.joint(0.0, 0.2)
             assert tp.wait_used(1.0).setpoints_used == 1  # every setpoint was used before the end
         assert sh.state().state == "armed"
+
+
+def test_a_stream_closed_right_after_cancel_does_not_ramp_down_the_braking_session(start_daemon):
+    """Regression (the suite on a busy host, jog): Cancel keeps the session running while it
+    brakes; a client that closed its stream right after the Cancel's answer latched deadman."""
+    d = start_daemon(time_scale=2.0)
+    with hs.Shoulder(d.target) as sh, sh.control("cancel-close") as ctl:
+        ctl.arm()
+        tp = ctl.teleop(hold_after_s=5.0).__enter__()
+        tp.joint(0.0, math.radians(40))
+        deadline = time.monotonic() + 5
+        while _angle_deg(sh.state().reference_mm) < 15.0 and time.monotonic() < deadline:
+            time.sleep(0.002)
+        ctl.cancel()  # at speed: the session brakes for ~0.6 s of rig time
+        tp.close()    # at once, as jog does
+        s = sh.wait_state({"armed", "fault"}, 5)
+        assert s.state == "armed" and s.latched_fault == "none", s
+        runs = sh.runs()
+        assert runs[-1].status == "cancelled", runs

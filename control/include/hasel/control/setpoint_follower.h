@@ -69,6 +69,7 @@ class SetpointMailbox {
 
   // What the loop reports back (written by the loop, read by the stream).
   std::atomic<bool> holding{false};                 ///< the setpoints stalled: the arm holds its pose
+  std::atomic<bool> stopping{false};                ///< Cancel: the session brakes to rest and ends
   std::atomic<std::uint64_t> used{0};               ///< the newest count the loop has acted on
   std::atomic<std::int64_t> last_latency_ns{-1};    ///< received -> the tick that first used it
 
@@ -96,7 +97,10 @@ class LiveTrajectory final : public Trajectory {
   /// Starts the filter at rest at p (the loop's reference when the session begins).
   void begin_at(const Eigen::Vector3d& p_mm) const override;
   /// From the next tick: no more setpoints; it brakes to its stopping point and holds there.
-  void stop_following() const override { stopped_ = true; }
+  void stop_following() const override {
+    stopped_ = true;
+    mailbox_->stopping.store(true, std::memory_order_release);
+  }
   bool stopped() const override;
 
  private:
