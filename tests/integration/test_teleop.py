@@ -417,12 +417,16 @@ def test_every_refusal_of_a_fast_stream_of_bad_setpoints_is_reported(start_daemo
     with hs.Shoulder(d.target) as sh, sh.control("flood") as ctl:
         ctl.arm()
         with ctl.teleop(hold_after_s=5.0) as tp:
+            # Bursts of 50, each as fast as Python sends, each let through before the next: the
+            # promise is every refusal up to 64 between two feedback messages, and a busy host
+            # may hold a message back for as long as it likes (the suite beside two `yes` loops:
+            # 292 of 300 with one 300-setpoint burst).
             t0 = time.monotonic()
             for k in range(300):
                 tp.joint(float("nan"), 0.0)
-                if k % 50 == 49:  # the client's queue holds 64: let each burst go out before the next
-                    until = time.monotonic() + 5
-                    while tp.sent < k + 2 and time.monotonic() < until:
+                if k % 50 == 49:
+                    until = time.monotonic() + 10
+                    while len(tp.refusals) < k + 1 and time.monotonic() < until:
                         time.sleep(0.001)
             rate = 300 / (time.monotonic() - t0)
             deadline = time.monotonic() + 10
