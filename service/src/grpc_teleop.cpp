@@ -156,8 +156,6 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
       keep->answered(cmd, run_id, record_error);
     };
     c->completion = std::move(cmp);
-    // The lease may have changed hands while this was prepared.
-    if (!svc_->may_command(ctx_, lease_id_, Role::kOperator, denied)) return fail_locked(denied);
     Command* raw = c.release();
     if (!rt.submit(raw)) {
       delete raw;

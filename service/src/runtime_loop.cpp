@@ -172,7 +172,6 @@ void Runtime::execute(Command& c) {
       if (r.ok) {
         c.run_number = active_run_ = ++run_seq_;
         run_cancelled_ = false;
-        live_stopping_ = false;
         run_interrupted_ = false;
       }
       break;

@@ -295,24 +295,31 @@ def test_task_space_setpoints_on_self_sensing_are_held_to_the_estimators_calibra
         assert tp.feedback.setpoints_accepted == 1, tp.feedback
 
 
-def test_after_a_steal_the_old_holders_next_setpoint_ends_its_stream_and_never_moves_the_arm(start_daemon, tokens_file):
+def _steal_mid_session(start_daemon, tokens_file):
+    """An operator teleoperating at 0.2 rad; an admin steals the lease and heartbeats it.
+    Returns (operator Shoulder, admin Shoulder, the operator's Teleop, the admin's lease, stop)."""
     d = start_daemon(time_scale=2.0, args=["--tokens", str(tokens_file)])
     op = hs.Shoulder(d.target, token=TOKENS["operator"])
     adm = hs.Shoulder(d.target, token=TOKENS["admin"])
-    try:
-        ctl = op.control("operator").__enter__()
-        ctl.arm()
-        tp = ctl.teleop(hold_after_s=0.2).__enter__()
-        tp.joint(0.0, 0.2)
-        tp.wait_used()
-        pb = hs._client.pb
-        lease = adm._call("StealLease", pb.StealLeaseRequest(client_name="admin", reason="test: take over")).lease_id
-        stop = threading.Event()
+    pb = hs._client.pb
+    ctl = op.control("operator").__enter__()
+    ctl.arm()
+    tp = ctl.teleop(hold_after_s=0.2).__enter__()
+    tp.joint(0.0, 0.2)
+    tp.wait_used()
+    lease = adm._call("StealLease", pb.StealLeaseRequest(client_name="admin", reason="test: take over")).lease_id
+    stop = threading.Event()
 
-        def beat():  # the new holder's dead-man
-            while not stop.wait(0.05):
-                adm._call("Heartbeat", pb.HeartbeatRequest(lease_id=lease))
-        threading.Thread(target=beat, daemon=True).start()
+    def beat():  # the new holder's dead-man
+        while not stop.wait(0.05):
+            adm._call("Heartbeat", pb.HeartbeatRequest(lease_id=lease))
+    threading.Thread(target=beat, daemon=True).start()
+    return op, adm, tp, lease, stop
+
+
+def test_after_a_steal_the_old_holders_next_setpoint_ends_its_stream_and_never_moves_the_arm(start_daemon, tokens_file):
+    op, adm, tp, lease, stop = _steal_mid_session(start_daemon, tokens_file)
+    try:
         time.sleep(0.5)  # the setpoints stopped: the session holds
         held = adm.state()
         tp.joint(0.0, -0.3)  # the old holder's next setpoint
@@ -327,8 +334,8 @@ def test_after_a_steal_the_old_holders_next_setpoint_ends_its_stream_and_never_m
         tp.close()
         time.sleep(0.3)
         assert adm.state().latched_fault == "none", "the old holder's stream ending ramped the rig down"
-        stop.set()
     finally:
+        stop.set()
         op.close()
         adm.close()
 
@@ -381,23 +388,9 @@ def test_cancel_at_full_speed_stops_within_the_jerk_limit_without_coming_back(st
 def test_a_robbed_stream_that_just_closes_leaves_the_new_holders_rig_alone(start_daemon, tokens_file):
     """Regression (an outside test): after a steal, the old holder closing its stream (leaving
     teleop(), a half-close, kill -9) latched deadman on the admin's rig."""
-    d = start_daemon(time_scale=2.0, args=["--tokens", str(tokens_file)])
-    op = hs.Shoulder(d.target, token=TOKENS["operator"])
-    adm = hs.Shoulder(d.target, token=TOKENS["admin"])
+    op, adm, tp, lease, stop = _steal_mid_session(start_daemon, tokens_file)
     pb = hs._client.pb
-    stop = threading.Event()
     try:
-        ctl = op.control("operator").__enter__()
-        ctl.arm()
-        tp = ctl.teleop(hold_after_s=0.2).__enter__()
-        tp.joint(0.0, 0.2)
-        tp.wait_used()
-        lease = adm._call("StealLease", pb.StealLeaseRequest(client_name="admin", reason="test: take over")).lease_id
-
-        def beat():
-            while not stop.wait(0.05):
-                adm._call("Heartbeat", pb.HeartbeatRequest(lease_id=lease))
-        threading.Thread(target=beat, daemon=True).start()
         tp.close()  # no setpoint after the steal: the stream just ends
         time.sleep(0.5)
         s = adm.state()

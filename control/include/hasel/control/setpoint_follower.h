@@ -44,7 +44,6 @@ class SetpointFilter {
   Eigen::Vector3d stopping_point() const;
   const Eigen::Vector3d& position_mm() const { return p_; }
   const Eigen::Vector3d& velocity_mm_per_s() const { return v_; }
-  const Eigen::Vector3d& acceleration_mm_per_s2() const { return a_; }
   const SetpointLimits& limits() const { return lim_; }
   /// A point on the sphere, in the cone.
   Eigen::Vector3d admissible(const Eigen::Vector3d& p_mm) const;
