@@ -19,11 +19,11 @@ ReferenceLimiter::ReferenceLimiter(double l_m_mm, double tick_s, const Reference
           "cone_half_angle_rad", limits.cone_half_angle_rad, "must be in (0, 1.5) rad");
 }
 
-Eigen::Vector3d ReferenceLimiter::into_cone(const Eigen::Vector3d& p) const {
+Eigen::Vector3d into_cone(const Eigen::Vector3d& p, double cone_half_angle_rad) {
   // The rest direction is -z; the tip's angle from it is acos(-z / |p|).
   const double n = p.norm();
   const Eigen::Vector3d d = p / n;
-  const double c = lim_.cone_half_angle_rad;
+  const double c = cone_half_angle_rad;
   if (-d.z() >= std::cos(c)) return p;
   Eigen::Vector3d side(d.x(), d.y(), 0.0);
   const double s = side.norm();
@@ -34,7 +34,8 @@ Eigen::Vector3d ReferenceLimiter::into_cone(const Eigen::Vector3d& p) const {
 
 void ReferenceLimiter::reset(const Eigen::Vector3d& p_mm) {
   const double n = p_mm.norm();
-  p_ = n > 0.0 && p_mm.allFinite() ? into_cone(Eigen::Vector3d(l_m_ * p_mm / n)) : Eigen::Vector3d(0.0, 0.0, -l_m_);
+  p_ = n > 0.0 && p_mm.allFinite() ? into_cone(Eigen::Vector3d(l_m_ * p_mm / n), lim_.cone_half_angle_rad)
+                                   : Eigen::Vector3d(0.0, 0.0, -l_m_);
   v_.setZero();
   prev_target_ = p_;
   started_ = true;
@@ -47,7 +48,7 @@ const Eigen::Vector3d& ReferenceLimiter::step(const Eigen::Vector3d& target_in_m
     limiting_ = true;
     return p_;
   }
-  const Eigen::Vector3d target_mm = into_cone(target_in_mm);
+  const Eigen::Vector3d target_mm = into_cone(target_in_mm, lim_.cone_half_angle_rad);
   if (!started_) {
     reset(target_mm);
     return p_;
@@ -78,7 +79,7 @@ const Eigen::Vector3d& ReferenceLimiter::step(const Eigen::Vector3d& target_in_m
   Eigen::Vector3d next = p_ + v_ * dt_;
   // Back onto the sphere (the radial projection only shortens a tangential step), and never past
   // the cone's edge.
-  next = into_cone(next * (l_m_ / next.norm()));
+  next = into_cone(next * (l_m_ / next.norm()), lim_.cone_half_angle_rad);
   limiting_ = (next - target_in_mm).norm() > 1e-9 * l_m_;
   if (!limiting_) next = target_mm;
   v_ = (next - p_) / dt_;

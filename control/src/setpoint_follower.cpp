@@ -7,6 +7,7 @@
 
 #include "hasel/common/error.h"
 #include "hasel/common/rotation.h"
+#include "hasel/control/reference_limiter.h"
 
 namespace hasel::control {
 
@@ -36,13 +37,7 @@ SetpointFilter::SetpointFilter(double l_m_mm, double tick_s, const SetpointLimit
 Eigen::Vector3d SetpointFilter::admissible(const Eigen::Vector3d& p_mm) const {
   const double n = p_mm.norm();
   if (!(n > 0.0) || !p_mm.allFinite()) return {0.0, 0.0, -l_m_};
-  const Eigen::Vector3d d = p_mm / n;
-  const double c = lim_.cone_half_angle_rad;
-  if (-d.z() >= std::cos(c)) return l_m_ * d;
-  Eigen::Vector3d side(d.x(), d.y(), 0.0);
-  const double s = side.norm();
-  side = s < 1e-12 ? Eigen::Vector3d::UnitX() : Eigen::Vector3d(side / s);
-  return l_m_ * (std::sin(c) * side - std::cos(c) * Eigen::Vector3d::UnitZ());
+  return into_cone(Eigen::Vector3d(l_m_ * p_mm / n), lim_.cone_half_angle_rad);  // the reference limiter's
 }
 
 void SetpointFilter::reset(const Eigen::Vector3d& p_mm) {

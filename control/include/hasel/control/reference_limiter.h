@@ -12,6 +12,10 @@
 
 namespace hasel::control {
 
+/// p if it lies within `cone_half_angle_rad` of the rest direction (-z), else the cone's edge on
+/// the same side, at the same distance from the centre. Allocation-free.
+Eigen::Vector3d into_cone(const Eigen::Vector3d& p, double cone_half_angle_rad);
+
 struct ReferenceLimits {
   double max_speed_mm_per_s = 100.0;     ///< MotionLimits::max_speed_mm_per_s
   double max_accel_mm_per_s2 = 1000.0;   ///< MotionLimits::max_accel_mm_per_s2
@@ -37,7 +41,6 @@ class ReferenceLimiter {
   const ReferenceLimits& limits() const { return lim_; }
 
  private:
-  Eigen::Vector3d into_cone(const Eigen::Vector3d& p) const;
   double l_m_, dt_;
   ReferenceLimits lim_;
   bool started_ = false, limiting_ = false;
