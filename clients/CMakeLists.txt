@@ -12,3 +12,4 @@ install(DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/python/hasel_shoulder DESTINATION 
 install(DIRECTORY ${CMAKE_BINARY_DIR}/python/hasel DESTINATION ${HASEL_PY_INSTALL_DIR}
   COMPONENT python PATTERN "__pycache__" EXCLUDE)
 install(TARGETS shoulderctl DESTINATION bin COMPONENT cli)
+add_subdirectory(web)

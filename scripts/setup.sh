@@ -17,7 +17,25 @@ PACKAGES=(
   libgtest-dev libgmock-dev googletest libbenchmark-dev
   # Python clients, plotting and their tests (Debian's packages belong to /usr/bin/python3)
   python3 python3-grpcio python3-protobuf python3-numpy python3-matplotlib python3-pytest
+  # the web console: OpenSSL for its TLS, Node.js and npm for its browser side (uPlot) and its
+  # browser tests (playwright-core driving Debian's chromium; no browser is downloaded)
+  libssl-dev nodejs chromium
 )
+
+# The web console's npm packages, from its committed lockfile (clients/web/package-lock.json),
+# into clients/web/node_modules. Again only when the lockfile changed since the last install.
+npm_install() {
+  local web
+  web="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)/clients/web"
+  if [[ ! -f "$web/node_modules/.package-lock.json" || "$web/package-lock.json" -nt "$web/node_modules/.package-lock.json" ]]; then
+    echo "setup: npm ci in clients/web (uPlot, playwright-core)"
+    (cd "$web" && npm ci --no-audit --no-fund --loglevel=error)
+  fi
+}
+
+# npm: Debian's package, unless this machine's Node.js brought its own (NodeSource's nodejs
+# includes npm, and conflicts with Debian's).
+command -v npm >/dev/null 2>&1 || PACKAGES+=(npm)
 
 missing=()
 for p in "${PACKAGES[@]}"; do
@@ -26,6 +44,7 @@ for p in "${PACKAGES[@]}"; do
 done
 
 if [[ ${#missing[@]} -eq 0 ]]; then
+  npm_install
   exit 0
 fi
 
@@ -35,3 +54,4 @@ if [[ $(id -u) -ne 0 ]]; then SUDO="sudo"; fi
 export DEBIAN_FRONTEND=noninteractive
 $SUDO apt-get update -qq
 $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}"
+npm_install

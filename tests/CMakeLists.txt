@@ -75,6 +75,15 @@ set(HASEL_TEST_LIBS hasel::service)
 hasel_test(service_unit_tests unit unit/auth_test.cpp unit/recorder_test.cpp unit/request_limits_test.cpp
   unit/fault_log_tail_test.cpp unit/backend_extras_test.cpp unit/state_pick_test.cpp unit/encoded_ticks_test.cpp)
 
+set(HASEL_TEST_LIBS hasel::web_gateway)
+hasel_test(web_unit_tests unit unit/web_gateway_test.cpp)
+
+# The operator console in Debian's chromium, headless, driven by playwright-core (issue 14):
+# shoulderd and shoulder-web on free ports, one tab per test. ctest -L web.
+add_test(NAME web.console COMMAND node --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/web/console.test.mjs)
+set_tests_properties(web.console PROPERTIES LABELS web TIMEOUT 600
+  ENVIRONMENT "SHOULDERD=$<TARGET_FILE:shoulderd>;SHOULDER_WEB=$<TARGET_FILE:shoulder-web>")
+
 set(HASEL_TEST_LIBS hasel::drivers_qtm hasel::drivers_sim)
 hasel_test(qtm_unit_tests unit unit/qtm_protocol_test.cpp unit/qtm_loopback_test.cpp)
 

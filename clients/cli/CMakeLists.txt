@@ -14,3 +14,5 @@ target_link_libraries(shoulderctl PRIVATE hasel::common hasel::proto gRPC::grpc+
 if(TARGET CLI11::CLI11)
   target_link_libraries(shoulderctl PRIVATE CLI11::CLI11)
 endif()
+# gRPC's and the stubs' headers, compiled once for the nine sources (CI's 20-minute budget).
+target_precompile_headers(shoulderctl PRIVATE <grpcpp/grpcpp.h> <hasel/shoulder/v1/shoulder.grpc.pb.h>)

@@ -1,0 +1,29 @@
+#pragma once
+// shoulder-web's HTTP and WebSocket side (Boost.Beast): the page's files, /metrics, run downloads
+// and the console's WebSocket at /ws. One template for plain TCP and for TLS, as in Beast's
+// advanced_server_flex example; the console's logic is in ConsoleSession, not here.
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/ssl/context.hpp>
+#include <string>
+
+#include "console_session.h"
+
+namespace hasel::web {
+
+struct ServerConfig {
+  std::string web_root;     // index.html, app.js, style.css
+  std::string vendor_root;  // uPlot's dist/ (node_modules/uplot/dist)
+  std::string own_token;    // --token-file: for /metrics scrapes that carry none
+  bool tls = false;
+};
+
+struct App {
+  Services& services;
+  ServerConfig config;
+};
+
+/// Accepts on `endpoint` until the io_context stops; returns the port it listens on.
+unsigned short listen(boost::asio::io_context& ioc, const boost::asio::ip::tcp::endpoint& endpoint,
+                      boost::asio::ssl::context* tls, App& app);
+
+}  // namespace hasel::web

@@ -1,0 +1,196 @@
+// The operator console in a real browser (issue 14, item 3): Debian's chromium, headless, against
+// shoulder-web and shoulderd on the simulated rig. ctest -L web.
+import { test, before, after, afterEach } from 'node:test';
+import assert from 'node:assert/strict';
+import http from 'node:http';
+import { startRig, until, TOKENS } from './harness.mjs';
+
+let rig;
+before(async () => { rig = await startRig(); });
+after(async () => { if (rig) await rig.stop(); });
+afterEach(async () => { await rig.tidy(); });
+
+async function armed(page) {
+  await until(page, () => hasel.authed, null, 'the token accepted');
+  await page.click('#take-lease');
+  await until(page, () => !!hasel.leaseId, null, 'the lease taken');
+  await page.click('#arm');
+  await until(page, () => hasel.state === 'armed', null, 'Armed');
+}
+
+test('a wrong token is refused with a clear message, and gets no feed', async () => {
+  const page = await rig.page('not-a-token-at-all-0123');
+  await until(page, () => /refused the token/.test(document.getElementById('login-msg').textContent), null, 'the refusal shown');
+  const msg = await page.textContent('#login-msg');
+  assert.match(msg, /UNAUTHENTICATED/);
+  await page.waitForTimeout(300);
+  assert.equal(await page.evaluate(() => hasel.ticks), 0, 'a refused tab got ticks');
+  await page.close();
+});
+
+test('the page loads and the plots advance, every tick drawn', async () => {
+  const page = await rig.page(TOKENS.observer, 'observer');
+  await until(page, () => hasel.ticks > 400 && hasel.frames + hasel.fps > 0, null, 'ticks arriving and frames drawn');
+  const seq0 = await page.evaluate(() => hasel.seq);
+  await until(page, (s) => hasel.seq > s + 100, seq0, 'the feed advancing');
+  const s = await page.evaluate(() => ({ gaps: hasel.gaps, ticks: hasel.ticks, role: document.getElementById('login-msg').textContent }));
+  assert.match(s.role, /observer/);
+  // Loopback, one tab: the gateway drops a batch only for a tab half a second behind.
+  assert.ok(s.gaps <= s.ticks * 0.01, `ticks missing from the plots: ${s.gaps} of ${s.ticks}`);
+  // An observer may watch but not move the rig.
+  await page.click('#take-lease');
+  await until(page, () => /PERMISSION_DENIED/.test(document.getElementById('msg').textContent), null, 'the observer refused');
+  await page.close();
+});
+
+test('take the lease, arm, run a lemniscate: it completes with its RMSE shown', async () => {
+  const page = await rig.page();
+  await armed(page);
+  await page.selectOption('#shape', 'lemniscate');
+  await page.fill('#p-period_s', '6');
+  await page.fill('#p-half_width_mm', '20');
+  await page.fill('#p-half_height_mm', '10');
+  await page.click('#run');
+  await until(page, () => hasel.run && hasel.run.status === 'running', null, 'the run accepted');
+  await until(page, () => hasel.run.status !== 'running', null, 'the run finished', 60000);
+  const run = await page.evaluate(() => hasel.run);
+  assert.equal(run.status, 'completed');
+  assert.ok(run.rmse_mm > 0 && run.rmse_mm < 5, `RMSE ${run.rmse_mm} mm`);
+  assert.match(await page.textContent('#run-status'), /completed, RMSE \d+\.\d\d mm/);
+  // The run is listed with its files, and its figure draws from the downloaded state.csv.
+  await page.click('#runs-refresh');
+  await page.click(`#runs tbody tr:has-text("${run.id}") button`);
+  await until(page, () => !!document.getElementById('figure-canvas'), null, 'the run\'s figure');
+  await page.click('#disarm');
+  await until(page, () => hasel.state === 'disarmed', null, 'Disarmed');
+  await page.click('#release-lease');
+  await until(page, () => !hasel.leaseId, null, 'released');
+  await page.close();
+});
+
+test('dragging the teleop pad moves the arm, within the limits', async () => {
+  const page = await rig.page();
+  await armed(page);
+  const limits = await page.evaluate(() => hasel.info.motion_limits);
+  await page.click('#teleop-start');
+  await until(page, () => hasel.teleop && hasel.teleopFeedback && hasel.teleopFeedback.started, null, 'the teleop session running');
+  const pad = await page.locator('#pad').boundingBox();
+  const cx = pad.x + pad.width / 2, cy = pad.y + pad.height / 2;
+  const before = await page.evaluate(() => ({ ...hasel.teleopFeedback.state.reference }));
+  await page.mouse.move(cx, cy);
+  await page.mouse.down();
+  // Drag to the right, then to far beyond the pad's edge (the pad clamps it inside the cone).
+  for (let i = 1; i <= 20; i++) { await page.mouse.move(cx + i * 8, cy - i * 2); await page.waitForTimeout(30); }
+  await page.mouse.move(cx + 400, cy - 100);
+  await until(page, () => hasel.teleopFeedback && hasel.teleopFeedback.setpoints_used > 5, null, 'setpoints used by the loop');
+  // The arm follows: the reference moves toward +x; speed, cone and kV stay within the limits.
+  const samples = [];
+  for (let k = 0; k < 20; k++) {
+    samples.push(await page.evaluate(() => {
+      const f = hasel.teleopFeedback.state;
+      return { x: f.reference.x_mm, y: f.reference.y_mm, z: f.reference.z_mm, t: f.t_s, kV: f.commanded_kV };
+    }));
+    await page.waitForTimeout(100);
+  }
+  await page.mouse.up();
+  const info = await page.evaluate(() => hasel.info);
+  const lm = info.l_m_mm, cone = limits.cone_half_angle_rad;
+  // The pad's target: phi at 95 % of the cone, theta a quarter of that: the tip goes far in +x.
+  const moved = Math.max(...samples.map((s) => Math.hypot(s.x - before.x_mm, s.y - before.y_mm)));
+  console.log(`# teleop: the reference moved ${moved.toFixed(1)} mm; last ${JSON.stringify(samples[samples.length - 1])}`);
+  assert.ok(moved > 20, `the reference moved only ${moved.toFixed(2)} mm while the pad was dragged to its edge`);
+  for (const s of samples) {
+    const angle = Math.acos(Math.min(1, Math.abs(s.z) / lm));
+    assert.ok(angle <= cone + 1e-6, `the reference left the cone: ${(angle * 180 / Math.PI).toFixed(1)} deg`);
+    for (const v of s.kV) assert.ok(v >= 0 && v <= 5.5, `commanded ${v} kV`);
+  }
+  for (let k = 1; k < samples.length; k++) {
+    const a = samples[k - 1], b = samples[k];
+    if (b.t <= a.t) continue;
+    const v = Math.hypot(b.x - a.x, b.y - a.y, b.z - a.z) / (b.t - a.t);
+    assert.ok(v <= limits.max_speed_mm_per_s * 1.02, `reference speed ${v.toFixed(1)} mm/s over ${limits.max_speed_mm_per_s}`);
+  }
+  await page.click('#teleop-stop');
+  await until(page, () => !hasel.teleop, null, 'the teleop session ended', 20000);
+  await until(page, () => hasel.state === 'armed', null, 'Armed again after the session');
+  await page.click('#disarm');
+  await until(page, () => hasel.state === 'disarmed', null, 'Disarmed');
+  await page.click('#release-lease');
+  await until(page, () => !hasel.leaseId, null, 'released');
+  await page.close();
+});
+
+test('clicking e-stop reaches EStopped and 0 kV, without the lease; a reset clears it', async () => {
+  const holder = await rig.page();
+  await armed(holder);
+  const other = await rig.page(TOKENS.operator, 'another operator');  // holds no lease
+  await until(other, () => hasel.authed && hasel.ticks > 0, null, 'the second tab streaming');
+  await other.click('#estop');
+  await until(other, () => hasel.state === 'estopped' && hasel.estopZeroMs !== null, null, 'EStopped at 0 kV');
+  const t = await other.evaluate(() => ({ reply: hasel.estopReplyMs, zero: hasel.estopZeroMs }));
+  console.log(`# e-stop click: reply ${t.reply?.toFixed(1)} ms, 0 kV seen in the page ${t.zero.toFixed(1)} ms`);
+  // Space works too, from the holder's tab.
+  await holder.fill('#reset-reason', 'web test: e-stop checked');
+  await holder.click('#reset');
+  await until(holder, () => hasel.state === 'disarmed', null, 'Disarmed after the reset');
+  await holder.click('#arm');
+  await until(holder, () => hasel.state === 'armed', null, 'Armed');
+  await holder.locator('#plots').click();
+  await holder.keyboard.press('Space');
+  await until(holder, () => hasel.state === 'estopped', null, 'EStopped by Space');
+  await holder.click('#reset');
+  await until(holder, () => hasel.state === 'disarmed', null, 'Disarmed after the second reset');
+  await holder.click('#release-lease');
+  await until(holder, () => !hasel.leaseId, null, 'released');
+  await holder.close();
+  await other.close();
+});
+
+test('closing the tab mid-run ramps the rig down (the dead-man)', async () => {
+  const watcher = await rig.page(TOKENS.observer, 'watcher');
+  const page = await rig.page();
+  await armed(page);
+  await page.selectOption('#shape', 'lemniscate');
+  await page.click('#run');  // the paper's 25 s lemniscate
+  await until(watcher, () => hasel.state === 'running', null, 'Running');
+  await page.close();  // no more heartbeats
+  await until(watcher, () => hasel.fault === 'deadman', null, 'the dead-man latched', 20000);
+  await until(watcher, () => hasel.state === 'fault', null, 'Fault');
+  // Ramped down: every commanded kV reaches 0 (the supervisor's slew-limited ramp).
+  await until(watcher, () => hasel.lastKv && hasel.lastKv.every((v) => v === 0), null, 'every commanded kV at 0', 20000);
+  // The event log shows the fault.
+  await until(watcher, () => hasel.events.some((e) => e.kind === 'fault' && e.fault === 'deadman'), null, 'the deadman event');
+  await watcher.close();
+});
+
+test('a page from another origin cannot open the console\'s WebSocket', async () => {
+  const u = new URL(rig.url);
+  const status = await new Promise((resolve, reject) => {
+    const req = http.request({ host: u.hostname, port: u.port, path: '/ws', headers: {
+      Connection: 'Upgrade', Upgrade: 'websocket', 'Sec-WebSocket-Version': '13', 'Sec-WebSocket-Key': 'dGhlIHNhbXBsZSBub25jZQ==',
+      Origin: 'http://evil.example' } });
+    req.on('response', (r) => resolve(r.statusCode));
+    req.on('upgrade', () => resolve(101));
+    req.on('error', reject);
+    req.end();
+  });
+  assert.equal(status, 403);
+});
+
+test('/metrics serves the rig\'s figures in Prometheus text', async () => {
+  const page = await rig.page(TOKENS.observer, 'viewer');
+  await until(page, () => hasel.ticks > 0, null, 'streaming');
+  const r = await fetch(rig.url + '/metrics', { headers: { Authorization: 'Bearer ' + TOKENS.observer } });
+  const text = await r.text();
+  for (const m of ['hasel_up 1', 'hasel_web_viewers 1', 'hasel_loop_rate_hz 200', 'hasel_loop_overruns_total',
+    'hasel_loop_wake_jitter_p99_seconds', 'hasel_mocap_connected{source="sim"} 1', 'hasel_lease_held'])
+    assert.ok(text.includes(m), `/metrics lacks ${m}:\n${text}`);
+  // Without a token, shoulderd (which has tokens here) answers nothing: hasel_up 0, and why.
+  const bare = await (await fetch(rig.url + '/metrics')).text();
+  assert.match(bare, /^# GetInfo: UNAUTHENTICATED/);
+  assert.ok(bare.includes('hasel_up 0'));
+});
+
+test('no page script error in any test', () => {
+  assert.deepEqual(rig.pageErrors, []);
+});
