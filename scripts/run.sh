@@ -9,6 +9,10 @@
 # clients/python/examples/paper_experiment.py against it (calibrate, then the lemniscate and the
 # star on mocap and on self-sensing), prints the table, writes the figures under runs/demo/, and
 # stops the service cleanly (SIGTERM: ramp down, exit 0).
+#
+# scripts/run.sh --web [--web-listen HOST:PORT] [shoulderd flags]: starts shoulderd as above and the
+# operator console, shoulder-web, on http://127.0.0.1:8080 (docs/WEB.md), and prints the URL to
+# open. Ctrl-C stops both (shoulderd ramps the rig down).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
@@ -34,6 +38,56 @@ if [[ "${1:-}" == "--demo" ]]; then
   wait "$pid" && echo "demo: shoulderd stopped cleanly (exit 0)" || { echo "demo: shoulderd exited $?" >&2; status=1; }
   trap - EXIT
   exit $status
+fi
+
+if [[ "${1:-}" == "--web" ]]; then
+  shift
+  web_listen="127.0.0.1:8080"
+  rest=()
+  while [[ $# -gt 0 ]]; do
+    case "$1" in
+      --web-listen) web_listen="${2:?--web-listen needs HOST:PORT}"; shift 2 ;;
+      --web-listen=*) web_listen="${1#--web-listen=}"; shift ;;
+      *) rest+=("$1"); shift ;;
+    esac
+  done
+  cmake --build build -j "$(nproc)" --target shoulder-web
+  mkdir -p runs
+  has_runs=0 has_listen=0
+  for a in "${rest[@]}"; do [[ "$a" == --runs-dir* ]] && has_runs=1; [[ "$a" == --listen* ]] && has_listen=1; done
+  extra=()
+  [[ $has_runs == 0 ]] && extra+=(--runs-dir runs)
+  [[ $has_listen == 0 ]] && extra+=(--listen 127.0.0.1:50051)
+  coproc SHOULDERD { exec build/bin/shoulderd "${extra[@]}" "${rest[@]}" 2>runs/shoulderd.log; }
+  sd_pid=$SHOULDERD_PID
+  web_pid=""
+  trap 'kill -TERM $web_pid $sd_pid 2>/dev/null || true; wait 2>/dev/null || true' EXIT
+  target=""
+  while read -r line <&"${SHOULDERD[0]}"; do
+    [[ "$line" == "listening on "* ]] && target="${line#listening on }" && break
+  done
+  [[ -n "$target" ]] || { echo "shoulderd did not start; see runs/shoulderd.log" >&2; exit 1; }
+  build/bin/shoulder-web --target "$target" --listen "$web_listen" >runs/shoulder-web.out 2>runs/shoulder-web.log &
+  web_pid=$!
+  url=""
+  for _ in $(seq 100); do  # it prints the line once it listens, or exits with the reason
+    line=$(grep -m1 '^serving on ' runs/shoulder-web.out 2>/dev/null || true)
+    [[ -n "$line" ]] && url="${line#serving on }" && url="${url%% *}" && break
+    kill -0 "$web_pid" 2>/dev/null || break
+    sleep 0.1
+  done
+  [[ -n "$url" ]] || { echo "shoulder-web did not start: $(cat runs/shoulder-web.log)" >&2; exit 1; }
+  cat <<MSG
+shoulderd (simulated rig) on $target; its log: runs/shoulderd.log
+
+  The operator console: $url
+
+$(if [[ " ${rest[*]} " == *" --tokens"* ]]; then echo "Open it, enter a token from the tokens file and Connect."; else
+  echo "Open it, leave the token empty (this shoulderd has no tokens: loopback clients are operators) and Connect."; fi)
+Ctrl-C stops both.
+MSG
+  wait -n "$sd_pid" "$web_pid" || true
+  exit 0
 fi
 
 listen="127.0.0.1:50051"

@@ -44,7 +44,7 @@ TEST(TickBatch, EveryTickInOrderAsColumnsTheSameBytesForEveryReader) {
   b.add(tick(6, std::nan("")));
   b.add(tick(7, 5.5));
   ASSERT_EQ(b.size(), 3u);
-  const json j = json::parse(b.take(42));
+  const json j = json::parse(b.take(42, 77));
   EXPECT_EQ(b.size(), 0u) << "take() empties the batch";
   EXPECT_EQ(j["type"], "ticks");
   EXPECT_EQ(j["sequence"], json({5, 6, 7}));
@@ -59,6 +59,7 @@ TEST(TickBatch, EveryTickInOrderAsColumnsTheSameBytesForEveryReader) {
   EXPECT_NEAR(j["sensing_V"][3][0].get<double>(), 0.3, 1e-9);
   EXPECT_EQ(j["overruns"], 3);
   EXPECT_EQ(j["encoded_steady_ns"], 42);
+  EXPECT_EQ(j["encoded_unix_ns"], 77);
   // The next batch starts empty.
   b.add(tick(8, 0));
   EXPECT_EQ(json::parse(b.take(0))["sequence"], json({8}));

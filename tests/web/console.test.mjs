@@ -3,7 +3,7 @@
 import { test, before, after, afterEach } from 'node:test';
 import assert from 'node:assert/strict';
 import http from 'node:http';
-import { startRig, until, TOKENS } from './harness.mjs';
+import { startRig, until, TOKENS, selfSigned, startWeb, runWeb } from './harness.mjs';
 
 let rig;
 before(async () => { rig = await startRig(); });
@@ -163,18 +163,44 @@ test('closing the tab mid-run ramps the rig down (the dead-man)', async () => {
   await watcher.close();
 });
 
-test('a page from another origin cannot open the console\'s WebSocket', async () => {
-  const u = new URL(rig.url);
-  const status = await new Promise((resolve, reject) => {
+// A WebSocket upgrade by hand: the HTTP status, and the socket when it was upgraded (101).
+function upgrade(url, headers = {}) {
+  const u = new URL(url);
+  return new Promise((resolve, reject) => {
     const req = http.request({ host: u.hostname, port: u.port, path: '/ws', headers: {
       Connection: 'Upgrade', Upgrade: 'websocket', 'Sec-WebSocket-Version': '13', 'Sec-WebSocket-Key': 'dGhlIHNhbXBsZSBub25jZQ==',
-      Origin: 'http://evil.example' } });
-    req.on('response', (r) => resolve(r.statusCode));
-    req.on('upgrade', () => resolve(101));
+      ...headers } });
+    req.on('response', (r) => { r.resume(); resolve({ status: r.statusCode }); });
+    req.on('upgrade', (r, socket) => resolve({ status: 101, socket }));
     req.on('error', reject);
     req.end();
   });
-  assert.equal(status, 403);
+}
+
+test('a page from another origin cannot open the console\'s WebSocket', async () => {
+  assert.equal((await upgrade(rig.url, { Origin: 'http://evil.example' })).status, 403);
+  const same = await upgrade(rig.url, { Origin: rig.url });
+  assert.equal(same.status, 101);
+  same.socket.destroy();
+});
+
+test('past --max-tabs, another WebSocket is refused (503): connections cannot grow the gateway', async () => {
+  const web = await startWeb(rig, ['--listen', '127.0.0.1:0', '--max-tabs', '2'], 'shoulder-web-max.log');
+  rig.procs.push(web.proc);
+  const a = await upgrade(web.match[1]), b = await upgrade(web.match[1]);
+  assert.deepEqual([a.status, b.status], [101, 101]);
+  assert.equal((await upgrade(web.match[1])).status, 503);
+  a.socket.destroy();
+  // The slot comes back once the gateway sees the close (a bounded wait on the condition).
+  let again;
+  for (let i = 0; i < 100; i++) {
+    again = await upgrade(web.match[1]);
+    if (again.status === 101) break;
+    await new Promise((r) => setTimeout(r, 50));
+  }
+  assert.equal(again.status, 101);
+  again.socket.destroy();
+  b.socket.destroy();
 });
 
 test('/metrics serves the rig\'s figures in Prometheus text', async () => {
@@ -189,6 +215,43 @@ test('/metrics serves the rig\'s figures in Prometheus text', async () => {
   const bare = await (await fetch(rig.url + '/metrics')).text();
   assert.match(bare, /^# GetInfo: UNAUTHENTICATED/);
   assert.ok(bare.includes('hasel_up 0'));
+});
+
+test('over TLS: the console serves HTTPS and its feed comes over WSS', async () => {
+  const { cert, key } = selfSigned(rig.dir);
+  const web = await startWeb(rig, ['--listen', '127.0.0.1:0', '--tls-cert', cert, '--tls-key', key], 'shoulder-web-tls.log');
+  rig.procs.push(web.proc);
+  const url = web.match[1];
+  assert.match(url, /^https:\/\/127\.0\.0\.1:\d+$/);
+  const ctx = await rig.browser.newContext({ ignoreHTTPSErrors: true });
+  const page = await ctx.newPage();
+  try {
+    await page.goto(url);
+    await page.fill('#token', TOKENS.observer);
+    await page.click('#connect');
+    await until(page, () => hasel.authed && hasel.ticks > 50, null, 'ticks over WSS');
+    // The page's origin is https, and a plaintext request to the TLS port gets no page.
+    const plain = await fetch(url.replace('https:', 'http:')).then((r) => r.status, (e) => 'refused: ' + e.cause?.code);
+    assert.notEqual(plain, 200);
+  } finally {
+    await ctx.close();
+  }
+});
+
+test('a non-loopback console without TLS, or whose shoulderd takes no token, is refused at start', () => {
+  let r = runWeb(['--target', rig.target, '--listen', '0.0.0.0:0']);
+  assert.equal(r.status, 2);
+  assert.match(r.stderr, /--listen 0\.0\.0\.0:0: a non-loopback address needs TLS/);
+  const { cert, key } = selfSigned(rig.dir);
+  // This shoulderd has tokens: with TLS, the start-up check passes (then --listen on a port).
+  // A shoulderd that takes calls without a token is refused: none answers on port 1 here, and
+  // "did not answer" is refused the same way.
+  r = runWeb(['--target', '127.0.0.1:1', '--listen', '0.0.0.0:0', '--tls-cert', cert, '--tls-key', key]);
+  assert.equal(r.status, 2);
+  assert.match(r.stderr, /needs a shoulderd that requires tokens, but 127\.0\.0\.1:1 did not answer/);
+  r = runWeb(['--target', rig.target, '--listen', '127.0.0.1:99999']);
+  assert.equal(r.status, 2);
+  assert.match(r.stderr, /port "99999" is not 0\.\.65535/);
 });
 
 test('no page script error in any test', () => {

@@ -1,7 +1,7 @@
 // The browser tests' rig: shoulderd (simulated rig, with tokens) and shoulder-web on free ports,
 // and Debian's chromium driven headless by playwright-core (no browser is downloaded).
 // Every wait is on a condition with a bound, and says what the rig did when it times out.
-import { spawn } from 'node:child_process';
+import { spawn, spawnSync } from 'node:child_process';
 import { createRequire } from 'node:module';
 import fs from 'node:fs';
 import os from 'node:os';
@@ -37,6 +37,26 @@ function start(cmd, args, re, log) {
   });
 }
 
+// A self-signed certificate for 127.0.0.1, for the TLS test (openssl, from setup.sh).
+export function selfSigned(dir) {
+  const cert = path.join(dir, 'web.crt'), key = path.join(dir, 'web.key');
+  const r = spawnSync('openssl', ['req', '-x509', '-newkey', 'rsa:2048', '-nodes', '-days', '2', '-subj', '/CN=127.0.0.1',
+    '-addext', 'subjectAltName=IP:127.0.0.1', '-keyout', key, '-out', cert], { encoding: 'utf8' });
+  if (r.status !== 0) throw new Error('openssl: ' + r.stderr);
+  return { cert, key };
+}
+
+// Starts another shoulder-web on the rig's shoulderd with these flags.
+export function startWeb(rig, args, log) {
+  return start(need('SHOULDER_WEB'), ['--target', rig.target, ...args], /serving on (\S+)/, path.join(rig.dir, log));
+}
+
+// Runs shoulder-web to its exit (a refused start): its exit code and stderr.
+export function runWeb(args) {
+  const r = spawnSync(need('SHOULDER_WEB'), args, { encoding: 'utf8', timeout: 30000 });
+  return { status: r.status, stderr: r.stderr };
+}
+
 export async function startRig({ timeScale = 4 } = {}) {
   const dir = fs.mkdtempSync(path.join(os.tmpdir(), 'hasel-web-'));
   const tokens = path.join(dir, 'tokens.yaml');
@@ -52,7 +72,7 @@ export async function startRig({ timeScale = 4 } = {}) {
       '--disable-component-update', '--disable-sync'],
   });
   const rig = {
-    dir, target, url: web.match[1], browser,
+    dir, target, url: web.match[1], browser, procs: [],
     async page(token = TOKENS.operator, name = 'web test') {
       const page = await browser.newPage({ viewport: { width: 1400, height: 1000 } });
       page.on('pageerror', (e) => { rig.pageErrors.push(String(e)); });
@@ -94,9 +114,9 @@ export async function startRig({ timeScale = 4 } = {}) {
     },
     async stop() {
       await browser.close().catch(() => {});
-      web.proc.kill('SIGTERM');
-      sd.proc.kill('SIGTERM');
-      await Promise.all([web.proc, sd.proc].map((p) => new Promise((r) => (p.exitCode !== null ? r() : p.on('exit', r)))));
+      const all = [web.proc, sd.proc, ...rig.procs];
+      for (const p of all) p.kill('SIGTERM');
+      await Promise.all(all.map((p) => new Promise((r) => (p.exitCode !== null ? r() : p.on('exit', r)))));
     },
   };
   return rig;

@@ -103,7 +103,9 @@ void Feed::state_loop() {
       const auto now = std::chrono::steady_clock::now();
       if (batch.full() || now - last_flush >= frame_period_) {
         const std::size_t n = batch.size();
-        auto text = std::make_shared<const std::string>(batch.take(steady_ns()));
+        const auto unix_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                                 std::chrono::system_clock::now().time_since_epoch()).count();
+        auto text = std::make_shared<const std::string>(batch.take(steady_ns(), unix_ns));
         last_flush = now;
         {
           std::lock_guard lk(m_);

@@ -6,6 +6,7 @@
 #include <boost/asio/ssl/context.hpp>
 #include <boost/asio/thread_pool.hpp>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <iostream>
 #include <sstream>
@@ -49,6 +50,7 @@ int main(int argc, char** argv) {
   std::string web_root = HASEL_WEB_ROOT, vendor_root = HASEL_WEB_VENDOR;
   double feed_Hz = 40;
   bool insecure = false;
+  int max_tabs = 64;
   app.add_option("--target", target, "shoulderd's gRPC address, HOST:PORT")->capture_default_str();
   app.add_option("--listen", listen, "HOST:PORT to serve the console on (port 0: a free one)")->capture_default_str();
   app.add_option("--token-file", token_file,
@@ -62,6 +64,9 @@ int main(int argc, char** argv) {
   app.add_option("--vendor-root", vendor_root, "uPlot's dist/ folder (npm)")->capture_default_str();
   app.add_option("--feed-rate-Hz", feed_Hz, "feed batches per second to each browser (every tick is in one)")
       ->check(CLI::Range(10.0, 200.0))
+      ->capture_default_str();
+  app.add_option("--max-tabs", max_tabs, "open WebSockets at most (more are refused, HTTP 503)")
+      ->check(CLI::Range(1, 4096))
       ->capture_default_str();
   app.add_flag("--insecure", insecure, "allow a non-loopback address without TLS and a shoulderd that requires tokens");
   try {
@@ -124,6 +129,7 @@ int main(int argc, char** argv) {
     boost::asio::thread_pool calls(4), estop(1);
     hasel::web::Services services{upstream, hub, feed, calls, estop};
     hasel::web::App web{services, {web_root, vendor_root, own_token, tls}};
+    web.max_tabs = max_tabs;
 
     boost::system::error_code ec;
     auto addr = boost::asio::ip::make_address(host == "localhost" ? "127.0.0.1" : host, ec);
@@ -141,9 +147,11 @@ int main(int argc, char** argv) {
     std::printf("serving on %s://%s:%u (shoulderd at %s)\n", tls ? "https" : "http", shown.c_str(), bound, target.c_str());
     std::fflush(stdout);
     ioc.run();
-    calls.stop();
-    estop.stop();
-    return 0;
+    // Out now, without unwinding: a tab's calibration or teleop thread may still be blocked in
+    // gRPC, holding references to what main() owns. The streams to shoulderd end with the process;
+    // shoulderd ramps down a Teleop stream that ends so, and the tabs' heartbeats stop.
+    std::fflush(stdout);
+    std::_Exit(0);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "shoulder-web: %s\n", e.what());
     return 2;

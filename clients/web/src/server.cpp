@@ -68,7 +68,8 @@ bool read_file(const std::string& path, std::string* out) {
 template <class Stream>
 class WsSession final : public Peer, public std::enable_shared_from_this<WsSession<Stream>> {
  public:
-  WsSession(Stream&& s, App& app) : ws_(std::move(s)), app_(app) {}
+  WsSession(Stream&& s, App& app) : ws_(std::move(s)), app_(app) { ++app_.tabs; }
+  ~WsSession() override { --app_.tabs; }
 
   void start(Request req) {
     console_ = std::make_shared<ConsoleSession>(app_.services, this->weak_from_this());
@@ -85,12 +86,10 @@ class WsSession final : public Peer, public std::enable_shared_from_this<WsSessi
     net::post(ws_.get_executor(), [self = this->shared_from_this(), t = std::move(t), droppable] { self->enqueue(t, droppable); });
   }
 
-  void close(const std::string& reason) override {
-    net::post(ws_.get_executor(), [self = this->shared_from_this(), reason] {
-      if (self->closed_) return;
-      self->ws_.async_close(websocket::close_reason(websocket::close_code::policy_error, reason),
-                            [self](beast::error_code) { self->ended(); });
-    });
+  // Closes the connection under the tab: Beast allows one write at a time, and a feed batch may
+  // be in flight, so no close frame; the tab sees the connection drop.
+  void close(const std::string&) override {
+    net::post(ws_.get_executor(), [self = this->shared_from_this()] { self->drop(); });
   }
 
  private:
@@ -106,13 +105,7 @@ class WsSession final : public Peer, public std::enable_shared_from_this<WsSessi
   void enqueue(const Text& t, bool droppable) {
     if (closed_) return;
     if (droppable && feed_queued_ >= kMaxQueuedFeed) return;  // the page sees the sequence gap
-    if (q_.size() >= kMaxQueued) {
-      closed_ = true;
-      console_->on_close();
-      ws_.async_close(websocket::close_reason(websocket::close_code::try_again_later, "too slow: the tab stopped reading"),
-                      [self = this->shared_from_this()](beast::error_code) {});
-      return;
-    }
+    if (q_.size() >= kMaxQueued) return drop();  // too slow: the tab stopped reading
     q_.push_back({t, droppable});
     if (droppable) ++feed_queued_;
     if (!writing_) write();
@@ -130,6 +123,12 @@ class WsSession final : public Peer, public std::enable_shared_from_this<WsSessi
       else
         self->write();
     });
+  }
+
+  void drop() {
+    ended();
+    beast::error_code ec;
+    beast::get_lowest_layer(ws_).socket().close(ec);  // pending reads and writes end with an error
   }
 
   void ended() {
@@ -213,6 +212,9 @@ class HttpSession final : public std::enable_shared_from_this<HttpSession<Stream
                                     "Origin " + std::string(origin->value()) + " is not this console (" + want + ")\n",
                                     "text/plain"));
       }
+      if (app_.tabs.load() >= app_.max_tabs)
+        return send(make_response(req, http::status::service_unavailable,
+                                  std::to_string(app_.max_tabs) + " tabs are open on this console already\n", "text/plain"));
       auto ws = std::make_shared<WsSession<Stream>>(std::move(stream_), app_);
       ws->start(std::move(req));
       return;
@@ -224,6 +226,7 @@ class HttpSession final : public std::enable_shared_from_this<HttpSession<Stream
         {"/index.html", {0, "text/html; charset=utf-8"}},
         {"/app.js", {0, "text/javascript; charset=utf-8"}},
         {"/style.css", {0, "text/css; charset=utf-8"}},
+        {"/heartbeat.js", {0, "text/javascript; charset=utf-8"}},
         {"/vendor/uPlot.iife.min.js", {1, "text/javascript; charset=utf-8"}},
         {"/vendor/uPlot.min.css", {1, "text/css; charset=utf-8"}},
     };

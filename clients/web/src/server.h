@@ -4,6 +4,7 @@
 // advanced_server_flex example; the console's logic is in ConsoleSession, not here.
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/ssl/context.hpp>
+#include <atomic>
 #include <string>
 
 #include "console_session.h"
@@ -20,6 +21,10 @@ struct ServerConfig {
 struct App {
   Services& services;
   ServerConfig config;
+  // Open WebSockets: past max_tabs a new one is refused (503), so that a client opening
+  // connections in a loop cannot grow the gateway without bound.
+  std::atomic<int> tabs{0};
+  int max_tabs = 64;
 };
 
 /// Accepts on `endpoint` until the io_context stops; returns the port it listens on.

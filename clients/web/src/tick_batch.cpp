@@ -116,7 +116,7 @@ void TickBatch::add(const hasel::shoulder::v1::RigState& s) {
   published_steady_ns_ = s.published_steady_ns();
 }
 
-std::string TickBatch::take(std::int64_t encoded_steady_ns) {
+std::string TickBatch::take(std::int64_t encoded_steady_ns, std::int64_t encoded_unix_ns) {
   std::string o;
   o.reserve(64 + seq_.size() * 260);
   o += "{\"type\":\"ticks\",";
@@ -140,6 +140,8 @@ std::string TickBatch::take(std::int64_t encoded_steady_ns) {
   put_int(o, published_steady_ns_);
   o += ",\"encoded_steady_ns\":";
   put_int(o, encoded_steady_ns);
+  o += ",\"encoded_unix_ns\":";
+  put_int(o, encoded_unix_ns);
   o += '}';
   seq_.clear();
   t_s_.clear();

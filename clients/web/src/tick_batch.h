@@ -20,7 +20,9 @@ class TickBatch {
   bool full() const { return seq_.size() >= max_ticks_; }
 
   /// The batch as one JSON text (type "ticks"), then empty. Non-finite numbers are null.
-  std::string take(std::int64_t encoded_steady_ns);
+  /// encoded_unix_ns (the system clock) lets a page on the same host time the feed: the newest
+  /// tick's age at encoding (steady clock) plus now - encoded_unix_ns.
+  std::string take(std::int64_t encoded_steady_ns, std::int64_t encoded_unix_ns = 0);
 
  private:
   std::size_t max_ticks_;

@@ -11,7 +11,7 @@ const CHANNELS = ['phi1', 'phi2', 'theta1', 'theta2'];
 // Everything the page knows, in one place (the browser tests read it).
 const S = {
   ws: null, authed: false, token: '', clientName: 'web console',
-  info: null, leaseId: '', deadmanS: 0.5, heartbeat: null,
+  info: null, leaseId: '', deadmanS: 0.5, heartbeat: false, heartbeats: 0,
   state: 'unknown', fault: 'none', holder: '',
   seq: -1, gaps: 0, ticks: 0, batches: 0,
   frames: 0, fps: 0, dirty: false,
@@ -20,6 +20,7 @@ const S = {
   teleop: false, padTarget: null, padDown: false, teleopSent: 0, teleopFeedback: null,
   estopClickedAt: 0, estopReplyMs: null, estopZeroMs: null,
   events: [],
+  latencyMs: [],
 };
 window.hasel = S;
 
@@ -131,6 +132,13 @@ function onTicks(b) {
     prev = q;
   }
   S.seq = prev; S.ticks += n; S.batches++;
+  // The newest tick's age when this page got it: shoulderd published it, the gateway encoded it
+  // (same host, docs/WEB.md "Figures"). Kept for the benchmark; the plots do not need it.
+  if (b.encoded_unix_ns && b.published_steady_ns) {
+    const ageAtEncodeMs = (b.encoded_steady_ns - b.published_steady_ns) / 1e6;
+    S.latencyMs.push(ageAtEncodeMs + (performance.timeOrigin + performance.now()) - b.encoded_unix_ns / 1e6);
+    if (S.latencyMs.length > 20000) S.latencyMs.splice(0, 10000);
+  }
   for (let i = 0; i < n; i++) {
     cols.t.push(b.t_s[i]);
     cols.rx.push(b.reference_x_mm[i]); cols.ry.push(b.reference_y_mm[i]);
@@ -210,20 +218,22 @@ function updateInfo(info) {
 async function refreshInfo() { try { updateInfo(await call('GetInfo')); } catch (e) { /* shown by the link badge */ } }
 setInterval(() => { if (S.authed) refreshInfo(); }, 2000);
 
-function startHeartbeat() {
-  stopHeartbeat();
-  // Five a dead-man period: two lost in a row on a busy network still keep the lease.
-  const period = Math.max(50, Math.min(1000, S.deadmanS * 1000 / 5));
-  S.heartbeat = setInterval(async () => {
-    if (!S.leaseId) return;
-    try { await call('Heartbeat', { lease_id: S.leaseId }); } catch (e) {
-      if (/PERMISSION_DENIED|FAILED_PRECONDITION|NOT_FOUND/.test(e.message)) {
-        show('msg', 'lease lost: ' + e.message, true); S.leaseId = ''; stopHeartbeat();
-      }
+const heartbeatClock = new Worker('/heartbeat.js');
+heartbeatClock.onmessage = async () => {
+  if (!S.leaseId) return;
+  S.heartbeats++;
+  try { await call('Heartbeat', { lease_id: S.leaseId }); } catch (e) {
+    if (/PERMISSION_DENIED|FAILED_PRECONDITION|NOT_FOUND/.test(e.message)) {
+      show('msg', 'lease lost: ' + e.message, true); S.leaseId = ''; stopHeartbeat();
     }
-  }, period);
+  }
+};
+function startHeartbeat() {
+  // Five a dead-man period: two lost in a row on a busy network still keep the lease.
+  heartbeatClock.postMessage(Math.max(50, Math.min(1000, S.deadmanS * 1000 / 5)));
+  S.heartbeat = true;
 }
-function stopHeartbeat() { if (S.heartbeat) clearInterval(S.heartbeat); S.heartbeat = null; }
+function stopHeartbeat() { heartbeatClock.postMessage(0); S.heartbeat = false; }
 
 // Runs an action, showing its outcome; returns its response or null.
 async function act(label, fn) {
