@@ -4,6 +4,11 @@ function(hasel_test name label)
   add_executable(${name} ${ARGN})
   target_link_libraries(${name} PRIVATE GTest::gtest_main GTest::gmock hasel::warnings ${HASEL_TEST_LIBS})
   target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+  # The tests' own sources at -O1: the code they test is in the libraries, built as configured;
+  # test bodies gain nothing from -O3 and took 28 % of CI's build (docs/PERFORMANCE.md, "CI").
+  if(CMAKE_BUILD_TYPE STREQUAL "Release")
+    target_compile_options(${name} PRIVATE -O1)
+  endif()
   gtest_discover_tests(${name} PROPERTIES LABELS ${label} DISCOVERY_TIMEOUT 30)
 endfunction()
 
@@ -81,7 +86,7 @@ hasel_test(web_unit_tests unit unit/web_gateway_test.cpp)
 # The operator console in Debian's chromium, headless, driven by playwright-core (issue 14):
 # shoulderd and shoulder-web on free ports, one tab per test. ctest -L web.
 add_test(NAME web.console COMMAND node --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/web/console.test.mjs)
-set_tests_properties(web.console PROPERTIES LABELS web TIMEOUT 600
+set_tests_properties(web.console PROPERTIES LABELS web TIMEOUT 600 COST 120
   ENVIRONMENT "SHOULDERD=$<TARGET_FILE:shoulderd>;SHOULDER_WEB=$<TARGET_FILE:shoulder-web>")
 
 set(HASEL_TEST_LIBS hasel::drivers_qtm hasel::drivers_sim)
