@@ -14,6 +14,7 @@
 
 #include "console_session.h"
 #include "metrics.h"
+#include "server.h"
 #include "tick_batch.h"
 
 namespace pb = hasel::shoulder::v1;
@@ -166,10 +167,36 @@ TEST(ConsoleSession, BadMessagesAreRefusedNamingWhatIsWrong) {
   r = peer->wait_next();
   EXPECT_EQ(r["id"], 4);
   EXPECT_EQ(r["code"], "UNAUTHENTICATED") << "a call before hello is refused: " << r;
+  s->on_text(R"({"type": "call", "method": "GetInfo", "method": "Arm"})");
+  r = peer->wait_next();
+  EXPECT_NE(r["message"].get<std::string>().find("key \"method\" is given twice"), std::string::npos)
+      << "a duplicate key is refused, not 'the last one wins': " << r;
+  for (const char* bad : {R"({"type": "call", "id": "x"})", R"({"type": "call", "id": 1.5})", R"({"type": "call", "id": -2})"}) {
+    s->on_text(bad);
+    r = peer->wait_next();
+    EXPECT_NE(r["message"].get<std::string>().find("must be a non-negative integer"), std::string::npos) << bad << " -> " << r;
+  }
+  s->on_binary();
+  r = peer->wait_next();
+  EXPECT_NE(r["message"].get<std::string>().find("binary frames are not accepted"), std::string::npos) << r;
   s->on_text(R"({"type": "hello", "token": 7})");
   r = peer->wait_next();
   EXPECT_NE(r["message"].get<std::string>().find("token must be a string"), std::string::npos) << r;
   s->on_close();
+}
+
+TEST(HostAllowed, OnlyThisConsolesNamesAndPort) {
+  hasel::web::ServerConfig c;
+  c.allowed_hosts = {"localhost", "127.0.0.1", "::1", "rig-pc.lab"};
+  c.port = 8080;
+  for (const char* ok : {"localhost:8080", "127.0.0.1:8080", "[::1]:8080", "RIG-PC.lab:8080", "LocalHost:8080"})
+    EXPECT_TRUE(hasel::web::host_allowed(c, ok)) << ok;
+  // A DNS-rebinding page carries its own name; another port is another server.
+  for (const char* bad : {"evil.example:8080", "localhost:8081", "localhost", "127.0.0.1:80", "[::1]", "", ":8080",
+                          "localhost:8080x", "localhost:99999999999", "[::1:8080", "127.0.0.1.evil.example:8080"})
+    EXPECT_FALSE(hasel::web::host_allowed(c, bad)) << bad;
+  c.port = 80;
+  EXPECT_TRUE(hasel::web::host_allowed(c, "localhost")) << "no port: the scheme's";
 }
 
 TEST(Upstream, OnlyTheConsolesMethodsAndKnownFieldsAreSent) {

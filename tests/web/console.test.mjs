@@ -4,6 +4,8 @@ import { test, before, after, afterEach } from 'node:test';
 import assert from 'node:assert/strict';
 import http from 'node:http';
 import { startRig, until, TOKENS, selfSigned, startWeb, runWeb } from './harness.mjs';
+import path from 'node:path';
+const tokensPath = () => path.join(rig.dir, 'tokens.yaml');
 
 let rig;
 before(async () => { rig = await startRig(); });
@@ -25,6 +27,11 @@ test('a wrong token is refused with a clear message, and gets no feed', async ()
   assert.match(msg, /UNAUTHENTICATED/);
   await page.waitForTimeout(300);
   assert.equal(await page.evaluate(() => hasel.ticks), 0, 'a refused tab got ticks');
+  // The refused socket is closed (it holds no slot); Connect again opens a new one.
+  await until(page, () => hasel.ws && hasel.ws.readyState === WebSocket.CLOSED, null, 'the refused socket closed');
+  await page.fill('#token', TOKENS.observer);
+  await page.click('#connect');
+  await until(page, () => hasel.authed && hasel.ticks > 0, null, 'a second Connect with a good token');
   await page.close();
 });
 
@@ -40,6 +47,12 @@ test('the page loads and the plots advance, every tick drawn', async () => {
   // An observer may watch but not move the rig.
   await page.click('#take-lease');
   await until(page, () => /PERMISSION_DENIED/.test(document.getElementById('msg').textContent), null, 'the observer refused');
+  // Teleop too: the reply is the stream's refusal, never an "ok" before it.
+  await page.evaluate(() => { document.getElementById('msg').textContent = ''; });
+  await page.click('#teleop-start');
+  await until(page, () => /teleop: PERMISSION_DENIED/.test(document.getElementById('msg').textContent), null,
+    'the observer\'s teleop refused');
+  assert.equal(await page.evaluate(() => hasel.teleop), false);
   await page.close();
 });
 
@@ -47,6 +60,11 @@ test('take the lease, arm, run a lemniscate: it completes with its RMSE shown', 
   const page = await rig.page();
   await armed(page);
   await page.selectOption('#shape', 'lemniscate');
+  await page.fill('#p-period_s', '');  // empty: refused in the page, naming the field (not sent as 0)
+  await page.click('#run');
+  await until(page, () => /lemniscate\.period_s = "": enter a number/.test(document.getElementById('msg').textContent), null,
+    'the empty field refused');
+  assert.equal(await page.evaluate(() => hasel.run), null);
   await page.fill('#p-period_s', '6');
   await page.fill('#p-half_width_mm', '20');
   await page.fill('#p-half_height_mm', '10');
@@ -184,6 +202,39 @@ test('a page from another origin cannot open the console\'s WebSocket', async ()
   same.socket.destroy();
 });
 
+test('a DNS-rebinding page is refused: Host and Origin must be this console\'s names', async () => {
+  const u = new URL(rig.url);
+  const get = (host) => new Promise((resolve, reject) => {
+    http.get({ host: u.hostname, port: u.port, path: '/', headers: { Host: host } }, (r) => { r.resume(); resolve(r.statusCode); })
+      .on('error', reject);
+  });
+  assert.equal(await get(`evil.example:${u.port}`), 421);
+  assert.equal(await get(`localhost:${u.port}`), 200);
+  assert.equal((await upgrade(rig.url, { Host: `evil.example:${u.port}`, Origin: `http://evil.example:${u.port}` })).status, 421);
+  const local = await upgrade(rig.url, { Host: `localhost:${u.port}`, Origin: `http://localhost:${u.port}` });
+  assert.equal(local.status, 101, 'the console by the name localhost');
+  local.socket.destroy();
+});
+
+test('sockets that never authenticate are closed after --hello-timeout-s and cannot fill the console', async () => {
+  const web = await startWeb(rig, ['--listen', '127.0.0.1:0', '--hello-timeout-s', '1'], 'shoulder-web-hello.log');
+  rig.procs.push(web.proc);
+  const silent = [];
+  for (let i = 0; i < 16; i++) silent.push(await upgrade(web.match[1]));
+  assert.ok(silent.every((x) => x.status === 101));
+  const refused = await upgrade(web.match[1]);
+  assert.equal(refused.status, 503, '16 sockets waiting to authenticate: the 17th waits');
+  // Each is closed by the gateway after the timeout (a bounded wait on the condition).
+  await Promise.all(silent.map((x) => new Promise((resolve, reject) => {
+    const t = setTimeout(() => reject(new Error('a socket that never said hello was still open after 10 s')), 10000);
+    x.socket.on('close', () => { clearTimeout(t); resolve(); });
+    x.socket.resume();
+  })));
+  const again = await upgrade(web.match[1]);
+  assert.equal(again.status, 101);
+  again.socket.destroy();
+});
+
 test('past --max-tabs, another WebSocket is refused (503): connections cannot grow the gateway', async () => {
   const web = await startWeb(rig, ['--listen', '127.0.0.1:0', '--max-tabs', '2'], 'shoulder-web-max.log');
   rig.procs.push(web.proc);
@@ -215,6 +266,7 @@ test('/metrics serves the rig\'s figures in Prometheus text', async () => {
   const bare = await (await fetch(rig.url + '/metrics')).text();
   assert.match(bare, /^# GetInfo: UNAUTHENTICATED/);
   assert.ok(bare.includes('hasel_up 0'));
+  assert.ok(!/hasel_(supervisor_state|faults_total|web_)/.test(bare), `a refused scrape learned the rig's state:\n${bare}`);
 });
 
 test('over TLS: the console serves HTTPS and its feed comes over WSS', async () => {
@@ -249,9 +301,38 @@ test('a non-loopback console without TLS, or whose shoulderd takes no token, is 
   r = runWeb(['--target', '127.0.0.1:1', '--listen', '0.0.0.0:0', '--tls-cert', cert, '--tls-key', key]);
   assert.equal(r.status, 2);
   assert.match(r.stderr, /needs a shoulderd that requires tokens, but 127\.0\.0\.1:1 did not answer/);
+  r = runWeb(['--target', rig.target, '--listen', '127.0.0.1:0', '--tls-cert', tokensPath(), '--tls-key', key]);
+  assert.equal(r.status, 2);
+  assert.match(r.stderr, /--tls-cert .*tokens\.yaml: not a PEM certificate chain/);
+  r = runWeb(['--target', rig.target, '--listen', '127.0.0.1:0', '--web-root', '/nonexistent']);
+  assert.equal(r.status, 2);
+  assert.match(r.stderr, /--web-root \/nonexistent: has no index\.html/);
   r = runWeb(['--target', rig.target, '--listen', '127.0.0.1:99999']);
   assert.equal(r.status, 2);
   assert.match(r.stderr, /port "99999" is not 0\.\.65535/);
+});
+
+test('the page reconnects by itself when the gateway restarts', async () => {
+  let web = await startWeb(rig, ['--listen', '127.0.0.1:0'], 'shoulder-web-restart1.log');
+  const url = web.match[1];
+  const page = await rig.browser.newPage();
+  try {
+    await page.goto(url);
+    await page.fill('#token', TOKENS.observer);
+    await page.click('#connect');
+    await until(page, () => hasel.authed && hasel.ticks > 0, null, 'streaming from the first gateway');
+    web.proc.kill('SIGKILL');
+    await until(page, () => !hasel.authed && /reconnecting/.test(document.getElementById('link').textContent), null,
+      'the page saying it reconnects');
+    await until(page, () => /no feed/.test(document.getElementById('state').textContent), null,
+      'the state badge marked as the last one seen, not the rig\'s now');
+    web = await startWeb(rig, ['--listen', url.replace('http://', '')], 'shoulder-web-restart2.log');
+    rig.procs.push(web.proc);
+    const t0 = await page.evaluate(() => hasel.ticks);
+    await until(page, (t) => hasel.authed && hasel.ticks > t + 50, t0, 'streaming again from the restarted gateway');
+  } finally {
+    await page.close();
+  }
 });
 
 test('no page script error in any test', () => {

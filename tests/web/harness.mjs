@@ -76,6 +76,8 @@ export async function startRig({ timeScale = 4 } = {}) {
     async page(token = TOKENS.operator, name = 'web test') {
       const page = await browser.newPage({ viewport: { width: 1400, height: 1000 } });
       page.on('pageerror', (e) => { rig.pageErrors.push(String(e)); });
+      // A resource that failed to load (a 404 favicon, a CSP refusal) is an error too.
+      page.on('console', (m) => { if (m.type() === 'error') rig.pageErrors.push('console: ' + m.text()); });
       rig.pages.push(page);
       await page.goto(rig.url);
       await page.fill('#token', token);
@@ -89,6 +91,9 @@ export async function startRig({ timeScale = 4 } = {}) {
     // test left (a failed test must not fail the next ones).
     async tidy() {
       for (const p of rig.pages.splice(0)) await p.close().catch(() => {});
+      // Already tidy (Disarmed, nobody holds the lease)? /metrics says so without a tab.
+      const m = await fetch(rig.url + '/metrics', { headers: { Authorization: 'Bearer ' + TOKENS.operator } }).then((r) => r.text(), () => '');
+      if (m.includes('hasel_supervisor_state{state="disarmed"} 1') && /hasel_lease_held\{holder=""\} 0/.test(m)) return;
       const page = await rig.page(TOKENS.operator, 'tidy');
       rig.pages.length = 0;
       try {

@@ -5,6 +5,7 @@
 #include <boost/asio/post.hpp>
 #include <condition_variable>
 #include <nlohmann/json.hpp>
+#include <algorithm>
 #include <optional>
 #include <thread>
 
@@ -47,10 +48,36 @@ std::string ConsoleSession::token() const {
   return token_;
 }
 
+void ConsoleSession::on_binary() {
+  error(0, "INVALID_ARGUMENT", "message: binary frames are not accepted; send JSON text (docs/WEB.md)");
+}
+
+namespace {
+// A key given twice in one object: refused, not "the last one wins" (a message that says
+// "method": "GetInfo" and then "method": "Arm" must not run Arm).
+struct DuplicateKey {
+  std::string key;
+};
+}  // namespace
+
 void ConsoleSession::on_text(const std::string& text) {
   json j;
   try {
-    j = json::parse(text);
+    std::vector<std::vector<std::string>> keys;
+    j = json::parse(text, [&keys](int, json::parse_event_t ev, json& parsed) {
+      if (ev == json::parse_event_t::object_start) keys.emplace_back();
+      if (ev == json::parse_event_t::object_end && !keys.empty()) keys.pop_back();
+      if (ev == json::parse_event_t::key && !keys.empty()) {
+        auto k = parsed.get<std::string>();
+        auto& seen = keys.back();
+        if (std::find(seen.begin(), seen.end(), k) != seen.end()) throw DuplicateKey{k};
+        seen.push_back(std::move(k));
+      }
+      return true;
+    });
+  } catch (const DuplicateKey& d) {
+    error(0, "INVALID_ARGUMENT", "message: key \"" + d.key + "\" is given twice in one object");
+    return;
   } catch (const json::exception& e) {
     error(0, "INVALID_ARGUMENT", std::string("message: not JSON (") + e.what() + ")");
     return;
@@ -59,7 +86,14 @@ void ConsoleSession::on_text(const std::string& text) {
     error(0, "INVALID_ARGUMENT", "message: needs a string \"type\" (hello, call, calibrate, teleop_start, teleop, teleop_stop)");
     return;
   }
-  const std::int64_t id = j.contains("id") && j["id"].is_number_integer() ? j["id"].get<std::int64_t>() : 0;
+  std::int64_t id = 0;
+  if (j.contains("id")) {
+    if (!j["id"].is_number_integer() || j["id"].get<std::int64_t>() < 0) {
+      error(0, "INVALID_ARGUMENT", "id = " + j["id"].dump() + ": must be a non-negative integer (the reply carries it)");
+      return;
+    }
+    id = j["id"].get<std::int64_t>();
+  }
   const std::string type = j["type"];
   if (type == "hello") {
     if (!j.contains("token") || !j["token"].is_string()) return error(id, "INVALID_ARGUMENT", "hello: token must be a string");
@@ -110,9 +144,13 @@ void ConsoleSession::hello(const std::string& token, std::int64_t id) {
                                         : "shoulderd at " + self->s_.upstream.target() + " did not answer (" + r.code +
                                               "): " + r.message}}
                       .dump());
+      // Refused: the connection goes once the refusal is sent. The page connects anew with
+      // another token; a socket that keeps guessing holds no slot.
+      if (auto p = self->peer_.lock()) p->close("token refused");
       return;
     }
     self->s_.feed.offer_token(token);
+    if (auto p = self->peer_.lock()) p->authenticated();
     self->reply("{\"type\":\"welcome\",\"id\":" + std::to_string(id) + ",\"info\":" + r.json + "}");
     if (!self->closed_)
       if (auto p = self->peer_.lock()) self->s_.hub.join(p);
@@ -203,9 +241,17 @@ void ConsoleSession::teleop_start(std::int64_t id, const std::string& request_js
       link->writer_exited = true;
       link->cv.notify_all();
     });
-    if (wrote) self->reply(json{{"type", "reply"}, {"id", id}, {"ok", true}, {"method", "Teleop"}, {"response", json::object()}}.dump());
+    // The reply waits for shoulderd: ok once the session's run started (the first feedback says
+    // so), else the stream's error (not an operator, not Armed, ...).
+    bool replied = false;
     pb::TeleopFeedback f;
-    while (link->rw->Read(&f)) self->reply("{\"type\":\"teleop_feedback\",\"feedback\":" + to_json(f) + "}");
+    while (wrote && link->rw->Read(&f)) {
+      if (!replied && f.started()) {
+        replied = true;
+        self->reply(json{{"type", "reply"}, {"id", id}, {"ok", true}, {"method", "Teleop"}, {"response", {{"run_id", f.run_id()}}}}.dump());
+      }
+      self->reply("{\"type\":\"teleop_feedback\",\"feedback\":" + to_json(f) + "}");
+    }
     {
       std::unique_lock lk(link->m);
       link->done = true;
@@ -217,6 +263,8 @@ void ConsoleSession::teleop_start(std::int64_t id, const std::string& request_js
       std::lock_guard lk(self->m_);
       if (self->teleop_ == link) self->teleop_.reset();
     }
+    if (!replied) self->error(id, st.ok() ? "ABORTED" : code_name(st.error_code()),
+                              "Teleop: " + (st.ok() ? std::string("the stream ended before the session started") : st.error_message()));
     self->reply(json{{"type", "teleop_end"},
                      {"id", id},
                      {"code", code_name(st.error_code())},

@@ -37,6 +37,8 @@ class ConsoleSession : public std::enable_shared_from_this<ConsoleSession> {
 
   /// A text frame from the tab (network thread). Never blocks.
   void on_text(const std::string& text);
+  /// A binary frame: refused (the protocol is JSON text).
+  void on_binary();
   /// The tab went away: its calls and streams are cancelled. A teleop stream that ends so ramps the
   /// rig down on shoulderd's side, and the heartbeats stop (the dead-man does the rest).
   void on_close();

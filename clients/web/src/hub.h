@@ -20,7 +20,10 @@ class Peer {
   /// Queues a text frame. A droppable one (a feed batch) is dropped when the browser is behind;
   /// any other is kept, and a browser that falls too far behind on those is disconnected.
   virtual void send(Text text, bool droppable) = 0;
+  /// Closes the connection once what is queued has been sent (a refusal the tab must read).
   virtual void close(const std::string& reason) = 0;
+  /// shoulderd accepted the tab's token: it no longer counts as waiting to authenticate.
+  virtual void authenticated() {}
 };
 
 class Hub {

@@ -10,6 +10,8 @@
 #include <fstream>
 #include <iostream>
 #include <sstream>
+#include <tuple>
+#include <vector>
 
 #include "server.h"
 
@@ -51,6 +53,8 @@ int main(int argc, char** argv) {
   double feed_Hz = 40;
   bool insecure = false;
   int max_tabs = 64;
+  std::vector<std::string> allowed_hosts;
+  double hello_timeout_s = 5;
   app.add_option("--target", target, "shoulderd's gRPC address, HOST:PORT")->capture_default_str();
   app.add_option("--listen", listen, "HOST:PORT to serve the console on (port 0: a free one)")->capture_default_str();
   app.add_option("--token-file", token_file,
@@ -68,6 +72,12 @@ int main(int argc, char** argv) {
   app.add_option("--max-tabs", max_tabs, "open WebSockets at most (more are refused, HTTP 503)")
       ->check(CLI::Range(1, 4096))
       ->capture_default_str();
+  app.add_option("--hello-timeout-s", hello_timeout_s, "a WebSocket whose token is not accepted by then is closed")
+      ->check(CLI::Range(0.2, 60.0))
+      ->capture_default_str();
+  app.add_option("--allowed-host", allowed_hosts,
+                 "another name browsers reach this console by (its Host header; repeatable). Always allowed: "
+                 "localhost, 127.0.0.1, ::1 and the --listen address");
   app.add_flag("--insecure", insecure, "allow a non-loopback address without TLS and a shoulderd that requires tokens");
   try {
     app.parse(argc, argv);
@@ -92,6 +102,11 @@ int main(int argc, char** argv) {
     const bool tls = !tls_cert.empty() || !tls_key.empty();
     if (tls && (tls_cert.empty() || tls_key.empty()))
       throw std::runtime_error("--tls-cert and --tls-key: give both (got " + std::string(tls_cert.empty() ? "--tls-key" : "--tls-cert") + " only)");
+    for (const auto& [flag, dir, file] : {std::tuple{"--web-root", web_root, "index.html"},
+                                          std::tuple{"--vendor-root", vendor_root, "uPlot.iife.min.js"}})
+      if (!std::ifstream(dir + "/" + file))
+        throw std::runtime_error(std::string(flag) + " " + dir + ": has no " + file +
+                                 (std::string(flag) == "--vendor-root" ? " (scripts/setup.sh installs uPlot with npm)" : ""));
     up_opts.target = target;
     const std::string own_token = token_file.empty() ? std::string() : trim(read_file("--token-file", token_file));
     Upstream upstream(up_opts);
@@ -121,15 +136,27 @@ int main(int argc, char** argv) {
                        boost::asio::ssl::context::no_sslv3 | boost::asio::ssl::context::no_tlsv1 |
                        boost::asio::ssl::context::no_tlsv1_1);
       const std::string cert = read_file("--tls-cert", tls_cert), key = read_file("--tls-key", tls_key);
-      ssl->use_certificate_chain(boost::asio::buffer(cert));
-      ssl->use_private_key(boost::asio::buffer(key), boost::asio::ssl::context::pem);
+      try {
+        ssl->use_certificate_chain(boost::asio::buffer(cert));
+      } catch (const boost::system::system_error& e) {
+        throw std::runtime_error("--tls-cert " + tls_cert + ": not a PEM certificate chain (" + e.code().message() + ")");
+      }
+      try {
+        ssl->use_private_key(boost::asio::buffer(key), boost::asio::ssl::context::pem);
+      } catch (const boost::system::system_error& e) {
+        throw std::runtime_error("--tls-key " + tls_key + ": not a PEM private key matching --tls-cert (" + e.code().message() + ")");
+      }
     }
     hasel::web::Hub hub;
     hasel::web::Feed feed(upstream, hub, own_token, std::chrono::milliseconds(static_cast<int>(1000.0 / feed_Hz)));
     boost::asio::thread_pool calls(4), estop(1);
     hasel::web::Services services{upstream, hub, feed, calls, estop};
-    hasel::web::App web{services, {web_root, vendor_root, own_token, tls}};
+    std::vector<std::string> names = {"localhost", "127.0.0.1", "::1"};
+    if (host != "0.0.0.0" && host != "::") names.push_back(host);
+    names.insert(names.end(), allowed_hosts.begin(), allowed_hosts.end());
+    hasel::web::App web{services, {web_root, vendor_root, own_token, tls, names, 0}};
     web.max_tabs = max_tabs;
+    web.hello_timeout = std::chrono::milliseconds(static_cast<long>(hello_timeout_s * 1000));
 
     boost::system::error_code ec;
     auto addr = boost::asio::ip::make_address(host == "localhost" ? "127.0.0.1" : host, ec);
@@ -140,6 +167,7 @@ int main(int argc, char** argv) {
     } catch (const boost::system::system_error& e) {
       throw std::runtime_error("--listen " + listen + ": " + e.code().message());
     }
+    web.config.port = bound;
     feed.start();
     boost::asio::signal_set signals(ioc, SIGINT, SIGTERM);
     signals.async_wait([&](const boost::system::error_code&, int) { ioc.stop(); });

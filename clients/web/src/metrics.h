@@ -8,8 +8,8 @@
 
 namespace hasel::web {
 
-/// info: GetInfo's answer, or null when shoulderd did not answer (then only the gateway's own
-/// figures and hasel_up 0 are written).
+/// info: GetInfo's answer for the scrape's token; a scrape without one gets nothing but hasel_up 0
+/// (server.cpp), so this is only called with an answer.
 std::string metrics_text(const pb::RigInfo* info, const Feed::Stats& feed, std::size_t viewers);
 
 }  // namespace hasel::web

@@ -2,7 +2,9 @@
 
 #include <boost/asio/dispatch.hpp>
 #include <boost/asio/post.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <boost/asio/strand.hpp>
+#include <cctype>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/ssl.hpp>
@@ -68,10 +70,21 @@ bool read_file(const std::string& path, std::string* out) {
 template <class Stream>
 class WsSession final : public Peer, public std::enable_shared_from_this<WsSession<Stream>> {
  public:
-  WsSession(Stream&& s, App& app) : ws_(std::move(s)), app_(app) { ++app_.tabs; }
-  ~WsSession() override { --app_.tabs; }
+  WsSession(Stream&& s, App& app) : ws_(std::move(s)), app_(app), hello_deadline_(ws_.get_executor()) {
+    ++app_.tabs;
+    ++app_.pending;
+  }
+  ~WsSession() override {
+    --app_.tabs;
+    if (pending_) --app_.pending;
+  }
 
   void start(Request req) {
+    // No token accepted within hello_timeout: the connection goes (its slot is not held forever).
+    hello_deadline_.expires_after(app_.hello_timeout);
+    hello_deadline_.async_wait([self = this->shared_from_this()](beast::error_code ec) {
+      if (!ec && self->pending_) self->drop();
+    });
     console_ = std::make_shared<ConsoleSession>(app_.services, this->weak_from_this());
     beast::get_lowest_layer(ws_).expires_never();
     ws_.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
@@ -86,17 +99,32 @@ class WsSession final : public Peer, public std::enable_shared_from_this<WsSessi
     net::post(ws_.get_executor(), [self = this->shared_from_this(), t = std::move(t), droppable] { self->enqueue(t, droppable); });
   }
 
-  // Closes the connection under the tab: Beast allows one write at a time, and a feed batch may
-  // be in flight, so no close frame; the tab sees the connection drop.
+  // Closes the connection once the queue is sent: Beast allows one write at a time, so no close
+  // frame; the tab reads what was queued (a refusal), then sees the connection drop.
   void close(const std::string&) override {
-    net::post(ws_.get_executor(), [self = this->shared_from_this()] { self->drop(); });
+    net::post(ws_.get_executor(), [self = this->shared_from_this()] {
+      self->close_when_sent_ = true;
+      if (!self->writing_) self->drop();
+    });
+  }
+
+  void authenticated() override {
+    net::post(ws_.get_executor(), [self = this->shared_from_this()] {
+      if (!self->pending_) return;
+      self->pending_ = false;
+      --self->app_.pending;
+      self->hello_deadline_.cancel();
+    });
   }
 
  private:
   void read() {
     ws_.async_read(buf_, [self = this->shared_from_this()](beast::error_code ec, std::size_t) {
       if (ec) return self->ended();
-      self->console_->on_text(beast::buffers_to_string(self->buf_.data()));
+      if (!self->ws_.got_text())
+        self->console_->on_binary();
+      else
+        self->console_->on_text(beast::buffers_to_string(self->buf_.data()));
       self->buf_.consume(self->buf_.size());
       self->read();
     });
@@ -118,15 +146,18 @@ class WsSession final : public Peer, public std::enable_shared_from_this<WsSessi
       if (self->q_.front().second) --self->feed_queued_;
       self->q_.pop_front();
       if (ec) return self->ended();
-      if (self->q_.empty() || self->closed_)
+      if (self->q_.empty() || self->closed_) {
         self->writing_ = false;
-      else
+        if (self->close_when_sent_) self->drop();
+      } else {
         self->write();
+      }
     });
   }
 
   void drop() {
     ended();
+    hello_deadline_.cancel();
     beast::error_code ec;
     beast::get_lowest_layer(ws_).socket().close(ec);  // pending reads and writes end with an error
   }
@@ -143,7 +174,8 @@ class WsSession final : public Peer, public std::enable_shared_from_this<WsSessi
   std::shared_ptr<ConsoleSession> console_;
   std::deque<std::pair<Text, bool>> q_;
   std::size_t feed_queued_ = 0;
-  bool writing_ = false, closed_ = false;
+  bool writing_ = false, closed_ = false, close_when_sent_ = false, pending_ = true;
+  net::steady_timer hello_deadline_;
 };
 
 template <class Stream>
@@ -197,24 +229,34 @@ class HttpSession final : public std::enable_shared_from_this<HttpSession<Stream
   void handle(Request req) {
     const std::string target(req.target());
     const std::string path = target.substr(0, target.find('?'));
+    // Every request names this console in its Host header (a DNS-rebinding page does not).
+    {
+      auto host = req.find(http::field::host);
+      const std::string h = host != req.end() ? std::string(host->value()) : std::string();
+      if (!host_allowed(app_.config, h))
+        return send(make_response(req, http::status::misdirected_request,
+                                  "Host \"" + h + "\" is not a name of this console (shoulder-web --allowed-host adds one)\n",
+                                  "text/plain"));
+    }
     if (websocket::is_upgrade(req)) {
       if (path != "/ws") return send(make_response(req, http::status::not_found, "the console's WebSocket is /ws\n", "text/plain"));
       // A page from another origin must not drive the rig through a tab on this machine (a
       // shoulderd without tokens trusts loopback): the Origin, when a browser sends one, must be
-      // this gateway.
+      // this console by one of its names.
       auto origin = req.find(http::field::origin);
-      auto host = req.find(http::field::host);
       if (origin != req.end()) {
-        const std::string want = std::string(app_.config.tls ? "https://" : "http://") +
-                                 (host != req.end() ? std::string(host->value()) : std::string());
-        if (std::string(origin->value()) != want)
-          return send(make_response(req, http::status::forbidden,
-                                    "Origin " + std::string(origin->value()) + " is not this console (" + want + ")\n",
-                                    "text/plain"));
+        const std::string o(origin->value());
+        const std::string scheme = app_.config.tls ? "https://" : "http://";
+        if (o.rfind(scheme, 0) != 0 || !host_allowed(app_.config, std::string_view(o).substr(scheme.size())))
+          return send(make_response(req, http::status::forbidden, "Origin " + o + " is not this console\n", "text/plain"));
       }
       if (app_.tabs.load() >= app_.max_tabs)
         return send(make_response(req, http::status::service_unavailable,
                                   std::to_string(app_.max_tabs) + " tabs are open on this console already\n", "text/plain"));
+      if (app_.pending.load() >= app_.max_pending)
+        return send(make_response(req, http::status::service_unavailable,
+                                  std::to_string(app_.max_pending) + " connections are waiting to authenticate; try again\n",
+                                  "text/plain"));
       auto ws = std::make_shared<WsSession<Stream>>(std::move(stream_), app_);
       ws->start(std::move(req));
       return;
@@ -254,8 +296,11 @@ class HttpSession final : public std::enable_shared_from_this<HttpSession<Stream
       Upstream::prepare(c, token, std::chrono::milliseconds(2000));
       pb::RigInfo info;
       const grpc::Status st = self->app_.services.upstream.stub().GetInfo(&c, pb::GetInfoRequest(), &info);
-      std::string body = metrics_text(st.ok() ? &info : nullptr, self->app_.services.feed.stats(), self->app_.services.hub.viewers());
-      if (!st.ok()) body = "# GetInfo: " + code_name(st.error_code()) + ": " + st.error_message() + "\n" + body;
+      // A scrape shoulderd refused (or could not answer) learns nothing from the gateway's feed
+      // either: the feed is for accepted tokens only.
+      std::string body = st.ok() ? metrics_text(&info, self->app_.services.feed.stats(), self->app_.services.hub.viewers())
+                                 : "# GetInfo: " + code_name(st.error_code()) + ": " + st.error_message() +
+                                       "\n# HELP hasel_up 1 when shoulderd answered GetInfo for this scrape\n# TYPE hasel_up gauge\nhasel_up 0\n";
       self->send_later(make_response(req, http::status::ok, std::move(body), "text/plain; version=0.0.4; charset=utf-8"));
     });
   }
@@ -343,6 +388,41 @@ class Listener : public std::enable_shared_from_this<Listener> {
 };
 
 }  // namespace
+
+bool host_allowed(const ServerConfig& c, std::string_view hp) {
+  std::string_view host = hp, port;
+  if (!hp.empty() && hp.front() == '[') {  // [v6]:port
+    const auto close = hp.find(']');
+    if (close == std::string_view::npos) return false;
+    host = hp.substr(1, close - 1);
+    if (close + 1 < hp.size()) {
+      if (hp[close + 1] != ':') return false;
+      port = hp.substr(close + 2);
+    }
+  } else if (const auto colon = hp.rfind(':'); colon != std::string_view::npos) {
+    host = hp.substr(0, colon);
+    port = hp.substr(colon + 1);
+  }
+  const unsigned default_port = c.tls ? 443 : 80;
+  unsigned p = default_port;
+  if (!port.empty()) {
+    p = 0;
+    for (char ch : port) {
+      if (ch < '0' || ch > '9' || p > 65535) return false;
+      p = p * 10 + static_cast<unsigned>(ch - '0');
+    }
+  }
+  if (p != c.port) return false;
+  auto lower = [](std::string_view v) {
+    std::string o(v);
+    for (auto& ch : o) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+    return o;
+  };
+  const std::string h = lower(host);
+  for (const auto& a : c.allowed_hosts)
+    if (lower(a) == h) return true;
+  return false;
+}
 
 unsigned short listen(net::io_context& ioc, const tcp::endpoint& endpoint, net::ssl::context* tls, App& app) {
   auto l = std::make_shared<Listener>(ioc, endpoint, tls, app);

@@ -5,7 +5,10 @@
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/ssl/context.hpp>
 #include <atomic>
+#include <chrono>
 #include <string>
+#include <string_view>
+#include <vector>
 
 #include "console_session.h"
 
@@ -16,7 +19,15 @@ struct ServerConfig {
   std::string vendor_root;  // uPlot's dist/ (node_modules/uplot/dist)
   std::string own_token;    // --token-file: for /metrics scrapes that carry none
   bool tls = false;
+  // The names a browser may reach this console by, without the port (the Host header, and the
+  // Origin of a WebSocket upgrade). Anything else is refused: a DNS-rebinding page at
+  // evil.example resolved to 127.0.0.1 carries Host and Origin evil.example.
+  std::vector<std::string> allowed_hosts;
+  unsigned short port = 0;  // the bound port (set once listening)
 };
+
+/// "HOST[:PORT]" (a Host header, or an Origin without its scheme) names this console.
+bool host_allowed(const ServerConfig& c, std::string_view host_port);
 
 struct App {
   Services& services;
@@ -25,6 +36,11 @@ struct App {
   // connections in a loop cannot grow the gateway without bound.
   std::atomic<int> tabs{0};
   int max_tabs = 64;
+  // Of those, the ones whose token shoulderd has not accepted yet: at most max_pending, each
+  // closed after hello_timeout, so that sockets that never say hello cannot fill max_tabs.
+  std::atomic<int> pending{0};
+  int max_pending = 16;
+  std::chrono::milliseconds hello_timeout{5000};
 };
 
 /// Accepts on `endpoint` until the io_context stops; returns the port it listens on.

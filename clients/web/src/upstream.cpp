@@ -108,6 +108,8 @@ Upstream::Upstream(const UpstreamOptions& o) : target_(o.target) {
   // Reconnect quickly after shoulderd restarts: the console should show the rig again within a
   // second, not after gRPC's default back-off of up to two minutes.
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 250);
+  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 250);
   stub_ = pb::Shoulder::NewStub(grpc::CreateCustomChannel(o.target, creds, args));
 }
 

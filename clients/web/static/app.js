@@ -21,6 +21,7 @@ const S = {
   estopClickedAt: 0, estopReplyMs: null, estopZeroMs: null,
   events: [],
   latencyMs: [],
+  lastTickAt: 0, stale: true,
 };
 window.hasel = S;
 
@@ -28,21 +29,30 @@ const $ = (id) => document.getElementById(id);
 function show(el, text, error) { const e = $(el); e.textContent = text; e.classList.toggle('error', !!error); }
 
 // ---- the WebSocket --------------------------------------------------------------------------
-function connect() {
-  if (S.ws) S.ws.close();
-  S.token = $('token').value;
-  S.clientName = $('client-name').value || 'web console';
+function connect(again = false) {
+  if (S.ws) { const old = S.ws; S.ws = null; old.close(); }
+  if (!again) {
+    S.reconnecting = false;
+    S.token = $('token').value;
+    S.clientName = $('client-name').value || 'web console';
+  }
   const ws = new WebSocket((location.protocol === 'https:' ? 'wss://' : 'ws://') + location.host + '/ws');
   S.ws = ws;
   ws.onopen = () => ws.send(JSON.stringify({ type: 'hello', token: S.token }));
   ws.onmessage = (m) => handle(JSON.parse(m.data));
   ws.onclose = (e) => {
     if (S.ws !== ws) return;
+    const wasAuthed = S.authed;
     S.authed = false;
-    stopHeartbeat();
-    setLink(false, 'the console\'s connection closed' + (e.reason ? ': ' + e.reason : ''));
+    setLink(false, 'the console\'s connection closed' + (e.reason ? ': ' + e.reason : '') +
+      (wasAuthed ? '; reconnecting' : ''));
     for (const p of S.pending.values()) p.reject(new Error('UNAVAILABLE: the console\'s connection closed'));
     S.pending.clear();
+    // The gateway restarted or the network blinked: reconnect with the same token, once a second.
+    // The lease is kept only if the heartbeats resume within shoulderd's dead-man period; if not,
+    // the next heartbeat says "lease lost".
+    if (S.teleop) { S.teleop = false; show('teleop-status', 'ended: the console\'s connection closed', true); drawPad(); }
+    if (wasAuthed || S.reconnecting) { S.reconnecting = true; setTimeout(() => { if (!S.authed) connect(true); }, 1000); }
   };
 }
 
@@ -63,14 +73,14 @@ function call(method, request = {}, type = 'call', onProgress = null) {
 function handle(m) {
   switch (m.type) {
     case 'welcome':
-      S.authed = true; S.info = m.info;
+      S.authed = true; S.info = m.info; S.reconnecting = false;
       show('login-msg', 'connected as ' + m.info.caller_role.replace('ROLE_', '').toLowerCase());
       setLink(true, 'streaming');
       updateInfo(m.info);
       refreshRuns();
       break;
     case 'refused':
-      S.authed = false;
+      S.authed = false; S.reconnecting = false;
       show('login-msg', m.message, true);
       setLink(false, 'refused');
       break;
@@ -96,6 +106,9 @@ function handle(m) {
 }
 
 function setLink(up, why) {
+  if (!up && S.teleop) show('teleop-status', 'unknown: the console lost its link to shoulderd (' + why + ')', true);
+  if (up && S.linkDown) { S.linkDown = false; if (S.authed) { refreshInfo(); refreshRuns(); } }
+  if (!up) S.linkDown = true;
   const e = $('link');
   e.textContent = up ? 'shoulderd: ' + why : why;
   e.className = 'badge ' + (up ? 'on' : 'off');
@@ -131,7 +144,7 @@ function onTicks(b) {
     if (prev >= 0 && q > prev + 1) S.gaps += q - prev - 1;
     prev = q;
   }
-  S.seq = prev; S.ticks += n; S.batches++;
+  S.seq = prev; S.ticks += n; S.batches++; S.lastTickAt = performance.now();
   // The newest tick's age when this page got it: shoulderd published it, the gateway encoded it
   // (same host, docs/WEB.md "Figures"). Kept for the benchmark; the plots do not need it.
   if (b.encoded_unix_ns && b.published_steady_ns) {
@@ -173,8 +186,12 @@ function draw() {
     S.dirty = false;
     S.frames++;
   }
-  $('state').textContent = S.state;
-  $('state').className = 'badge ' + S.state;
+  // No tick for a second: the state shown is the last one known, not the rig's now.
+  const stale = !S.authed || performance.now() - S.lastTickAt > 1000;
+  S.stale = stale;
+  $('state').textContent = stale ? `${S.state}? (no feed)` : S.state;
+  $('state').className = 'badge ' + (stale ? 'stale' : S.state);
+  $('state').title = stale ? 'no tick from shoulderd for ' + ((performance.now() - S.lastTickAt) / 1000).toFixed(0) + ' s: this was the last state seen' : '';
   $('fault').textContent = S.fault;
   pollGamepad();
   requestAnimationFrame(draw);
@@ -242,9 +259,15 @@ async function act(label, fn) {
 }
 const lease = () => ({ lease_id: S.leaseId });
 
-$('connect').onclick = connect;
+$('connect').onclick = () => connect();
 $('take-lease').onclick = () => act('take lease', async () => {
   const l = await call('AcquireLease', { client_name: S.clientName });
+  S.leaseId = l.lease_id; S.deadmanS = l.deadman_s; startHeartbeat(); refreshInfo(); return l;
+});
+$('steal-lease').onclick = () => act('steal lease', async () => {
+  const reason = $('reset-reason').value.trim();
+  if (!reason) throw new Error('steal: write the reason in the reason field first (it goes into the log)');
+  const l = await call('StealLease', { client_name: S.clientName, reason });
   S.leaseId = l.lease_id; S.deadmanS = l.deadman_s; startHeartbeat(); refreshInfo(); return l;
 });
 $('release-lease').onclick = () => act('release', async () => {
@@ -290,10 +313,14 @@ showParams();
 $('run').onclick = () => act('run', async () => {
   const shape = $('shape').value, p = {};
   for (const [name] of SHAPES[shape]) {
-    const v = Number($('p-' + name).value);
+    const raw = $('p-' + name).value.trim(), v = Number(raw);
+    // An empty field would go out as 0, which for some parameters means "the default".
+    if (raw === '' || !Number.isFinite(v)) throw new Error(`${shape}.${name} = "${raw}": enter a number`);
     if (name.endsWith('_deg')) p[name.replace('_deg', '_rad')] = v * Math.PI / 180; else p[name] = v;
   }
-  const r = await call('RunTrajectory', { ...lease(), [shape]: p, repeats: Number($('repeats').value) });
+  const rep = $('repeats').value.trim();
+  if (rep === '' || !Number.isInteger(Number(rep))) throw new Error(`repeats = "${rep}": enter a whole number`);
+  const r = await call('RunTrajectory', { ...lease(), [shape]: p, repeats: Number(rep) });
   S.run = { id: r.run_id, status: 'running', duration_s: r.duration_s };
   show('run-status', `running ${r.run_id} (${r.duration_s.toFixed(1)} s of rig time)`);
   return r;
@@ -391,12 +418,13 @@ $('faultlog-refresh').onclick = refreshFaultLog;
 // ---- calibration ---------------------------------------------------------------------------
 $('calibrate').onclick = () => act('calibrate', async () => {
   show('cal-status', 'starting');
+  const fail = (e) => { show('cal-status', e.message, true); throw e; };
   const r = await call(null, { ...lease(), duration_s: Number($('cal-duration').value) }, 'calibrate', (p) => {
     $('cal-progress').value = p.fraction;
     show('cal-status', `${p.phase} ${(p.fraction * 100).toFixed(0)} %, ${p.samples} samples` +
       (p.phase === 'loaded' ? `, held-out RMSE phi ${p.test_rmse_phi_deg.toFixed(2)}°, theta ${p.test_rmse_theta_deg.toFixed(2)}°` : '') +
       (p.message ? ' — ' + p.message : ''), p.phase === 'failed');
-  });
+  }).catch(fail);
   refreshInfo();
   return r;
 });
