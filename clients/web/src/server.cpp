@@ -165,6 +165,7 @@ class WsSession final : public Peer, public std::enable_shared_from_this<WsSessi
   void ended() {
     if (closed_) return;
     closed_ = true;
+    hello_deadline_.cancel();  // its handler holds this session: the slot comes back now, not at the deadline
     console_->on_close();
   }
 
