@@ -5,6 +5,8 @@
 #   scripts/test.sh --asan      what CI adds: clang ASan+UBSan build in build-asan/ of the unit and
 #                               safety tests (run) and the service's request fuzzer (run for
 #                               FUZZ_SECONDS)
+#   scripts/test.sh --asan-build  only the build of --asan (.ci/run runs it at nice 19 beside the
+#                               main suite, whose tests leave a core idle much of the time)
 # When clang++ is present, the QTM packet parser's libFuzzer target (tests/fuzz) also runs for
 # FUZZ_SECONDS (default 20) from its seed corpus; a crash fails the run.
 set -euo pipefail
@@ -21,7 +23,7 @@ configure_build() {  # dir, extra cmake args...
   cmake --build "$dir" -j "$JOBS"
 }
 
-if [[ "${1:-}" == "--asan" ]]; then
+asan_build() {
   # clang, so the same instrumented libraries serve the gtest binaries and libFuzzer's target.
   # Warnings as errors stay with the gcc build (clang warns differently).
   # -O1 and line tables only: ASan's usual build, symbolized stack traces with file and line, and
@@ -30,6 +32,15 @@ if [[ "${1:-}" == "--asan" ]]; then
     -DCMAKE_BUILD_TYPE=None "-DCMAKE_CXX_FLAGS=-O1 -gline-tables-only" \
     -DHASEL_SANITIZE=address,undefined -DHASEL_FUZZ=ON -DHASEL_BUILD_BENCH=OFF >/dev/null
   cmake --build build-asan -j "$JOBS" --target unit_tests safety_tests service_unit_tests qtm_unit_tests service_request_fuzz
+}
+
+if [[ "${1:-}" == "--asan-build" ]]; then  # only build what --asan runs (CI builds it beside the main suite)
+  asan_build
+  exit 0
+fi
+
+if [[ "${1:-}" == "--asan" ]]; then
+  asan_build
   export UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 ASAN_OPTIONS=detect_leaks=1
   # Each binary in one process (ctest would start one per test, and every safety test's process
   # would calibrate the simulated rig again, which under ASan takes a minute). Two lanes side by

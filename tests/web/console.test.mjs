@@ -128,6 +128,22 @@ test('dragging the teleop pad moves the arm, within the limits', async () => {
     const v = Math.hypot(b.x - a.x, b.y - a.y, b.z - a.z) / (b.t - a.t);
     assert.ok(v <= limits.max_speed_mm_per_s * 1.02, `reference speed ${v.toFixed(1)} mm/s over ${limits.max_speed_mm_per_s}`);
   }
+  // A gamepad's left stick (the Gamepad API, faked in the page): full left drives the target to
+  // the pad's left edge; back in the dead zone nothing more is sent.
+  const atDrag = await page.evaluate(() => ({ ...hasel.teleopFeedback.state.reference, n: hasel.teleopSent }));
+  await page.evaluate(() => {
+    window.__stick = [-1, 0];
+    navigator.getGamepads = () => [{ axes: window.__stick, buttons: [{ pressed: false }, { pressed: false }] }];
+  });
+  await until(page, (a) => {
+    const r = hasel.teleopFeedback.state.reference;
+    return hasel.teleopSent > a.n + 10 && Math.hypot(r.x_mm - a.x_mm, r.y_mm - a.y_mm) > 20;
+  }, atDrag, 'the arm following the gamepad\'s stick');
+  await page.evaluate(() => { window.__stick = [0.02, -0.03]; });
+  await page.waitForTimeout(200);
+  const idle = await page.evaluate(() => hasel.teleopSent);
+  await page.waitForTimeout(300);
+  assert.equal(await page.evaluate(() => hasel.teleopSent), idle, 'setpoints sent with the stick in its dead zone');
   await page.click('#teleop-stop');
   await until(page, () => !hasel.teleop, null, 'the teleop session ended', 20000);
   await until(page, () => hasel.state === 'armed', null, 'Armed again after the session');
