@@ -2,11 +2,11 @@
 # Installs what is missing, configures, builds and runs every test; prints ctest's summary.
 #   scripts/test.sh             Release build in build/, all tests
 #   scripts/test.sh --sanitize  ASan+UBSan build in build-asan/ (safety tests), TSan in build-tsan/
+#   scripts/test.sh --qtm-fuzz  only the QTM parser's fuzz target (HASEL_QTM_FUZZ=0 leaves it out of
+#                               the default run)
 #   scripts/test.sh --asan      what CI adds: clang ASan+UBSan build in build-asan/ of the unit and
 #                               safety tests (run) and the service's request fuzzer (run for
 #                               FUZZ_SECONDS)
-#   scripts/test.sh --asan-build  only the build of --asan (.ci/run runs it at nice 19 beside the
-#                               main suite, whose tests leave a core idle much of the time)
 # When clang++ is present, the QTM packet parser's libFuzzer target (tests/fuzz) also runs for
 # FUZZ_SECONDS (default 20) from its seed corpus; a crash fails the run.
 set -euo pipefail
@@ -23,7 +23,27 @@ configure_build() {  # dir, extra cmake args...
   cmake --build "$dir" -j "$JOBS"
 }
 
-asan_build() {
+qtm_fuzz() {
+  if command -v clang++ >/dev/null 2>&1; then
+    mkdir -p build-fuzz
+    clang++ -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined \
+      -Idrivers/qtm/include -Idrivers/include -Icommon/include -isystem /usr/include/eigen3 \
+      drivers/qtm/src/protocol.cpp tests/fuzz/qtm_packet_fuzz.cpp -o build-fuzz/qtm_packet_fuzz
+    rm -rf build-fuzz/corpus && cp -r tests/fuzz/corpus build-fuzz/corpus
+    build-fuzz/qtm_packet_fuzz -max_total_time="${FUZZ_SECONDS:-20}" -print_final_stats=1 build-fuzz/corpus 2>build-fuzz/fuzz.log \
+      || { tail -40 build-fuzz/fuzz.log; echo "fuzz: the QTM packet parser crashed (build-fuzz/fuzz.log)"; exit 1; }
+    echo "fuzz: $(grep -E '^stat::number_of_executed_units' build-fuzz/fuzz.log | awk '{print $2}') inputs through the QTM packet parser, no crash"
+  else
+    echo "fuzz: clang++ not found; the QTM parser's fuzz target was skipped"
+  fi
+}
+
+if [[ "${1:-}" == "--qtm-fuzz" ]]; then  # only the QTM parser's fuzz target (CI runs it beside the ASan build)
+  qtm_fuzz
+  exit 0
+fi
+
+if [[ "${1:-}" == "--asan" ]]; then
   # clang, so the same instrumented libraries serve the gtest binaries and libFuzzer's target.
   # Warnings as errors stay with the gcc build (clang warns differently).
   # -O1 and line tables only: ASan's usual build, symbolized stack traces with file and line, and
@@ -32,15 +52,6 @@ asan_build() {
     -DCMAKE_BUILD_TYPE=None "-DCMAKE_CXX_FLAGS=-O1 -gline-tables-only" \
     -DHASEL_SANITIZE=address,undefined -DHASEL_FUZZ=ON -DHASEL_BUILD_BENCH=OFF >/dev/null
   cmake --build build-asan -j "$JOBS" --target unit_tests safety_tests service_unit_tests qtm_unit_tests service_request_fuzz
-}
-
-if [[ "${1:-}" == "--asan-build" ]]; then  # only build what --asan runs (CI builds it beside the main suite)
-  asan_build
-  exit 0
-fi
-
-if [[ "${1:-}" == "--asan" ]]; then
-  asan_build
   export UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 ASAN_OPTIONS=detect_leaks=1
   # Each binary in one process (ctest would start one per test, and every safety test's process
   # would calibrate the simulated rig again, which under ASan takes a minute). Two lanes side by
@@ -77,18 +88,14 @@ if [[ "${1:-}" == "--sanitize" ]]; then
   exit 0
 fi
 
-configure_build build
+# CI builds no benchmarks: it runs none, and they were 3 % of its build (the 20-minute budget;
+# docs/PERFORMANCE.md, "CI"). A developer's scripts/test.sh builds them.
+BENCH=ON
+[[ "${CI:-}" == "true" ]] && BENCH=OFF
+configure_build build -DHASEL_BUILD_BENCH=$BENCH
 ctest --test-dir build --output-on-failure -j "$JOBS"
 
-if command -v clang++ >/dev/null 2>&1; then
-  mkdir -p build-fuzz
-  clang++ -std=c++20 -O1 -g -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined \
-    -Idrivers/qtm/include -Idrivers/include -Icommon/include -isystem /usr/include/eigen3 \
-    drivers/qtm/src/protocol.cpp tests/fuzz/qtm_packet_fuzz.cpp -o build-fuzz/qtm_packet_fuzz
-  rm -rf build-fuzz/corpus && cp -r tests/fuzz/corpus build-fuzz/corpus
-  build-fuzz/qtm_packet_fuzz -max_total_time="${FUZZ_SECONDS:-20}" -print_final_stats=1 build-fuzz/corpus 2>build-fuzz/fuzz.log \
-    || { tail -40 build-fuzz/fuzz.log; echo "fuzz: the QTM packet parser crashed (build-fuzz/fuzz.log)"; exit 1; }
-  echo "fuzz: $(grep -E '^stat::number_of_executed_units' build-fuzz/fuzz.log | awk '{print $2}') inputs through the QTM packet parser, no crash"
-else
-  echo "fuzz: clang++ not found; the QTM parser's fuzz target was skipped"
+
+if [[ "${HASEL_QTM_FUZZ:-1}" == 1 ]]; then
+  qtm_fuzz
 fi

@@ -14,5 +14,9 @@ target_link_libraries(shoulderctl PRIVATE hasel::common hasel::proto gRPC::grpc+
 if(TARGET CLI11::CLI11)
   target_link_libraries(shoulderctl PRIVATE CLI11::CLI11)
 endif()
-# gRPC's and the stubs' headers, compiled once for the nine sources (CI's 20-minute budget).
+# gRPC's and the stubs' headers, compiled once for the nine sources, and -O1: a command line waits
+# on the network, never on its own code (CI's 20-minute budget, docs/PERFORMANCE.md "CI").
 target_precompile_headers(shoulderctl PRIVATE <grpcpp/grpcpp.h> <hasel/shoulder/v1/shoulder.grpc.pb.h>)
+if(CMAKE_BUILD_TYPE STREQUAL "Release")
+  target_compile_options(shoulderctl PRIVATE -O1)
+endif()

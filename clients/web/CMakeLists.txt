@@ -8,6 +8,11 @@ find_package(Threads REQUIRED)
 target_link_libraries(hasel_web_gateway PUBLIC hasel::proto gRPC::grpc++ Boost::boost OpenSSL::SSL nlohmann_json::nlohmann_json
   Threads::Threads PRIVATE hasel::warnings)
 add_library(hasel::web_gateway ALIAS hasel_web_gateway)
+# -O2: Beast's templates at -O3 took a minute to compile, for a gateway that spends its time in
+# sendmsg (CI's 20-minute budget; docs/PERFORMANCE.md "The web console" was measured so).
+if(CMAKE_BUILD_TYPE STREQUAL "Release")
+  target_compile_options(hasel_web_gateway PRIVATE -O2)
+endif()
 
 add_executable(shoulder-web src/main.cpp)
 target_compile_definitions(shoulder-web PRIVATE

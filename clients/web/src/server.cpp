@@ -370,6 +370,11 @@ class Listener : public std::enable_shared_from_this<Listener> {
   void accept() {
     acceptor_.async_accept(net::make_strand(ioc_), [self = shared_from_this()](beast::error_code ec, tcp::socket s) {
       if (!ec) {
+        // Small frames (a reply, an e-stop's answer) go out at once: with Nagle's algorithm and
+        // the browser's delayed ACK they waited 40 ms (bench/web_console.mjs: e-stop reply p50
+        // 42.5 ms before, docs/PERFORMANCE.md "The web console").
+        beast::error_code nd;
+        s.set_option(tcp::no_delay(true), nd);
         if (self->tls_)
           std::make_shared<HttpSession<beast::ssl_stream<beast::tcp_stream>>>(
               beast::ssl_stream<beast::tcp_stream>(std::move(s), *self->tls_), self->app_)
