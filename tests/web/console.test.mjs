@@ -147,8 +147,20 @@ test('dragging the teleop pad moves the arm, within the limits', async () => {
   await page.click('#teleop-stop');
   await until(page, () => !hasel.teleop, null, 'the teleop session ended', 20000);
   await until(page, () => hasel.state === 'armed', null, 'Armed again after the session');
-  await page.click('#disarm');
-  await until(page, () => hasel.state === 'disarmed', null, 'Disarmed');
+  // Its button 1 is e-stop, with the stick at rest, once per press however long it is held.
+  const stop = await page.evaluate(() => hasel.estopClickedAt);
+  await page.evaluate(() => {
+    navigator.getGamepads = () => [{ axes: [0, 0], buttons: [{ pressed: false }, { pressed: true }] }];
+  });
+  await until(page, () => hasel.state === 'estopped', null, 'EStopped by the gamepad\'s button 1');
+  const first = await page.evaluate(() => hasel.estopClickedAt);
+  assert.ok(first > stop);
+  await page.waitForTimeout(300);
+  assert.equal(await page.evaluate(() => hasel.estopClickedAt), first, 'a held button sent e-stop again');
+  await page.evaluate(() => { navigator.getGamepads = () => []; });
+  await page.fill('#reset-reason', 'web test: gamepad e-stop checked');
+  await page.click('#reset');
+  await until(page, () => hasel.state === 'disarmed', null, 'Disarmed after the reset');
   await page.click('#release-lease');
   await until(page, () => !hasel.leaseId, null, 'released');
   await page.close();

@@ -470,18 +470,22 @@ $('pad').addEventListener('pointerdown', (e) => { S.padDown = true; $('pad').set
 $('pad').addEventListener('pointermove', (e) => { if (S.padDown) padToTarget(e); });
 $('pad').addEventListener('pointerup', () => { S.padDown = false; });
 
-let gamepadActive = false;
+let gamepadActive = false, gamepadEstopHeld = false;
 function pollGamepad() {
   const pads = navigator.getGamepads ? navigator.getGamepads() : [];
   for (const p of pads) {
-    if (!p || p.axes.length < 2) continue;
+    if (!p) continue;
+    // Button 1 is e-stop, whatever the stick does, once per press (not once per frame held).
+    const down = !!(p.buttons && p.buttons[1] && p.buttons[1].pressed);
+    if (down && !gamepadEstopHeld) estop();
+    gamepadEstopHeld = down;
+    if (p.axes.length < 2) continue;
     const [u, v] = [p.axes[0], -p.axes[1]];
     const n = Math.hypot(u, v);
     if (n < 0.1) { gamepadActive = false; continue; }  // dead zone: the stick at rest sends nothing
     gamepadActive = true;
     const k = Math.min(1, n) / n, lim = padLimitRad();
     setTarget(u * k * lim, v * k * lim);
-    if (p.buttons[1] && p.buttons[1].pressed) estop();
   }
 }
 
