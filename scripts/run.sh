@@ -19,17 +19,28 @@ scripts/setup.sh
 cmake -S . -B build -G Ninja -DPython3_EXECUTABLE=/usr/bin/python3 >/dev/null
 cmake --build build -j "$(nproc)" --target shoulderd hasel_proto_python
 
-if [[ "${1:-}" == "--demo" ]]; then
+web_pid=""
+# Starts shoulderd in the background (stderr to $1, the rest its flags) and waits for its
+# "listening on HOST:PORT" line: sets sd_pid and target. Leaving the script stops it (and the
+# console, once web_pid is set).
+start_shoulderd() {
+  local log=$1
   shift
-  mkdir -p runs/demo
-  coproc SHOULDERD { exec build/bin/shoulderd --listen 127.0.0.1:0 --time-scale 20 --runs-dir runs/demo "$@" 2>runs/demo/shoulderd.log; }
-  pid=$SHOULDERD_PID
-  trap 'kill -TERM $pid 2>/dev/null || true; wait $pid 2>/dev/null || true' EXIT
+  coproc SHOULDERD { exec build/bin/shoulderd "$@" 2>"$log"; }
+  sd_pid=$SHOULDERD_PID
+  trap 'kill -TERM $web_pid $sd_pid 2>/dev/null || true; wait 2>/dev/null || true' EXIT
   target=""
   while read -r line <&"${SHOULDERD[0]}"; do
     [[ "$line" == "listening on "* ]] && target="${line#listening on }" && break
   done
-  [[ -n "$target" ]] || { echo "shoulderd did not start; see runs/demo/shoulderd.log" >&2; exit 1; }
+  [[ -n "$target" ]] || { echo "shoulderd did not start; see $log" >&2; exit 1; }
+}
+
+if [[ "${1:-}" == "--demo" ]]; then
+  shift
+  mkdir -p runs/demo
+  start_shoulderd runs/demo/shoulderd.log --listen 127.0.0.1:0 --time-scale 20 --runs-dir runs/demo "$@"
+  pid=$sd_pid
   echo "demo: shoulderd (simulated rig, time scale 20) on $target"
   status=0
   PYTHONPATH="$PWD/clients/python:$PWD/build/python" /usr/bin/python3 clients/python/examples/paper_experiment.py \
@@ -58,15 +69,7 @@ if [[ "${1:-}" == "--web" ]]; then
   extra=()
   [[ $has_runs == 0 ]] && extra+=(--runs-dir runs)
   [[ $has_listen == 0 ]] && extra+=(--listen 127.0.0.1:50051)
-  coproc SHOULDERD { exec build/bin/shoulderd "${extra[@]}" "${rest[@]}" 2>runs/shoulderd.log; }
-  sd_pid=$SHOULDERD_PID
-  web_pid=""
-  trap 'kill -TERM $web_pid $sd_pid 2>/dev/null || true; wait 2>/dev/null || true' EXIT
-  target=""
-  while read -r line <&"${SHOULDERD[0]}"; do
-    [[ "$line" == "listening on "* ]] && target="${line#listening on }" && break
-  done
-  [[ -n "$target" ]] || { echo "shoulderd did not start; see runs/shoulderd.log" >&2; exit 1; }
+  start_shoulderd runs/shoulderd.log "${extra[@]}" "${rest[@]}"
   build/bin/shoulder-web --target "$target" --listen "$web_listen" >runs/shoulder-web.out 2>runs/shoulder-web.log &
   web_pid=$!
   url=""

@@ -5,7 +5,7 @@ add_library(hasel_web_gateway STATIC
 target_include_directories(hasel_web_gateway PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 find_package(OpenSSL REQUIRED)
 find_package(Threads REQUIRED)
-target_link_libraries(hasel_web_gateway PUBLIC hasel::proto gRPC::grpc++ Boost::boost OpenSSL::SSL nlohmann_json::nlohmann_json
+target_link_libraries(hasel_web_gateway PUBLIC hasel::common hasel::proto gRPC::grpc++ Boost::boost OpenSSL::SSL nlohmann_json::nlohmann_json
   Threads::Threads PRIVATE hasel::warnings)
 add_library(hasel::web_gateway ALIAS hasel_web_gateway)
 # -O2: Beast's templates at -O3 took a minute to compile, for a gateway that spends its time in

@@ -22,6 +22,7 @@
 
 #include "hasel/common/signals.h"
 #include "hasel/common/error.h"
+#include "hasel/common/loopback.h"
 #include "hasel/drivers/daqmx/daqmx_backend.h"
 #include "hasel/rig/rig_config.h"
 #include "hasel/service/grpc_service.h"
@@ -29,21 +30,7 @@
 #include "hasel/service/rig_lock.h"
 
 namespace {
-/// Parsed, not matched by prefix: "127.evil.example" is a host name, not 127/8. "localhost", an
-/// IPv4 address in 127.0.0.0/8, ::1, or an IPv4-mapped 127/8 address ([::ffff:127.0.0.1]).
-bool is_loopback(const std::string& host) {
-  if (host == "localhost") return true;
-  std::string h = host;
-  if (h.size() >= 2 && h.front() == '[' && h.back() == ']') h = h.substr(1, h.size() - 2);
-  in_addr a4{};
-  if (inet_pton(AF_INET, h.c_str(), &a4) == 1) return (ntohl(a4.s_addr) >> 24) == 127;
-  in6_addr a6{};
-  if (inet_pton(AF_INET6, h.c_str(), &a6) == 1) {
-    if (IN6_IS_ADDR_LOOPBACK(&a6)) return true;
-    return IN6_IS_ADDR_V4MAPPED(&a6) && a6.s6_addr[12] == 127;
-  }
-  return false;
-}
+using hasel::is_loopback;
 
 /// The runs directory before anything slow: it must exist (or be creatable) and take a file,
 /// else shoulderd stops here with the reason instead of after calibration.

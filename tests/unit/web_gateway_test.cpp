@@ -88,7 +88,7 @@ TEST(Metrics, EveryLineIsPrometheusTextAndLabelsAreEscaped) {
   f.faults = {{"deadman", 2}, {"estop", 1}};
   f.state = 6;
   f.latched_fault = "deadman";
-  const std::string text = hasel::web::metrics_text(&info, f, 3);
+  const std::string text = hasel::web::metrics_text(info, f, 3);
   const std::regex sample(R"(^[a-z_][a-z0-9_]*(\{[a-z_]+="([^"\\]|\\.)*"\})? -?[0-9.e+-]+$)");
   std::istringstream in(text);
   std::string line;
@@ -110,10 +110,16 @@ TEST(Metrics, EveryLineIsPrometheusTextAndLabelsAreEscaped) {
   EXPECT_NE(text.find("hasel_lease_held{holder=\"ali\\\"ce (operator)\"} 1\n"), std::string::npos);
 }
 
-TEST(Metrics, WithoutShoulderdOnlyTheGatewaysOwnFigures) {
-  const std::string text = hasel::web::metrics_text(nullptr, {}, 0);
+TEST(Metrics, ARefusedScrapeGetsNothingButUp0AndWhy) {
+  const std::string text = hasel::web::metrics_refused(grpc::Status(grpc::UNAUTHENTICATED, "authorization: missing"));
+  EXPECT_EQ(text.rfind("# GetInfo: UNAUTHENTICATED: authorization: missing\n", 0), 0u) << text;
   EXPECT_NE(text.find("hasel_up 0\n"), std::string::npos);
-  EXPECT_EQ(text.find("hasel_loop_rate_hz"), std::string::npos);
+  std::istringstream in(text);
+  std::string line;
+  int samples = 0;
+  while (std::getline(in, line))
+    if (line.rfind("#", 0) != 0) ++samples;
+  EXPECT_EQ(samples, 1) << text;
 }
 
 namespace {

@@ -23,8 +23,7 @@ class TeleopLink {
   std::mutex m;
   std::condition_variable cv;
   std::optional<pb::TeleopRequest> pending;
-  bool done = false, writer_exited = false;
-  std::uint64_t superseded = 0;  // setpoints the newest replaced before they were written
+  bool done = false;
 };
 
 namespace {
@@ -238,8 +237,6 @@ void ConsoleSession::teleop_start(std::int64_t id, const std::string& request_js
         if (!ok) break;
       }
       if (link->done) link->rw->WritesDone();
-      link->writer_exited = true;
-      link->cv.notify_all();
     });
     // The reply waits for shoulderd: ok once the session's run started (the first feedback says
     // so), else the stream's error (not an operator, not Armed, ...).
@@ -285,7 +282,6 @@ void ConsoleSession::teleop_setpoint(const std::string& setpoint_json) {
   if (!st.ok()) return error(0, "INVALID_ARGUMENT", "teleop: setpoint: " + std::string(st.message()));
   std::lock_guard lk(link->m);
   if (link->done) return;
-  if (link->pending) ++link->superseded;
   link->pending = std::move(r);
   link->cv.notify_all();
 }

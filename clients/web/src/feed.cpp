@@ -42,11 +42,19 @@ void Feed::offer_token(const std::string& token) {
   cv_.notify_all();
 }
 
-std::string Feed::wait_token(const std::atomic<bool>& stop) {
+std::shared_ptr<grpc::ClientContext> Feed::open(const std::string& token, std::shared_ptr<grpc::ClientContext>& slot) {
+  auto ctx = std::make_shared<grpc::ClientContext>();
+  Upstream::prepare(*ctx, token, std::chrono::milliseconds(0));
+  std::lock_guard lk(m_);
+  slot = ctx;  // ~Feed cancels it
+  return ctx;
+}
+
+std::string Feed::wait_token() {
   std::unique_lock lk(m_);
   // An empty token is a token too when shoulderd has none (loopback, no --tokens): the streams
   // open at once. After a refusal they wait for a browser's token, rather than knock again.
-  cv_.wait(lk, [&] { return stop.load() || !token_.empty() || !need_token_; });
+  cv_.wait(lk, [&] { return stop_.load() || !token_.empty() || !need_token_; });
   return token_;
 }
 
@@ -83,14 +91,9 @@ Feed::Stats Feed::stats() const {
 void Feed::state_loop() {
   TickBatch batch;
   while (!stop_) {
-    const std::string token = wait_token(stop_);
+    const std::string token = wait_token();
     if (stop_) break;
-    auto ctx = std::make_shared<grpc::ClientContext>();
-    Upstream::prepare(*ctx, token, std::chrono::milliseconds(0));
-    {
-      std::lock_guard lk(m_);
-      state_ctx_ = ctx;
-    }
+    auto ctx = open(token, state_ctx_);
     pb::StreamStateRequest req;  // rate 0: every tick
     auto reader = up_.stub().StreamState(ctx.get(), req);
     pb::RigState s;
@@ -119,7 +122,7 @@ void Feed::state_loop() {
       }
     }
     grpc::Status st = reader->Finish();
-    if (batch.size()) (void)batch.take(0);  // a partial batch of a stream that ended: dropped, the page sees the gap
+    batch.clear();  // a partial batch of a stream that ended: dropped, the page sees the gap
     if (stop_) break;
     if (refused(st)) token_refused(token);
     set_link(false, need_token() ? "waiting for a browser's token (shoulderd refused the gateway's: " + st.error_message() + ")" : "StreamState: " + code_name(st.error_code()) + ": " + st.error_message());
@@ -130,13 +133,11 @@ void Feed::state_loop() {
 
 void Feed::event_loop() {
   while (!stop_) {
-    const std::string token = wait_token(stop_);
+    const std::string token = wait_token();
     if (stop_) break;
-    auto ctx = std::make_shared<grpc::ClientContext>();
-    Upstream::prepare(*ctx, token, std::chrono::milliseconds(0));
+    auto ctx = open(token, event_ctx_);
     {
       std::lock_guard lk(m_);
-      event_ctx_ = ctx;
       stats_.faults.clear();  // the replay counts them again
     }
     bool first = true;

@@ -42,7 +42,9 @@ class Feed {
  private:
   void state_loop();
   void event_loop();
-  std::string wait_token(const std::atomic<bool>& stop);
+  std::string wait_token();
+  /// A context for a stream with this token, kept in slot so that ~Feed can cancel it.
+  std::shared_ptr<grpc::ClientContext> open(const std::string& token, std::shared_ptr<grpc::ClientContext>& slot);
   void token_refused(const std::string& token);
   void set_link(bool up, const std::string& why);
   bool need_token() const;

@@ -13,6 +13,7 @@
 #include <tuple>
 #include <vector>
 
+#include "hasel/common/loopback.h"
 #include "server.h"
 
 #ifndef HASEL_WEB_ROOT
@@ -24,19 +25,9 @@
 
 namespace {
 
+using hasel::is_loopback;
+using hasel::web::read_file;
 using hasel::web::Upstream;
-
-bool is_loopback(const std::string& host) {
-  return host == "localhost" || host == "::1" || host == "[::1]" || host.rfind("127.", 0) == 0;
-}
-
-std::string read_file(const std::string& flag, const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) throw std::runtime_error(flag + " " + path + ": cannot be read");
-  std::ostringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
 
 std::string trim(std::string s) {
   while (!s.empty() && (s.back() == '\n' || s.back() == '\r' || s.back() == ' ')) s.pop_back();

@@ -8,8 +8,11 @@
 
 namespace hasel::web {
 
-/// info: GetInfo's answer for the scrape's token; a scrape without one gets nothing but hasel_up 0
-/// (server.cpp), so this is only called with an answer.
-std::string metrics_text(const pb::RigInfo* info, const Feed::Stats& feed, std::size_t viewers);
+/// A scrape shoulderd answered (GetInfo with the scrape's token).
+std::string metrics_text(const pb::RigInfo& info, const Feed::Stats& feed, std::size_t viewers);
+
+/// A scrape shoulderd refused or could not answer: hasel_up 0 and why, and nothing from the
+/// gateway's feed either (the feed is for accepted tokens only).
+std::string metrics_refused(const grpc::Status& st);
 
 }  // namespace hasel::web

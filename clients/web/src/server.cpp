@@ -297,11 +297,8 @@ class HttpSession final : public std::enable_shared_from_this<HttpSession<Stream
       Upstream::prepare(c, token, std::chrono::milliseconds(2000));
       pb::RigInfo info;
       const grpc::Status st = self->app_.services.upstream.stub().GetInfo(&c, pb::GetInfoRequest(), &info);
-      // A scrape shoulderd refused (or could not answer) learns nothing from the gateway's feed
-      // either: the feed is for accepted tokens only.
-      std::string body = st.ok() ? metrics_text(&info, self->app_.services.feed.stats(), self->app_.services.hub.viewers())
-                                 : "# GetInfo: " + code_name(st.error_code()) + ": " + st.error_message() +
-                                       "\n# HELP hasel_up 1 when shoulderd answered GetInfo for this scrape\n# TYPE hasel_up gauge\nhasel_up 0\n";
+      std::string body = st.ok() ? metrics_text(info, self->app_.services.feed.stats(), self->app_.services.hub.viewers())
+                                 : metrics_refused(st);
       self->send_later(make_response(req, http::status::ok, std::move(body), "text/plain; version=0.0.4; charset=utf-8"));
     });
   }

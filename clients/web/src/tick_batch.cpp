@@ -143,6 +143,11 @@ std::string TickBatch::take(std::int64_t encoded_steady_ns, std::int64_t encoded
   o += ",\"encoded_unix_ns\":";
   put_int(o, encoded_unix_ns);
   o += '}';
+  clear();
+  return o;
+}
+
+void TickBatch::clear() {
   seq_.clear();
   t_s_.clear();
   state_.clear();
@@ -152,7 +157,6 @@ std::string TickBatch::take(std::int64_t encoded_steady_ns, std::int64_t encoded
   est_valid_.clear();
   est_in_range_.clear();
   mocap_valid_.clear();
-  return o;
 }
 
 }  // namespace hasel::web

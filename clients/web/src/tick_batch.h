@@ -23,6 +23,7 @@ class TickBatch {
   /// encoded_unix_ns (the system clock) lets a page on the same host time the feed: the newest
   /// tick's age at encoding (steady clock) plus now - encoded_unix_ns.
   std::string take(std::int64_t encoded_steady_ns, std::int64_t encoded_unix_ns = 0);
+  void clear();
 
  private:
   std::size_t max_ticks_;

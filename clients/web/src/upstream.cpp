@@ -11,13 +11,6 @@
 namespace hasel::web {
 namespace {
 
-std::string read_file(const std::string& flag, const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  if (!f) throw std::runtime_error(flag + " " + path + ": cannot be read");
-  std::ostringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
 
 using Invoke = std::function<CallResult(pb::Shoulder::Stub&, grpc::ClientContext&, const std::string&)>;
 
@@ -62,6 +55,14 @@ const std::map<std::string, Invoke>& methods() {
 }
 
 }  // namespace
+
+std::string read_file(const std::string& flag, const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) throw std::runtime_error(flag + " " + path + ": cannot be read");
+  std::ostringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
 
 std::string code_name(grpc::StatusCode c) {
   switch (c) {

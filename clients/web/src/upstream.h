@@ -53,6 +53,9 @@ class Upstream {
   std::unique_ptr<pb::Shoulder::Stub> stub_;
 };
 
+/// A file's bytes; throws std::runtime_error naming the flag that gave the path.
+std::string read_file(const std::string& flag, const std::string& path);
+
 /// Proto -> JSON the page reads: proto field names, every field, enums by name.
 std::string to_json(const google::protobuf::Message& m);
 
