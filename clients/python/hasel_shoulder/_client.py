@@ -3,22 +3,44 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import threading
 import time
 from typing import Callable, Dict, Iterator, List, Optional
 
-import grpc
+# The wrong interpreter (a pyenv or conda python, a venv without the system's packages) gave a bare
+# "No module named 'grpc'": say which python this is and the ways to fix it (docs/PYTHON.md).
+try:
+    import grpc
+    import google.protobuf  # noqa: F401 (the stubs need it; checked here for the same message)
+except ImportError as e:
+    raise ImportError(
+        f"hasel_shoulder needs grpcio and protobuf, and {sys.executable} cannot import them ({e}). "
+        "Either run your script with /usr/bin/python3 (Debian: sudo apt-get install python3-grpcio "
+        "python3-protobuf), or use a venv made with the system's packages: "
+        "/usr/bin/python3 -m venv --system-site-packages VENV && VENV/bin/pip install ./clients/python, "
+        "or, where a package index is reachable, pip install grpcio protobuf (or pip install "
+        "./clients/python, which brings them)") from e
 
 from . import _types as t
 
+# The stubs: generated into the package (hasel_shoulder._pb) when it was installed with pip, or
+# from the source tree's build/python on PYTHONPATH (hasel.shoulder.v1).
 try:
-    from hasel.shoulder.v1 import shoulder_pb2 as pb
-    from hasel.shoulder.v1 import shoulder_pb2_grpc as rpc
-except ImportError as e:  # pragma: no cover - the message is the point
-    raise ImportError(
-        "hasel_shoulder needs the generated stubs (hasel.shoulder.v1). Build them with "
-        "`cmake --build build --target hasel_proto_python` and put build/python on PYTHONPATH "
-        "(PYTHONPATH=clients/python:build/python)") from e
+    from ._pb import shoulder_pb2 as pb
+    from ._pb import shoulder_pb2_grpc as rpc
+except ModuleNotFoundError as e:
+    if e.name != __package__ + "._pb":
+        raise
+    try:
+        from hasel.shoulder.v1 import shoulder_pb2 as pb
+        from hasel.shoulder.v1 import shoulder_pb2_grpc as rpc
+    except ImportError as e:  # pragma: no cover - the message is the point
+        raise ImportError(
+            "hasel_shoulder needs the generated stubs (hasel.shoulder.v1). Build them with "
+            "`cmake --build build --target hasel_proto_python` and put build/python on PYTHONPATH "
+            "(PYTHONPATH=clients/python:build/python), or pip install ./clients/python, which "
+            "generates them into the package (docs/PYTHON.md)") from e
 
 TOKEN_ENV = "HASEL_SHOULDER_TOKEN"
 log = logging.getLogger("hasel_shoulder")

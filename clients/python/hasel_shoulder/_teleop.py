@@ -7,9 +7,8 @@ import time
 from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
-import grpc
-
 from . import _types as t
+from ._client import grpc  # through _client's guarded import, whose error names the fix
 
 
 @dataclass(frozen=True)
