@@ -59,7 +59,7 @@ hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cp
 set(HASEL_INTEGRATION_A test_shoulderd.py test_qtm.py test_load.py test_startup.py test_runs.py test_workspace.py
   test_teleop.py)
 set(HASEL_INTEGRATION_B test_api.py test_cli.py test_hostile.py test_python_client.py test_security.py
-  test_semantics.py test_envelope.py test_arming.py)
+  test_semantics.py test_envelope.py test_arming.py test_pip_install.py)
 foreach(half A B)
   list(TRANSFORM HASEL_INTEGRATION_${half} PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/integration/ OUTPUT_VARIABLE files)
   add_test(NAME integration.shoulderd_${half}
