@@ -1,5 +1,8 @@
 cmake_minimum_required(VERSION 3.25)
-project(hasel_shoulder VERSION 0.1.0 LANGUAGES CXX)
+# The release's version; the programs show `git describe`'s (cmake/HaselVersion.cmake), and this
+# one only where there is no git. Bumped with each release tag (docs/DEPLOY.md).
+project(hasel_shoulder VERSION 0.15.0 LANGUAGES CXX)
+include(cmake/HaselVersion.cmake)
 
 # Release by default: the realtime-factor and tick figures in docs/PERFORMANCE.md are Release figures.
 if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
@@ -50,6 +53,7 @@ find_package(tinyxml2 CONFIG REQUIRED)
 find_package(Protobuf REQUIRED)
 find_package(gRPC CONFIG REQUIRED)
 
+add_subdirectory(version)
 add_subdirectory(proto)
 add_subdirectory(common)
 add_subdirectory(drivers)

@@ -6,7 +6,7 @@ add_library(hasel::experiments ALIAS hasel_experiments)
 
 add_executable(shoulder-sim src/main.cpp src/sweep_cli.cpp)
 target_compile_definitions(shoulder-sim PRIVATE HASEL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
-target_link_libraries(shoulder-sim PRIVATE hasel::experiments nlohmann_json::nlohmann_json yaml-cpp hasel::warnings)
+target_link_libraries(shoulder-sim PRIVATE hasel::experiments hasel::version nlohmann_json::nlohmann_json yaml-cpp hasel::warnings)
 if(TARGET CLI11::CLI11)
   target_link_libraries(shoulder-sim PRIVATE CLI11::CLI11)
 endif()

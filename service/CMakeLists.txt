@@ -9,7 +9,7 @@ add_library(hasel::service ALIAS hasel_service)
 
 add_executable(shoulderd src/main.cpp)
 target_compile_definitions(shoulderd PRIVATE HASEL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
-target_link_libraries(shoulderd PRIVATE hasel::service spdlog::spdlog gRPC::grpc++_reflection hasel::warnings)
+target_link_libraries(shoulderd PRIVATE hasel::service hasel::version spdlog::spdlog gRPC::grpc++_reflection hasel::warnings)
 if(TARGET CLI11::CLI11)
   target_link_libraries(shoulderd PRIVATE CLI11::CLI11)
 endif()

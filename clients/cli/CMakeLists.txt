@@ -10,7 +10,7 @@ add_executable(shoulderctl
   commands_run.cpp
   commands_jog.cpp
   commands_config.cpp)
-target_link_libraries(shoulderctl PRIVATE hasel::common hasel::proto gRPC::grpc++ nlohmann_json::nlohmann_json hasel::warnings)
+target_link_libraries(shoulderctl PRIVATE hasel::common hasel::version hasel::proto gRPC::grpc++ nlohmann_json::nlohmann_json hasel::warnings)
 if(TARGET CLI11::CLI11)
   target_link_libraries(shoulderctl PRIVATE CLI11::CLI11)
 endif()

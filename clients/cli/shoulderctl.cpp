@@ -17,6 +17,7 @@
 
 #include "commands.h"
 #include "hasel/common/signals.h"
+#include "hasel/version/command_line.h"
 #include "number_option.h"
 
 using namespace hasel::cli;  // this file is the CLI's main()
@@ -57,6 +58,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   Options o;
   add_global_options(app, o);
+  hasel::add_version_flag(app, "shoulderctl");  // exits 0 before the subcommand is required
 
   // In the order --help lists them.
   WatchOptions watch_o;

@@ -8,7 +8,7 @@ add_library(hasel::drivers_qtm ALIAS hasel_drivers_qtm)
 
 # qtm-probe: checks a QTM from the rig's side and calibrates the transform from the rest pose.
 add_executable(qtm-probe src/qtm_probe_main.cpp)
-target_link_libraries(qtm-probe PRIVATE hasel::drivers_qtm nlohmann_json::nlohmann_json hasel::warnings)
+target_link_libraries(qtm-probe PRIVATE hasel::drivers_qtm hasel::version nlohmann_json::nlohmann_json hasel::warnings)
 if(TARGET CLI11::CLI11)
   target_link_libraries(qtm-probe PRIVATE CLI11::CLI11)
 endif()

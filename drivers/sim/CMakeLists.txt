@@ -13,7 +13,7 @@ add_library(hasel::drivers_sim ALIAS hasel_drivers_sim)
 
 # qtm-sim: the simulated QTM RT server as a standalone executable.
 add_executable(qtm-sim src/qtm_sim_main.cpp)
-target_link_libraries(qtm-sim PRIVATE hasel::drivers_sim hasel::warnings)
+target_link_libraries(qtm-sim PRIVATE hasel::drivers_sim hasel::version hasel::warnings)
 if(TARGET CLI11::CLI11)
   target_link_libraries(qtm-sim PRIVATE CLI11::CLI11)
 endif()

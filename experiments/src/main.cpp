@@ -14,6 +14,7 @@
 #include "hasel/common/error.h"
 #include "hasel/experiments/protocol.h"
 #include "hasel/experiments/sweep.h"
+#include "hasel/version/command_line.h"
 #include "json_out.h"
 #include "sweep_cli.h"
 
@@ -113,6 +114,7 @@ int run(const std::string& cmd, const Options& o) {
   const auto rc = hasel::rig::load_rig_config(o.config);
   const std::uint64_t seed = o.seed_given ? o.seed : rc.sim_seed;
   auto cfg = ex::protocol_config_from(rc, seed);
+  cfg.software_version = hasel::version();  // the fitted estimators' provenance
   cfg.out_dir = (cmd == "track" || cmd == "paper") ? o.out : "";
   auto& sensing = cfg.rig.sensing;
   sensing.excitation_reference_sampled = !o.no_excitation_reference;
@@ -312,6 +314,7 @@ int main(int argc, char** argv) {
   auto* fault = app.add_subcommand("fault", "inject a fault script into a running rig and measure the response");
   fault->add_option("--script", o.script, "fault script (see drivers/sim/fault_script.h)")->required()->check(CLI::ExistingFile);
   fault->add_option("--feedback", o.feedback, "mocap | self-sensing");
+  hasel::add_version_flag(app, "shoulder-sim");
   CLI11_PARSE(app, argc, argv);
   o.seed_given = seed_opt->count() > 0;
   try {

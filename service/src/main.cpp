@@ -28,6 +28,8 @@
 #include "hasel/service/grpc_service.h"
 #include "hasel/service/parse_errors.h"
 #include "hasel/service/rig_lock.h"
+#include "hasel/version/command_line.h"
+#include "hasel/version/version.h"
 
 namespace {
 using hasel::is_loopback;
@@ -99,13 +101,16 @@ int main(int argc, char** argv) {
       ->check(CLI::ExistingFile);
   app.add_flag("--reflection", reflection, "serve gRPC server reflection (off by default)");
   app.add_flag("--insecure", insecure, "allow a non-loopback address without TLS and tokens");
-  CLI11_PARSE(app, argc, argv);
+  hasel::add_version_flag(app, "shoulderd");
+  // A bad flag exits 2 naming it (docs/SERVICE.md); --help and --version exit 0.
+  if (const auto rc = hasel::parse_command_line(app, argc, argv, "shoulderd")) return *rc;
 
   // Signals are handled by sigwait on the main thread: block them before any thread starts.
   sigset_t sigs = hasel::block_termination_signals();
   // Logs go to stderr (docs/SERVICE.md); stdout carries only the "listening on" line.
   spdlog::set_default_logger(spdlog::stderr_color_mt("shoulderd"));
   hasel::service::install_protobuf_log_handler();  // rate-limited: clients can trigger these
+  spdlog::info("shoulderd {}", hasel::version());
 
   try {
     const auto colon = listen.rfind(':');
@@ -134,6 +139,7 @@ int main(int argc, char** argv) {
                  rc.thresholds.deadline_misses_in_window, rc.thresholds.deadline_window_s, rc.thresholds.watchdog_stale_s * 1e3);
     hasel::service::RuntimeConfig cfg;
     cfg.protocol = hasel::experiments::protocol_config_from(rc, rc.sim_seed);
+    cfg.protocol.software_version = hasel::version();  // GetInfo, meta.json, the estimators' provenance
     cfg.time_scale = time_scale;
     cfg.loop_cpu = loop_cpu;
     cfg.timing_profile = rc.timing_profile;

@@ -2,9 +2,13 @@
 is refused before calibration; a second shoulderd on the same port or the same rig refuses to
 start; a recording that fails while running stops the run, ramps the rig down and leaves
 shoulderd up; logs go to stderr; loopback is parsed, not matched by prefix."""
+import pathlib
+import re
 import shutil
+import subprocess
 
 import grpc
+import pytest
 
 from conftest import Holder, code_of, latest, wait_state
 
@@ -104,3 +108,60 @@ def test_a_host_name_that_starts_with_127_is_not_loopback(start_daemon):
     # The whole 127/8 block and IPv4-mapped loopback are still local.
     ok = start_daemon(args=["--listen", "127.0.0.2:0"])
     assert ok.target
+
+
+# Flag and config errors exit 2 with a line naming the flag or key, the value and why; --help and
+# --version exit 0 (docs/SERVICE.md, "Command line"; issue 15, item 5). Before the fix CLI11's own
+# codes came out: 109 for an unknown flag, 105 for a --config that does not exist or a value out of
+# range, and qtm-probe --body "" aborted (134).
+BAD_COMMAND_LINES = [
+    ("shoulderd", ["--no-such-flag"], ["--no-such-flag", "not expected"]),
+    ("shoulderd", ["--config", "/nonexistent/rig.yaml"], ["--config", "/nonexistent/rig.yaml", "does not exist"]),
+    ("shoulderd", ["--loop-cpu", "5000"], ["--loop-cpu", "5000", "not in range"]),
+    ("shoulderd", ["--time-scale", "fast"], ["--time-scale", "fast"]),
+    ("shoulderd", ["--timing-profile", "lax"], ["--timing-profile", "lax"]),
+    ("qtm-sim", ["--no-such-flag"], ["--no-such-flag", "not expected"]),
+    ("qtm-sim", ["--max-version", "99"], ["--max-version", "99", "not in range"]),
+    ("qtm-probe", ["--no-such-flag"], ["--no-such-flag", "not expected"]),
+    ("qtm-probe", ["--rate-Hz", "0"], ["--rate-Hz", "0", "not in range"]),
+    ("qtm-probe", ["--port", "1", "--body", ""], ["mocap.body", '""', "must name"]),
+    ("shoulderctl", ["--no-such-flag", "status"], ["--no-such-flag"]),
+]
+
+
+def _program(request, name):
+    return str(pathlib.Path(request.config.getoption("--shoulderd")).parent / name)
+
+
+@pytest.mark.parametrize("program,args,named", BAD_COMMAND_LINES, ids=lambda v: v if isinstance(v, str) else None)
+def test_a_bad_command_line_exits_2_naming_the_flag_and_value(request, program, args, named):
+    p = subprocess.run([_program(request, program), *args], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2, (program, args, p.returncode, p.stderr)
+    for word in named:
+        assert word in p.stderr, f"{program} {args}: {word!r} not in {p.stderr!r}"
+
+
+def test_a_bad_config_value_exits_2_naming_the_key(start_daemon, tmp_path):
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text("service: {motion_limits: {max_points: 2.5}}\n")
+    rc, out, err = exit_of(start_daemon(args=["--config", str(cfg)], expect_fail=True))
+    assert rc == 2 and "service.motion_limits.max_points = 2.5" in err and "whole number" in err, (rc, err)
+
+
+@pytest.mark.parametrize("program", ["shoulderd", "shoulderctl", "qtm-sim", "qtm-probe"])
+def test_help_and_version_exit_0(request, program):
+    v = subprocess.run([_program(request, program), "--version"], capture_output=True, text=True, timeout=30)
+    assert v.returncode == 0 and re.fullmatch(rf"{program} \d+\.\d+\.\d+\S*\n", v.stdout), (v.returncode, v.stdout, v.stderr)
+    h = subprocess.run([_program(request, program), "--help"], capture_output=True, text=True, timeout=30)
+    assert h.returncode == 0 and "--version" in h.stdout, (h.returncode, h.stdout, h.stderr)
+
+
+def test_getinfo_reports_the_version_that_version_prints(request, start_daemon, stubs):
+    pb, rpc = stubs
+    version = subprocess.run([request.config.getoption("--shoulderd"), "--version"], capture_output=True, text=True,
+                             timeout=30).stdout.split()[1]
+    d = start_daemon()
+    info = rpc.ShoulderStub(grpc.insecure_channel(d.target)).GetInfo(pb.GetInfoRequest(), timeout=10)
+    assert info.software_version == version, (info.software_version, version)
+    rc = d.stop()
+    assert rc == 0 and f"shoulderd {version}" in d.proc.stderr.read()  # the first line of the journal

@@ -17,7 +17,9 @@
 #include <nlohmann/json.hpp>
 #include <thread>
 
+#include "hasel/common/error.h"
 #include "hasel/drivers/qtm/qtm_client.h"
+#include "hasel/version/command_line.h"
 
 namespace {
 using hasel::drivers::MocapFrame;
@@ -42,7 +44,8 @@ std::string yaml_rows(const Eigen::Matrix3d& R) {
 }
 }  // namespace
 
-int main(int argc, char** argv) {
+// A function-try-block: a bad value the client's config refuses (--body "") exits 2, never an abort.
+int main(int argc, char** argv) try {
   CLI::App app{"qtm-probe: check a QTM RT server and calibrate the mocap-to-rig transform"};
   hasel::drivers::qtm::QtmClientConfig cfg;
   double seconds = 3.0, l_m_mm = 100.0;
@@ -59,7 +62,8 @@ int main(int argc, char** argv) {
   app.add_option("--l-m-mm", l_m_mm, "manipulator length (rig.l_m_mm): the tip at rest is (0, 0, -L)")
       ->check(CLI::Range(10.0, 1000.0))->capture_default_str();
   app.add_flag("--json", json, "one JSON object");
-  CLI11_PARSE(app, argc, argv);
+  hasel::add_version_flag(app, "qtm-probe");
+  if (const auto rc = hasel::parse_command_line(app, argc, argv, "qtm-probe")) return *rc;  // bad flags exit 2
   cfg.udp = transport == "udp";
   if (cfg.base_port == 0 || cfg.base_port > 65533) {
     std::cerr << "qtm-probe: --port = " << cfg.base_port << ": must be QTM's base port, 1..65533\n";
@@ -151,4 +155,7 @@ int main(int argc, char** argv) {
     return 1;
   }
   return 0;
+} catch (const hasel::Error& e) {
+  std::fprintf(stderr, "qtm-probe: %s\n", e.what());
+  return 2;
 }

@@ -15,6 +15,7 @@
 #include "hasel/common/signals.h"
 #include "hasel/common/error.h"
 #include "hasel/drivers/sim/qtm_server.h"
+#include "hasel/version/command_line.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"qtm-sim: a simulated Qualisys Track Manager RT server"};
@@ -37,7 +38,8 @@ int main(int argc, char** argv) {
   app.add_flag("--interleave-events", events, "send Events between replies and frames");
   app.add_flag("--error-on-connect", error_on_connect, "answer a connection with an Error");
   app.add_option("--close-after-s", close_after_s, "close every connection after this many seconds (0: never)");
-  CLI11_PARSE(app, argc, argv);
+  hasel::add_version_flag(app, "qtm-sim");
+  if (const auto rc = hasel::parse_command_line(app, argc, argv, "qtm-sim")) return *rc;  // bad flags exit 2
 
   sigset_t sigs = hasel::block_termination_signals();
   try {
@@ -73,6 +75,9 @@ int main(int argc, char** argv) {
     server.stop();
     return 0;
   } catch (const hasel::Error& e) {
+    std::fprintf(stderr, "qtm-sim: %s\n", e.what());
+    return 2;
+  } catch (const std::exception& e) {  // e.g. a taken --port (Boost.Asio's bind): exit 2, never an abort
     std::fprintf(stderr, "qtm-sim: %s\n", e.what());
     return 2;
   }

@@ -58,7 +58,10 @@ struct ProtocolConfig {
   double settle_s = 2.0;                         ///< hold there before the first period
   int repeats = 4;                               ///< periods run; the last is measured (3 warm-up: see EXPERIMENTS.md)
   std::string out_dir;                           ///< "" = write no run files
-  std::string software_version = "0.1.0";
+  /// The estimators' provenance, meta.json and GetInfo: hasel::version() (version/), set by
+  /// shoulderd and shoulder-sim; empty in the tests. Not linked here, so a new version relinks
+  /// only the programs that show it.
+  std::string software_version;
 };
 
 /// Defaults shared by shoulder-sim and the tests.
