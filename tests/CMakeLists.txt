@@ -60,10 +60,19 @@ set(HASEL_INTEGRATION_A test_shoulderd.py test_qtm.py test_load.py test_startup.
   test_teleop.py)
 set(HASEL_INTEGRATION_B test_api.py test_cli.py test_hostile.py test_python_client.py test_security.py
   test_semantics.py test_envelope.py test_arming.py test_pip_install.py)
+# Every pytest and node --test run also writes a JUnit report, build/tests/<ctest name>.junit.xml:
+# scripts/test.sh's summary names each failed case from it (file::name and its first failure line),
+# where ctest alone counts a whole file of cases as one test. xunit1 gives each case its file and
+# line; the rootdir makes the file relative to the source tree (tests/integration/test_x.py).
+function(hasel_pytest_report out name)
+  set(${out} -o junit_family=xunit1 --rootdir=${PROJECT_SOURCE_DIR}
+      --junitxml=${CMAKE_CURRENT_BINARY_DIR}/${name}.junit.xml PARENT_SCOPE)
+endfunction()
 foreach(half A B)
   list(TRANSFORM HASEL_INTEGRATION_${half} PREPEND ${CMAKE_CURRENT_SOURCE_DIR}/integration/ OUTPUT_VARIABLE files)
+  hasel_pytest_report(report integration.shoulderd_${half})
   add_test(NAME integration.shoulderd_${half}
-    COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${files}
+    COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${files} ${report}
             --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>)
   set_tests_properties(integration.shoulderd_${half} PROPERTIES LABELS integration TIMEOUT 600
     ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/clients/python:${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
@@ -85,7 +94,9 @@ hasel_test(web_unit_tests unit unit/web_gateway_test.cpp)
 
 # The operator console in Debian's chromium, headless, driven by playwright-core (issue 14):
 # shoulderd and shoulder-web on free ports, one tab per test. ctest -L web.
-add_test(NAME web.console COMMAND node --test --test-reporter=spec ${CMAKE_CURRENT_SOURCE_DIR}/web/console.test.mjs)
+add_test(NAME web.console COMMAND node --test --test-reporter=spec --test-reporter-destination=stdout
+  --test-reporter=junit --test-reporter-destination=${CMAKE_CURRENT_BINARY_DIR}/web.console.junit.xml
+  ${CMAKE_CURRENT_SOURCE_DIR}/web/console.test.mjs)
 set_tests_properties(web.console PROPERTIES LABELS web TIMEOUT 600 COST 120
   ENVIRONMENT "SHOULDERD=$<TARGET_FILE:shoulderd>;SHOULDER_WEB=$<TARGET_FILE:shoulder-web>")
 
@@ -132,8 +143,9 @@ target_compile_definitions(daqmx_tests PRIVATE FAKE_NIDAQMX_PATH="$<TARGET_FILE:
   HASEL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 # shoulderd on backend daqmx against the fake, end to end (real time: about 2.5 minutes).
+hasel_pytest_report(report hardware.shoulderd_daqmx)
 add_test(NAME hardware.shoulderd_daqmx
-  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_daqmx_backend.py
+  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_daqmx_backend.py ${report}
           --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>
           --fake-nidaqmx $<TARGET_FILE:fake_nidaqmx>)
 # The longest first (ctest starts the highest COST first; a clean clone has no cost data): the
@@ -142,8 +154,9 @@ add_test(NAME hardware.shoulderd_daqmx
 # waited for it alone: 330 s of ctest where this order should take about 275.
 # The paper's controller against shoulder-sim (about 35 s of CPU): on its own, so that it fills
 # the slot the daqmx file frees instead of lengthening half A.
+hasel_pytest_report(report integration.paper_controller)
 add_test(NAME integration.paper_controller
-  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_paper_controller.py
+  COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_paper_controller.py ${report}
           --shoulderd $<TARGET_FILE:shoulderd> --shoulder-sim $<TARGET_FILE:shoulder-sim>)
 set_tests_properties(integration.paper_controller PROPERTIES LABELS integration COST 100 TIMEOUT 600
   ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/clients/python:${CMAKE_BINARY_DIR}/python:${CMAKE_CURRENT_SOURCE_DIR}/integration")
