@@ -1,6 +1,8 @@
 #include "hasel/drivers/qtm/protocol.h"
 
+#include <algorithm>
 #include <bit>
+#include <cctype>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -65,6 +67,54 @@ std::string_view to_string(PacketType t) {
     case PacketType::kQtmFile: return "QTMFile";
   }
   return "unknown";
+}
+
+std::string_view to_string(ComponentType t) {
+  switch (t) {
+    case ComponentType::k3D: return "3D";
+    case ComponentType::k3DNoLabels: return "3DNoLabels";
+    case ComponentType::kAnalog: return "Analog";
+    case ComponentType::kForce: return "Force";
+    case ComponentType::k6D: return "6D";
+    case ComponentType::k6DEuler: return "6DEuler";
+    case ComponentType::k2D: return "2D";
+    case ComponentType::k2DLin: return "2DLin";
+    case ComponentType::k3DRes: return "3DRes";
+    case ComponentType::k3DNoLabelsRes: return "3DNoLabelsRes";
+    case ComponentType::k6DRes: return "6DRes";
+    case ComponentType::k6DEulerRes: return "6DEulerRes";
+    case ComponentType::kAnalogSingle: return "AnalogSingle";
+    case ComponentType::kImage: return "Image";
+    case ComponentType::kForceSingle: return "ForceSingle";
+    case ComponentType::kGazeVector: return "GazeVector";
+    case ComponentType::kTimecode: return "Timecode";
+    case ComponentType::kSkeleton: return "Skeleton";
+    case ComponentType::kEyeTracker: return "EyeTracker";
+  }
+  return "unknown";
+}
+
+std::optional<ComponentType> component_from_name(std::string_view name) {
+  // Only these take an option: Analog:channels, AnalogSingle:channels, Skeleton:global.
+  std::string_view base = name, option;
+  if (const auto colon = name.find(':'); colon != std::string_view::npos) {
+    base = name.substr(0, colon);
+    option = name.substr(colon + 1);
+  }
+  auto same = [](std::string_view a, std::string_view b) {
+    return a.size() == b.size() &&
+           std::equal(a.begin(), a.end(), b.begin(), [](char x, char y) { return std::tolower(static_cast<unsigned char>(x)) == std::tolower(static_cast<unsigned char>(y)); });
+  };
+  for (std::uint32_t v = 1; v <= 19; ++v) {
+    const auto t = static_cast<ComponentType>(v);
+    if (!same(base, to_string(t))) continue;
+    if (base.size() == name.size()) return t;
+    const bool analog = t == ComponentType::kAnalog || t == ComponentType::kAnalogSingle;
+    if (analog && !option.empty()) return t;
+    if (t == ComponentType::kSkeleton && same(option, "global")) return t;
+    return std::nullopt;
+  }
+  return std::nullopt;
 }
 
 std::string parse_header(std::span<const std::uint8_t, kHeaderSize> bytes, ByteOrder order, Header& out) {
@@ -241,17 +291,28 @@ std::vector<std::uint8_t> make_event(Event e, ByteOrder order) {
   return make_packet(PacketType::kEvent, std::span<const std::uint8_t>(&id, 1), order);
 }
 
-std::vector<std::uint8_t> make_6d_data(std::int64_t timestamp_us, std::uint32_t frame_number, std::span<const Body> bodies,
-                                       ComponentType type, ByteOrder order) {
-  Writer w(order);
-  w.u32(0).u32(static_cast<std::uint32_t>(PacketType::kData)).i64(timestamp_us).u32(frame_number).u32(1);
-  const std::size_t comp = w.size();
-  w.u32(0).u32(static_cast<std::uint32_t>(type)).u32(static_cast<std::uint32_t>(bodies.size())).u16(0).u16(0);
+DataPacketBuilder::DataPacketBuilder(std::int64_t timestamp_us, std::uint32_t frame_number, ByteOrder order) : w_(order) {
+  // The component count at offset 20 is patched in finish().
+  w_.u32(0).u32(static_cast<std::uint32_t>(PacketType::kData)).i64(timestamp_us).u32(frame_number).u32(0);
+}
+
+std::size_t DataPacketBuilder::begin(ComponentType type) {
+  const std::size_t at = w_.size();
+  w_.u32(0).u32(static_cast<std::uint32_t>(type));
+  ++components_;
+  return at;
+}
+
+void DataPacketBuilder::end(std::size_t at) { w_.patch_u32(at, static_cast<std::uint32_t>(w_.size() - at)); }
+
+DataPacketBuilder& DataPacketBuilder::add_6d(ComponentType type, std::span<const Body> bodies) {
+  const auto at = begin(type);
+  w_.u32(static_cast<std::uint32_t>(bodies.size())).u16(0).u16(0);  // body count, 2D drop rate, out-of-sync rate
   const bool matrix = type == ComponentType::k6D || type == ComponentType::k6DRes;
   const bool residual = type == ComponentType::k6DRes || type == ComponentType::k6DEulerRes;
   const float nan = std::numeric_limits<float>::quiet_NaN();
   for (const auto& b : bodies) {
-    auto f = [&](double v) { w.f32(b.tracked ? static_cast<float>(v) : nan); };
+    auto f = [&](double v) { w_.f32(b.tracked ? static_cast<float>(v) : nan); };
     for (int i = 0; i < 3; ++i) f(b.position_mm(i));
     if (matrix) {
       for (int col = 0; col < 3; ++col)
@@ -261,9 +322,43 @@ std::vector<std::uint8_t> make_6d_data(std::int64_t timestamp_us, std::uint32_t 
     }
     if (residual) f(b.residual_mm);
   }
-  w.patch_u32(comp, static_cast<std::uint32_t>(w.size() - comp));
-  w.patch_u32(0, static_cast<std::uint32_t>(w.size()));
-  return std::move(w.bytes());
+  end(at);
+  return *this;
+}
+
+DataPacketBuilder& DataPacketBuilder::add_3d(ComponentType type, std::span<const Marker> markers) {
+  const auto at = begin(type);
+  w_.u32(static_cast<std::uint32_t>(markers.size())).u16(0).u16(0);  // marker count, 2D drop rate, out-of-sync rate
+  const bool ids = type == ComponentType::k3DNoLabels || type == ComponentType::k3DNoLabelsRes;
+  const bool residual = type == ComponentType::k3DRes || type == ComponentType::k3DNoLabelsRes;
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (const auto& m : markers) {
+    for (int i = 0; i < 3; ++i) w_.f32(m.tracked ? static_cast<float>(m.position_mm(i)) : nan);
+    // 3DRes: x y z residual; 3DNoLabels: x y z id; 3DNoLabelsRes: x y z id residual.
+    if (ids) w_.u32(m.id);
+    if (residual) w_.f32(m.tracked ? static_cast<float>(m.residual_mm) : nan);
+  }
+  end(at);
+  return *this;
+}
+
+DataPacketBuilder& DataPacketBuilder::add_empty(ComponentType type) {
+  const auto at = begin(type);
+  w_.u32(0);
+  if (type == ComponentType::k2D || type == ComponentType::k2DLin) w_.u16(0).u16(0);
+  end(at);
+  return *this;
+}
+
+std::vector<std::uint8_t> DataPacketBuilder::finish() {
+  w_.patch_u32(20, components_);
+  w_.patch_u32(0, static_cast<std::uint32_t>(w_.size()));
+  return std::move(w_.bytes());
+}
+
+std::vector<std::uint8_t> make_6d_data(std::int64_t timestamp_us, std::uint32_t frame_number, std::span<const Body> bodies,
+                                       ComponentType type, ByteOrder order) {
+  return DataPacketBuilder(timestamp_us, frame_number, order).add_6d(type, bodies).finish();
 }
 
 }  // namespace hasel::drivers::qtm

@@ -157,6 +157,11 @@ struct QtmClient::Impl {
       }
     }
     if (minor == 0) throw ProtocolError("no protocol version from 1.28 to 1.23 was accepted");
+    {
+      // Known from here on, even when a later step of the handshake fails (qtm-probe reports it).
+      std::lock_guard<std::mutex> l(self.stats_mu_);
+      self.stats_.version_minor = minor;
+    }
     send_command("GetState");
     (void)reply({PacketType::kEvent});  // the state comes back as an Event
     send_command("QTMVersion");
@@ -168,7 +173,6 @@ struct QtmClient::Impl {
     const int index = QtmClient::body_index(text_of(x), self.cfg_.body);
     if (index < 0) throw ProtocolError("no 6D body named '" + self.cfg_.body + "' in QTM's parameters");
     std::lock_guard<std::mutex> l(self.stats_mu_);
-    self.stats_.version_minor = minor;
     self.stats_.qtm_version = qtm_version;
     self.stats_.body_index = index;
     return index;

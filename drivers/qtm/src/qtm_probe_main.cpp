@@ -105,7 +105,10 @@ int main(int argc, char** argv) try {
   j["port"] = cfg.port();
   j["connected"] = st.connects > 0;
   j["qtm_version"] = st.qtm_version;
-  j["protocol"] = "1." + std::to_string(st.version_minor);
+  // The version the handshake negotiated; none (null) when it never got that far. Never "1.0":
+  // a client that never set a version is not speaking protocol 1.0.
+  const std::string protocol = st.version_minor > 0 ? "1." + std::to_string(st.version_minor) : "";
+  j["protocol"] = protocol.empty() ? nlohmann::ordered_json(nullptr) : nlohmann::ordered_json(protocol);
   j["body"] = cfg.body;
   j["body_index"] = st.body_index;
   j["frames"] = st.frames;
@@ -134,8 +137,9 @@ int main(int argc, char** argv) try {
   if (json) {
     std::cout << j.dump(2) << '\n';
   } else {
-    std::printf("%s:%d: %s, protocol %s, body '%s' at index %d\n", cfg.host.c_str(), cfg.port(),
-                st.connects > 0 ? st.qtm_version.c_str() : "NOT CONNECTED", j["protocol"].get<std::string>().c_str(),
+    std::printf("%s:%d: %s, %s%s, body '%s' at index %d\n", cfg.host.c_str(), cfg.port(),
+                st.connects > 0 ? st.qtm_version.c_str() : "NOT CONNECTED",
+                protocol.empty() ? "no protocol version negotiated" : "protocol ", protocol.c_str(),
                 cfg.body.c_str(), st.body_index);
     std::printf("%llu frames in %.1f s (%.1f Hz), %llu untracked, %llu gaps, %llu regressions, %llu protocol errors%s%s\n",
                 static_cast<unsigned long long>(st.frames), elapsed_s, rate_Hz,

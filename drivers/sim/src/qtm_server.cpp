@@ -4,10 +4,14 @@
 #include <utility>  // before Asio: Boost 1.74 awaitable.hpp uses std::exchange without it (GCC 12)
 #include <boost/asio.hpp>
 #include <cctype>
-#include <chrono>
-#include <deque>
 #include <cerrno>
+#include <charconv>
+#include <chrono>
+#include <cmath>
 #include <cstring>
+#include <deque>
+#include <numbers>
+#include <optional>
 #include <sstream>
 #include <sys/eventfd.h>
 #include <unistd.h>
@@ -21,9 +25,17 @@ namespace asio = boost::asio;
 using tcp = asio::ip::tcp;
 using udp = asio::ip::udp;
 using qtm::ByteOrder;
+using qtm::ComponentType;
 using qtm::PacketType;
 
 namespace {
+
+/// The oldest protocol spoken: the Data packet layout of qtm-rt-protocol.md holds from 1.8 on.
+constexpr int kMinVersionMinor = 8;
+/// The body's markers in its own frame (the 6D settings' Points, the 3D labels, the 3D components).
+constexpr double kPoints_mm[3][3] = {{0, 0, 10}, {10, 0, 0}, {0, 10, 0}};
+/// What the simulated system reports as a tracked body's and marker's residual.
+constexpr double kResidual_mm = 0.5;
 
 std::string lower(std::string s) {
   std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
@@ -37,58 +49,223 @@ std::vector<std::string> words(const std::string& s) {
   return w;
 }
 
+/// A whole unsigned number, nothing after it.
+bool parse_uint(std::string_view s, std::uint32_t& v) {
+  if (s.empty()) return false;
+  const auto r = std::from_chars(s.data(), s.data() + s.size(), v);
+  return r.ec == std::errc() && r.ptr == s.data() + s.size();
+}
+
+std::string label(const std::string& body, int i) { return body + " - " + std::to_string(i + 1); }
+
+std::string xml_escape(const std::string& s) {
+  std::string o;
+  for (char c : s) {
+    switch (c) {
+      case '&': o += "&amp;"; break;
+      case '<': o += "&lt;"; break;
+      case '>': o += "&gt;"; break;
+      case '"': o += "&quot;"; break;
+      default: o += c;
+    }
+  }
+  return o;
+}
+
+/// QTM's default Euler convention, as the General settings announce it (EulerAngles First="Roll"
+/// Second="Pitch" Third="Yaw"): R = Rx(roll) Ry(pitch) Rz(yaw), rotated axes, in degrees. The
+/// protocol text does not define the angles beyond their names; this is the convention QTM's
+/// manual calls "Qualisys standard", and docs/MOCAP.md says so.
+Eigen::Vector3d euler_deg(const Eigen::Matrix3d& R) {
+  const double s = std::clamp(R(0, 2), -1.0, 1.0);
+  const double pitch = std::asin(s);
+  double roll = 0.0, yaw = 0.0;
+  if (std::abs(s) < 1.0 - 1e-9) {
+    roll = std::atan2(-R(1, 2), R(2, 2));
+    yaw = std::atan2(-R(0, 1), R(0, 0));
+  } else {  // gimbal lock: all of the remaining rotation in roll
+    roll = std::atan2(R(2, 1), R(1, 1));
+  }
+  return Eigen::Vector3d(roll, pitch, yaw) * (180.0 / std::numbers::pi);
+}
+
+void append_6d_xml(std::ostringstream& x, const std::string& body, int minor) {
+  const std::string name = xml_escape(body);
+  x << "  <The_6D>\n";
+  if (minor > 20) {
+    // Every element the official C++ SDK requires of a Body (qtm-rt-protocol.md, Session step 5).
+    x << "    <Bodies>1</Bodies>\n"
+      << "    <Body>\n"
+      << "      <Name>" << name << "</Name>\n"
+      << "      <Enabled>true</Enabled>\n"
+      << "      <Color R=\"255\" G=\"0\" B=\"0\"/>\n"
+      << "      <MaximumResidual>10</MaximumResidual>\n"
+      << "      <MinimumMarkersInBody>3</MinimumMarkersInBody>\n"
+      << "      <BoneLengthTolerance>5</BoneLengthTolerance>\n"
+      << "      <Filter Preset=\"No filter\"/>\n"
+      << "      <Points>\n";
+    for (int i = 0; i < 3; ++i)
+      x << "        <Point X=\"" << kPoints_mm[i][0] << "\" Y=\"" << kPoints_mm[i][1] << "\" Z=\"" << kPoints_mm[i][2]
+        << "\" Virtual=\"0\" PhysicalId=\"0\" Name=\"" << xml_escape(label(body, i)) << "\"/>\n";
+    x << "      </Points>\n"
+      << "      <Data_origin X=\"0\" Y=\"0\" Z=\"0\" Relative_body=\"0\">0</Data_origin>\n"
+      << "      <Data_orientation R11=\"1\" R12=\"0\" R13=\"0\" R21=\"0\" R22=\"1\" R23=\"0\" R31=\"0\" R32=\"0\" R33=\"1\" "
+         "Relative_body=\"0\">0</Data_orientation>\n"
+      << "    </Body>\n";
+  } else {
+    // The layout before 1.21: Bodies, then per body its name, colour and points, then the Euler
+    // convention (1.16 on).
+    x << "    <Bodies>1</Bodies>\n"
+      << "    <Body>\n"
+      << "      <Name>" << name << "</Name>\n"
+      << "      <RGBColor>255</RGBColor>\n";
+    for (int i = 0; i < 3; ++i)
+      x << "      <Point><X>" << kPoints_mm[i][0] << "</X><Y>" << kPoints_mm[i][1] << "</Y><Z>" << kPoints_mm[i][2]
+        << "</Z></Point>\n";
+    x << "    </Body>\n";
+    if (minor > 15) x << "    <Euler><First>Roll</First><Second>Pitch</Second><Third>Yaw</Third></Euler>\n";
+  }
+  x << "  </The_6D>\n";
+}
+
+void append_general_xml(std::ostringstream& x, double rate_Hz) {
+  // A live system streaming real time: no trigger, no external time base, real-time 3D and 6DOF
+  // tracking. qtm-sim models no camera hardware, so it lists no Camera (the 2D components carry
+  // none either).
+  auto actions = [&](const char* tag, bool rt) {
+    x << "    <" << tag << ">\n"
+      << "      <PreProcessing2D>false</PreProcessing2D>\n"
+      << "      <Tracking>3D</Tracking>\n";
+    if (!rt) x << "      <TwinSystemMerge>false</TwinSystemMerge>\n      <SplineFill>false</SplineFill>\n";
+    x << "      <AIM>false</AIM>\n"
+      << "      <Track6DOF>true</Track6DOF>\n"
+      << "      <ForceData>false</ForceData>\n"
+      << "      <GazeVector>false</GazeVector>\n";
+    if (!rt)
+      x << "      <ExportTSV>false</ExportTSV>\n      <ExportC3D>false</ExportC3D>\n"
+        << "      <ExportMatlabFile>false</ExportMatlabFile>\n      <ExportAviFile>false</ExportAviFile>\n";
+    x << "      <SkeletonSolve>false</SkeletonSolve>\n"
+      << "    </" << tag << ">\n";
+  };
+  x << "  <General>\n"
+    << "    <Frequency>" << std::lround(rate_Hz) << "</Frequency>\n"
+    << "    <Capture_Time>10.000000</Capture_Time>\n"
+    << "    <Start_On_External_Trigger>false</Start_On_External_Trigger>\n"
+    << "    <Start_On_Trigger_NO>false</Start_On_Trigger_NO>\n"
+    << "    <Start_On_Trigger_NC>false</Start_On_Trigger_NC>\n"
+    << "    <Start_On_Trigger_Software>false</Start_On_Trigger_Software>\n"
+    << "    <External_Time_Base>\n"
+    << "      <Enabled>false</Enabled>\n"
+    << "      <Signal_Source>Control port</Signal_Source>\n"
+    << "      <Signal_Mode>Periodic</Signal_Mode>\n"
+    << "      <Frequency_Multiplier>1</Frequency_Multiplier>\n"
+    << "      <Frequency_Divisor>1</Frequency_Divisor>\n"
+    << "      <Frequency_Tolerance>1000</Frequency_Tolerance>\n"
+    << "      <Nominal_Frequency>None</Nominal_Frequency>\n"
+    << "      <Signal_Edge>Negative</Signal_Edge>\n"
+    << "      <Signal_Shutter_Delay>0</Signal_Shutter_Delay>\n"
+    << "      <Non_Periodic_Timeout>10.000000</Non_Periodic_Timeout>\n"
+    << "    </External_Time_Base>\n"
+    << "    <External_Timestamp>\n"
+    << "      <Enabled>false</Enabled>\n"
+    << "      <Type>SMPTE</Type>\n"
+    << "      <Frequency>30</Frequency>\n"
+    << "    </External_Timestamp>\n";
+  actions("Processing_Actions", false);
+  actions("RealTime_Processing_Actions", true);
+  actions("Reprocessing_Actions", false);
+  x << "    <EulerAngles First=\"Roll\" Second=\"Pitch\" Third=\"Yaw\"/>\n"
+    << "  </General>\n";
+}
+
+void append_3d_xml(std::ostringstream& x, const std::string& body) {
+  x << "  <The_3D>\n"
+    << "    <AxisUpwards>+Z</AxisUpwards>\n"
+    << "    <CalibrationTime>2026-01-01 00:00:00</CalibrationTime>\n"
+    << "    <Labels>3</Labels>\n";
+  for (int i = 0; i < 3; ++i)
+    x << "    <Label>\n"
+      << "      <Name>" << xml_escape(label(body, i)) << "</Name>\n"
+      << "      <RGBColor>255</RGBColor>\n"
+      << "      <Trajectory_Type>Measured</Trajectory_Type>\n"
+      << "    </Label>\n";
+  x << "    <Bones/>\n"
+    << "  </The_3D>\n";
+}
+
 }  // namespace
 
 std::string QtmServer::parameters_xml(const std::string& body_name, int minor) {
-  // Every element the official C++ SDK requires of a Body (qtm-rt-protocol.md, Session step 5).
+  std::string xml, error;
+  parameters_xml({"6d"}, body_name, minor, 150.0, xml, error);
+  return xml;
+}
+
+bool QtmServer::parameters_xml(const std::vector<std::string>& what, const std::string& body, int minor, double rate_Hz,
+                               std::string& xml, std::string& error) {
+  bool general = false, three = false, six = false, analog = false, force = false, image = false, gaze = false,
+       eye = false, skeleton = false;
+  if (what.empty()) {
+    error = "Parse Error";
+    return false;
+  }
+  for (const auto& w : what) {
+    if (w == "all") general = three = six = analog = force = image = gaze = eye = skeleton = true;
+    else if (w == "general") general = true;
+    else if (w == "3d") three = true;
+    else if (w == "6d") six = true;
+    else if (w == "analog") analog = true;
+    else if (w == "force") force = true;
+    else if (w == "image") image = true;
+    else if (w == "gazevector") gaze = true;
+    else if (w == "eyetracker") eye = true;
+    else if (w == "skeleton" || w == "skeleton:global") skeleton = true;
+    else if (w == "calibration") {
+      // qtm-sim has no camera calibration to report (the C++ SDK reads a <calibration> element).
+      error = "Parameters not available: qtm-sim has no calibration";
+      return false;
+    } else {
+      error = "Parse Error";
+      return false;
+    }
+  }
+  const std::string root = minor > 20 ? "QTM_Parameters_Ver_1." + std::to_string(minor) : std::string("QTM_Parameters");
   std::ostringstream x;
-  x << "<QTM_Parameters_Ver_1." << minor << ">\n"
-    << "  <The_6D>\n"
-    << "    <Bodies>1</Bodies>\n"
-    << "    <Body>\n"
-    << "      <Name>" << body_name << "</Name>\n"
-    << "      <Enabled>true</Enabled>\n"
-    << "      <Color R=\"255\" G=\"0\" B=\"0\"/>\n"
-    << "      <MaximumResidual>10</MaximumResidual>\n"
-    << "      <MinimumMarkersInBody>3</MinimumMarkersInBody>\n"
-    << "      <BoneLengthTolerance>5</BoneLengthTolerance>\n"
-    << "      <Filter Preset=\"No filter\"/>\n"
-    << "      <Points>\n"
-    << "        <Point X=\"0\" Y=\"0\" Z=\"10\" Virtual=\"0\" PhysicalId=\"0\" Name=\"m1\"/>\n"
-    << "        <Point X=\"10\" Y=\"0\" Z=\"0\" Virtual=\"0\" PhysicalId=\"0\" Name=\"m2\"/>\n"
-    << "        <Point X=\"0\" Y=\"10\" Z=\"0\" Virtual=\"0\" PhysicalId=\"0\" Name=\"m3\"/>\n"
-    << "      </Points>\n"
-    << "      <Data_origin X=\"0\" Y=\"0\" Z=\"0\" Relative_body=\"0\">0</Data_origin>\n"
-    << "      <Data_orientation R11=\"1\" R12=\"0\" R13=\"0\" R21=\"0\" R22=\"1\" R23=\"0\" R31=\"0\" R32=\"0\" R33=\"1\" "
-       "Relative_body=\"0\">0</Data_orientation>\n"
-    << "    </Body>\n"
-    << "  </The_6D>\n"
-    << "</QTM_Parameters_Ver_1." << minor << ">\n";
-  return x.str();
+  x << "<" << root << ">\n";
+  if (general) append_general_xml(x, rate_Hz);
+  if (three) append_3d_xml(x, body);
+  if (six) append_6d_xml(x, body, minor);
+  // Nothing of these is connected to the simulated system: each element is there, empty, so a
+  // client reads "no devices" rather than an error.
+  if (analog) x << "  <Analog/>\n";
+  if (force) x << "  <Force>\n    <Unit_Length>millimeter</Unit_Length>\n    <Unit_Force>newton</Unit_Force>\n  </Force>\n";
+  if (image) x << "  <Image/>\n";
+  if (gaze) x << "  <Gaze_Vector/>\n";
+  if (eye) x << "  <Eye_Tracker/>\n";
+  if (skeleton) x << "  <Skeletons/>\n";
+  x << "</" << root << ">\n";
+  xml = x.str();
+  return true;
 }
 
 struct QtmServer::Impl {
   struct Session : std::enable_shared_from_this<Session> {
     Session(Impl& owner, tcp::socket s, ByteOrder byte_order)
-        : impl(owner), sock(std::move(s)), order(byte_order), framer(byte_order), timer(sock.get_executor()),
-          udp_sock(sock.get_executor()) {}
+        : impl(owner), sock(std::move(s)), order(byte_order), framer(byte_order), udp_sock(sock.get_executor()),
+          minor(owner.self.cfg_.max_version_minor) {}
     Impl& impl;
     tcp::socket sock;
     ByteOrder order;
     qtm::Framer framer;
-    asio::steady_timer timer;
     udp::socket udp_sock;
     std::optional<udp::endpoint> udp_to;
     std::array<std::uint8_t, 4096> rbuf{};
     std::deque<std::vector<std::uint8_t>> wq;
-    bool writing = false, streaming = false, closed = false;
-    int minor = 0;
-    std::uint32_t frame_number = 0;
+    bool writing = false, streaming = false, closed = false, closing = false;
+    int minor;  // until a Version command: the newest version spoken
     std::uint64_t frames = 0;
-    std::chrono::nanoseconds period{};
-    std::uint32_t divisor = 1;  // camera mode
-    qtm::Body last{};
-    std::int64_t last_ts_us = 0;
+    std::uint32_t divisor = 1;
+    std::vector<ComponentType> components;
 
     void start() {
       if (impl.self.faults_.error_on_connect.load()) {
@@ -101,14 +278,19 @@ struct QtmServer::Impl {
     void close() {
       if (closed) return;
       closed = true;
+      if (is_master()) impl.master.reset();
       boost::system::error_code ec;
-      timer.cancel();
       sock.shutdown(tcp::socket::shutdown_both, ec);
       sock.close(ec);
       udp_sock.close(ec);
     }
+    /// Closes once what is queued has been written (an Error before a protocol reset).
+    void close_after_flush() {
+      closing = true;
+      if (!writing) close();
+    }
     void send(std::vector<std::uint8_t> p) {
-      if (closed) return;
+      if (closed || closing) return;
       if (impl.self.faults_.split_bytes.load()) {
         for (auto b : p) wq.push_back({b});
       } else {
@@ -119,6 +301,7 @@ struct QtmServer::Impl {
     void write_next() {
       if (wq.empty() || closed) {
         writing = false;
+        if (closing) close();
         return;
       }
       writing = true;
@@ -136,94 +319,193 @@ struct QtmServer::Impl {
         self->framer.feed(std::span<const std::uint8_t>(self->rbuf.data(), n));
         std::vector<std::uint8_t> p;
         std::string err;
-        while (self->framer.next(p, err)) self->handle(p);
+        while (!self->closed && self->framer.next(p, err)) self->handle(p);
         if (!err.empty()) {
           self->send(qtm::make_text(PacketType::kError, "Protocol error: " + err, self->order));
-          return self->close();
+          return self->close_after_flush();
         }
-        self->read();
+        if (!self->closed) self->read();
       });
     }
+    void reply(std::string_view text) { send(qtm::make_text(PacketType::kCommand, text, order)); }
+    void error(std::string_view text) { send(qtm::make_text(PacketType::kError, text, order)); }
     void maybe_event() {
       if (impl.self.faults_.interleave_events.load()) send(qtm::make_event(qtm::Event::kCameraSettingsChanged, order));
     }
+    bool is_master() const { return impl.master.lock().get() == this; }
+    /// The commands that change QTM need the connection to be master (TakeControl).
+    bool need_master() {
+      if (is_master()) return true;
+      error("You must be master to issue this command");
+      return false;
+    }
+
     void handle(const std::vector<std::uint8_t>& p) {
       qtm::Header h;
       qtm::parse_header(std::span<const std::uint8_t, 8>(p.data(), 8), order, h);
-      if (h.type != PacketType::kCommand) return;
-      const auto text = qtm::text_payload(p);
-      if (!text) return send(qtm::make_text(PacketType::kError, "Parse Error", order));
-      const auto w = words(lower(*text));
       maybe_event();
-      if (w.size() == 2 && w[0] == "version") {
-        int maj = 0, min = 0;
-        if (std::sscanf(w[1].c_str(), "%d.%d", &maj, &min) == 2 && maj == 1 && min >= 23 &&
-            min <= impl.self.cfg_.max_version_minor) {
-          minor = min;
-          return send(qtm::make_text(PacketType::kCommand, "Version set to 1." + std::to_string(min), order));
-        }
-        return send(qtm::make_text(PacketType::kError, "Version NOT supported", order));
+      if (h.type == PacketType::kXml) {
+        // Setting parameters (the SDK's SendXML, Set*Settings). A real QTM answers "Setting
+        // parameters succeeded" or an Error; qtm-sim's settings are fixed by its flags, so it
+        // says so, and never leaves the client waiting.
+        if (!need_master()) return;
+        if (!qtm::text_payload(p)) return error("Setting parameters failed: the XML is not NUL-terminated");
+        return error("Setting parameters failed: qtm-sim's parameters are fixed (its command line sets them)");
       }
-      if (w.size() == 1 && w[0] == "getstate") return send(qtm::make_event(qtm::Event::kCaptureStarted, order));
-      if (w.size() == 1 && w[0] == "qtmversion")
-        return send(qtm::make_text(PacketType::kCommand, "QTM Version is 2.3 (build 464)", order));
-      if (w.size() == 2 && w[0] == "getparameters" && w[1] == "6d")
-        return send(qtm::make_text(PacketType::kXml, parameters_xml(impl.self.cfg_.body_name, minor ? minor : 23), order));
-      if (w.size() == 2 && w[0] == "getcurrentframe" && w[1] == "6d") return send(frame());
-      if (w.size() == 2 && w[0] == "streamframes" && w[1] == "stop") {
-        streaming = false;
-        timer.cancel();
-        return;
-      }
-      if (w.size() >= 3 && w[0] == "streamframes" && w.back() == "6d") return stream(w);
-      send(qtm::make_text(PacketType::kError, "Parse Error", order));
+      if (h.type != PacketType::kCommand) return error("Parse Error");
+      std::string why;
+      const auto text = qtm::text_payload(p, &why);
+      if (!text) return error("Parse Error");
+      command(words(lower(*text)));
     }
+
+    void command(const std::vector<std::string>& w) {
+      if (w.empty()) return error("Parse Error");
+      const std::string& c = w[0];
+      const auto& cfg = impl.self.cfg_;
+      if (c == "version") {
+        if (w.size() == 1) return reply("Version is 1." + std::to_string(minor));
+        int maj = 0, min = 0;
+        char tail = 0;
+        if (w.size() == 2 && std::sscanf(w[1].c_str(), "%d.%d%c", &maj, &min, &tail) == 2 && maj == 1 &&
+            min >= kMinVersionMinor && min <= cfg.max_version_minor) {
+          minor = min;
+          return reply("Version set to 1." + std::to_string(min));
+        }
+        return error("Version NOT supported");
+      }
+      if (c == "qtmversion" && w.size() == 1) return reply("QTM Version is 2.3 (build 464)");
+      if (c == "byteorder" && w.size() == 1)
+        return reply(order == ByteOrder::kBig ? "Byte order is big endian" : "Byte order is little endian");
+      if (c == "byteorder")  // protocol 1.0's way to choose; from 1.1 on the port fixes it
+        return error("Byte order is fixed by the port: base+1 little-endian, base+2 big-endian");
+      if ((c == "getstate" || c == "getlastevent") && w.size() == 1) return send(qtm::make_event(impl.state, order));
+      if (c == "getparameters") {
+        std::string xml, err;
+        if (!parameters_xml(std::vector<std::string>(w.begin() + 1, w.end()), cfg.body_name, minor, cfg.rate_Hz, xml, err))
+          return error(err);
+        return send(qtm::make_text(PacketType::kXml, xml, order));
+      }
+      if (c == "getcurrentframe") {
+        std::vector<ComponentType> comps;
+        if (!parse_components(w, 1, comps)) return error("Parse Error");
+        if (!impl.have_frame) return send(qtm::make_packet(PacketType::kNoMoreData, {}, order));
+        return send(impl.packet(impl.latest, comps, order));
+      }
+      if (c == "streamframes") return stream(w);
+      if (c == "takecontrol") {
+        // The SDK's replies; qtm-sim allows client control and has no password set, so any
+        // password (or none) is accepted, as QTM does when its RT output password is empty.
+        if (is_master()) return reply("You are already master");
+        if (!impl.master.expired()) return error("Another client is already master");
+        impl.master = weak_from_this();
+        return reply("You are now master");
+      }
+      if (c == "releasecontrol") {
+        if (!is_master()) return reply("You are already a regular client");
+        impl.master.reset();
+        return reply("You are now a regular client");
+      }
+      if (c == "checklicense") {
+        // qtm-sim has no licences to check a plug-in's code against: every code passes.
+        if (w.size() < 2) return error("Parse Error");
+        return reply("License pass");
+      }
+      if (c == "setqtmevent" || c == "event") {
+        if (w.size() < 2) return error("Parse Error");
+        return reply("Event set");
+      }
+      if (c == "new") {
+        if (!need_master()) return;
+        return reply("Already connected");  // the live system is running already
+      }
+      if (c == "start") {
+        if (!need_master()) return;
+        if (w.size() == 2 && w[1] == "rtfromfile")
+          return error("RT from file is not possible: qtm-sim has no file open, it streams a live system");
+        if (w.size() != 1) return error("Parse Error");
+        if (impl.state == qtm::Event::kCaptureStarted) return error("Measurement is already running");
+        reply("Starting measurement");
+        return impl.broadcast_event(qtm::Event::kCaptureStarted);
+      }
+      if (c == "stop") {
+        if (!need_master()) return;
+        if (impl.state != qtm::Event::kCaptureStarted) return error("No measurement is running");
+        reply("Stopping measurement");
+        return impl.broadcast_event(qtm::Event::kCaptureStopped);
+      }
+      static const char* const kUnmodelled[] = {"close", "load", "save", "loadproject", "getcapture", "getcapturec3d",
+                                                "getcaptureqtm", "trig", "calibrate", "reprocess", "led", "quit"};
+      for (const char* u : kUnmodelled)
+        if (c == u)
+          return error("Command not supported by qtm-sim: " + c +
+                       " (it has no files, project, trigger input, calibration or LEDs; docs/MOCAP.md)");
+      error("Parse Error");
+    }
+
+    /// Component names from w[from] on (case-insensitive; "UDP..." skipped). False when none is
+    /// given or one is unknown.
+    static bool parse_components(const std::vector<std::string>& w, std::size_t from, std::vector<ComponentType>& out) {
+      out.clear();
+      for (std::size_t i = from; i < w.size(); ++i) {
+        const auto t = qtm::component_from_name(w[i]);
+        if (!t) return false;
+        if (std::find(out.begin(), out.end(), *t) == out.end()) out.push_back(*t);
+      }
+      return !out.empty();
+    }
+
     void stream(const std::vector<std::string>& w) {
-      double hz = impl.self.cfg_.rate_Hz;
+      const double cam_Hz = impl.self.cfg_.rate_Hz;
+      if (w.size() == 2 && w[1] == "stop") {
+        streaming = false;
+        return;  // no reply (qtm-rt-protocol.md, Session step 6)
+      }
+      if (w.size() < 3) return error("Parse Error");
+      // Every rate is a divisor of the camera clock, so the frame numbers step by it, on every
+      // connection alike, and no request gets more distinct frames than the cameras make.
+      std::uint32_t div = 0, n = 0;
       const std::string& rate = w[1];
-      if (rate.rfind("frequency:", 0) == 0) hz = std::atof(rate.c_str() + 10);
-      else if (rate.rfind("frequencydivisor:", 0) == 0) hz = impl.self.cfg_.rate_Hz / std::max(1, std::atoi(rate.c_str() + 17));
-      else if (rate != "allframes") return send(qtm::make_text(PacketType::kError, "Parse Error", order));
-      if (!(hz > 0.0 && hz <= 10000.0)) return send(qtm::make_text(PacketType::kError, "Parse Error", order));
-      udp_to.reset();
-      if (w.size() == 4 && w[2].rfind("udp:", 0) == 0) {
+      if (rate == "allframes") {
+        div = 1;
+      } else if (rate.rfind("frequencydivisor:", 0) == 0 && parse_uint(std::string_view(rate).substr(17), n) && n > 0) {
+        div = n;
+      } else if (rate.rfind("frequency:", 0) == 0) {
+        char* end = nullptr;
+        const double hz = std::strtod(rate.c_str() + 10, &end);
+        if (end == rate.c_str() + 10 || *end != '\0' || !(hz > 0.0) || !std::isfinite(hz)) return error("Parse Error");
+        div = static_cast<std::uint32_t>(std::clamp(std::lround(cam_Hz / hz), 1L, 1000000L));
+      } else {
+        return error("Parse Error");
+      }
+      std::size_t first = 2;
+      std::optional<udp::endpoint> to;
+      if (w[2].rfind("udp", 0) == 0) {
         // UDP:port or UDP:address:port; without an address, the client's own.
+        if (w[2].size() < 5 || w[2][3] != ':') return error("Parse Error");
         const std::string spec = w[2].substr(4);
         const auto colon = spec.rfind(':');
         boost::system::error_code ec;
         auto addr = colon == std::string::npos ? sock.remote_endpoint(ec).address() : asio::ip::make_address(spec.substr(0, colon), ec);
-        const int port = std::atoi((colon == std::string::npos ? spec : spec.substr(colon + 1)).c_str());
-        if (ec || port <= 0 || port > 65535) return send(qtm::make_text(PacketType::kError, "Parse Error", order));
-        udp_to = udp::endpoint(addr, static_cast<std::uint16_t>(port));
-        if (!udp_sock.is_open()) udp_sock.open(udp_to->protocol(), ec);
-      } else if (w.size() != 3) {
-        return send(qtm::make_text(PacketType::kError, "Parse Error", order));
+        std::uint32_t port = 0;
+        if (ec || !parse_uint(colon == std::string::npos ? spec : spec.substr(colon + 1), port) || port == 0 || port > 65535)
+          return error("Parse Error");
+        to = udp::endpoint(addr, static_cast<std::uint16_t>(port));
+        first = 3;
       }
-      streaming = true;
-      if (impl.self.camera_) {
-        // The cameras set the pace: every divisor-th of their frames (QTM's FrequencyDivisor).
-        divisor = rate == "allframes" ? 1 : std::max<std::uint32_t>(1, static_cast<std::uint32_t>(std::lround(impl.self.cfg_.rate_Hz / hz)));
-        return;
+      std::vector<ComponentType> comps;
+      if (!parse_components(w, first, comps)) return error("Parse Error");
+      if (to && !udp_sock.is_open()) {
+        boost::system::error_code ec;
+        udp_sock.open(to->protocol(), ec);
+        if (ec) return error("Parse Error");
       }
-      period = std::chrono::nanoseconds(static_cast<std::int64_t>(1e9 / hz));
-      timer.expires_after(period);
-      tick();
+      udp_to = to;
+      components = std::move(comps);
+      divisor = div;
+      streaming = true;  // no reply on success: the Data packets begin
     }
-    /// The scripted motion's next frame (GetCurrentFrame, and the timer while streaming).
-    std::vector<std::uint8_t> frame() {
-      if (impl.self.camera_) return packet(last, last_ts_us);
-      if (!impl.self.faults_.freeze.load()) {
-        const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - impl.t0).count();
-        last = impl.self.pose_(t);
-        ++frame_number;
-        last_ts_us = std::chrono::duration_cast<std::chrono::microseconds>(std::chrono::steady_clock::now() - impl.t0).count();
-      }
-      return packet(last, last_ts_us);
-    }
-    std::vector<std::uint8_t> packet(qtm::Body b, std::int64_t ts_us) const {
-      if (impl.self.faults_.nan.load()) b.tracked = false;
-      return qtm::make_6d_data(ts_us, frame_number, std::span<const qtm::Body>(&b, 1), qtm::ComponentType::k6D, order);
-    }
+
     /// One streamed frame, through the fault switches.
     void emit(std::vector<std::uint8_t> p) {
       auto& f = impl.self.faults_;
@@ -239,53 +521,111 @@ struct QtmServer::Impl {
       }
       impl.self.frames_sent_.fetch_add(1);
     }
-    void tick() {
-      auto self = shared_from_this();
-      timer.async_wait([self](boost::system::error_code ec) {
-        if (ec || !self->streaming || self->closed) return;
-        if (self->impl.self.faults_.close_now.load()) return self->close();
-        self->emit(self->frame());
-        self->timer.expires_at(self->timer.expiry() + self->period);
-        self->tick();
-      });
-    }
-    /// Camera mode: a new frame from the cameras (the I/O thread, after frame_ready()).
-    void camera_frame(const CameraFrame& c) {
-      if (closed) return;
-      if (!impl.self.faults_.freeze.load()) {  // frozen: the last frame again, same number and pose
-        last = c.body;
-        frame_number = c.frame_number;
-        last_ts_us = c.timestamp_us;
-      }
-      if (!streaming || c.frame_number % divisor != 0) return;
+    /// The camera clock ticked: frame number `pace` was taken, and its number decides whether this
+    /// stream's divisor sends it. What is sent is impl.latest: that frame, or the frozen one.
+    void on_camera_frame(std::uint32_t pace) {
+      if (closed || !streaming || pace % divisor != 0) return;
       if (impl.self.faults_.close_now.load()) return close();
-      emit(packet(last, last_ts_us));
+      emit(impl.packet(impl.latest, components, order));
     }
   };
 
-  explicit Impl(QtmServer& s) : self(s), le(io), be(io), wake(io) {}
+  explicit Impl(QtmServer& s) : self(s), le(io), be(io), wake(io), camera_timer(io) {}
   QtmServer& self;
   asio::io_context io;
   tcp::acceptor le, be;
   asio::posix::stream_descriptor wake;  // camera mode: the eventfd frame_ready() writes
+  asio::steady_timer camera_timer;      // scripted mode: the camera clock
   std::uint64_t wake_count = 0;
-  std::uint32_t last_camera_frame = 0;
-  bool have_camera_frame = false;
-  std::vector<std::weak_ptr<Session>> sessions;  // I/O thread only
-  std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
+  std::vector<std::weak_ptr<Session>> sessions;  // I/O thread only, as is everything below
+  std::weak_ptr<Session> master;  // the connection in control (TakeControl), if any
+  qtm::Event state = qtm::Event::kConnected;  // a live system, connected to its cameras
+  CameraFrame latest;                          // the newest frame (the frozen one under freeze)
+  bool have_frame = false;
+  std::uint32_t last_number = 0;               // the newest camera frame's own number
+  std::uint32_t camera_count = 0;              // scripted mode: the camera clock's frame number
+  std::chrono::steady_clock::time_point t0;
+
+  std::vector<std::uint8_t> packet(const CameraFrame& c, const std::vector<ComponentType>& comps, ByteOrder order) const {
+    qtm::Body b = c.body;
+    if (self.faults_.nan.load()) b.tracked = false;
+    qtm::DataPacketBuilder d(c.timestamp_us, c.frame_number, order);
+    for (const auto t : comps) {
+      switch (t) {
+        case ComponentType::k6D:
+        case ComponentType::k6DRes:
+        case ComponentType::k6DEuler:
+        case ComponentType::k6DEulerRes: {
+          qtm::Body x = b;
+          x.residual_mm = kResidual_mm;
+          if (t == ComponentType::k6DEuler || t == ComponentType::k6DEulerRes) x.euler_deg = euler_deg(b.rotation);
+          d.add_6d(t, std::span<const qtm::Body>(&x, 1));
+          break;
+        }
+        case ComponentType::k3D:
+        case ComponentType::k3DRes:
+        case ComponentType::k3DNoLabels:
+        case ComponentType::k3DNoLabelsRes: {
+          std::array<qtm::Marker, 3> m{};
+          for (int i = 0; i < 3; ++i) {
+            m[static_cast<std::size_t>(i)].tracked = b.tracked;
+            m[static_cast<std::size_t>(i)].position_mm =
+                b.position_mm + b.rotation * Eigen::Vector3d(kPoints_mm[i][0], kPoints_mm[i][1], kPoints_mm[i][2]);
+            m[static_cast<std::size_t>(i)].id = static_cast<std::uint32_t>(i + 1);
+            m[static_cast<std::size_t>(i)].residual_mm = kResidual_mm;
+          }
+          // Unlabelled markers are the ones seen: none while the body is lost. Labelled
+          // trajectories are always all there, NaN when not seen.
+          const bool unlabelled = t == ComponentType::k3DNoLabels || t == ComponentType::k3DNoLabelsRes;
+          d.add_3d(t, std::span<const qtm::Marker>(m.data(), unlabelled && !b.tracked ? 0 : m.size()));
+          break;
+        }
+        default: d.add_empty(t); break;  // no cameras' 2D, analog, force, image, gaze, eye tracker, timecode or skeleton
+      }
+    }
+    return d.finish();
+  }
+
+  void broadcast_event(qtm::Event e) {
+    state = e;
+    std::erase_if(sessions, [](const auto& w) { return w.expired(); });
+    for (auto& w : sessions)
+      if (auto s = w.lock()) s->send(qtm::make_event(e, s->order));
+  }
+
+  /// Every connection sees the same camera frame, numbered by the one camera clock.
+  void camera_frame(const CameraFrame& c) {
+    if (have_frame && c.frame_number == last_number) return;  // not a new frame
+    last_number = c.frame_number;
+    if (!have_frame || !self.faults_.freeze.load()) latest = c;  // frozen: the last frame again, same number and pose
+    have_frame = true;
+    std::erase_if(sessions, [](const auto& w) { return w.expired(); });
+    for (auto& w : sessions)
+      if (auto s = w.lock()) s->on_camera_frame(c.frame_number);
+  }
 
   void wait_for_frames() {
     wake.async_read_some(asio::buffer(&wake_count, sizeof wake_count), [this](boost::system::error_code ec, std::size_t) {
       if (ec) return;
-      std::erase_if(sessions, [](const auto& w) { return w.expired(); });
-      for (CameraFrame c; self.camera_(c);) {
-        if (have_camera_frame && c.frame_number == last_camera_frame) continue;
-        have_camera_frame = true;
-        last_camera_frame = c.frame_number;
-        for (auto& w : sessions)
-          if (auto s = w.lock()) s->camera_frame(c);
-      }
+      for (CameraFrame c; self.camera_(c);) camera_frame(c);
       wait_for_frames();
+    });
+  }
+
+  /// Scripted mode: the camera clock, on absolute deadlines from start().
+  void tick_camera() {
+    const auto period = std::chrono::nanoseconds(static_cast<std::int64_t>(1e9 / self.cfg_.rate_Hz));
+    camera_timer.expires_at(t0 + period * (static_cast<std::int64_t>(camera_count) + 1));
+    camera_timer.async_wait([this](boost::system::error_code ec) {
+      if (ec) return;
+      ++camera_count;
+      CameraFrame c;
+      c.frame_number = camera_count;
+      const double t_s = static_cast<double>(camera_count) / self.cfg_.rate_Hz;
+      c.timestamp_us = static_cast<std::int64_t>(std::llround(t_s * 1e6));
+      if (self.pose_) c.body = self.pose_(t_s);  // none: the body is never tracked
+      camera_frame(c);
+      tick_camera();
     });
   }
 
@@ -294,7 +634,8 @@ struct QtmServer::Impl {
       if (ec) return;
       s.set_option(tcp::no_delay(true), ec);
       auto session = std::make_shared<Session>(*this, std::move(s), order);
-      if (self.camera_) sessions.push_back(session);
+      std::erase_if(sessions, [](const auto& w) { return w.expired(); });
+      sessions.push_back(session);
       self.connections_.fetch_add(1);
       session->start();
       accept(a, order);
@@ -316,24 +657,47 @@ void QtmServer::frame_ready() noexcept {
 QtmServer::~QtmServer() { stop(); }
 
 void QtmServer::start() {
+  require(cfg_.rate_Hz >= 1.0 && cfg_.rate_Hz <= 10000.0, "qtm-sim rate_Hz", cfg_.rate_Hz, "must be in [1, 10000]");
+  require(cfg_.max_version_minor >= kMinVersionMinor && cfg_.max_version_minor <= 28, "qtm-sim max_version_minor",
+          cfg_.max_version_minor, "must be in [8, 28]");
   impl_ = std::make_unique<Impl>(*this);
-  auto open = [](tcp::acceptor& a, std::uint16_t port) {
-    boost::system::error_code ec;
+  auto open = [](tcp::acceptor& a, std::uint16_t port, boost::system::error_code& ec) {
     const tcp::endpoint ep(asio::ip::make_address("127.0.0.1"), port);
     a.open(ep.protocol(), ec);
     if (!ec) a.set_option(tcp::acceptor::reuse_address(true), ec);
     if (!ec) a.bind(ep, ec);
     if (!ec) a.listen(asio::socket_base::max_listen_connections, ec);
-    if (ec) throw IoError("qtm-sim: cannot listen on 127.0.0.1:" + std::to_string(port) + ": " + ec.message());
-    return a.local_endpoint().port();
+    if (ec) {
+      boost::system::error_code ignored;
+      a.close(ignored);
+    }
   };
+  boost::system::error_code ec;
   if (cfg_.base_port != 0) {
-    le_port_ = open(impl_->le, static_cast<std::uint16_t>(cfg_.base_port + 1));
-    be_port_ = open(impl_->be, static_cast<std::uint16_t>(cfg_.base_port + 2));
+    if (cfg_.base_port > 65533) throw IoError("qtm-sim: base port " + std::to_string(cfg_.base_port) + " leaves no room for base+2");
+    for (auto [a, port] : {std::pair{&impl_->le, cfg_.base_port + 1}, std::pair{&impl_->be, cfg_.base_port + 2}}) {
+      open(*a, static_cast<std::uint16_t>(port), ec);
+      if (ec) throw IoError("qtm-sim: cannot listen on 127.0.0.1:" + std::to_string(port) + ": " + ec.message());
+    }
   } else {
-    le_port_ = open(impl_->le, 0);
-    be_port_ = open(impl_->be, 0);
+    // Free ports that keep QTM's layout: the little-endian one from the kernel, the big-endian one
+    // right above it. Another process may hold that one; then try again, a bounded number of times.
+    constexpr int kTries = 64;
+    for (int i = 0; i < kTries; ++i) {
+      open(impl_->le, 0, ec);
+      if (ec) throw IoError("qtm-sim: cannot listen on 127.0.0.1: " + ec.message());
+      const auto p = impl_->le.local_endpoint().port();
+      if (p >= 2 && p < 65535) {
+        open(impl_->be, static_cast<std::uint16_t>(p + 1), ec);
+        if (!ec) break;
+      }
+      boost::system::error_code ignored;
+      impl_->le.close(ignored);
+      if (i == kTries - 1) throw IoError("qtm-sim: found no free pair of ports base+1, base+2 in " + std::to_string(kTries) + " tries");
+    }
   }
+  le_port_ = impl_->le.local_endpoint().port();
+  be_port_ = impl_->be.local_endpoint().port();
   impl_->accept(impl_->le, ByteOrder::kLittle);
   impl_->accept(impl_->be, ByteOrder::kBig);
   if (camera_) {
@@ -342,6 +706,9 @@ void QtmServer::start() {
     impl_->wake.assign(fd);  // the descriptor closes with it
     impl_->wait_for_frames();
     wake_fd_.store(fd, std::memory_order_release);
+  } else {
+    impl_->t0 = std::chrono::steady_clock::now();
+    impl_->tick_camera();
   }
   thread_ = std::thread([this] {
     name_this_thread("hasel-qtm-serve");

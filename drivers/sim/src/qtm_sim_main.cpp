@@ -3,8 +3,10 @@
 //   build/bin/qtm-sim --port BASE [--body NAME] [--motion still|circle] [--radius-mm R] [--period-s T]
 //                     [--max-version N] [--rate-Hz F] [--nan] [--freeze] [--drop-every N] [--split-bytes]
 //                     [--interleave-events] [--error-on-connect] [--close-after-s S]
-// It listens on BASE+1 (little-endian) and BASE+2 (big-endian); --port 0 picks free ports. It prints
-// "listening on HOST:PORT" for the little-endian port, and serves until SIGINT/SIGTERM.
+// It listens on BASE+1 (little-endian) and BASE+2 (big-endian); --port 0 picks a free pair that keeps
+// that layout. It prints "listening on HOST:PORT" for the little-endian port (base+1), and serves
+// until SIGINT/SIGTERM. Its camera clock runs at --rate-Hz from the start and numbers every frame
+// from 1 for every connection alike (docs/MOCAP.md, "The simulated QTM server").
 #include <CLI/CLI.hpp>
 #include <cmath>
 #include <csignal>
@@ -29,7 +31,7 @@ int main(int argc, char** argv) {
   app.add_option("--motion", motion, "still | circle")->check(CLI::IsMember({"still", "circle"}))->capture_default_str();
   app.add_option("--radius-mm", radius_mm, "circle radius")->capture_default_str();
   app.add_option("--period-s", period_s, "circle period")->check(CLI::PositiveNumber)->capture_default_str();
-  app.add_option("--max-version", cfg.max_version_minor, "highest protocol 1.N accepted (23..28)")->check(CLI::Range(23, 28));
+  app.add_option("--max-version", cfg.max_version_minor, "highest protocol 1.N accepted (8..28); 1.8 up to it are")->check(CLI::Range(8, 28))->capture_default_str();
   app.add_option("--rate-Hz", cfg.rate_Hz, "the camera rate")->check(CLI::Range(1.0, 10000.0))->capture_default_str();
   app.add_flag("--nan", nan, "send the body as not tracked");
   app.add_flag("--freeze", freeze, "repeat the first frame");
@@ -62,8 +64,8 @@ int main(int argc, char** argv) {
     server.start();
     std::printf("listening on 127.0.0.1:%u\n", static_cast<unsigned>(server.little_endian_port()));
     std::fflush(stdout);
-    std::fprintf(stderr, "qtm-sim: little-endian %u, big-endian %u, body '%s', %s at %.0f Hz\n", server.little_endian_port(),
-                 server.big_endian_port(), cfg.body_name.c_str(), motion.c_str(), cfg.rate_Hz);
+    std::fprintf(stderr, "qtm-sim: base %u, little-endian %u, big-endian %u, body '%s', %s at %.0f Hz\n", server.base_port(),
+                 server.little_endian_port(), server.big_endian_port(), cfg.body_name.c_str(), motion.c_str(), cfg.rate_Hz);
     if (close_after_s > 0.0) {
       std::thread([&f, close_after_s] {
         std::this_thread::sleep_for(std::chrono::duration<double>(close_after_s));

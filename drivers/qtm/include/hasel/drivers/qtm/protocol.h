@@ -24,7 +24,17 @@ enum class PacketType : std::uint32_t {
 };
 std::string_view to_string(PacketType t);
 
-enum class ComponentType : std::uint32_t { k6D = 5, k6DEuler = 6, k6DRes = 11, k6DEulerRes = 12 };
+/// Every component type of a Data packet (qtm-rt-protocol.md, "Data packet").
+enum class ComponentType : std::uint32_t {
+  k3D = 1, k3DNoLabels = 2, kAnalog = 3, kForce = 4, k6D = 5, k6DEuler = 6, k2D = 7, k2DLin = 8, k3DRes = 9,
+  k3DNoLabelsRes = 10, k6DRes = 11, k6DEulerRes = 12, kAnalogSingle = 13, kImage = 14, kForceSingle = 15,
+  kGazeVector = 16, kTimecode = 17, kSkeleton = 18, kEyeTracker = 19
+};
+/// The component's name in StreamFrames/GetCurrentFrame ("6DRes", "3DNoLabels", ...).
+std::string_view to_string(ComponentType t);
+/// A component named in a StreamFrames/GetCurrentFrame command, case-insensitively, with an
+/// optional ":option" (Analog:1,2, Skeleton:global) ignored. nullopt for an unknown name.
+std::optional<ComponentType> component_from_name(std::string_view name);
 
 /// Event ids carried by Event packets.
 enum class Event : std::uint8_t {
@@ -118,6 +128,34 @@ class Writer {
  private:
   ByteOrder order_;
   std::vector<std::uint8_t> b_;
+};
+
+/// One marker of a 3D-family component.
+struct Marker {
+  bool tracked = false;                    ///< false: sent as NaN (a labelled marker not seen)
+  Eigen::Vector3d position_mm = Eigen::Vector3d::Zero();
+  std::uint32_t id = 0;                    ///< 3DNoLabels, 3DNoLabelsRes
+  double residual_mm = 0.0;                ///< 3DRes, 3DNoLabelsRes
+};
+
+/// Builds a Data packet component by component (the simulated server's frames, test fixtures).
+class DataPacketBuilder {
+ public:
+  DataPacketBuilder(std::int64_t timestamp_us, std::uint32_t frame_number, ByteOrder order);
+  /// 6D, 6DRes, 6DEuler, 6DEulerRes: the bodies as Body holds them (euler_deg for the Euler ones).
+  DataPacketBuilder& add_6d(ComponentType type, std::span<const Body> bodies);
+  /// 3D, 3DRes, 3DNoLabels, 3DNoLabelsRes.
+  DataPacketBuilder& add_3d(ComponentType type, std::span<const Marker> markers);
+  /// Any other component with no device in it: 2D and 2DLin with 0 cameras (count and the two
+  /// 2D rates, 16 bytes), the rest with a count of 0 (12 bytes).
+  DataPacketBuilder& add_empty(ComponentType type);
+  std::vector<std::uint8_t> finish();
+
+ private:
+  std::size_t begin(ComponentType type);
+  void end(std::size_t at);
+  Writer w_;
+  std::uint32_t components_ = 0;
 };
 
 /// A Data packet with one 6D-family component. The rotation goes out column by column (r11, r21,

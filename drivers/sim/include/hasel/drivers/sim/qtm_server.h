@@ -1,13 +1,12 @@
 #pragma once
-// A simulated Qualisys Track Manager RT server (shared/reference/qtm-rt-protocol.md, "What a faithful
-// test server does"), for tests in-process and as `qtm-sim`. Boost.Asio on its own thread.
+// A simulated Qualisys Track Manager RT server (shared/reference/qtm-rt-protocol.md), for tests
+// in-process and as `qtm-sim`: a stand-in for QTM that any Qualisys client can use (docs/MOCAP.md,
+// "The simulated QTM server"). Boost.Asio on its own thread.
 //
-// It listens on base+1 (little-endian) and base+2 (big-endian), sends the welcome, accepts protocol
-// versions up to `max_version_minor` (rejecting higher ones with an Error, to exercise a client's
-// fallback), answers GetState with an Event, QTMVersion, GetParameters 6D (the XML with every element
-// the official C++ SDK requires), StreamFrames over TCP or UDP (stopped silently by StreamFrames
-// Stop), GetCurrentFrame 6D; commands match case-insensitively and anything else gets
-// "Parse Error". Fault switches break it on purpose.
+// It listens on base+1 (little-endian) and base+2 (big-endian) and models one live QTM system: a
+// camera clock at `rate_Hz` numbers every frame, and every connection sees the same numbers.
+// It serves every command and every component the official SDKs offer, or answers with an Error
+// saying what it does not serve; docs/MOCAP.md lists both. Fault switches break it on purpose.
 #include <atomic>
 #include <cstdint>
 #include <functional>
@@ -15,16 +14,19 @@
 #include <mutex>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "hasel/drivers/qtm/protocol.h"
 
 namespace hasel::drivers::sim {
 
 struct QtmServerConfig {
-  std::uint16_t base_port = 0;     ///< 0: free ports (the little-endian one is reported)
+  /// QTM's base port. 0: free ports, chosen so that little-endian = base+1 and big-endian = base+2
+  /// still hold (a client that knows only the base finds both).
+  std::uint16_t base_port = 0;
   std::string body_name = "shoulder";
-  int max_version_minor = 26;      ///< accepts 1.23 .. 1.max; rejects above
-  double rate_Hz = 150.0;          ///< [P] Qualisys at 150 Hz
+  int max_version_minor = 28;      ///< accepts 1.8 .. 1.max (the Data layout of 1.8 on); rejects the rest
+  double rate_Hz = 150.0;          ///< the camera rate ([P] Qualisys at 150 Hz)
 };
 
 /// Switches a test flips while the server runs.
@@ -38,8 +40,8 @@ struct QtmFaults {
   std::atomic<bool> error_on_connect{false};   ///< send an Error instead of the welcome
 };
 
-/// The body's pose in the mocap frame at time t (seconds since the server started): a scripted
-/// motion, streamed on the server's own timer at the client's requested frequency.
+/// The body's pose in the mocap frame at camera time t (seconds since the server started): a
+/// scripted motion, sampled by the server's own camera clock at cfg.rate_Hz.
 using PoseSource = std::function<qtm::Body(double t_s)>;
 
 /// One frame of a camera system that keeps its own time (the simulated rig's cameras).
@@ -54,10 +56,11 @@ using CameraSource = std::function<bool(CameraFrame& out)>;
 
 class QtmServer {
  public:
+  /// Scripted mode: the server's camera clock ticks at cfg.rate_Hz from start(), numbering frames
+  /// from 1, and samples `pose` at each tick.
   QtmServer(const QtmServerConfig& cfg, PoseSource pose);
-  /// Camera mode: the cameras set the pace. After each frame_ready() the server takes every frame
-  /// `camera` has and streams each, if its number is new, to every streaming client: all of them (AllFrames, or a Frequency at
-  /// or above cfg.rate_Hz, the camera rate) or every n-th (a lower Frequency, FrequencyDivisor:n).
+  /// Camera mode: the cameras set the pace and the numbers. After each frame_ready() the server
+  /// takes every frame `camera` has.
   QtmServer(const QtmServerConfig& cfg, CameraSource camera);
   ~QtmServer();
   QtmServer(const QtmServer&) = delete;
@@ -66,6 +69,7 @@ class QtmServer {
   /// Binds and starts the I/O thread. Throws IoError when it cannot bind.
   void start();
   void stop();
+  std::uint16_t base_port() const { return static_cast<std::uint16_t>(le_port_ - 1); }
   std::uint16_t little_endian_port() const { return le_port_; }
   std::uint16_t big_endian_port() const { return be_port_; }
   QtmFaults& faults() { return faults_; }
@@ -76,8 +80,13 @@ class QtmServer {
   std::uint64_t frames_sent() const { return frames_sent_.load(); }
   std::uint64_t connections() const { return connections_.load(); }
 
-  /// The parameter XML for a protocol version (also used by the client's tests).
+  /// The GetParameters 6D XML for a protocol version (also used by the client's tests).
   static std::string parameters_xml(const std::string& body_name, int version_minor);
+  /// The XML reply to `GetParameters <what...>` (lower-case words: all, general, 3d, 6d, analog,
+  /// force, image, gazevector, eyetracker, skeleton, skeleton:global, calibration). Returns false
+  /// and the Error text when one of them is unknown or not available.
+  static bool parameters_xml(const std::vector<std::string>& what, const std::string& body_name, int version_minor,
+                             double rate_Hz, std::string& xml, std::string& error);
 
  private:
   struct Impl;
