@@ -46,6 +46,16 @@ add_test(NAME experiments.engage
   COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/experiments/check_engage.py $<TARGET_FILE:shoulder-sim> ${PROJECT_SOURCE_DIR})
 set_tests_properties(experiments.engage PROPERTIES LABELS experiments TIMEOUT 300)
 
+# Docs that stay true (issue 15): every command block of README.md and docs/CLI.md marked runnable
+# runs, against a shoulderd of its own where it needs one, and its output's shape is checked (the
+# marking: tests/docs/run_doc_blocks.py); the countable claims (the fault codes) are checked
+# against the code. About 8 s and 0.1 s.
+add_test(NAME docs.blocks COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/docs/run_doc_blocks.py
+  --build-dir ${CMAKE_BINARY_DIR} README.md docs/CLI.md)
+set_tests_properties(docs.blocks PROPERTIES LABELS docs TIMEOUT 180)
+add_test(NAME docs.claims COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/docs/check_claims.py)
+set_tests_properties(docs.claims PROPERTIES LABELS docs TIMEOUT 30)
+
 set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim nlohmann_json::nlohmann_json)
 hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cpp safety/supervisor_checks_test.cpp
   safety/motion_envelope_test.cpp safety/limit_cycle_test.cpp safety/estimator_rest_test.cpp safety/timing_budget_test.cpp
