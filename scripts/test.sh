@@ -114,7 +114,7 @@ def pytest_cases(root):
     """(file::name, outcome, why) for every case of a pytest --junitxml (xunit1) report."""
     for tc in root.iter("testcase"):
         classname = tc.get("classname") or ""
-        f = tc.get("file") or classname.split(".")[0] + ".py"
+        f = tc.get("file") or classname.split(".")[0] + ".py"  # pytest xunit1: always a file
         module = f[:-3].replace("/", ".") if f.endswith(".py") else ""
         cls = [c for c in (classname[len(module):] if classname.startswith(module) else classname).split(".") if c]
         name = "::".join([f, *cls, tc.get("name") or "?"])
@@ -192,7 +192,7 @@ def cases_of(report, name):
         return None
     if root.find(".//testcase[@result]") is not None:  # gtest's --gtest_output=xml
         return list(gtest_cases(root))
-    if root.find(".//testsuite[@name='pytest']") is not None or root.get("name") == "pytest":
+    if root.find(".//testcase[@file]") is not None:  # pytest's xunit1, tests/docs' runner
         return list(pytest_cases(root))
     return list(node_cases(root, name))
 
@@ -255,7 +255,7 @@ def ctest(build):
     n_cases = sum(len(c) for c in reports.values())
     n_bad_cases = sum(1 for c in reports.values() for x in c if x[1] in ("failed", "error"))
     skipped_cases = [(t, x) for t, c in reports.items() for x in c if x[1] == "skipped"]
-    within = f" ({n_cases} pytest and node --test cases among them)" if n_cases else ""
+    within = f"; {n_cases} cases inside their pytest, node --test and docs runs" if n_cases else ""
     details = []
     if not m and "100% tests passed" not in log:
         print("FAILED\tctest did not finish (no summary in build/ctest.log): " + why_from_output(log[-4000:]))
@@ -281,7 +281,7 @@ def ctest(build):
     if len(skipped_cases) > MAX_LISTED:
         details.append(f"  ... and {len(skipped_cases) - MAX_LISTED} more skipped cases")
     if failed:
-        cases = f" ({n_bad_cases} of {n_cases} pytest and node cases)" if n_cases else ""
+        cases = f" ({n_bad_cases} of the {n_cases} cases inside their pytest, node --test and docs runs)" if n_cases else ""
         print(f"FAILED\t{len(failed)} of {total} ctest tests failed{cases}; the failed cases by name:")
     else:
         skipped = f", {len(notrun)} did not run" if notrun else ""

@@ -51,7 +51,7 @@ set_tests_properties(experiments.engage PROPERTIES LABELS experiments TIMEOUT 30
 # marking: tests/docs/run_doc_blocks.py); the countable claims (the fault codes) are checked
 # against the code. About 8 s and 0.1 s.
 add_test(NAME docs.blocks COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/docs/run_doc_blocks.py
-  --build-dir ${CMAKE_BINARY_DIR} README.md docs/CLI.md)
+  --build-dir ${CMAKE_BINARY_DIR} --junitxml ${CMAKE_CURRENT_BINARY_DIR}/docs.blocks.junit.xml README.md docs/CLI.md)
 set_tests_properties(docs.blocks PROPERTIES LABELS docs TIMEOUT 180)
 add_test(NAME docs.claims COMMAND /usr/bin/python3 ${CMAKE_CURRENT_SOURCE_DIR}/docs/check_claims.py)
 set_tests_properties(docs.claims PROPERTIES LABELS docs TIMEOUT 30)

@@ -32,7 +32,8 @@ block, which Markdown renders as nothing:
 - Mark only blocks that run in CI in seconds: not ones that need hardware, a browser or a
   terminal, or that run for minutes (scripts/run.sh, scripts/test.sh, `shoulder-sim paper`).
 
-Usage: run_doc_blocks.py --build-dir build FILE.md... (ctest: docs.blocks, label docs)
+Usage: run_doc_blocks.py --build-dir build [--junitxml R.xml] FILE.md... (ctest: docs.blocks,
+label docs; the report, a case per block, is what scripts/test.sh's summary names a failed one by)
 """
 import argparse
 import os
@@ -44,6 +45,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import xml.etree.ElementTree as ET
 
 FENCE = re.compile(r"^```(\w*)\s*$")
 COMMENT = re.compile(r"^<!--\s*(runnable|expect|expect-file)\s*(?::\s*(.*?))?\s*-->\s*$")
@@ -204,6 +206,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--build-dir", required=True, type=pathlib.Path)
     ap.add_argument("--source-dir", type=pathlib.Path, default=pathlib.Path(__file__).resolve().parents[2])
+    ap.add_argument("--junitxml", type=pathlib.Path, help="also write a JUnit report, a case per block")
     ap.add_argument("files", nargs="+", help="Markdown files, relative to the source dir")
     a = ap.parse_args()
     source, build = a.source_dir.resolve(), a.build_dir.resolve()
@@ -231,6 +234,7 @@ def main():
     daemon = Shoulderd(build / "bin" / "shoulderd", root / "shoulderd-runs") \
         if any(b.needs_shoulderd for b in blocks) else None
     failed = 0
+    suite = ET.Element("testsuite", name="docs")
     try:
         # The blocks without shoulderd first, while it calibrates; then the ones with it.
         order = [b for b in blocks if not b.needs_shoulderd] + [b for b in blocks if b.needs_shoulderd]
@@ -238,7 +242,10 @@ def main():
             target = daemon.wait_listening() if block.needs_shoulderd else None
             problems, out, took = run_block(block, workdir(root, source, build, n), env, target)
             print(f"{'ok  ' if not problems else 'FAIL'} {block.where()} ({block.lang or 'transcript'}, {took:.1f} s)")
+            case = ET.SubElement(suite, "testcase", classname="", file=block.path, line=str(block.line),
+                                 name=f"line {block.line} ({block.lang or 'transcript'})", time=f"{took:.3f}")
             if problems:
+                ET.SubElement(case, "failure", message="; ".join(problems)).text = out[-4000:]
                 failed += 1
                 for p in problems:
                     print(f"     {p}")
@@ -247,6 +254,12 @@ def main():
         if daemon:
             daemon.stop()
         shutil.rmtree(root, ignore_errors=True)
+        if a.junitxml:
+            suite.set("tests", str(len(suite)))
+            suite.set("failures", str(failed))
+            top = ET.Element("testsuites")
+            top.append(suite)
+            ET.ElementTree(top).write(a.junitxml, encoding="utf-8", xml_declaration=True)
     print(f"{len(blocks) - failed} of {len(blocks)} runnable blocks passed in {time.monotonic() - t_start:.1f} s")
     return 1 if failed else 0
 
