@@ -64,11 +64,18 @@ add_subdirectory(rig)
 add_subdirectory(experiments)
 add_subdirectory(service)
 add_subdirectory(clients)
+include(cmake/HaselInstall.cmake)
 
 if(HASEL_BUILD_TESTS)
   enable_testing()
   find_package(GTest REQUIRED)
   add_subdirectory(tests)
+  # `cmake --install` into a temporary prefix: the layout, the unit (systemd-analyze verify where
+  # it exists), --version. A few seconds (docs/DEPLOY.md); needs the programs built.
+  add_test(NAME install.layout COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
+    ${PROJECT_SOURCE_DIR}/tests/install/test_install.py)
+  set_tests_properties(install.layout PROPERTIES LABELS install TIMEOUT 120
+    ENVIRONMENT "HASEL_BUILD_DIR=${PROJECT_BINARY_DIR};HASEL_VERSION=${HASEL_VERSION}")
 endif()
 if(HASEL_BUILD_BENCH)
   find_package(benchmark REQUIRED)
