@@ -111,7 +111,7 @@ set_tests_properties(web.console PROPERTIES LABELS web TIMEOUT 600 COST 120
   ENVIRONMENT "SHOULDERD=$<TARGET_FILE:shoulderd>;SHOULDER_WEB=$<TARGET_FILE:shoulder-web>")
 
 set(HASEL_TEST_LIBS hasel::drivers_qtm hasel::drivers_sim)
-hasel_test(qtm_unit_tests unit unit/qtm_protocol_test.cpp unit/qtm_loopback_test.cpp)
+hasel_test(qtm_unit_tests unit unit/qtm_protocol_test.cpp unit/qtm_loopback_test.cpp unit/qtm_server_test.cpp)
 
 # The tick never allocates: a binary of its own, since it replaces the global operator new.
 set(HASEL_TEST_LIBS hasel::experiments hasel::rig hasel::drivers_sim)
