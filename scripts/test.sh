@@ -34,13 +34,17 @@ record() {
   for line in "$@"; do detail+=$'\n'"$line"; done
   step_why+=("$detail")
 }
-# record_from NAME FALLBACK_WHY: the status, tab, why on results' first line; details below it.
+# record_from NAME RC < results' output: the status, tab, why on its first line, details below.
+# If it could not be read (the summary's own error is on stderr), the step's exit status decides.
 record_from() {
   local name=$1 out first status why
   out=$(cat)
   first=${out%%$'\n'*}
   status=${first%%$'\t'*} why=${first#*$'\t'}
-  [[ "$status" == passed || "$status" == FAILED || "$status" == skipped ]] || { status=FAILED why="$2 (the summary could not read its results)"; }
+  if [[ "$status" != passed && "$status" != FAILED && "$status" != skipped ]]; then
+    [[ "$2" == 0 ]] && status=passed || status=FAILED
+    why="exit status $2 (its results could not be read for the summary)" out=""
+  fi
   local rest=()
   [[ "$out" == *$'\n'* ]] && mapfile -t rest <<<"${out#*$'\n'}"
   record "$name" "$status" "$why" "${rest[@]}"
@@ -257,8 +261,11 @@ def ctest(build):
     skipped_cases = [(t, x) for t, c in reports.items() for x in c if x[1] == "skipped"]
     within = f"; {n_cases} cases inside their pytest, node --test and docs runs" if n_cases else ""
     details = []
-    if not m and "100% tests passed" not in log:
-        print("FAILED\tctest did not finish (no summary in build/ctest.log): " + why_from_output(log[-4000:]))
+    if "No tests were found" in log:
+        print(f"FAILED\tno test was found in {build}/ (a label or a regex that matches nothing?)")
+        return
+    if not m:
+        print(f"FAILED\tctest did not finish (no summary in {build}/ctest.log){dash(why_from_output(log[-4000:]))}")
         return
     for name, reason in failed:
         if name in reports:
@@ -271,7 +278,7 @@ def ctest(build):
                                f"({len(reports[name])} cases passed); why is in its output above")
         elif writes_report(build, name):
             details.append(f"  {name} ({reason}): no per-case report (killed or crashed before writing "
-                           f"build/tests/{name}.junit.xml){dash(why_from_output(outputs.get(name, '')))}")
+                           f"{build}/tests/{name}.junit.xml){dash(why_from_output(outputs.get(name, '')))}")
         else:
             details.append(f"  {name} ({reason}){dash(why_from_output(outputs.get(name, '')))}")
     for name, reason in notrun:
@@ -305,7 +312,7 @@ def gtest(name, report, log, rc):
         print(f"FAILED\tdid not run ({rel(log)})")
         return
     if cases is None:
-        print(f"FAILED\texit {rc} before its report was written ({rel(log)}) — {why_from_output(out)}")
+        print(f"FAILED\texit {rc} before its report was written ({rel(log)}){dash(why_from_output(out))}")
         return
     bad = [c for c in cases if c[1] == "failed"]
     print(f"FAILED\texit {rc}: {len(bad)} of {len(cases)} tests failed ({rel(log)})")
@@ -346,7 +353,7 @@ ctest_step() {  # step name, dir, ctest args...
   # --output-junit: every test's output, for the summary's first failure line of a gtest case.
   ctest --test-dir "$dir" --output-on-failure -j "$JOBS" --output-junit ctest-junit.xml "$@" 2>&1 | tee "$dir/ctest.log"
   local rc=${PIPESTATUS[0]}
-  record_from "$name" "ctest exited $rc" < <(results ctest "$dir")
+  record_from "$name" "$rc" < <(results ctest "$dir")
   # Whatever the reports say, ctest's exit status decides.
   if (( rc != 0 )) && [[ "${step_status[-1]}" != FAILED ]]; then step_status[-1]=FAILED; step_why[-1]="ctest exited $rc; ${step_why[-1]}"; fi
 }
@@ -416,7 +423,7 @@ asan() {
   for t in "${bins[@]}"; do
     local rc=""; [[ -f build-asan/$t.rc ]] && rc=$(<build-asan/$t.rc)
     [[ "$rc" == 0 ]] || tail -80 build-asan/$t.log 2>/dev/null
-    record_from "asan:$t" "exit ${rc:-?}" < <(results gtest "$t" build-asan/$t.gtest.xml build-asan/$t.log "$rc")
+    record_from "asan:$t" "${rc:-?}" < <(results gtest "$t" build-asan/$t.gtest.xml build-asan/$t.log "$rc")
   done
   rm -rf build-asan/request_corpus && cp -r tests/fuzz/request_corpus build-asan/request_corpus
   # Leaks are off for the fuzzer: the rig and its server live for the whole process by design.
