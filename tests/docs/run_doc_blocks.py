@@ -18,7 +18,7 @@ block, which Markdown renders as nothing:
   output and is not compared (the expect lines say what must hold). A ```python block runs as a
   file with /usr/bin/python3.
 - Each block runs in a fresh directory that looks like the source tree: `build` is the build
-  directory and every other top-level entry links to the source's, so the docs' own paths
+  directory and every other top-level directory links to the source's, so the docs' own paths
   (`build/bin/shoulder-sim`, `config/faults/...`) work and what a block writes (`runs/`) goes
   nowhere near the checkout. PATH starts with the build's bin/ (bare `shoulderctl`), PYTHONPATH
   is clients/python and build/python, as README's first script exports.
@@ -138,8 +138,10 @@ def script_of(block, target):
 def workdir(root, source, build, n):
     d = root / f"block{n}"
     d.mkdir()
+    # Directories only: a file a user left at the top (README's first.py writes lemniscate.csv)
+    # must not be what a block finds, or writes through.
     for entry in source.iterdir():
-        if entry.name in (".git", "runs") or entry.name.startswith("build"):
+        if not entry.is_dir() or entry.name in (".git", "runs") or entry.name.startswith("build"):
             continue
         (d / entry.name).symlink_to(entry)
     (d / "build").symlink_to(build)
