@@ -133,7 +133,8 @@ def _program(request, name):
     return str(pathlib.Path(request.config.getoption("--shoulderd")).parent / name)
 
 
-@pytest.mark.parametrize("program,args,named", BAD_COMMAND_LINES, ids=lambda v: v if isinstance(v, str) else None)
+@pytest.mark.parametrize("program,args,named", BAD_COMMAND_LINES,
+                         ids=[" ".join([p, *a]) for p, a, _ in BAD_COMMAND_LINES])
 def test_a_bad_command_line_exits_2_naming_the_flag_and_value(request, program, args, named):
     p = subprocess.run([_program(request, program), *args], capture_output=True, text=True, timeout=30)
     assert p.returncode == 2, (program, args, p.returncode, p.stderr)
