@@ -15,13 +15,22 @@ set(HASEL_VERSION "${PROJECT_VERSION}")
 set(HASEL_VERSION_SOURCE "CMakeLists.txt (no git repository)")
 find_package(Git QUIET)
 if(GIT_EXECUTABLE)
-  execute_process(COMMAND "${GIT_EXECUTABLE}" rev-parse --absolute-git-dir --git-common-dir
+  execute_process(COMMAND "${GIT_EXECUTABLE}" rev-parse --show-toplevel --absolute-git-dir --git-common-dir
     WORKING_DIRECTORY "${PROJECT_SOURCE_DIR}" RESULT_VARIABLE _hasel_rc OUTPUT_VARIABLE _hasel_dirs
     ERROR_QUIET OUTPUT_STRIP_TRAILING_WHITESPACE)
   if(_hasel_rc EQUAL 0)
     string(REPLACE "\n" ";" _hasel_dirs "${_hasel_dirs}")
-    list(GET _hasel_dirs 0 _hasel_git_dir)
-    list(GET _hasel_dirs 1 _hasel_common_dir)
+    list(GET _hasel_dirs 0 _hasel_top)
+    list(GET _hasel_dirs 1 _hasel_git_dir)
+    list(GET _hasel_dirs 2 _hasel_common_dir)
+    # A source tree unpacked inside another repository is not that repository's commit.
+    file(REAL_PATH "${_hasel_top}" _hasel_top)
+    file(REAL_PATH "${PROJECT_SOURCE_DIR}" _hasel_src)
+    if(NOT _hasel_top STREQUAL _hasel_src)
+      set(_hasel_rc 1)
+    endif()
+  endif()
+  if(_hasel_rc EQUAL 0)
     get_filename_component(_hasel_common_dir "${_hasel_common_dir}" ABSOLUTE BASE_DIR "${PROJECT_SOURCE_DIR}")
     # What moves the version: HEAD, the branch it points at, packed refs, the tags.
     set(_hasel_deps "${_hasel_git_dir}/HEAD" "${_hasel_common_dir}/packed-refs" "${_hasel_common_dir}/refs/tags")
