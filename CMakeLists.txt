@@ -72,8 +72,10 @@ if(HASEL_BUILD_TESTS)
   add_subdirectory(tests)
   # `cmake --install` into a temporary prefix: the layout, the unit (systemd-analyze verify where
   # it exists), --version. A few seconds (docs/DEPLOY.md); needs the programs built.
+  # Its JUnit report goes where scripts/test.sh's summary reads the others (tests/CMakeLists.txt).
   add_test(NAME install.layout COMMAND /usr/bin/python3 -m pytest -q -p no:cacheprovider
-    ${PROJECT_SOURCE_DIR}/tests/install/test_install.py)
+    -o junit_family=xunit1 --rootdir=${PROJECT_SOURCE_DIR}
+    --junitxml=${PROJECT_BINARY_DIR}/tests/install.layout.junit.xml ${PROJECT_SOURCE_DIR}/tests/install/test_install.py)
   set_tests_properties(install.layout PROPERTIES LABELS install TIMEOUT 120
     ENVIRONMENT "HASEL_BUILD_DIR=${PROJECT_BINARY_DIR};HASEL_VERSION=${HASEL_VERSION}")
 endif()
