@@ -5,7 +5,7 @@ the public Real-Time-Protocol-Documentation the SDKs implement), over raw socket
 nothing of the project's, so the project's own client cannot hide a mistake the server shares
 with it. It covers every component the SDKs offer in StreamFrames and GetCurrentFrame, the
 GetParameters XML (parsed, with the fields the C++ SDK reads), each command, older protocol
-versions, frame numbers across connections with divisors, and base port 0.
+versions, frame numbers across connections with divisors, UDP, and base port 0.
 
 Every wait is bounded by a socket timeout or a frame count; nothing asserts a duration.
 """
@@ -213,6 +213,26 @@ def test_every_component_in_get_current_frame_and_stream_frames(qtm):
                 "StreamFrames FrequencyDivisor:0 6D", "StreamFrames Sometimes 6D", "StreamFrames AllFrames UDP:0 6D"):
         assert c.cmd(bad) == (ERROR, "Parse Error"), bad
     c.close()
+
+
+def test_stream_frames_over_udp_sends_whole_packets_to_the_port_given(qtm):
+    u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    u.bind(("127.0.0.1", 0))
+    u.settimeout(5)
+    c = Qtm(qtm + 1)
+    c.send("StreamFrames FrequencyDivisor:3 UDP:127.0.0.1:%d 6DRes 3DNoLabels" % u.getsockname()[1])
+    numbers = []
+    for _ in range(3):
+        d = u.recv(65536)
+        size, kind = struct.unpack_from("<II", d, 0)
+        assert (size, kind) == (len(d), DATA)  # one whole packet per datagram, with its header
+        ts, n, comps = parse_data(d[8:], "<")
+        assert sorted(comps) == ["3DNoLabels", "6DRes"]
+        numbers.append(n)
+    assert all(b - a == 3 for a, b in zip(numbers, numbers[1:])), numbers
+    c.send("StreamFrames Stop")
+    c.close()
+    u.close()
 
 
 def _skip_frames(c):

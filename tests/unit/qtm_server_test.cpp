@@ -330,7 +330,7 @@ TEST(QtmServer, BadInputGetsAnErrorAndTheServerGoesOn) {
   Raw r(s.little_endian_port());
   ASSERT_TRUE(r.welcome());
   // Odd text as commands: each gets an answer (most an Error), none takes the server down.
-  for (const char* junk : {"", " ", "StreamFrames", "StreamFrames Frequency:-5 6D", "StreamFrames Frequency:nan 6D",
+  for (const char* junk : {"", " ", "StreamFrames", "StreamFrames Frequency:-5 6D", "StreamFrames Frequency:nan 6D", "StreamFrames Frequency:1e-300 6D",
                            "StreamFrames AllFrames UDP:1.2.3:99999 6D", "GetCurrentFrame Analog:", "Version 1.",
                            "Version 99999999999999999999.1", "TakeControl \x01\x02", "GetParameters 6D 6D all all"}) {
     const auto [t, text] = r.cmd(junk);

@@ -474,7 +474,9 @@ struct QtmServer::Impl {
         char* end = nullptr;
         const double hz = std::strtod(rate.c_str() + 10, &end);
         if (end == rate.c_str() + 10 || *end != '\0' || !(hz > 0.0) || !std::isfinite(hz)) return error("Parse Error");
-        div = static_cast<std::uint32_t>(std::clamp(std::lround(cam_Hz / hz), 1L, 1000000L));
+        const double ratio = cam_Hz / hz;  // at most 1e6: a frame every ~2 h at 150 Hz
+        if (!(ratio <= 1e6)) return error("Parse Error");
+        div = static_cast<std::uint32_t>(std::max(1L, std::lround(ratio)));
       } else {
         return error("Parse Error");
       }
