@@ -31,7 +31,7 @@ int main(int argc, char** argv) {
   app.add_option("--motion", motion, "still | circle")->check(CLI::IsMember({"still", "circle"}))->capture_default_str();
   app.add_option("--radius-mm", radius_mm, "circle radius")->capture_default_str();
   app.add_option("--period-s", period_s, "circle period")->check(CLI::PositiveNumber)->capture_default_str();
-  app.add_option("--max-version", cfg.max_version_minor, "highest protocol 1.N accepted (8..28); 1.8 up to it are")->check(CLI::Range(8, 28))->capture_default_str();
+  app.add_option("--max-version", cfg.max_version_minor, "highest protocol 1.N spoken (8..28): 1.8 to 1.N are accepted, others refused")->check(CLI::Range(8, 28))->capture_default_str();
   app.add_option("--rate-Hz", cfg.rate_Hz, "the camera rate")->check(CLI::Range(1.0, 10000.0))->capture_default_str();
   app.add_flag("--nan", nan, "send the body as not tracked");
   app.add_flag("--freeze", freeze, "repeat the first frame");
