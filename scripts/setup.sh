@@ -15,8 +15,11 @@ PACKAGES=(
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   # tests and benchmarks
   libgtest-dev libgmock-dev googletest libbenchmark-dev
-  # Python clients, plotting and their tests (Debian's packages belong to /usr/bin/python3)
-  python3 python3-grpcio python3-protobuf python3-numpy python3-matplotlib python3-pytest
+  # Python clients, plotting and their tests (Debian's packages belong to /usr/bin/python3);
+  # h5py for a run's HDF5 export, pandas so the tests cover record()/load_run()'s DataFrames (the
+  # package works without it, and its tests hide it to check so); python3-venv for `pip install`
+  python3 python3-grpcio python3-protobuf python3-numpy python3-matplotlib python3-pytest python3-h5py
+  python3-pandas python3-venv
   # the web console: OpenSSL for its TLS, Node.js and npm for its browser side (uPlot) and its
   # browser tests (playwright-core driving Debian's chromium; no browser is downloaded)
   libssl-dev nodejs chromium

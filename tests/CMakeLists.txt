@@ -67,7 +67,7 @@ hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cp
 # tolerate two busy processes (docs/PERFORMANCE.md): every daemon has its own port (0), runs dir
 # and temp files. The daqmx backend's file runs on its own below (label hardware).
 set(HASEL_INTEGRATION_A test_shoulderd.py test_qtm.py test_qtm_rt_protocol.py test_load.py test_startup.py test_runs.py test_workspace.py
-  test_teleop.py)
+  test_teleop.py test_schema.py)
 set(HASEL_INTEGRATION_B test_api.py test_cli.py test_hostile.py test_python_client.py test_security.py
   test_semantics.py test_envelope.py test_arming.py test_pip_install.py)
 # Every pytest and node --test run also writes a JUnit report, build/tests/<ctest name>.junit.xml:

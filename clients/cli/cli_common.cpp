@@ -1,6 +1,6 @@
 #include "cli_common.h"
 
-#include <google/protobuf/util/json_util.h>
+#include <nlohmann/json.hpp>
 
 #include <algorithm>
 #include <chrono>
@@ -8,6 +8,8 @@
 #include <sstream>
 #include <stdexcept>
 #include <vector>
+
+#include "hasel/common/channels.h"
 
 namespace hasel::cli {
 
@@ -56,15 +58,99 @@ std::string read_file(const std::string& path) {
   return ss.str();
 }
 
-std::string to_json(const google::protobuf::Message& m) {
-  std::string out;
-  google::protobuf::util::JsonPrintOptions o;
-  o.add_whitespace = true;
-  o.always_print_primitive_fields = true;
-  o.preserve_proto_field_names = true;
-  (void)google::protobuf::util::MessageToJsonString(m, &out, o);
-  return out;
+namespace {
+
+using google::protobuf::FieldDescriptor;
+
+nlohmann::ordered_json field_value(const google::protobuf::Message& m, const FieldDescriptor* f, int i);
+
+}  // namespace
+
+nlohmann::ordered_json tick_json(const pb::RigState& s) {
+  // docs/DATA.md's columns (common/tick_schema.h), in that order: the names of state.csv.
+  nlohmann::ordered_json j;
+  j["sequence"] = s.sequence();
+  j["t_s"] = s.t_s();
+  j["state"] = state_name(s.state());
+  const pb::Vector3* v[3] = {&s.reference(), &s.estimate(), &s.mocap()};
+  const char* vn[3] = {"reference", "estimate", "mocap"};
+  for (int k = 0; k < 3; ++k) {
+    j[std::string(vn[k]) + "_x_mm"] = v[k]->x_mm();
+    j[std::string(vn[k]) + "_y_mm"] = v[k]->y_mm();
+    j[std::string(vn[k]) + "_z_mm"] = v[k]->z_mm();
+  }
+  j["estimate_valid"] = s.estimate_valid();
+  j["estimate_in_range"] = s.estimate_in_range();
+  j["mocap_valid"] = s.mocap_valid();
+  const auto per_channel = [&](const char* group, const char* unit, const google::protobuf::RepeatedField<double>& x) {
+    for (std::size_t c = 0; c < kChannelNames.size(); ++c)
+      j[std::string(group) + "_" + std::string(kChannelNames[c]) + "_" + unit] =
+          static_cast<int>(c) < x.size() ? nlohmann::ordered_json(x[static_cast<int>(c)]) : nlohmann::ordered_json();
+  };
+  per_channel("q_ref", "mm", s.q_ref_mm());
+  per_channel("q_est", "mm", s.q_est_mm());
+  per_channel("commanded", "kV", s.commanded_kv());
+  per_channel("sensing", "V", s.sensing_v());
+  j["latched_fault"] = s.latched_fault();
+  j["latched_fault_channel"] = s.latched_fault_channel();
+  j["tick_compute_s"] = s.tick_compute_s();
+  j["overruns"] = s.overruns();
+  j["published_steady_ns"] = s.published_steady_ns();  // live only: not in state.csv
+  return j;
 }
+
+nlohmann::ordered_json json_of(const google::protobuf::Message& m) {
+  // Every field, by its proto name, 64-bit integers as numbers (protobuf's JSON prints them as
+  // strings), unset `optional` fields as null, and a RigState as its flat tick (docs/DATA.md).
+  if (const auto* s = dynamic_cast<const pb::RigState*>(&m)) return tick_json(*s);
+  nlohmann::ordered_json j = nlohmann::ordered_json::object();
+  const auto* d = m.GetDescriptor();
+  const auto* r = m.GetReflection();
+  for (int k = 0; k < d->field_count(); ++k) {
+    const auto* f = d->field(k);
+    if (f->is_repeated()) {
+      auto a = nlohmann::ordered_json::array();
+      for (int i = 0; i < r->FieldSize(m, f); ++i) a.push_back(field_value(m, f, i));
+      j[f->name()] = a;
+    } else if (f->has_presence() && !r->HasField(m, f)) {
+      j[f->name()] = nullptr;  // an unset optional, or a oneof's other members
+    } else {
+      j[f->name()] = field_value(m, f, -1);
+    }
+  }
+  return j;
+}
+
+namespace {
+
+nlohmann::ordered_json field_value(const google::protobuf::Message& m, const FieldDescriptor* f, int i) {
+  const auto* r = m.GetReflection();
+  const bool rep = i >= 0;
+  switch (f->cpp_type()) {
+    case FieldDescriptor::CPPTYPE_INT32: return rep ? r->GetRepeatedInt32(m, f, i) : r->GetInt32(m, f);
+    case FieldDescriptor::CPPTYPE_INT64: return rep ? r->GetRepeatedInt64(m, f, i) : r->GetInt64(m, f);
+    case FieldDescriptor::CPPTYPE_UINT32: return rep ? r->GetRepeatedUInt32(m, f, i) : r->GetUInt32(m, f);
+    case FieldDescriptor::CPPTYPE_UINT64: return rep ? r->GetRepeatedUInt64(m, f, i) : r->GetUInt64(m, f);
+    case FieldDescriptor::CPPTYPE_DOUBLE: return rep ? r->GetRepeatedDouble(m, f, i) : r->GetDouble(m, f);
+    case FieldDescriptor::CPPTYPE_FLOAT: return rep ? r->GetRepeatedFloat(m, f, i) : r->GetFloat(m, f);
+    case FieldDescriptor::CPPTYPE_BOOL: return rep ? r->GetRepeatedBool(m, f, i) : r->GetBool(m, f);
+    case FieldDescriptor::CPPTYPE_ENUM: {
+      const auto* e = rep ? r->GetRepeatedEnum(m, f, i) : r->GetEnum(m, f);
+      if (e->type()->full_name() == "hasel.shoulder.v1.SupervisorState")  // as in a tick: "running"
+        return state_name(static_cast<pb::SupervisorState>(e->number()));
+      return e->name();
+    }
+    case FieldDescriptor::CPPTYPE_STRING:
+      if (f->type() == FieldDescriptor::TYPE_BYTES) return nlohmann::ordered_json();  // never printed
+      return rep ? r->GetRepeatedString(m, f, i) : r->GetString(m, f);
+    case FieldDescriptor::CPPTYPE_MESSAGE: return json_of(rep ? r->GetRepeatedMessage(m, f, i) : r->GetMessage(m, f));
+  }
+  return nullptr;
+}
+
+}  // namespace
+
+std::string to_json(const google::protobuf::Message& m) { return json_of(m).dump(2); }
 
 Client::Client(const Options& o) : o_(o) {
   std::shared_ptr<grpc::ChannelCredentials> creds = grpc::InsecureChannelCredentials();
@@ -164,7 +250,14 @@ pb::RigState wait_state(const Client& c, std::initializer_list<pb::SupervisorSta
 }
 
 void arm(const Client& c, const Lease& l) {
-  if (c.state().state() == pb::SUPERVISOR_STATE_ARMED) return;
+  auto now = c.state().state();
+  if (now == pb::SUPERVISOR_STATE_ARMED) return;
+  // Right after a cancelled or Ctrl-C'd run the rig is still ramping down (Stopping), and Arm
+  // would be refused ("arming needs state disarmed, not stopping"): wait for the ramp's end, up
+  // to the same bound as arming's own, then arm. An outside test found `run` failing so.
+  if (now == pb::SUPERVISOR_STATE_STOPPING)
+    now = wait_state(c, [](const pb::RigState& rs) { return rs.state() != pb::SUPERVISOR_STATE_STOPPING; }, 30).state();
+  if (now == pb::SUPERVISOR_STATE_ARMED) return;
   pb::ArmRequest r;
   r.set_lease_id(l.id());
   c.call("Arm", &pb::Shoulder::Stub::Arm, r);

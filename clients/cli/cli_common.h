@@ -3,6 +3,8 @@
 // helpers the commands share (docs/CLI.md).
 #include <grpcpp/grpcpp.h>
 
+#include <nlohmann/json.hpp>
+
 #include <atomic>
 #include <functional>
 #include <initializer_list>
@@ -59,7 +61,11 @@ int exit_for(grpc::StatusCode c);
 const char* code_name(grpc::StatusCode c);
 const char* state_name(pb::SupervisorState s);
 std::string read_file(const std::string& path);
+/// --json: every field by its proto name, numbers as numbers, a RigState as its flat tick.
 std::string to_json(const google::protobuf::Message& m);
+/// One tick in docs/DATA.md's names (state.csv's columns) plus published_steady_ns.
+nlohmann::ordered_json tick_json(const pb::RigState& s);
+nlohmann::ordered_json json_of(const google::protobuf::Message& m);
 
 /// The global options (before the subcommand).
 struct Options {

@@ -1,5 +1,4 @@
 // info, status, watch and faults: the rig as it is, with an observer token.
-#include <google/protobuf/util/json_util.h>
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
@@ -167,9 +166,8 @@ int cmd_watch(const Client& c, const Options& o, const WatchOptions& opt) {
     }
     last = s.sequence();
     if (o.json) {
-      std::string line;
-      (void)google::protobuf::util::MessageToJsonString(s, &line);
-      std::cout << line << "\n" << std::flush;
+      // One line per tick, docs/DATA.md's names (as `status --json` and state.csv).
+      std::cout << tick_json(s).dump() << "\n" << std::flush;
     } else {
       if (tty) std::printf("\x1b[H\x1b[2J");
       std::printf("%-9s tick %-9llu t %10.3f s   fault %s %s\n", state_name(s.state()),

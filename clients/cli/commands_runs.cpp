@@ -7,10 +7,42 @@
 #include <string>
 
 #include "commands.h"
+#include "hasel/common/channels.h"
+#include "hasel/common/tick_schema.h"
 #include "number_option.h"
 #include "replace_file.h"
 
 namespace hasel::cli {
+
+namespace {
+
+/// One tick as a row of tick_schema::core_columns(), formatted as shoulderd's recorder writes it.
+std::string csv_row(const pb::RigState& s) {
+  std::string o;
+  char b[64];
+  const auto put = [&](const char* fmt, double x) {
+    std::snprintf(b, sizeof b, fmt, x);
+    o += b;
+  };
+  o += std::to_string(s.sequence());
+  put(",%.4f", s.t_s());
+  (o += ',') += state_name(s.state());
+  for (const pb::Vector3* v : {&s.reference(), &s.estimate(), &s.mocap()}) {
+    put(",%.4f", v->x_mm());
+    put(",%.4f", v->y_mm());
+    put(",%.4f", v->z_mm());
+  }
+  for (bool x : {s.estimate_valid(), s.estimate_in_range(), s.mocap_valid()}) o += x ? ",1" : ",0";
+  for (const auto* a : {&s.q_ref_mm(), &s.q_est_mm(), &s.commanded_kv(), &s.sensing_v()})
+    for (int c = 0; c < static_cast<int>(kChannelNames.size()); ++c) put(",%.5f", c < a->size() ? (*a)[c] : 0.0);
+  ((o += ',') += s.latched_fault()) += ',';
+  o += s.latched_fault_channel();
+  put(",%.3e", s.tick_compute_s());
+  (o += ',') += std::to_string(s.overruns());
+  return o + "\n";
+}
+
+}  // namespace
 
 CLI::App* add_stream(CLI::App& app, StreamOptions& opt) {
   auto* stream = app.add_subcommand("stream", "write the state stream to CSV");
@@ -30,9 +62,8 @@ int cmd_stream(const Client& c, const StreamOptions& opt) {
   // the stream like its duration does, so the rows so far are kept; after a kill they are in
   // FILE.partial-XXXXXX. Created before connecting: an unwritable place fails at once.
   ReplaceFile f(opt.csv_path, "--csv", ReplaceFile::OnWriteError::kKeep);
-  f.write("sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,mocap_z_mm,"
-          "cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,"
-          "fault\n");
+  // docs/DATA.md's columns, the same as shoulderd's state.csv (common/tick_schema.h).
+  f.write(tick_schema::csv_header(tick_schema::core_columns()));
   grpc::ClientContext ctx;
   c.prepare(ctx, false);
   ActiveCall a(&ctx);
@@ -48,13 +79,7 @@ int cmd_stream(const Client& c, const StreamOptions& opt) {
       ctx.TryCancel();
       break;
     }
-    char line[512];
-    std::snprintf(line, sizeof line, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%.5f,%s\n",
-                  static_cast<unsigned long long>(s.sequence()), s.t_s(), state_name(s.state()), s.reference().x_mm(),
-                  s.reference().y_mm(), s.reference().z_mm(), s.estimate().x_mm(), s.estimate().y_mm(),
-                  s.estimate().z_mm(), s.mocap().x_mm(), s.mocap().y_mm(), s.mocap().z_mm(), s.commanded_kv(0),
-                  s.commanded_kv(1), s.commanded_kv(2), s.commanded_kv(3), s.sensing_v(0), s.sensing_v(1),
-                  s.sensing_v(2), s.sensing_v(3), s.latched_fault().c_str());
+    const std::string line = csv_row(s);
     f.write(line);
     ++rows;
   }
@@ -88,9 +113,13 @@ int cmd_runs_list(const Client& c, const Options& o) {
   if (o.json) {
     std::cout << to_json(m) << "\n";
   } else {
-    for (const auto& r : m.runs())
-      std::printf("%-22s %-14s %9llu B  RMSE %7.3f mm  %s\n", r.run_id().c_str(), r.status().c_str(),
-                  static_cast<unsigned long long>(r.state_csv_bytes()), r.rmse_mm(), r.trajectory().substr(0, 60).c_str());
+    for (const auto& r : m.runs()) {
+      char rmse[32] = "RMSE       - mm";  // -1: still running, or not known on this run
+      if (r.rmse_mm() >= 0) std::snprintf(rmse, sizeof rmse, "RMSE %7.3f mm", r.rmse_mm());
+      // The trajectory by name and parameters (shoulderd writes them, defaults filled in).
+      std::printf("%-22s %-14s %9llu B  %s  %s\n", r.run_id().c_str(), r.status().c_str(),
+                  static_cast<unsigned long long>(r.state_csv_bytes()), rmse, r.trajectory().c_str());
+    }
   }
   return kFinished;
 }

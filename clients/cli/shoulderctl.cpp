@@ -56,6 +56,9 @@ int main(int argc, char** argv) {
 
   CLI::App app{"shoulderctl: the hasel-shoulder rig from the command line (docs/CLI.md)"};
   app.require_subcommand(1);
+  // The global options (--json, --target, ...) also after the command: `shoulderctl status --json`.
+  // Set before the subcommands are added, which inherit it (CLI11).
+  app.fallthrough();
   Options o;
   add_global_options(app, o);
   hasel::add_version_flag(app, "shoulderctl");  // exits 0 before the subcommand is required

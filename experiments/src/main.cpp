@@ -7,11 +7,13 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <fstream>
 #include <iostream>
 #include <stdexcept>
 #include <nlohmann/json.hpp>
 
 #include "hasel/common/error.h"
+#include "hasel/common/tick_schema.h"
 #include "hasel/experiments/protocol.h"
 #include "hasel/experiments/sweep.h"
 #include "hasel/version/command_line.h"
@@ -70,10 +72,28 @@ ControllerKind parse_controller(const std::string& s) {
   throw hasel::InvalidArgument(hasel::field_message("--controller", s, "expected 'paper' or 'ff-pi'"));
 }
 
+// The run file's meta beside it (`lemniscate-mocap-paper.json` for `...paper.csv`), as shoulderd's
+// meta.json is beside its state.csv: hasel_shoulder.load_run reads both (docs/DATA.md).
+void write_run_meta(const ex::TrackResult& r, std::uint64_t seed) {
+  nlohmann::ordered_json j = {{"schema_version", hasel::tick_schema::kVersion},
+                              {"software_version", std::string(hasel::version())},
+                              {"source", "shoulder-sim"}, {"seed", seed}};
+  j.update(track_json(r));
+  j["fault"] = r.fault;
+  const std::string path = r.csv_path.substr(0, r.csv_path.size() - 4) + ".json";
+  std::ofstream f(path);
+  f << j.dump(2) << '\n';
+  if (!f) throw hasel::IoError("cannot write run file '" + path + "'");
+}
+
+// The figure through the Python package's plot (hasel-plot; docs/DATA.md), with its stubs from this
+// build tree (bin/../python).
 void plot(const std::string& csv) {
   const std::string png = csv.substr(0, csv.size() - 4) + ".png";
-  const std::string cmd = "/usr/bin/python3 '" HASEL_SOURCE_DIR "/experiments/plot_run.py' '" + csv + "' '" + png +
-                          "' > /dev/null 2>&1";
+  std::error_code ec;
+  const auto build = std::filesystem::read_symlink("/proc/self/exe", ec).parent_path().parent_path();
+  const std::string cmd = "PYTHONPATH='" HASEL_SOURCE_DIR "/clients/python:" + build.string() +
+                          "/python' /usr/bin/python3 -m hasel_shoulder.cli plot '" + csv + "' -o '" + png + "' > /dev/null 2>&1";
   if (std::system(cmd.c_str()) != 0) std::cerr << "warning: could not plot " << csv << " (matplotlib missing?)\n";
 }
 
@@ -243,6 +263,8 @@ int run(const std::string& cmd, const Options& o) {
     if (!o.no_timing && sim_s > 0)
       std::printf("\nSimulated %.1f s in %.2f s wall: realtime factor %.0f\n", sim_s, wall_s, sim_s / wall_s);
   }
+  for (const auto& r : tracks)
+    if (!r.csv_path.empty()) write_run_meta(r, cfg.rig.seed);
   if (!o.no_plots)
     for (const auto& r : tracks)
       if (!r.csv_path.empty()) plot(r.csv_path);

@@ -12,6 +12,7 @@
 
 #include "hasel/common/error.h"
 #include "hasel/common/rng.h"
+#include "hasel/common/tick_schema.h"
 #include "hasel/control/kinematics.h"
 #include "hasel/drivers/sim/sim_backend.h"
 #include "hasel/drivers/sim/sim_rig.h"
@@ -131,12 +132,11 @@ control::PaperRun paper_run(const std::string& traj, rig::Feedback fb) {
 }
 
 void write_csv_header(std::ostream& os) {
-  os << "t_s,measured,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,true_x_mm,true_y_mm,true_z_mm";
-  for (const char* g : {"qr", "qe", "qtrue"})
-    for (auto n : kChannelNames) os << ',' << g << '_' << n << "_mm";
-  for (auto n : kChannelNames) os << ",cmd_" << n << "_kV";
-  for (auto n : kChannelNames) os << ",sense_" << n << "_V";
-  os << '\n';
+  // docs/DATA.md's columns (common/tick_schema.h): shoulderd's state.csv, then what only a
+  // simulated run knows (the true tip, its tendon lengths, the measured period).
+  auto cols = tick_schema::core_columns();
+  for (auto& c : tick_schema::simulation_columns()) cols.push_back(std::move(c));
+  os << tick_schema::csv_header(cols);
 }
 }  // namespace
 
@@ -648,14 +648,19 @@ TrackResult run_track(const ProtocolConfig& cfg, const CalibrationResult& cal, c
     res.max_reference_deg = std::max(res.max_reference_deg, control::workspace_angle_rad(rec.p_ref_mm) / kDegToRad);
     if (write) {
       const auto q_true = control::tendon_map(truth.p_tip_mm, cfg.loop.tendon_map);
-      const auto& q_fb = ss ? rec.q_est_mm : rec.q_mocap_mm;
-      csv << rec.t_s - traj.measured_start_s() << ',' << (measured ? 1 : 0);
-      for (const Eigen::Vector3d* v : std::array<const Eigen::Vector3d*, 3>{&rec.p_ref_mm, &rec.p_est_mm, &truth.p_tip_mm})
+      const auto& latched = s.supervisor.latched();
+      csv << rec.tick << ',' << rec.t_s << ',' << safety::to_string(rec.state);
+      for (const Eigen::Vector3d* v : std::array<const Eigen::Vector3d*, 3>{&rec.p_ref_mm, &rec.p_est_mm, &rec.p_mocap_mm})
         csv << ',' << (*v)(0) << ',' << (*v)(1) << ',' << (*v)(2);
-      for (const PerChannel* q : std::array<const PerChannel*, 3>{&rec.q_ref_mm, &q_fb, &q_true})
+      csv << ',' << rec.estimate_valid << ',' << rec.estimate_in_range << ',' << rec.mocap_valid;
+      for (const PerChannel* q : std::array<const PerChannel*, 4>{&rec.q_ref_mm, &rec.q_est_mm, &rec.commanded_kV, &rec.sensing_V})
         for (double x : *q) csv << ',' << x;
-      for (double x : rec.commanded_kV) csv << ',' << x;
-      for (double x : rec.sensing_V) csv << ',' << x;
+      // Virtual time: no tick has a wall-clock compute time or an overrun (0, as documented).
+      csv << ',' << safety::to_string(latched.code) << ','
+          << (latched.channel >= 0 ? kChannelNames[static_cast<std::size_t>(latched.channel)] : std::string_view()) << ",0,0";
+      csv << ',' << truth.p_tip_mm(0) << ',' << truth.p_tip_mm(1) << ',' << truth.p_tip_mm(2);
+      for (double x : q_true) csv << ',' << x;
+      csv << ',' << (measured ? 1 : 0);
       csv << '\n';
     }
   }

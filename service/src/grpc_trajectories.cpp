@@ -6,8 +6,16 @@ namespace hasel::service {
 // ---- trajectories -------------------------------------------------------------------------------
 
 std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::RunTrajectoryRequest& req,
-                                                                      control::MotionSummary& summary) const {
+                                                                      control::MotionSummary& summary,
+                                                                      std::string& description) const {
   const double l_m = rt_.l_m_mm();
+  // The run's name and the parameters it ran with, defaults filled in (ListRuns, meta.json).
+  const auto describe = [&description](const char* name, std::initializer_list<std::pair<const char*, double>> params) {
+    std::ostringstream d;
+    d << name;
+    for (const auto& [k, v] : params) d << ' ' << k << '=' << v;
+    description = d.str();
+  };
   const auto& lim = rt_.config().motion_limits;
   require(req.repeats() >= 0 && req.repeats() <= 100, "repeats", req.repeats(), "must be 0..100");
   std::unique_ptr<control::Trajectory> main;
@@ -18,6 +26,7 @@ std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::
       if (m.period_s() != 0) s.period_s = m.period_s();
       if (m.half_width_mm() != 0) s.half_width_mm = m.half_width_mm();
       if (m.half_height_mm() != 0) s.half_height_mm = m.half_height_mm();
+      describe("lemniscate", {{"period_s", s.period_s}, {"half_width_mm", s.half_width_mm}, {"half_height_mm", s.half_height_mm}});
       main = control::make_lemniscate(l_m, s);
       break;
     }
@@ -27,16 +36,20 @@ std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::
       if (m.period_s() != 0) s.period_s = m.period_s();
       if (m.outer_radius_mm() != 0) s.outer_radius_mm = m.outer_radius_mm();
       if (m.inner_radius_mm() != 0) s.inner_radius_mm = m.inner_radius_mm();
+      describe("star", {{"period_s", s.period_s}, {"outer_radius_mm", s.outer_radius_mm}, {"inner_radius_mm", s.inner_radius_mm}});
       main = control::make_star(l_m, s);
       break;
     }
     case pb::RunTrajectoryRequest::kCircle:
+      describe("circle", {{"period_s", req.circle().period_s()}, {"radius_mm", req.circle().radius_mm()}});
       main = control::make_circle(l_m, {req.circle().period_s(), req.circle().radius_mm(), 0.0, 0.0});
       break;
     case pb::RunTrajectoryRequest::kHold:
+      describe("hold", {{"phi_rad", req.hold().phi_rad()}, {"theta_rad", req.hold().theta_rad()}, {"duration_s", req.hold().duration_s()}});
       main = control::make_hold(l_m, req.hold().phi_rad(), req.hold().theta_rad(), req.hold().duration_s());
       break;
     case pb::RunTrajectoryRequest::kGoTo:
+      describe("go_to", {{"phi_rad", req.go_to().phi_rad()}, {"theta_rad", req.go_to().theta_rad()}, {"duration_s", req.go_to().duration_s()}});
       main = control::make_goto(l_m, {}, {req.go_to().phi_rad(), req.go_to().theta_rad()},
                                 req.go_to().duration_s());  // the lead-in starts it where the arm is
       break;
@@ -46,6 +59,7 @@ std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::
       require(joint != task, "waypoints", std::to_string(w.joint_size()) + " joint, " + std::to_string(w.task_size()) + " task",
               "give exactly one of joint or task");
       const std::size_t n = static_cast<std::size_t>(joint ? w.joint_size() : w.task_size());
+      description = std::string("waypoints ") + (joint ? "joint" : "task") + " points=" + std::to_string(n);
       require(n <= lim.max_points, joint ? "waypoints.joint" : "waypoints.task", n,
               "too many points (max_points " + std::to_string(lim.max_points) + ")");
       std::vector<control::Waypoint> pts;
@@ -104,6 +118,9 @@ std::unique_ptr<control::Sequenced> ShoulderService::build_trajectory(const pb::
   auto seq = std::make_unique<control::Sequenced>(l_m, from, std::move(main), lead_in_s, req.settle_s(),
                                                   std::max(1, req.repeats()));
   control::check_motion_limits(*seq, lim, rt_.config().protocol.loop.tick_s, "trajectory", &work_.cancel_flag(), &summary);
+  std::ostringstream d;
+  d << ", repeats=" << std::max(1, req.repeats()) << " lead_in_s=" << lead_in_s << " settle_s=" << req.settle_s();
+  description += d.str();
   return seq;
 }
 
@@ -122,7 +139,7 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* 
     c->kind = CommandKind::kRun;
     try {
       control::MotionSummary summary;
-      auto seq = build_trajectory(*req, summary);
+      auto seq = build_trajectory(*req, summary, c->description);
       c->max_angle_deg = summary.max_angle_rad * 180.0 / std::numbers::pi;
       c->max_angle_at_s = summary.max_angle_at_s;
       c->lead_in_s = seq->main_start_s();
@@ -133,13 +150,6 @@ grpc::ServerUnaryReactor* ShoulderService::RunTrajectory(CallbackServerContext* 
       if (work_.cancel_flag().load()) return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
       return r->Finish(invalid(e.what()));
     }
-    c->description = req->trajectory_case() == pb::RunTrajectoryRequest::kWaypoints
-                         ? "waypoints: " + std::to_string(req->waypoints().joint_size() + req->waypoints().task_size()) +
-                               " points, repeats " + std::to_string(req->repeats())
-                         : req->ShortDebugString();
-    // The lease id is a secret: keep it out of meta.json.
-    if (const auto at = c->description.find(req->lease_id()); !req->lease_id().empty() && at != std::string::npos)
-      c->description.replace(at, req->lease_id().size(), "(lease)");
     // The paper's controller on Table II: the set for this run's shape and the feedback, built
     // here (off the loop) when it is not the one in effect; the loop swaps it in with the run.
     std::uint64_t version = 0;

@@ -11,7 +11,9 @@
 
 #include <nlohmann/json.hpp>
 
+#include "hasel/common/channels.h"
 #include "hasel/common/error.h"
+#include "hasel/common/tick_schema.h"
 #include "hasel/common/thread_name.h"
 #include "hasel/service/runtime.h"
 
@@ -117,10 +119,8 @@ std::string Recorder::begin_run(std::uint32_t run, const std::string& meta, cons
     }
     f.csv = std::fopen((f.dir + "/state.csv").c_str(), "w");
     if (f.csv == nullptr) throw IoError("cannot create " + f.dir + "/state.csv: " + std::strerror(errno));
-    std::fprintf(f.csv, "sequence,t_s,state,ref_x_mm,ref_y_mm,ref_z_mm,est_x_mm,est_y_mm,est_z_mm,mocap_x_mm,mocap_y_mm,"
-                        "mocap_z_mm,estimate_in_range,mocap_valid,qr_phi1_mm,qr_phi2_mm,qr_theta1_mm,qr_theta2_mm,"
-                        "qe_phi1_mm,qe_phi2_mm,qe_theta1_mm,qe_theta2_mm,cmd_phi1_kV,cmd_phi2_kV,cmd_theta1_kV,cmd_theta2_kV,"
-                        "sense_phi1_V,sense_phi2_V,sense_theta1_V,sense_theta2_V,fault\n");
+    // The columns of docs/DATA.md (common/tick_schema.h), in write_row_locked's order.
+    std::fputs(tick_schema::csv_header(tick_schema::core_columns()).c_str(), f.csv);
     if (std::fflush(f.csv) != 0) throw IoError("cannot write " + f.dir + "/state.csv: " + std::strerror(errno));
     files_[run] = std::move(f);
     // Rows of this run may be waiting in the queue already: write them now.
@@ -200,13 +200,15 @@ void Recorder::write_row_locked(File& f, const StateSample& s) {
   if (s.state == safety::SupervisorState::kRunning)  // as shoulder-sim's run_track: not the end tick's rest
     f.bands.add(s.t_s - f.t_first, ref, s.estimate_valid ? &est : nullptr, s.mocap_valid ? &mocap : nullptr,
                 s.truth_valid ? &truth : nullptr);
-  std::fprintf(f.csv, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%d,%d",
+  std::fprintf(f.csv, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%d,%d,%d",
                static_cast<unsigned long long>(s.sequence), s.t_s, safety::to_string(s.state).data(), s.ref_mm[0],
                s.ref_mm[1], s.ref_mm[2], s.est_mm[0], s.est_mm[1], s.est_mm[2], s.mocap_mm[0], s.mocap_mm[1],
-               s.mocap_mm[2], s.estimate_in_range ? 1 : 0, s.mocap_valid ? 1 : 0);
+               s.mocap_mm[2], s.estimate_valid ? 1 : 0, s.estimate_in_range ? 1 : 0, s.mocap_valid ? 1 : 0);
   for (const auto* a : {&s.q_ref_mm, &s.q_est_mm, &s.commanded_kV, &s.sensing_V})
     for (double x : *a) std::fprintf(f.csv, ",%.5f", x);
-  std::fprintf(f.csv, ",%s\n", safety::to_string(s.latched).data());
+  std::fprintf(f.csv, ",%s,%s,%.3e,%llu\n", safety::to_string(s.latched).data(),
+               s.latched_channel >= 0 ? kChannelNames[static_cast<std::size_t>(s.latched_channel)].data() : "",
+               s.compute_s, static_cast<unsigned long long>(s.overruns));
 }
 
 void Recorder::write_pending_locked() {

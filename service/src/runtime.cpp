@@ -14,6 +14,7 @@
 
 #include "hasel/common/error.h"
 #include "hasel/common/thread_name.h"
+#include "hasel/common/tick_schema.h"
 #include "hasel/safety/fault_log.h"
 #include "hasel/service/request_limits.h"
 
@@ -193,6 +194,8 @@ std::string Runtime::run_meta(const std::string& trajectory, bool calibration) c
   // An outside test found a calibration's meta.json naming the selected feedback (self-sensing)
   // while the calibration ran, as it always does, on mocap ([P]).
   if (calibration) s.feedback = rig::Feedback::kMocap;
+  // The columns of its state.csv (docs/DATA.md): readers tell the names of older recordings by it.
+  j["schema_version"] = tick_schema::kVersion;
   j["software_version"] = p.software_version;
   j["api_version"] = "hasel.shoulder.v1";
   {

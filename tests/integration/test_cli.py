@@ -66,7 +66,7 @@ def test_info_status_and_json(daemon, ctl):
     r = ctl(daemon, "status")
     assert r.returncode == 0 and r.stdout.startswith("disarmed")
     j = json.loads(ctl(daemon, "--json", "status").stdout)
-    assert j["state"] == "SUPERVISOR_STATE_DISARMED" and j["commanded_kV"] == [0.0] * 4
+    assert j["state"] == "disarmed" and [j[f"commanded_{c}_kV"] for c in ("phi1", "phi2", "theta1", "theta2")] == [0.0] * 4
     r = ctl(daemon, "watch", "--count", "3")
     assert r.returncode == 0 and r.stdout.count("reference") == 3 and "kV" in r.stdout
 
@@ -87,7 +87,7 @@ def test_run_wait_reports_rmse_and_recording_then_runs_and_download(daemon, ctl,
     assert out.stat().st_mode & 0o777 == 0o640  # replaced, with the permissions it had
     # After the run the rig is disarmed and the lease is free: nothing was left energized.
     j = json.loads(ctl(daemon, "--json", "status").stdout)
-    assert j["state"] in ("SUPERVISOR_STATE_STOPPING", "SUPERVISOR_STATE_DISARMED")
+    assert j["state"] in ("stopping", "disarmed")
     assert json.loads(ctl(daemon, "--json", "info").stdout)["lease_holder"] == ""
 
 
@@ -114,7 +114,7 @@ def test_errors_are_one_line_with_the_code_and_documented_exit_codes(daemon, ctl
     r = ctl(daemon, "run", "circle", "--period-s", "-1", "--radius-mm", "10")
     assert r.returncode == 6 and r.stderr.strip().count("\n") == 0
     assert "INVALID_ARGUMENT" in r.stderr and "circle.period_s" in r.stderr
-    assert json.loads(ctl(daemon, "--json", "status").stdout)["state"] == "SUPERVISOR_STATE_DISARMED"  # never armed
+    assert json.loads(ctl(daemon, "--json", "status").stdout)["state"] == "disarmed"  # never armed
     r = ctl(daemon, "reset", "--reason", "nothing to reset")
     assert r.returncode == 5 and "FAILED_PRECONDITION" in r.stderr
     r = ctl(daemon, "run", "spiral")
@@ -129,7 +129,7 @@ def test_arm_ends_when_the_rig_leaves_armed_and_says_why(daemon, ctl):
     p = subprocess.Popen([ctl.binary, "--target", daemon.target, "arm", "--for", "600"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:
-        wait_until("arm never reported armed", lambda: status(daemon, ctl)["state"] == "SUPERVISOR_STATE_ARMED", 60)
+        wait_until("arm never reported armed", lambda: status(daemon, ctl)["state"] == "armed", 60)
         assert ctl(daemon, "estop", "--reason", "arm must notice").returncode == 0
         out, err = p.communicate(timeout=30)
     finally:
@@ -198,10 +198,10 @@ def test_ctrl_c_during_run_wait_cancels_disarms_and_releases(daemon, ctl):
     t0 = time.time()
     while time.time() - t0 < 10:
         j = json.loads(ctl(daemon, "--json", "status").stdout)
-        if j["state"] == "SUPERVISOR_STATE_DISARMED":
+        if j["state"] == "disarmed":
             break
         time.sleep(0.05)
-    assert j["state"] == "SUPERVISOR_STATE_DISARMED" and j["commanded_kV"] == [0.0] * 4
+    assert j["state"] == "disarmed" and [j[f"commanded_{c}_kV"] for c in ("phi1", "phi2", "theta1", "theta2")] == [0.0] * 4
     assert json.loads(ctl(daemon, "--json", "info").stdout)["lease_holder"] == ""
     runs = json.loads(ctl(daemon, "--json", "runs", "list").stdout)["runs"]
     assert runs[-1]["status"] == "cancelled"

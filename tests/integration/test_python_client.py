@@ -5,6 +5,7 @@ import os
 import pathlib
 import subprocess
 import sys
+import textwrap
 import time
 
 import numpy as np
@@ -35,7 +36,8 @@ def test_record_returns_arrays_with_units_in_their_names(daemon):
     with hs.Shoulder(daemon.target) as sh:
         # 50 Hz of rig time: 1000 samples/s at time scale 20, which a loaded CI machine keeps up with
         # (every tick at x20 is 4000/s; a client that falls behind drops, by design).
-        d = sh.record(2.0, rate_hz=50, as_dataframe=False)
+        d = sh.record(2.0, rate_hz=50)
+        assert isinstance(d, hs.Run) and list(d) == hs.COLUMNS, list(d)  # docs/DATA.md's columns
         n = len(d["t_s"])
         # 2 s of rig time at 50 Hz is at most 101 samples. A client the machine starves may lose some
         # (the fan-out drops for a slow subscriber, by design: a CI run once got 74 of them with two
@@ -49,6 +51,37 @@ def test_record_returns_arrays_with_units_in_their_names(daemon):
         assert np.allclose(np.diff(d["t_s"]), 0.005 * steps)
         # At rest the tip hangs at (0, 0, -l_m).
         assert np.allclose(d["mocap_mm"][:, 2], -100.0, atol=1.0)
+        assert np.array_equal(d["mocap_mm"][:, 2], d["mocap_z_mm"])
+
+
+def test_record_is_one_type_with_or_without_pandas(daemon):
+    # Regression (issue 15): record() returned a DataFrame where pandas was importable, and the
+    # README's first script then failed with KeyError: 'commanded_kV'. Both ways, in fresh
+    # interpreters: one with pandas hidden, one with it (Debian's python3-pandas, scripts/setup.sh).
+    script = textwrap.dedent(f"""
+        import sys
+        if sys.argv[1] == "hidden":
+            sys.modules["pandas"] = None  # import pandas raises ImportError
+        import hasel_shoulder as hs
+        with hs.Shoulder("{daemon.target}") as sh:
+            data = sh.record(0.5, rate_hz=50)
+            print(type(data).__name__, data["commanded_kV"].shape[1], data["reference_mm"].shape[1])
+            if sys.argv[1] == "hidden":
+                try:
+                    data.to_pandas()
+                except ImportError as e:
+                    print("no pandas:", "python3-pandas" in str(e))
+            else:
+                df = sh.record(0.5, rate_hz=50, frame=True)
+                print(type(df).__name__, list(df.columns) == hs.COLUMNS, "commanded_phi1_kV" in df)
+    """)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))  # this test's hasel_shoulder
+    hidden = subprocess.run([sys.executable, "-c", script, "hidden"], env=env, capture_output=True, text=True, timeout=60)
+    assert hidden.returncode == 0, hidden.stderr
+    assert hidden.stdout.split("\n")[:2] == ["Run 4 3", "no pandas: True"], hidden.stdout
+    present = subprocess.run([sys.executable, "-c", script, "present"], env=env, capture_output=True, text=True, timeout=60)
+    assert present.returncode == 0, present.stderr
+    assert present.stdout.split("\n")[:2] == ["Run 4 3", "DataFrame True True"], present.stdout
 
 
 def test_leaving_control_on_an_exception_disarms_and_releases(daemon):

@@ -3,6 +3,7 @@
 // tests/web (ctest -L web).
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <boost/asio/thread_pool.hpp>
 #include <chrono>
 #include <cmath>
@@ -16,6 +17,7 @@
 #include "metrics.h"
 #include "server.h"
 #include "tick_batch.h"
+#include "hasel/common/tick_schema.h"
 
 namespace pb = hasel::shoulder::v1;
 using nlohmann::json;
@@ -49,16 +51,15 @@ TEST(TickBatch, EveryTickInOrderAsColumnsTheSameBytesForEveryReader) {
   EXPECT_EQ(b.size(), 0u) << "take() empties the batch";
   EXPECT_EQ(j["type"], "ticks");
   EXPECT_EQ(j["sequence"], json({5, 6, 7}));
-  EXPECT_EQ(j["state"], json({4, 4, 4}));
+  EXPECT_EQ(j["state"], json({"running", "running", "running"}));
   EXPECT_DOUBLE_EQ(j["reference_x_mm"][1].get<double>(), 1.5);
   EXPECT_DOUBLE_EQ(j["mocap_y_mm"][2].get<double>(), -2.25);
   EXPECT_EQ(j["mocap_valid"], json({1, 1, 1}));
-  ASSERT_EQ(j["commanded_kV"].size(), 4u);
-  EXPECT_DOUBLE_EQ(j["commanded_kV"][2][0].get<double>(), 1.25);
-  EXPECT_TRUE(j["commanded_kV"][2][1].is_null()) << "a non-finite value is null, never invalid JSON";
-  EXPECT_DOUBLE_EQ(j["commanded_kV"][2][2].get<double>(), 5.5);
-  EXPECT_NEAR(j["sensing_V"][3][0].get<double>(), 0.3, 1e-9);
-  EXPECT_EQ(j["overruns"], 3);
+  EXPECT_DOUBLE_EQ(j["commanded_theta1_kV"][0].get<double>(), 1.25);
+  EXPECT_TRUE(j["commanded_theta1_kV"][1].is_null()) << "a non-finite value is null, never invalid JSON";
+  EXPECT_DOUBLE_EQ(j["commanded_theta1_kV"][2].get<double>(), 5.5);
+  EXPECT_NEAR(j["sensing_theta2_V"][0].get<double>(), 0.3, 1e-9);
+  EXPECT_EQ(j["overruns"], json({3, 3, 3}));
   EXPECT_EQ(j["encoded_steady_ns"], 42);
   EXPECT_EQ(j["encoded_unix_ns"], 77);
   // The next batch starts empty.
@@ -72,7 +73,26 @@ TEST(TickBatch, AFaultCodeIsEscaped) {
   s.set_latched_fault("we\"ird\\code\n");
   b.add(s);
   const json j = json::parse(b.take(0));  // throws on invalid JSON
-  EXPECT_EQ(j["latched_fault"], "we\"ird\\code ");
+  EXPECT_EQ(j["latched_fault"], json({"we\"ird\\code "}));
+}
+
+TEST(TickBatch, TheColumnsAreDataMdsSchema) {
+  // Regression (issue 15): the feed named commanded kV "commanded_kV" (four nested arrays) and the
+  // state by number, where state.csv and `shoulderctl --json` had other names. Now every column of
+  // common/tick_schema.h, in its order, plus the live published_steady_ns and the batch's stamps.
+  hasel::web::TickBatch b;
+  b.add(tick(1, 0));
+  const json j = json::parse(b.take(1, 2));
+  std::vector<std::string> keys;
+  for (auto it = j.begin(); it != j.end(); ++it) keys.push_back(it.key());
+  auto want = hasel::tick_schema::core_columns();
+  want.insert(want.begin(), "type");
+  for (const char* k : {"published_steady_ns", "encoded_steady_ns", "encoded_unix_ns"}) want.emplace_back(k);
+  std::sort(keys.begin(), keys.end());  // nlohmann::json keeps keys sorted
+  std::sort(want.begin(), want.end());
+  EXPECT_EQ(keys, want);
+  for (const auto& c : hasel::tick_schema::core_columns())
+    EXPECT_TRUE(j[c].is_array() && j[c].size() == 1u) << c << ": one value per tick";
 }
 
 TEST(Metrics, EveryLineIsPrometheusTextAndLabelsAreEscaped) {

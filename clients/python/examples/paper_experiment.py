@@ -10,34 +10,31 @@
 
 Against shoulderd with --time-scale 20 this takes about half a minute."""
 import argparse
-import csv
 import os
 import sys
 
-from hasel_shoulder import Lemniscate, Shoulder, Star
+from hasel_shoulder import Lemniscate, Shoulder, Star, load_run
 
 PAPER_RMSE_MM = {("lemniscate", "mocap"): 2.869, ("star", "mocap"): 2.798,
                  ("lemniscate", "self-sensing"): 4.245, ("star", "self-sensing"): 3.407}
 
 
 def figure(csv_path, png_path, title, lead_in_s):
+    """The path in the plane and the error over time, after the lead-in (docs/DATA.md's columns)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    with open(csv_path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    t0 = float(rows[0]["t_s"])
-    rows = [r for r in rows if float(r["t_s"]) - t0 >= lead_in_s]
-    t = [float(r["t_s"]) - t0 - lead_in_s for r in rows]
-    col = lambda k: [float(r[k]) for r in rows]
+    import numpy as np
+    run = load_run(csv_path)
+    t = run["t_s"] - run["t_s"][0]
+    keep = t >= lead_in_s
+    ref, mocap, est = run["reference_mm"][keep], run["mocap_mm"][keep], run["estimate_mm"][keep]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
-    a.plot(col("ref_x_mm"), col("ref_y_mm"), "k--", lw=1, label="reference")
-    a.plot(col("mocap_x_mm"), col("mocap_y_mm"), lw=1, label="mocap (truth)")
-    a.plot(col("est_x_mm"), col("est_y_mm"), lw=0.8, alpha=0.8, label="self-sensing estimate")
+    a.plot(ref[:, 0], ref[:, 1], "k--", lw=1, label="reference")
+    a.plot(mocap[:, 0], mocap[:, 1], lw=1, label="mocap (truth)")
+    a.plot(est[:, 0], est[:, 1], lw=0.8, alpha=0.8, label="self-sensing estimate")
     a.set_xlabel("x (mm)"), a.set_ylabel("y (mm)"), a.set_aspect("equal"), a.legend(fontsize=8), a.set_title(title)
-    err = [((float(r["ref_x_mm"]) - float(r["mocap_x_mm"])) ** 2 + (float(r["ref_y_mm"]) - float(r["mocap_y_mm"])) ** 2
-            + (float(r["ref_z_mm"]) - float(r["mocap_z_mm"])) ** 2) ** 0.5 for r in rows]
-    b.plot(t, err, lw=0.8)
+    b.plot(t[keep] - lead_in_s, np.linalg.norm(ref - mocap, axis=1), lw=0.8)
     b.set_xlabel("t (s)"), b.set_ylabel("|x_r - x| (mm)"), b.set_title("tracking error")
     fig.tight_layout()
     fig.savefig(png_path, dpi=110)

@@ -22,6 +22,7 @@ except ImportError as e:
         "or, where a package index is reachable, pip install grpcio protobuf (or pip install "
         "./clients/python, which brings them)") from e
 
+from . import _run
 from . import _types as t
 
 # The stubs: generated into the package (hasel_shoulder._pb) when it was installed with pip, or
@@ -247,40 +248,18 @@ class Shoulder:
                 return
             yield _state(m)
 
-    def record(self, seconds: float, rate_hz: float = 0.0, as_dataframe: Optional[bool] = None):
-        """`seconds` of rig time, as numpy arrays: `t_s`, `sequence` (N), `reference_mm`,
-        `estimate_mm`, `mocap_mm` (N x 3), `commanded_kV`, `sensing_V`, `q_ref_mm`, `q_est_mm`
-        (N x 4), `state` (N strings). With pandas present (or `as_dataframe=True`) a DataFrame with
-        one column per scalar (`reference_x_mm`, `commanded_phi1_kV`, ...)."""
-        import numpy as np
+    def record(self, seconds: float, rate_hz: float = 0.0, frame: bool = False):
+        """`seconds` of rig time as a `Run`: docs/DATA.md's columns as numpy arrays
+        (`run["commanded_phi1_kV"]`, N) and their groups (`run["commanded_kV"]`, N x 4;
+        `run["reference_mm"]`, N x 3). The same type with or without pandas installed;
+        `frame=True` (or `run.to_pandas()`) gives a DataFrame, `run.to_hdf5(path)` a file."""
         rows: List[t.State] = []
         for s in self.stream(rate_hz):
             if rows and s.t_s - rows[0].t_s >= seconds:
                 break
             rows.append(s)
-        data: Dict[str, object] = {
-            "t_s": np.array([r.t_s for r in rows]), "sequence": np.array([r.sequence for r in rows], dtype=np.uint64),
-            "state": [r.state for r in rows]}
-        for k in ("reference_mm", "estimate_mm", "mocap_mm"):
-            data[k] = np.array([getattr(r, k) for r in rows], dtype=float).reshape(len(rows), 3)
-        for k in ("commanded_kV", "sensing_V", "q_ref_mm", "q_est_mm"):
-            data[k] = np.array([getattr(r, k) for r in rows], dtype=float).reshape(len(rows), 4)
-        if as_dataframe is False:
-            return data
-        try:
-            import pandas as pd
-        except ImportError:
-            if as_dataframe:
-                raise
-            return data
-        cols = {"t_s": data["t_s"], "sequence": data["sequence"], "state": data["state"]}
-        for k in ("reference_mm", "estimate_mm", "mocap_mm"):
-            for i, a in enumerate("xyz"):
-                cols[f"{k[:-3]}_{a}_mm"] = data[k][:, i]
-        for k, unit in (("commanded_kV", "kV"), ("sensing_V", "V"), ("q_ref_mm", "mm"), ("q_est_mm", "mm")):
-            for i, c in enumerate(t.CHANNELS):
-                cols[f"{k[:-len(unit) - 1]}_{c}_{unit}"] = data[k][:, i]
-        return pd.DataFrame(cols)
+        run = _run.from_states(rows, {"rate_Hz": rate_hz, "seconds": seconds})
+        return run.to_pandas() if frame else run
 
     def events(self, replay: bool = False) -> Iterator[t.Event]:
         """State changes, faults, resets, limits, lease changes, e-stops and calibration, as they happen."""

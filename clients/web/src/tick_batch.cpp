@@ -3,6 +3,8 @@
 #include <charconv>
 #include <cmath>
 
+#include "hasel/common/tick_schema.h"
+
 namespace hasel::web {
 namespace {
 
@@ -26,7 +28,7 @@ void put_int(std::string& o, T v) {
 }
 
 template <class T>
-void column(std::string& o, const char* name, const std::vector<T>& v) {
+void column(std::string& o, const std::string& name, const std::vector<T>& v) {
   o += '"';
   o += name;
   o += "\":[";
@@ -40,26 +42,8 @@ void column(std::string& o, const char* name, const std::vector<T>& v) {
   o += "],";
 }
 
-void channels(std::string& o, const char* name, const std::vector<double> (&v)[4]) {
+void put_string(std::string& o, const std::string& s) {
   o += '"';
-  o += name;
-  o += "\":[";
-  for (int c = 0; c < 4; ++c) {
-    if (c) o += ',';
-    o += '[';
-    for (std::size_t i = 0; i < v[c].size(); ++i) {
-      if (i) o += ',';
-      put(o, v[c][i]);
-    }
-    o += ']';
-  }
-  o += "],";
-}
-
-void string_field(std::string& o, const char* name, const std::string& s) {
-  o += '"';
-  o += name;
-  o += "\":\"";
   for (char ch : s) {  // fault codes and channel names: plain ASCII, but never trust that
     if (ch == '"' || ch == '\\')
       o += '\\', o += ch;
@@ -68,7 +52,18 @@ void string_field(std::string& o, const char* name, const std::string& s) {
     else
       o += ch;
   }
-  o += "\",";
+  o += '"';
+}
+
+void string_column(std::string& o, const std::string& name, const std::vector<std::string>& v) {
+  o += '"';
+  o += name;
+  o += "\":[";
+  for (std::size_t i = 0; i < v.size(); ++i) {
+    if (i) o += ',';
+    put_string(o, v[i]);
+  }
+  o += "],";
 }
 
 double at(const google::protobuf::RepeatedField<double>& r, int i) { return i < r.size() ? r.Get(i) : NAN; }
@@ -103,42 +98,51 @@ void TickBatch::add(const hasel::shoulder::v1::RigState& s) {
     pose_[3 * k + 1].push_back(v[k]->y_mm());
     pose_[3 * k + 2].push_back(v[k]->z_mm());
   }
-  for (int c = 0; c < 4; ++c) {
-    kV_[c].push_back(at(s.commanded_kv(), c));
-    sensing_V_[c].push_back(at(s.sensing_v(), c));
-  }
+  const google::protobuf::RepeatedField<double>* groups[4] = {&s.q_ref_mm(), &s.q_est_mm(), &s.commanded_kv(),
+                                                              &s.sensing_v()};
+  for (int g = 0; g < 4; ++g)
+    for (int c = 0; c < 4; ++c) per_channel_[g][c].push_back(at(*groups[g], c));
   est_valid_.push_back(s.estimate_valid());
   est_in_range_.push_back(s.estimate_in_range());
   mocap_valid_.push_back(s.mocap_valid());
-  fault_ = s.latched_fault();
-  fault_channel_ = s.latched_fault_channel();
-  overruns_ = s.overruns();
-  published_steady_ns_ = s.published_steady_ns();
+  fault_.push_back(s.latched_fault());
+  fault_channel_.push_back(s.latched_fault_channel());
+  compute_s_.push_back(s.tick_compute_s());
+  overruns_.push_back(s.overruns());
+  published_steady_ns_.push_back(s.published_steady_ns());
 }
 
 std::string TickBatch::take(std::int64_t encoded_steady_ns, std::int64_t encoded_unix_ns) {
+  // Names built once: the schema's own (tick_schema::core_columns), never typed twice.
+  static const std::vector<std::string> cols = tick_schema::core_columns();
   std::string o;
-  o.reserve(64 + seq_.size() * 260);
+  o.reserve(64 + seq_.size() * 520);
   o += "{\"type\":\"ticks\",";
-  column(o, "sequence", seq_);
-  column(o, "t_s", t_s_);
-  column(o, "state", state_);
-  static const char* pose_names[9] = {"reference_x_mm", "reference_y_mm", "reference_z_mm",
-                                      "estimate_x_mm",  "estimate_y_mm",  "estimate_z_mm",
-                                      "mocap_x_mm",     "mocap_y_mm",     "mocap_z_mm"};
-  for (int k = 0; k < 9; ++k) column(o, pose_names[k], pose_[k]);
-  column(o, "estimate_valid", est_valid_);
-  column(o, "estimate_in_range", est_in_range_);
-  column(o, "mocap_valid", mocap_valid_);
-  channels(o, "commanded_kV", kV_);
-  channels(o, "sensing_V", sensing_V_);
-  string_field(o, "latched_fault", fault_);
-  string_field(o, "latched_fault_channel", fault_channel_);
-  o += "\"overruns\":";
-  put_int(o, overruns_);
-  o += ",\"published_steady_ns\":";
-  put_int(o, published_steady_ns_);
-  o += ",\"encoded_steady_ns\":";
+  std::size_t k = 0;
+  column(o, cols[k++], seq_);
+  column(o, cols[k++], t_s_);
+  o += '"';
+  o += cols[k++];
+  o += "\":[";
+  for (std::size_t i = 0; i < state_.size(); ++i) {
+    if (i) o += ',';
+    o += '"';
+    o += state_name(state_[i]);
+    o += '"';
+  }
+  o += "],";
+  for (const auto& p : pose_) column(o, cols[k++], p);
+  column(o, cols[k++], est_valid_);
+  column(o, cols[k++], est_in_range_);
+  column(o, cols[k++], mocap_valid_);
+  for (const auto& g : per_channel_)
+    for (const auto& c : g) column(o, cols[k++], c);
+  string_column(o, cols[k++], fault_);
+  string_column(o, cols[k++], fault_channel_);
+  column(o, cols[k++], compute_s_);
+  column(o, cols[k++], overruns_);
+  column(o, "published_steady_ns", published_steady_ns_);
+  o += "\"encoded_steady_ns\":";
   put_int(o, encoded_steady_ns);
   o += ",\"encoded_unix_ns\":";
   put_int(o, encoded_unix_ns);
@@ -152,11 +156,16 @@ void TickBatch::clear() {
   t_s_.clear();
   state_.clear();
   for (auto& p : pose_) p.clear();
-  for (auto& c : kV_) c.clear();
-  for (auto& c : sensing_V_) c.clear();
+  for (auto& g : per_channel_)
+    for (auto& c : g) c.clear();
   est_valid_.clear();
   est_in_range_.clear();
   mocap_valid_.clear();
+  fault_.clear();
+  fault_channel_.clear();
+  compute_s_.clear();
+  overruns_.clear();
+  published_steady_ns_.clear();
 }
 
 }  // namespace hasel::web

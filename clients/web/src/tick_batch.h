@@ -1,6 +1,8 @@
 #pragma once
 // The console's tick feed: every tick shoulderd publishes, batched per browser frame (about 30 per
 // second) and encoded once as column arrays, the layout uPlot draws from. docs/WEB.md, "The feed".
+// The columns are docs/DATA.md's (common/tick_schema.h), the names of state.csv, plus the live
+// published_steady_ns; web_gateway_test checks them against the schema.
 #include <chrono>
 #include <cstdint>
 #include <string>
@@ -27,15 +29,14 @@ class TickBatch {
 
  private:
   std::size_t max_ticks_;
-  std::vector<std::uint64_t> seq_;
+  std::vector<std::uint64_t> seq_, overruns_;
+  std::vector<std::int64_t> published_steady_ns_;
   std::vector<int> state_;
-  std::vector<double> t_s_;
+  std::vector<double> t_s_, compute_s_;
   std::vector<double> pose_[9];  // reference, estimate, mocap: x, y, z
-  std::vector<double> kV_[4], sensing_V_[4];
+  std::vector<double> per_channel_[4][4];  // q_ref, q_est, commanded, sensing: phi1..theta2
   std::vector<unsigned char> est_valid_, est_in_range_, mocap_valid_;
-  std::string fault_, fault_channel_;
-  std::uint64_t overruns_ = 0;
-  std::int64_t published_steady_ns_ = 0;
+  std::vector<std::string> fault_, fault_channel_;
 };
 
 /// A supervisor state as the page names it ("disarmed", "armed", ..., "estopped").

@@ -4,7 +4,6 @@
 'use strict';
 
 const WINDOW_S = 10;             // seconds of rig time in the live plots
-const STATE_NAMES = ['unspecified', 'disarmed', 'arming', 'armed', 'running', 'stopping', 'fault', 'estopped'];
 const COLORS = ['#1f77b4', '#ff7f0e', '#2ca02c', '#d62728'];
 const CHANNELS = ['phi1', 'phi2', 'theta1', 'theta2'];
 
@@ -147,18 +146,22 @@ function onTicks(b) {
   S.seq = prev; S.ticks += n; S.batches++; S.lastTickAt = performance.now();
   // The newest tick's age when this page got it: shoulderd published it, the gateway encoded it
   // (same host, docs/WEB.md "Figures"). Kept for the benchmark; the plots do not need it.
-  if (b.encoded_unix_ns && b.published_steady_ns) {
-    const ageAtEncodeMs = (b.encoded_steady_ns - b.published_steady_ns) / 1e6;
+  const published = b.published_steady_ns[n - 1];  // the newest tick's
+  if (b.encoded_unix_ns && published) {
+    const ageAtEncodeMs = (b.encoded_steady_ns - published) / 1e6;
     S.latencyMs.push(ageAtEncodeMs + (performance.timeOrigin + performance.now()) - b.encoded_unix_ns / 1e6);
     if (S.latencyMs.length > 20000) S.latencyMs.splice(0, 10000);
   }
+  // docs/DATA.md's columns, as state.csv names them: commanded_phi1_kV, sensing_phi1_V, ...
+  const kV = CHANNELS.map((ch) => b[`commanded_${ch}_kV`]);
+  const sV = CHANNELS.map((ch) => b[`sensing_${ch}_V`]);
   for (let i = 0; i < n; i++) {
     cols.t.push(b.t_s[i]);
     cols.rx.push(b.reference_x_mm[i]); cols.ry.push(b.reference_y_mm[i]);
     const ev = b.estimate_valid[i], mv = b.mocap_valid[i];
     cols.ex.push(ev ? b.estimate_x_mm[i] : null); cols.ey.push(ev ? b.estimate_y_mm[i] : null);
     cols.mx.push(mv ? b.mocap_x_mm[i] : null); cols.my.push(mv ? b.mocap_y_mm[i] : null);
-    for (let c = 0; c < 4; c++) { cols.kv[c].push(b.commanded_kV[c][i]); cols.sv[c].push(b.sensing_V[c][i]); }
+    for (let c = 0; c < 4; c++) { cols.kv[c].push(kV[c][i]); cols.sv[c].push(sV[c][i]); }
   }
   const tLast = cols.t[cols.t.length - 1];
   let cut = 0;
@@ -168,10 +171,10 @@ function onTicks(b) {
     for (const k of ['t', 'rx', 'ry', 'ex', 'ey', 'mx', 'my']) cols[k].splice(0, cut);
     for (let c = 0; c < 4; c++) { cols.kv[c].splice(0, cut); cols.sv[c].splice(0, cut); }
   }
-  const st = STATE_NAMES[b.state[n - 1]] || 'unknown';
+  const st = b.state[n - 1];
   if (st !== S.state) onState(S.state, st);
-  S.fault = b.latched_fault;
-  S.lastKv = b.commanded_kV.map((ch) => ch[n - 1]);
+  S.fault = b.latched_fault[n - 1];
+  S.lastKv = kV.map((ch) => ch[n - 1]);
   const allZero = S.lastKv.every((v) => v === 0);
   if (S.estopClickedAt && S.estopZeroMs === null && st === 'estopped' && allZero)
     S.estopZeroMs = performance.now() - S.estopClickedAt;
@@ -380,8 +383,10 @@ async function figure(id) {
   let text;
   try { text = await (await fetchRunFile(id, 'state.csv')).text(); } catch (e) { show('msg', 'figure: ' + e.message, true); return; }
   const lines = text.trim().split('\n'), head = lines[0].split(',');
-  const ix = (n) => head.indexOf(n);
-  const col = { t: ix('t_s'), rx: ix('ref_x_mm'), ry: ix('ref_y_mm'), mx: ix('mocap_x_mm'), my: ix('mocap_y_mm'), st: ix('state') };
+  // docs/DATA.md's names; a recording from before schema 2 named the reference ref_x_mm.
+  const ix = (n, v1) => (head.indexOf(n) >= 0 ? head.indexOf(n) : head.indexOf(v1));
+  const col = { t: ix('t_s'), rx: ix('reference_x_mm', 'ref_x_mm'), ry: ix('reference_y_mm', 'ref_y_mm'),
+    mx: ix('mocap_x_mm'), my: ix('mocap_y_mm'), st: ix('state') };
   const rows = lines.slice(1).map((l) => l.split(',')).filter((r) => r[col.st] === 'running');
   const num = (r, k) => Number(r[col[k]]);
   const c = document.createElement('canvas'); c.width = 800; c.height = 300; c.id = 'figure-canvas';

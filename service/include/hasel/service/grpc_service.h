@@ -153,9 +153,11 @@ class ShoulderService final
   void submit(grpc::ServerUnaryReactor* r, std::unique_ptr<Command> c, hasel::shoulder::v1::CommandResponse* resp);
   /// The request's trajectory behind its lead-in from the current pose, checked against the
   /// motion limits. Throws InvalidArgument naming the field.
-  /// Validates and builds a run (check_motion_limits); `summary`: what the loop will execute.
+  /// Validates and builds a run (check_motion_limits); `summary`: what the loop will execute;
+  /// `description`: its name and parameters with the defaults filled in ("lemniscate period_s=25
+  /// ..., repeats=1 lead_in_s=2 settle_s=0"; never the lease id), for meta.json and ListRuns.
   std::unique_ptr<control::Sequenced> build_trajectory(const hasel::shoulder::v1::RunTrajectoryRequest& req,
-                                                       control::MotionSummary& summary) const;
+                                                       control::MotionSummary& summary, std::string& description) const;
  public:
   /// Stops the validation worker: a trajectory being validated is abandoned, and every request
   /// still waiting is answered UNAVAILABLE. Before the runtime stops (shutdown).

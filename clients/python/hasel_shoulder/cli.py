@@ -1,0 +1,94 @@
+"""`hasel-plot` and `hasel-export`: any recorded run as the paper-style figure, or as HDF5.
+
+    hasel-plot RUN [-o OUT.png] [--target HOST:PORT] [--runs-dir DIR]
+    hasel-export RUN OUT.h5 [--target HOST:PORT] [--runs-dir DIR]
+
+RUN is a run directory (shoulderd's state.csv + meta.json), a state.csv, a shoulder-sim run file,
+or a run id: found under --runs-dir ($HASEL_RUNS_DIR, else ./runs), or with --target downloaded from
+shoulderd (token: --token or $HASEL_SHOULDER_TOKEN). Also `/usr/bin/python3 -m hasel_shoulder.cli
+plot|export ...` from the source tree. Exit codes: 0 done, 2 a bad argument or a file that is not
+a recording (the message names it), 3 shoulderd unreachable.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import List, Optional
+
+from ._run import RecordingError, load_run
+
+
+def _parser(prog: str, export: bool) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description=("Writes a recorded run to HDF5: one dataset per column "
+                                                        "under /ticks, meta.json as attributes." if export else
+                                                        "Draws a recorded run in the paper's layout (Fig. 8)."))
+    p.add_argument("run", help="run directory, state.csv, shoulder-sim run file, or run id")
+    if export:
+        p.add_argument("out", help="the .h5 file to write")
+    else:
+        p.add_argument("-o", "--out", help="image to write (.png, .pdf, .svg; default: RUN-figure.png beside it, "
+                                           "or ./RUN_ID.png)")
+    p.add_argument("--runs-dir", help="where run ids are looked up (default $HASEL_RUNS_DIR, else ./runs)")
+    p.add_argument("--target", help="shoulderd's HOST:PORT: download the run id from it")
+    p.add_argument("--token", default=None, help="bearer token (default $HASEL_SHOULDER_TOKEN)")
+    return p
+
+
+def _load(a):
+    if a.target and not os.path.exists(a.run):
+        from ._client import Shoulder, ShoulderError
+        try:
+            with Shoulder(a.target, token=a.token) as sh:
+                return load_run(a.run, shoulder=sh)
+        except ShoulderError as e:
+            print(f"{sys.argv[0]}: {a.run} from {a.target}: {e}", file=sys.stderr)
+            raise SystemExit(3 if e.code == "UNAVAILABLE" else 2)
+    return load_run(a.run, runs_dir=a.runs_dir)
+
+
+def _default_figure_path(run_arg: str) -> str:
+    p = run_arg.rstrip("/")
+    if os.path.isdir(p):
+        return os.path.join(p, "figure.png")
+    if os.path.isfile(p):
+        return os.path.splitext(p)[0] + ".png" if not p.endswith("state.csv") else os.path.join(os.path.dirname(p) or ".", "figure.png")
+    return os.path.basename(p) + ".png"
+
+
+def plot_main(argv: Optional[List[str]] = None) -> int:
+    a = _parser("hasel-plot", export=False).parse_args(argv)
+    try:
+        run = _load(a)
+        from ._plot import plot_run
+        out = plot_run(run, a.out or _default_figure_path(a.run))
+    except (RecordingError, OSError, ValueError) as e:
+        print(f"hasel-plot: {e}", file=sys.stderr)
+        return 2
+    print(f"{run.n_ticks} ticks of {run.source} drawn to {out}")
+    return 0
+
+
+def export_main(argv: Optional[List[str]] = None) -> int:
+    a = _parser("hasel-export", export=True).parse_args(argv)
+    try:
+        run = _load(a)
+        out = run.to_hdf5(a.out)
+    except (RecordingError, OSError, ValueError) as e:
+        print(f"hasel-export: {e}", file=sys.stderr)
+        return 2
+    print(f"{run.n_ticks} ticks, {len(run)} columns of {run.source} written to {out}")
+    return 0
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in ("plot", "export"):
+        print("usage: python3 -m hasel_shoulder.cli plot|export ... (see hasel-plot --help, hasel-export --help)",
+              file=sys.stderr)
+        return 2
+    return plot_main(argv[1:]) if argv[0] == "plot" else export_main(argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
