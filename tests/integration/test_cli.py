@@ -578,3 +578,24 @@ def test_jog_ended_by_another_clients_estop_exits_1_saying_why(start_daemon, ctl
             assert "estopped" in p.stderr.read().decode()
     finally:
         p.kill()
+
+
+# ---- issue 15 -------------------------------------------------------------------------------------
+
+def test_run_right_after_a_disarm_waits_out_stopping_then_arms_and_runs(start_daemon, ctl, tmp_path):
+    # Regression: right after a Ctrl-C'd `run --wait` (which disarms: a ramp down, Stopping), the
+    # next `run` failed with "arming needs state disarmed, not stopping". A slow discharge (0.2 kV/s:
+    # some 12 s of rig time from a held pose) makes Stopping long enough to start `run` inside it.
+    import hasel_shoulder as hs
+    cfg = tmp_path / "slow-discharge.yaml"
+    cfg.write_text(f"extends: {pathlib.Path(__file__).parents[2] / 'config' / 'sim-rig.yaml'}\n"
+                   "safety: {discharge_rate_kV_per_s: 0.2}\n")
+    d = start_daemon(time_scale=5, args=["--config", str(cfg)])
+    with hs.Shoulder(d.target) as sh:
+        with sh.control("leaves it stopping") as c:
+            c.arm()
+            c.disarm(wait=False)  # Stopping, for seconds; leaving the block releases the lease
+        assert sh.state().state == "stopping"
+    r = ctl(d, "--json", "run", "circle", "--period-s", "2", "--radius-mm", "5")
+    assert r.returncode == 0, (r.returncode, r.stdout, r.stderr)
+    assert json.loads(r.stdout)["status"] == "completed"
