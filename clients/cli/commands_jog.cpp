@@ -190,6 +190,13 @@ int cmd_jog(const Client& c, const Options& o, const JogOptions& opt) {
       }
     }
   }
+  // An end of input before the session's first feedback (`jog < /dev/null`, a script's empty
+  // pipe): wait for the session to start, bounded, so that it too ends by Cancel. It closed the
+  // stream with no Cancel, which shoulderd rightly took for a dead client: a `deadman` fault
+  // latched, and the next `run` was refused (an outside test).
+  const auto start_by = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+  while (!estopped && !started && !ended && std::chrono::steady_clock::now() < start_by)
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
   // A normal end: the arm stops and holds (Cancel), then the stream closes with nothing to ramp.
   if (!estopped && started && !ended) {
     pb::CancelRequest r;

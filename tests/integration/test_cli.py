@@ -599,3 +599,19 @@ def test_run_right_after_a_disarm_waits_out_stopping_then_arms_and_runs(start_da
     r = ctl(d, "--json", "run", "circle", "--period-s", "2", "--radius-mm", "5")
     assert r.returncode == 0, (r.returncode, r.stdout, r.stderr)
     assert json.loads(r.stdout)["status"] == "completed"
+
+
+def test_jog_with_no_input_at_all_ends_like_q_not_like_a_dead_client(start_daemon, ctl):
+    # Regression (an outside test of issue 15): `jog < /dev/null` read the end of input before the
+    # session's first feedback and closed the stream without Cancel; shoulderd took it for a dead
+    # client and latched `deadman`, and the next `run` was refused. It now ends as `q` does.
+    import hasel_shoulder as hs
+    d = start_daemon()
+    r = subprocess.run([ctl.binary, "--target", d.target, "jog"], stdin=subprocess.DEVNULL, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    assert re.search(r"jog ended: run \S+, \d+ setpoints \(0 refused\)", r.stdout), r.stdout
+    with hs.Shoulder(d.target) as sh:
+        wait_until("the rig disarmed after jog", lambda: sh.state().state == "disarmed", 10)
+        assert sh.state().latched_fault == "none"
+        assert sh.runs()[-1].status == "cancelled", sh.runs()
