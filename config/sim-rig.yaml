@@ -54,6 +54,7 @@ controller:
     self_sensing_control_lowpass_tau_s: 0.01   # [P] a control low-pass for self-sensing; value ours
 service:
   deadman_s: 0.5                # lease heartbeat timeout: the rig ramps down when it is missed (docs/SAFETY.md: why 0.5 s)
+  recording_flush_s: 0.05       # how often state.csv is written and flushed: what a kill -9 can lose
   motion_limits:                # every RunTrajectory is checked against these before anything moves
     max_speed_mm_per_s: 100     # tip speed; ~5x the lemniscate's peak
     max_accel_mm_per_s2: 1000   # tip acceleration, averaged over accel_window_s

@@ -202,7 +202,7 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
     }
   }
   if (const auto s = root["service"]) {
-    only_keys(s, "service", {"deadman_s", "motion_limits", "event_history", "teleop"});
+    only_keys(s, "service", {"deadman_s", "recording_flush_s", "motion_limits", "event_history", "teleop"});
     if (const auto t = s["teleop"]) {
       const std::string p = "service.teleop";
       only_keys(t, p, {"hold_after_s", "max_jerk_mm_per_s3"});
@@ -211,6 +211,8 @@ RigConfig parse_rig_config(const std::string& text, const std::string& source) {
           number(t["max_jerk_mm_per_s3"], p + ".max_jerk_mm_per_s3", 100.0, 1e7, c.teleop.max_jerk_mm_per_s3);
     }
     c.deadman_s = number(s["deadman_s"], "service.deadman_s", 0.02, 60.0, c.deadman_s);
+    c.recording_flush_s =
+        number(s["recording_flush_s"], "service.recording_flush_s", 0.01, 10.0, c.recording_flush_s);
     if (const auto h = s["event_history"]) {
       const std::string p = "service.event_history";
       only_keys(h, p, {"max_events", "max_bytes"});

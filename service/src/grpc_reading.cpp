@@ -238,6 +238,11 @@ grpc::ServerUnaryReactor* ShoulderService::ListRuns(CallbackServerContext* ctx, 
   auto* r = ctx->DefaultReactor();
   const bool posted = files_.post([this, r, resp](bool cancelled) {
     if (cancelled) return r->Finish(grpc::Status(grpc::StatusCode::UNAVAILABLE, "shoulderd is shutting down"));
+    // A run that has ended (a client saw the rig leave Running) has its end marker queued: write
+    // it out first, so its status is final here whatever the recorder's cadence. The fan-out
+    // thread does so when it sees the end, but it does not see it when its own queue was full
+    // (a slow fan-out drops ticks), while the recorder's queue still holds the marker.
+    rt_.recorder().drain();
     std::vector<fs::path> dirs;
     std::error_code ec;
     for (const auto& e : fs::directory_iterator(rt_.config().runs_dir, ec)) {
@@ -288,6 +293,7 @@ grpc::ServerWriteReactor<pb::FileChunk>* ShoulderService::DownloadRun(CallbackSe
   if (req->file() != "state.csv" && req->file() != "meta.json")
     return new FinishedWriter<pb::FileChunk>(invalid(field_message("file", req->file(), "must be state.csv or meta.json")));
   const fs::path path = fs::path(rt_.config().runs_dir) / req->run_id() / req->file();
+  rt_.recorder().drain();  // as ListRuns: an ended run's last rows and final meta.json, not the queue's
   if (!fs::exists(path))
     return new FinishedWriter<pb::FileChunk>(
         grpc::Status(grpc::StatusCode::NOT_FOUND, "run_id: no run '" + req->run_id() + "' with " + req->file()));

@@ -145,6 +145,7 @@ int main(int argc, char** argv) {
     cfg.timing_profile = rc.timing_profile;
     cfg.runs_dir = runs_dir;
     cfg.deadman_s = rc.deadman_s;
+    cfg.recording_flush_s = rc.recording_flush_s;
     cfg.motion_limits = rc.motion_limits;
     cfg.teleop = rc.teleop;
     cfg.event_history_max_events = rc.event_history_max_events;

@@ -19,9 +19,10 @@
 
 namespace hasel::service {
 
-Recorder::Recorder(std::string runs_dir)
+Recorder::Recorder(std::string runs_dir, std::chrono::duration<double> flush_period)
     : runs_dir_(std::move(runs_dir)),
-      q_(std::make_unique<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<65536>>>()) {}
+      q_(std::make_unique<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<65536>>>()),
+      flush_period_(flush_period) {}
 
 Recorder::~Recorder() { stop(); }
 
@@ -67,7 +68,13 @@ std::size_t Recorder::close_orphans() {
 }
 
 void Recorder::stop() {
-  if (running_.exchange(false) && thread_.joinable()) thread_.join();
+  if (running_.exchange(false) && thread_.joinable()) {
+    {
+      std::lock_guard<std::mutex> lock(wake_mu_);
+    }
+    wake_.notify_all();
+    thread_.join();
+  }
   std::lock_guard<std::mutex> lock(mu_);
   write_pending_locked();
   for (auto& [n, f] : files_) close_locked(f, "interrupted");
@@ -253,7 +260,8 @@ void Recorder::write_pending_locked() {
 void Recorder::run() {
   while (running_.load(std::memory_order_acquire)) {
     drain();
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    std::unique_lock<std::mutex> lock(wake_mu_);
+    wake_.wait_for(lock, flush_period_, [this] { return !running_.load(std::memory_order_acquire); });
   }
   drain();
 }

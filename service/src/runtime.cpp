@@ -126,7 +126,7 @@ Runtime::Runtime(const RuntimeConfig& cfg, std::unique_ptr<drivers::RigBackend> 
   std::filesystem::create_directories(cfg.runs_dir, ec);
   if (ec) throw IoError("--runs-dir: cannot create '" + cfg.runs_dir + "': " + ec.message());
   log_ = std::make_unique<safety::FaultLog>(cfg.runs_dir + "/safety-log.jsonl");
-  recorder_ = std::make_unique<Recorder>(cfg.runs_dir);
+  recorder_ = std::make_unique<Recorder>(cfg.runs_dir, std::chrono::duration<double>(cfg.recording_flush_s));
 }
 
 std::unique_ptr<control::Controller> Runtime::build_controller(const ControllerSettings& s) const {

@@ -528,11 +528,16 @@ void Runtime::tick(std::uint32_t missed_periods) {
       active_run_ = 0;
     }
   }
+  // To the recorder before anyone can see the tick: the fan-out thread, woken below, writes an
+  // ended run out (its final status) before it hands clients the state that follows. Pushed after
+  // publishing, a loop thread preempted between the two (a busy host) let the fan-out look too
+  // early, and a client that saw Armed read the run "running", without its figures (the busy-host
+  // suite of issue 15: test_semantics, test_teleop).
+  if (recorded) recorder_->push(s);  // wait-free
   slot_.publish(s);
   state_q_->push(s);  // wait-free; full means the fan-out thread is behind: subscribers see a gap
   // Wake the fan-out thread: a futex wake at most, never a wait (released only when taken).
   published_.notify();
-  if (recorded) recorder_->push(s);  // wait-free
 
   if (wave_subs_.load(std::memory_order_relaxed) > 0) {
     const auto& b = loop_->last_block();

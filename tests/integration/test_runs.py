@@ -103,3 +103,37 @@ def test_a_disarm_mid_run_ends_stopped_and_a_shutdown_mid_run_ends_interrupted(s
         h.close()
     meta, rows = run_files(runs, r.run_id)
     assert meta["status"] == "interrupted" and rows, meta
+
+
+def test_a_run_seen_ending_is_listed_and_downloaded_final_whatever_the_recorders_cadence(start_daemon, stubs, tmp_path):
+    # service.recording_flush_s (issue 15): with the recorder writing only every 10 s, a run a
+    # client has seen end is still listed and downloaded final: the fan-out thread writes an ended
+    # run out before it hands on the state that follows, and ListRuns and DownloadRun write out
+    # what is queued first.
+    import pathlib
+    pb, rpc = stubs
+    cfg = tmp_path / "slow-recorder.yaml"
+    cfg.write_text(f"extends: {pathlib.Path(__file__).parents[2] / 'config' / 'sim-rig.yaml'}\n"
+                   "service: {recording_flush_s: 10}\n")
+    d = start_daemon(args=["--config", str(cfg)])
+    s = rpc.ShoulderStub(channel(d))
+    h = Holder(s, pb, "cadence")
+    try:
+        h.arm()
+        stream = s.StreamState(pb.StreamStateRequest())
+        s.RunTrajectory(pb.RunTrajectoryRequest(lease_id=h.lease, circle=pb.Circle(period_s=1, radius_mm=5)))
+        seen_running = False
+        for st in stream:  # every tick, in order: the first one after the run's end
+            seen_running = seen_running or st.state == pb.SUPERVISOR_STATE_RUNNING
+            if seen_running and st.state != pb.SUPERVISOR_STATE_RUNNING:
+                break
+        stream.cancel()
+        assert st.state == pb.SUPERVISOR_STATE_ARMED, st.latched_fault
+        run = s.ListRuns(pb.ListRunsRequest()).runs[-1]
+        assert run.status == "completed" and run.rmse_mm > 0, run
+        meta = json.loads(b"".join(c.data for c in s.DownloadRun(pb.DownloadRunRequest(run_id=run.run_id, file="meta.json"))))
+        assert meta["status"] == "completed" and meta["metrics"]["reference_run_vs_mocap_mm"] > 0, meta.get("status")
+        rows = b"".join(c.data for c in s.DownloadRun(pb.DownloadRunRequest(run_id=run.run_id, file="state.csv")))
+        assert rows.count(b"\n") > 200, "the run's rows were still queued"  # 3 s of rig time at 200 Hz
+    finally:
+        h.close()

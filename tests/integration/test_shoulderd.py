@@ -179,7 +179,7 @@ def test_lemniscate_streams_at_the_full_rate_and_tracks_like_shoulder_sim(reques
     se, n = 0.0, 0
     for r in rows:
         if float(r["t_s"]) >= t_end - 25.0 and r["mocap_valid"] == "1":
-            se += sum((float(r[f"ref_{a}_mm"]) - float(r[f"mocap_{a}_mm"])) ** 2 for a in "xyz")
+            se += sum((float(r[f"reference_{a}_mm"]) - float(r[f"mocap_{a}_mm"])) ** 2 for a in "xyz")
             n += 1
     rmse = (se / n) ** 0.5
     sim = shoulder_sim_rmse(request, feedback)

@@ -126,7 +126,7 @@ def _hold_error_mm(sh, run_id, tmp_path, first_s):
     sh.download_run(run_id, str(p))
     rows = list(csv.DictReader(open(p)))
     t0 = float(rows[0]["t_s"])
-    return max(math.dist([float(r[f"ref_{a}_mm"]) for a in "xyz"], [float(r[f"mocap_{a}_mm"]) for a in "xyz"])
+    return max(math.dist([float(r[f"reference_{a}_mm"]) for a in "xyz"], [float(r[f"mocap_{a}_mm"]) for a in "xyz"])
                for r in rows if float(r["t_s"]) - t0 < first_s)
 
 

@@ -6,12 +6,14 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <fstream>
 #include <sstream>
 #include <string>
 #include <numbers>
+#include <vector>
 
 #include "hasel/common/error.h"
 #include "hasel/experiments/protocol.h"
@@ -118,20 +120,30 @@ TEST(LimitCycle, LaggedPlantLimitCycleLatchesWithinOneSecondOfItsOnset) {
       << " mm";
   std::ifstream csv(r.csv_path);
   ASSERT_TRUE(csv) << r.csv_path;
+  // The columns by name (docs/DATA.md): the reference and the true tip.
   std::string line;
-  std::getline(csv, line);  // header: t_s, measured, ref xyz, est xyz, true xyz, ...
+  std::getline(csv, line);
+  std::vector<std::string> header;
+  for (std::stringstream hs(line); std::getline(hs, line, ',');) header.push_back(line);
+  const auto col = [&](const char* name) {
+    const auto it = std::find(header.begin(), header.end(), name);
+    EXPECT_NE(it, header.end()) << "no column " << name << " in " << r.csv_path;
+    return static_cast<std::size_t>(it - header.begin());
+  };
+  const std::size_t t = col("t_s"), rx = col("reference_x_mm"), tx = col("truth_x_mm");
   double first_t = 0, onset_t = 0;
   bool first = true, onset = false;
   while (std::getline(csv, line) && !onset) {
-    std::array<double, 11> v{};
-    std::stringstream ss(line);
-    for (auto& x : v) { ss >> x; ss.ignore(1); }
-    if (first) first_t = v[0], first = false;
-    const double e = std::hypot(v[2] - v[8], v[3] - v[9], v[4] - v[10]);
-    if (e > cfg.supervisor.thresholds.tracking_error_mm) onset_t = v[0], onset = true;
+    std::vector<std::string> f;
+    for (std::stringstream ss(line); std::getline(ss, line, ',');) f.push_back(line);
+    ASSERT_EQ(f.size(), header.size()) << "a row of " << r.csv_path;
+    const auto v = [&](std::size_t i) { return std::stod(f[i]); };
+    if (first) first_t = v(t), first = false;
+    const double e = std::hypot(v(rx) - v(tx), v(rx + 1) - v(tx + 1), v(rx + 2) - v(tx + 2));
+    if (e > cfg.supervisor.thresholds.tracking_error_mm) onset_t = v(t), onset = true;
   }
   ASSERT_TRUE(onset) << "the true error never exceeded the bound";
-  const double latch_t = r.fault_t_s + first_t;  // the CSV's time is trajectory time less the measured start
+  const double latch_t = r.fault_t_s + first_t;  // the fault's rig time counts from the CSV's first row
   EXPECT_GE(latch_t, onset_t) << "latched before the arm left the bound: a false trip";
   EXPECT_LE(latch_t - onset_t, 1.0) << "onset at " << onset_t << " s, latched at " << latch_t << " s";
 }

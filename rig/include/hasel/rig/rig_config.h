@@ -70,6 +70,9 @@ struct RigConfig {
   std::uint64_t sim_seed = 1;
   SimPlantOverrides sim_plant;           ///< sim.plant: the simulated rig's plant, overridden
   double deadman_s = 0.5;                ///< service.deadman_s: lease heartbeat timeout (docs/SAFETY.md)
+  /// service.recording_flush_s: how often the recorder writes the queued ticks to state.csv (and
+  /// flushes them to the kernel): what a kill -9 of shoulderd can lose at most.
+  double recording_flush_s = 0.05;
   control::MotionLimits motion_limits;   ///< service.motion_limits: what RunTrajectory accepts
   control::TeleopConfig teleop;          ///< service.teleop: the live-setpoint stream
   /// service.event_history: the StreamEvents history's bound, whatever clients send.

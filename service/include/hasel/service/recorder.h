@@ -10,6 +10,8 @@
 // the outcome. So a run that faults on its first ticks is closed with its own fault, and one file
 // never holds two runs, however late the service gets round to begin_run().
 #include <atomic>
+#include <chrono>
+#include <condition_variable>
 #include <boost/lockfree/spsc_queue.hpp>
 #include <cstdint>
 #include <cstdio>
@@ -33,7 +35,8 @@ enum class RunEnd : std::uint8_t { kNone, kCompleted, kCancelled, kFault, kEStop
 
 class Recorder {
  public:
-  explicit Recorder(std::string runs_dir);
+  /// Writes what is queued every `flush_period` (service.recording_flush_s), and on drain().
+  explicit Recorder(std::string runs_dir, std::chrono::duration<double> flush_period = std::chrono::milliseconds(50));
   ~Recorder();
   /// Starts the recorder's thread; first closes the runs a killed shoulderd left "running"
   /// (close_orphans).
@@ -85,6 +88,9 @@ class Recorder {
   std::atomic<bool> running_{false};
   std::atomic<std::uint64_t> dropped_{0};
   mutable std::mutex mu_;  // file state; never taken by the loop
+  std::chrono::duration<double> flush_period_;
+  std::mutex wake_mu_;  // the recorder thread's wait between flushes: stop() ends it at once
+  std::condition_variable wake_;
   std::map<std::uint32_t, File> files_;  // begun and not yet closed, by the loop's run number
   std::uint32_t failed_up_to_ = 0;       // runs up to this one that could not be begun: their rows are dropped
   std::uint32_t current_ = 0;            // the run being written (0: none)

@@ -200,6 +200,7 @@ struct RuntimeConfig {
   /// The profile the supervisor's timing thresholds (in protocol) came from, for GetInfo.
   safety::TimingProfile timing_profile = safety::TimingProfile::kStandard;
   double deadman_s = 0.5;
+  double recording_flush_s = 0.05;  ///< the recorder's cadence (service.recording_flush_s)
   rig::Feedback feedback = rig::Feedback::kSelfSensing;
   control::MotionLimits motion_limits;
   control::TeleopConfig teleop;
