@@ -5,6 +5,7 @@ add_library(hasel_drivers_sim
   src/single_hasel_rig.cpp
   src/fault_script.cpp
   src/qtm_server.cpp
+  src/qtm_parameters.cpp
   src/sim_qtm_cameras.cpp
   src/sim_backend.cpp)
 target_include_directories(hasel_drivers_sim PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
