@@ -132,7 +132,8 @@ endif()
 add_library(fake_nidaqmx SHARED fake_nidaqmx/fake_nidaqmx.cpp
   ${PROJECT_SOURCE_DIR}/drivers/sim/src/sim_rig.cpp ${PROJECT_SOURCE_DIR}/drivers/sim/src/sim_params.cpp
   ${PROJECT_SOURCE_DIR}/drivers/sim/src/fault_script.cpp ${PROJECT_SOURCE_DIR}/safety/src/output_stage.cpp
-  ${PROJECT_SOURCE_DIR}/drivers/sim/src/qtm_server.cpp ${PROJECT_SOURCE_DIR}/drivers/sim/src/sim_qtm_cameras.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/sim/src/qtm_server.cpp ${PROJECT_SOURCE_DIR}/drivers/sim/src/qtm_parameters.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/sim/src/sim_qtm_cameras.cpp
   ${PROJECT_SOURCE_DIR}/drivers/qtm/src/protocol.cpp)
 target_include_directories(fake_nidaqmx PRIVATE ${PROJECT_SOURCE_DIR}/drivers/sim/include
   ${PROJECT_SOURCE_DIR}/safety/include ${PROJECT_SOURCE_DIR}/drivers/daqmx/include ${PROJECT_SOURCE_DIR}/drivers/qtm/include)
