@@ -52,7 +52,24 @@ def check_tick_json(j, where):
             assert isinstance(v, float), (where, k, v)
 
 
+def no_integer_as_text(j, where, path="$"):
+    """protobuf's JSON printed every 64-bit integer as a string ("ticks": "2018"): none may be."""
+    if isinstance(j, dict):
+        for k, v in j.items():
+            no_integer_as_text(v, where, f"{path}.{k}")
+    elif isinstance(j, list):
+        for i, v in enumerate(j):
+            no_integer_as_text(v, where, f"{path}[{i}]")
+    else:
+        assert not (isinstance(j, str) and re.fullmatch(r"-?[0-9]+", j)), (where, path, j)
+
+
 def test_every_writer_of_shoulderd_and_shoulderctl_uses_the_schema(request, daemon, tmp_path):
+    for cmd in (["info"], ["config", "get"], ["faults"], ["runs", "list"]):
+        j = json.loads(shoulderctl(request, daemon, *cmd, "--json"))
+        no_integer_as_text(j, cmd)
+    info = json.loads(shoulderctl(request, daemon, "info", "--json"))
+    assert isinstance(info["realtime"]["ticks"], int) and info["software_version"], info["realtime"]
     # --json after the command as well as before it (issue 15: `status --json` was refused).
     check_tick_json(json.loads(shoulderctl(request, daemon, "status", "--json")), "status --json")
     check_tick_json(json.loads(shoulderctl(request, daemon, "--json", "status")), "--json status")
