@@ -66,10 +66,11 @@ hasel_test(safety_tests safety safety/interlock_test.cpp safety/property_test.cp
 # (5.6 of its 8.6 minutes, the other core mostly idle). The halves tolerate each other as they
 # tolerate two busy processes (docs/PERFORMANCE.md): every daemon has its own port (0), runs dir
 # and temp files. The daqmx backend's file runs on its own below (label hardware).
+# Balanced by their times in a -j2 run (build/tests/*.junit.xml): about 220 s each.
 set(HASEL_INTEGRATION_A test_shoulderd.py test_qtm.py test_qtm_rt_protocol.py test_load.py test_startup.py test_runs.py test_workspace.py
-  test_teleop.py test_schema.py)
+  test_teleop.py test_schema.py test_arming.py test_envelope.py test_pip_install.py)
 set(HASEL_INTEGRATION_B test_api.py test_cli.py test_hostile.py test_python_client.py test_security.py
-  test_semantics.py test_envelope.py test_arming.py test_pip_install.py)
+  test_semantics.py)
 # Every pytest and node --test run also writes a JUnit report, build/tests/<ctest name>.junit.xml:
 # scripts/test.sh's summary names each failed case from it (file::name and its first failure line),
 # where ctest alone counts a whole file of cases as one test. xunit1 gives each case its file and
