@@ -178,7 +178,8 @@ int cmd_run(const Client& c, const Options& o, const RunOptions& opt) {
     if (t0 < 0) t0 = s.t_s();
     if (s.state() != pb::SUPERVISOR_STATE_RUNNING && s.t_s() - t0 > 0.05) break;
     if (g_interrupted) {
-      std::printf("\ninterrupted: cancelling the run, disarming, releasing the lease\n");
+      // On stderr: with --json, stdout holds one JSON document or nothing (an outside test).
+      std::fprintf(stderr, "\ninterrupted: cancelling the run, disarming, releasing the lease\n");
       return kInterrupted;  // ~Lease cancels, disarms and releases
     }
     if (opt.wait && !o.json && isatty(1)) {

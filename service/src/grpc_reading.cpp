@@ -274,6 +274,8 @@ grpc::ServerUnaryReactor* ShoulderService::ListRuns(CallbackServerContext* ctx, 
         }
       } catch (const nlohmann::json::exception&) {
         run->set_status("unreadable meta.json");  // e.g. killed while rewriting it
+        run->set_rmse_mm(-1.0);                   // not known (0 read as a perfect run: an outside test)
+        run->set_estimate_rmse_mm(-1.0);
       }
     }
     r->Finish(grpc::Status::OK);

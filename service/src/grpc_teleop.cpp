@@ -149,7 +149,11 @@ class TeleopStream final : public TeleopReactor, public Subscriber {
     }
     c->max_angle_deg = cone_deg_;  // the loop's region check: the filter never goes further
     c->duration_s = ml.max_duration_s;
-    c->description = "teleop: live setpoints (hold_after_s " + std::to_string(hold) + ")";
+    {  // as a run's (grpc_trajectories.cpp): its name, then its parameters (ListRuns, meta.json)
+      std::ostringstream d;
+      d << "teleop hold_after_s=" << hold;
+      c->description = d.str();
+    }
     if (in_.setpoint_case() != pb::TeleopRequest::SETPOINT_NOT_SET) setpoint_locked();  // before the run starts
     auto cmp = std::make_unique<Completion>(nullptr, nullptr);
     cmp->on_answer = [keep = self_](const Command& cmd, const std::string& run_id, const std::string& record_error) {

@@ -10,6 +10,7 @@
 #include <spdlog/sinks/stdout_color_sinks.h>
 
 #include <CLI/CLI.hpp>
+#include <charconv>
 #include <algorithm>
 #include <cerrno>
 #include <cstring>
@@ -116,6 +117,15 @@ int main(int argc, char** argv) {
     const auto colon = listen.rfind(':');
     hasel::require(colon != std::string::npos && colon + 1 < listen.size(), "--listen", listen, "expected HOST:PORT");
     const std::string host = listen.substr(0, colon);
+    {
+      // The port as a whole decimal number in [0, 65535]: gRPC wrapped 99999 to 34463 and took
+      // 65536 for "any free port", and shoulderd served there without a word (an outside test).
+      const std::string p = listen.substr(colon + 1);
+      unsigned long v = 0;
+      const auto r = std::from_chars(p.data(), p.data() + p.size(), v);
+      hasel::require(r.ec == std::errc() && r.ptr == p.data() + p.size() && v <= 65535, "--listen", listen,
+                     "the port must be a whole number in [0, 65535] (0: any free port)");
+    }
     const bool tls = !tls_cert.empty() || !tls_key.empty();
     if (tls && (tls_cert.empty() || tls_key.empty()))
       throw hasel::InvalidArgument("--tls-cert and --tls-key: give both (got " +

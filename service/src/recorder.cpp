@@ -198,8 +198,7 @@ void Recorder::drain() {
   write_pending_locked();
 }
 
-void Recorder::write_row_locked(File& f, const StateSample& s) {
-  if (f.t_first < 0.0) f.t_first = s.t_s;
+void Recorder::measure_row_locked(File& f, const StateSample& s) {
   const Eigen::Vector3d ref(s.ref_mm[0], s.ref_mm[1], s.ref_mm[2]), est(s.est_mm[0], s.est_mm[1], s.est_mm[2]),
       mocap(s.mocap_mm[0], s.mocap_mm[1], s.mocap_mm[2]), truth(s.truth_mm[0], s.truth_mm[1], s.truth_mm[2]);
   f.metrics.add(s.t_s - f.t_first, ref, s.estimate_valid ? &est : nullptr, s.mocap_valid ? &mocap : nullptr,
@@ -207,6 +206,11 @@ void Recorder::write_row_locked(File& f, const StateSample& s) {
   if (s.state == safety::SupervisorState::kRunning)  // as shoulder-sim's run_track: not the end tick's rest
     f.bands.add(s.t_s - f.t_first, ref, s.estimate_valid ? &est : nullptr, s.mocap_valid ? &mocap : nullptr,
                 s.truth_valid ? &truth : nullptr);
+}
+
+void Recorder::write_row_locked(File& f, const StateSample& s, bool measured) {
+  if (f.t_first < 0.0) f.t_first = s.t_s;
+  if (measured) measure_row_locked(f, s);
   std::fprintf(f.csv, "%llu,%.4f,%s,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%.4f,%d,%d,%d",
                static_cast<unsigned long long>(s.sequence), s.t_s, safety::to_string(s.state).data(), s.ref_mm[0],
                s.ref_mm[1], s.ref_mm[2], s.est_mm[0], s.est_mm[1], s.est_mm[2], s.mocap_mm[0], s.mocap_mm[1],
@@ -245,11 +249,15 @@ void Recorder::write_pending_locked() {
     }
     current_ = s.run;
     if (s.run_end != 0) {
+      // The tick the run ends is its last row: the state it ended in and the latched fault (an
+      // outside test found every row "running", "none", for a run that faulted). Not in the
+      // figures: they measure the run's Running ticks, as shoulder-sim's do.
+      write_row_locked(f, s, false);
       close_locked(f, status_of(static_cast<RunEnd>(s.run_end), safety::to_string(s.latched)));
       files_.erase(s.run);
       current_ = 0;
     } else {
-      write_row_locked(f, s);
+      write_row_locked(f, s, true);
     }
     q_->pop();
   }

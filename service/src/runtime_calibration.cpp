@@ -9,6 +9,7 @@
 #include <cstring>
 #include <filesystem>
 #include <numbers>
+#include <sstream>
 #include <thread>
 
 #include <nlohmann/json.hpp>
@@ -83,7 +84,11 @@ CalibrationStart Runtime::start_calibration(double duration_s, std::uint64_t see
   c->kind = CommandKind::kCalibrate;
   c->trajectory = std::move(traj);
   c->rest_from_s = c_rest_from_s;
-  c->description = "calibration: duration_s " + std::to_string(duration_s) + ", seed " + std::to_string(seed);
+  {  // as a run's (grpc_trajectories.cpp): its name, then its parameters (ListRuns, meta.json)
+    std::ostringstream d;
+    d << "calibration duration_s=" << duration_s << " seed=" << seed;
+    c->description = d.str();
+  }
   c->owner = CommandOwner::kSubmitter;  // the calibration thread waits for it and frees it
   if (!submit(c)) {
     delete c;

@@ -193,8 +193,9 @@ def test_ctrl_c_during_run_wait_cancels_disarms_and_releases(daemon, ctl):
     time.sleep(0.3)
     p.send_signal(signal.SIGINT)
     rc = p.wait(timeout=30)
-    out = p.stdout.read()
-    assert rc == 130 and "interrupted" in out
+    out, err = p.stdout.read(), p.stderr.read()
+    # On stderr (issue 15, an outside test): with --json, stdout must stay one JSON document or none.
+    assert rc == 130 and "interrupted" in err and "interrupted" not in out, (rc, out, err)
     t0 = time.time()
     while time.time() - t0 < 10:
         j = json.loads(ctl(daemon, "--json", "status").stdout)

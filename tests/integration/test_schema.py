@@ -107,8 +107,22 @@ def test_every_writer_of_shoulderd_and_shoulderctl_uses_the_schema(request, daem
     df = hs.load_run(run_dir, frame=True)
     assert list(df.columns) == hs.COLUMNS and df.attrs["meta"]["schema_version"] == schema.VERSION
     plot_and_export(run_dir, tmp_path / "shoulderd", extra=[])
-    # And by id, downloaded from shoulderd (--target).
+    # The figure's RMSE is the run's (meta.json, `runs list`): after the lead-in, Running ticks.
+    from hasel_shoulder._plot import scored
+    m = scored(run) & run["mocap_valid"]
+    rmse = float(np.sqrt(np.mean(np.sum((run["reference_mm"][m] - run["mocap_mm"][m]) ** 2, axis=1))))
+    # (within 1 %: the CSV rounds t_s to 0.1 ms, so the tick at the lead-in's end may fall either side)
+    assert rmse == pytest.approx(meta["rmse_vs_mocap_mm"], rel=0.01), (rmse, meta["rmse_vs_mocap_mm"])
+    # And by id, downloaded from shoulderd (--target), leaving no copy behind (an outside test found
+    # one per download in /tmp).
+    import glob
+    import tempfile
+    left = lambda: set(glob.glob(os.path.join(tempfile.gettempdir(), "hasel-run-*")))  # noqa: E731
+    before = left()
     plot_and_export(done["run_id"], tmp_path / "download", extra=["--target", daemon.target], plot=False)
+    with hs.Shoulder(daemon.target) as sh:
+        assert hs.load_run(done["run_id"], shoulder=sh).n_ticks == len(rows) - 1
+    assert left() == before
 
 
 def plot_and_export(run_arg, out, extra, plot=True):
@@ -173,7 +187,7 @@ def test_older_recordings_are_read_and_unknown_ones_refused_by_name(tmp_path):
     newer.mkdir()
     (newer / "state.csv").write_text(V1_STATE_CSV)
     (newer / "meta.json").write_text('{"schema_version": 9}')
-    with pytest.raises(hs.RecordingError, match="schema_version 9 .* knows 1 to 2"):
+    with pytest.raises(hs.RecordingError, match="schema_version 9 .* knows the integers 1 to 2"):
         hs.load_run(newer)
     other = tmp_path / "other.csv"
     other.write_text("a,b\n1,2\n")
@@ -184,3 +198,72 @@ def test_older_recordings_are_read_and_unknown_ones_refused_by_name(tmp_path):
     r = subprocess.run([sys.executable, "-m", "hasel_shoulder.cli", "plot", str(other)], capture_output=True, text=True,
                        env=ENV, timeout=60)
     assert r.returncode == 2 and "not a hasel-shoulder recording" in r.stderr, (r.returncode, r.stderr)
+
+
+# ---- an outside test of issue 15: damaged files are refused by name, nothing is overwritten ------
+
+def _v2_rows(n=5):
+    row = ["1", "0.0050", "running"] + ["0.5"] * 9 + ["1", "1", "1"] + ["3.7"] * 16 + ["none", "", "1.0e-05", "0"]
+    assert len(row) == len(schema.CORE)
+    return [",".join(schema.CORE)] + [",".join([str(i + 1)] + row[1:]) for i in range(n)]
+
+
+@pytest.mark.parametrize("damage, message", [
+    # A short or blank row in the middle dropped every row after it, without a word.
+    (lambda r: r[:3] + [r[3][:9]] + r[4:], "line 4 has 3 fields, the header 35"),
+    (lambda r: r[:3] + [""] + r[4:], "line 4 has 0 fields"),
+    # One bad number made the whole column text, and the plot died on it with a traceback.
+    (lambda r: r[:2] + [r[2].replace(",0.5,", ",abc,", 1)] + r[3:], "line 3: reference_x_mm = 'abc' is not a number"),
+    (lambda r: r[:2] + [r[2].replace(",1,1,1,", ",2,1,1,", 1)] + r[3:], "estimate_valid = '2' is not 0 or 1"),
+    (lambda r: [r[0] + ",t_s"] + [x + ",9" for x in r[1:]], "the header names t_s twice"),
+])
+def test_a_damaged_recording_is_refused_naming_the_line_and_the_cell(tmp_path, damage, message):
+    rows = _v2_rows()
+    f = tmp_path / "state.csv"
+    f.write_text("\n".join(damage(rows)) + "\n")
+    with pytest.raises(hs.RecordingError) as e:
+        hs.load_run(f)
+    assert message in str(e.value) and str(f) in str(e.value), str(e.value)
+    r = subprocess.run([sys.executable, "-m", "hasel_shoulder.cli", "plot", str(f), "-o", str(tmp_path / "p.png")],
+                       capture_output=True, text=True, env=ENV, timeout=60)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, (r.returncode, r.stderr)
+
+
+def test_only_a_cut_last_row_is_forgiven_and_odd_metadata_is_refused(tmp_path):
+    rows = _v2_rows()
+    f = tmp_path / "state.csv"
+    f.write_text("\n".join(rows[:-1] + [rows[-1][:20]]))  # a writer killed mid-line: its rows stand
+    assert hs.load_run(f).n_ticks == len(rows) - 2
+    (tmp_path / "meta.json").write_text("[1, 2]")
+    with pytest.raises(hs.RecordingError, match="metadata is a JSON list, not an object"):
+        hs.load_run(tmp_path)
+    (tmp_path / "meta.json").write_text('{"schema_version": "2"}')
+    with pytest.raises(hs.RecordingError, match="schema_version '2' .* the integers 1 to 2"):
+        hs.load_run(tmp_path)
+    b = tmp_path / "binary.csv"
+    b.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
+    with pytest.raises(hs.RecordingError, match="binary.csv: not a hasel-shoulder recording: not UTF-8"):
+        hs.load_run(b)
+
+
+def test_export_never_overwrites_what_is_not_hdf5_and_a_failed_download_keeps_the_file(daemon, tmp_path):
+    tmp_path = tmp_path / "w"  # beside the daemon's runs directory
+    tmp_path.mkdir()
+    d = tmp_path / "run"
+    d.mkdir()
+    (d / "state.csv").write_text("\n".join(_v2_rows()) + "\n")
+    before = (d / "state.csv").read_bytes()
+    r = subprocess.run([sys.executable, "-m", "hasel_shoulder.cli", "export", str(d), str(d / "state.csv")],
+                       capture_output=True, text=True, env=ENV, timeout=60)
+    assert r.returncode == 2 and "is not an HDF5 file: not overwritten" in r.stderr, (r.returncode, r.stderr)
+    assert (d / "state.csv").read_bytes() == before
+    hs.load_run(d).to_hdf5(str(tmp_path / "a.h5"))
+    hs.load_run(d).to_hdf5(str(tmp_path / "a.h5"))  # an HDF5 file is replaced
+    keep = tmp_path / "keep.csv"
+    keep.write_text("precious\n")
+    with hs.Shoulder(daemon.target) as sh:
+        with pytest.raises(hs.ShoulderError):
+            sh.download_run("20990101T000000Z-1", str(keep))
+        with pytest.raises(hs.ShoulderError):
+            hs.load_run("20990101T000000Z-1", shoulder=sh)
+    assert keep.read_text() == "precious\n" and sorted(p.name for p in tmp_path.iterdir()) == ["a.h5", "keep.csv", "run"]

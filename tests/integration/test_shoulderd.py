@@ -248,7 +248,8 @@ def test_a_run_is_recorded_without_losing_a_tick(daemon, stubs, tmp_path):
         seqs = [int(r["sequence"]) for r in rows]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "a tick is missing from the recording"
         assert abs(len(rows) - (2.0 + 4.0) / 0.005) <= 2  # 2 s lead-in + one 4 s circle at 200 Hz
-        assert all(r["state"] == "running" for r in rows)
+        # Every Running tick, then the tick the run ended, in the state it ended in (issue 15).
+        assert all(r["state"] == "running" for r in rows[:-1]) and rows[-1]["state"] == "armed", rows[-1]
         assert meta["status"] == "completed" and meta["dropped_samples"] == 0
         assert "circle" in meta["trajectory"] and meta["estimator"]["format"] == "hasel.polynomial_model/1"
         assert meta["rig"]["channels"][0]["amplifier_gain_V_per_V"] == 2000.0

@@ -123,7 +123,17 @@ BAD_COMMAND_LINES = [
     ("qtm-sim", ["--no-such-flag"], ["--no-such-flag", "not expected"]),
     ("qtm-sim", ["--max-version", "99"], ["--max-version", "99", "not in range"]),
     ("qtm-probe", ["--no-such-flag"], ["--no-such-flag", "not expected"]),
-    ("qtm-probe", ["--rate-Hz", "0"], ["--rate-Hz", "0", "not in range"]),
+    ("qtm-probe", ["--rate-Hz", "0"], ["--rate-Hz", "'0' must be a finite number in [1, 1000]"]),
+    # An outside test of issue 15: a port over 65535 was wrapped (99999 served on 34463), and NaN
+    # passed every range check (CLI::Range compares, and every comparison with NaN is false).
+    ("shoulderd", ["--listen", "127.0.0.1:99999"], ["--listen", "127.0.0.1:99999", "[0, 65535]"]),
+    ("shoulderd", ["--listen", "127.0.0.1:65536"], ["--listen", "127.0.0.1:65536", "[0, 65535]"]),
+    ("qtm-sim", ["--radius-mm", "nan"], ["--radius-mm", "'nan' must be a finite number in [0, 1000]"]),
+    ("qtm-sim", ["--period-s", "inf"], ["--period-s", "'inf' must be a finite number in [0.01, 3600]"]),
+    ("qtm-sim", ["--close-after-s", "-1"], ["--close-after-s", "'-1' must be a finite number"]),
+    ("qtm-sim", ["--body", ""], ["--body", "must not be empty"]),
+    ("qtm-probe", ["--l-m-mm", "nan"], ["--l-m-mm", "'nan' must be a finite number in [10, 1000]"]),
+    ("qtm-probe", ["--seconds", "nan"], ["--seconds", "'nan' must be a finite number"]),
     ("qtm-probe", ["--port", "1", "--body", ""], ["mocap.body", '""', "must name"]),
     ("shoulderctl", ["--no-such-flag", "status"], ["--no-such-flag"]),
 ]

@@ -104,7 +104,7 @@ TEST(Recorder, AFailedRunsSamplesNeverReachTheNextRunsFile) {
   r.push(end_marker(2, 5, RunEnd::kCompleted));
   r.drain();
   const auto rows = sequences(runs / id / "state.csv");
-  EXPECT_EQ(rows, std::vector<std::string>{"4"});
+  EXPECT_EQ(rows, (std::vector<std::string>{"4", "5"}));  // its row and its end tick's
   EXPECT_EQ(run_status(runs / id / "meta.json"), "completed");
 }
 
@@ -123,10 +123,32 @@ TEST(Recorder, EveryRunEndsWithItsOwnStatusAndNoFileHoldsTwoRuns) {
   ASSERT_FALSE(id1.empty() || id2.empty()) << error;
   r.drain();
   EXPECT_EQ(run_status(runs / id1 / "meta.json"), "fault: amplifier_fault");
-  EXPECT_EQ(sequences(runs / id1 / "state.csv"), std::vector<std::string>{"10"});
+  EXPECT_EQ(sequences(runs / id1 / "state.csv"), (std::vector<std::string>{"10", "11"}));
   EXPECT_EQ(run_status(runs / id2 / "meta.json"), "completed");
-  EXPECT_EQ(sequences(runs / id2 / "state.csv"), (std::vector<std::string>{"20", "21", "22", "23", "24"}));
+  EXPECT_EQ(sequences(runs / id2 / "state.csv"), (std::vector<std::string>{"20", "21", "22", "23", "24", "25"}));
   r.stop();
+}
+
+TEST(Recorder, TheTickARunEndsIsItsLastRowWithTheStateAndTheFault) {
+  // Regression (an outside test of issue 15): a run that faulted had every row "running" and
+  // latched_fault "none": the end tick, the one row that says what happened, was not written.
+  const auto runs = fresh_dir("recorder-end-row");
+  Recorder r(runs.string());
+  std::string error;
+  r.push(sample(1, 1));
+  const auto id = r.begin_run(1, "{\n}\n", {0.0, 0.0}, error);
+  ASSERT_NE(id, "") << error;
+  auto end = end_marker(1, 2, RunEnd::kFault, safety::FaultCode::kSensingOpen);
+  end.latched_channel = 2;
+  r.push(end);
+  r.drain();
+  std::ifstream csv(runs / id / "state.csv");
+  std::string line, last;
+  while (std::getline(csv, line)) last = line;
+  EXPECT_EQ(last.substr(0, last.find(',')), "2") << last;
+  EXPECT_NE(last.find(",fault,"), std::string::npos) << last;
+  EXPECT_NE(last.find(",sensing_open,theta1,"), std::string::npos) << last;
+  EXPECT_EQ(run_status(runs / id / "meta.json"), "fault: sensing_open");
 }
 
 }  // namespace

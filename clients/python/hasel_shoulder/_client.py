@@ -44,6 +44,12 @@ except ModuleNotFoundError as e:
             "generates them into the package (docs/PYTHON.md)") from e
 
 TOKEN_ENV = "HASEL_SHOULDER_TOKEN"
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
 log = logging.getLogger("hasel_shoulder")
 
 # Notice a dead connection without waiting for a call to time out: ping every 10 s, give up after
@@ -278,12 +284,27 @@ class Shoulder:
                              r.estimate_rmse_mm) for r in self._call("ListRuns", pb.ListRunsRequest()).runs]
 
     def download_run(self, run_id: str, path: str, file: str = "state.csv") -> int:
-        """Writes one file of a recorded run to `path`; returns its size in bytes."""
+        """Writes one file of a recorded run to `path`; returns its size in bytes. Into a temporary
+        beside `path`, renamed over it once the whole file has arrived: a failed download (an
+        unknown run, no server) leaves the file that was there as it was, as `shoulderctl runs
+        download` does. Regression (an outside test): it truncated `path` first."""
+        import tempfile
+        d = os.path.dirname(os.path.abspath(path))
+        fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".partial-", dir=d)
         n = 0
-        with open(path, "wb") as f:
-            for c in self._stream("DownloadRun", pb.DownloadRunRequest(run_id=run_id, file=file)):
-                f.write(c.data)
-                n += len(c.data)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                for c in self._stream("DownloadRun", pb.DownloadRunRequest(run_id=run_id, file=file)):
+                    f.write(c.data)
+                    n += len(c.data)
+            if os.path.exists(path):
+                os.chmod(tmp, os.stat(path).st_mode & 0o7777)
+            else:
+                os.chmod(tmp, 0o666 & ~_umask())
+            os.replace(tmp, path)
+        except BaseException:
+            os.unlink(tmp)
+            raise
         return n
 
     def estop(self, reason: str = "") -> str:

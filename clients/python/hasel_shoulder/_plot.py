@@ -6,6 +6,8 @@ kV and the four sensing voltages. Needs matplotlib (Debian's python3-matplotlib)
 """
 from __future__ import annotations
 
+import textwrap
+
 import numpy as np
 
 from . import _schema as schema
@@ -21,6 +23,23 @@ def _group(run: Run, name: str):
     return run[name] if all(c in run for c in schema.GROUPS[name]) else None
 
 
+def scored(run: Run) -> np.ndarray:
+    """The ticks the run's own figure was measured over (its title's RMSE): shoulder-sim marks its
+    measured period; shoulderd's meta.json says where its RMSE starts (measured_from_s, the
+    lead-in's end, in time since the first row) and counts Running ticks. An outside test found the
+    title's RMSE over the whole recording, lead-in included, unlike `runs list`'s."""
+    if "measured" in run:
+        m = run["measured"].copy()
+    else:
+        t = run["t_s"] - run["t_s"][0] if run.n_ticks else run["t_s"]
+        m = np.ones(run.n_ticks, dtype=bool)
+        if isinstance(run.meta.get("measured_from_s"), (int, float)):
+            m &= t >= run.meta["measured_from_s"] - 1e-9
+        if "state" in run:
+            m &= run["state"] == "running"
+    return m if m.any() else np.ones(run.n_ticks, dtype=bool)
+
+
 def plot_run(run: Run, out_path: str, title: str = "") -> str:
     """Draws `run` into `out_path` (PNG, PDF or SVG by its extension). Returns the path."""
     try:
@@ -32,10 +51,7 @@ def plot_run(run: Run, out_path: str, title: str = "") -> str:
     if run.n_ticks == 0:
         raise ValueError(f"{run.source}: no ticks to plot")
     t = run["t_s"] - run["t_s"][0]
-    # The scored span: shoulder-sim marks its measured period; a shoulderd recording is the run.
-    m = run["measured"] if "measured" in run else np.ones(run.n_ticks, dtype=bool)
-    if not m.any():
-        m = np.ones(run.n_ticks, dtype=bool)
+    m = scored(run)
     ref, est, mocap, truth = run["reference_mm"], run["estimate_mm"], _group(run, "mocap_mm"), _group(run, "truth_mm")
     est_ok = _valid(run, "estimate_valid")
     mocap_ok = _valid(run, "mocap_valid") if mocap is not None else np.zeros(run.n_ticks, dtype=bool)
@@ -44,6 +60,10 @@ def plot_run(run: Run, out_path: str, title: str = "") -> str:
 
     meta = run.meta
     name = title or " ".join(str(x) for x in (meta.get("trajectory", ""), meta.get("feedback", "")) if x) or run.source
+    name = textwrap.fill(name, 48)  # shoulderd's trajectory names its parameters: wrapped, not cut off
+    status = meta.get("status")
+    if status and status not in ("completed", "running"):
+        name += f"\nended: {status}"
     fig = plt.figure(figsize=(15, 8), constrained_layout=True)
     gs = fig.add_gridspec(10, 3, width_ratios=[1.2, 1.4, 1.2])
 

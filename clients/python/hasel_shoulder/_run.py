@@ -70,20 +70,25 @@ class Run(Mapping):
     def to_hdf5(self, path: str) -> str:
         """Writes the run to HDF5: one dataset per column under /ticks (strings as UTF-8), and the
         meta.json as attributes of the root (nested values as JSON text; the whole file as
-        `meta_json`). Returns the path."""
+        `meta_json`; `recording`: where the run was read from). A file at `path` that is not HDF5
+        is refused, never overwritten. Returns the path."""
         try:
             import h5py
         except ImportError as e:
             raise ImportError("Run.to_hdf5() needs h5py: apt-get install python3-h5py (Debian), or "
                               "pip install h5py in a venv") from e
+        if os.path.exists(path):
+            with open(path, "rb") as f:
+                if f.read(8) != b"\x89HDF\r\n\x1a\n":
+                    raise RecordingError(f"{path}: exists and is not an HDF5 file: not overwritten (an outside "
+                                         f"test exported a run over its own state.csv)")
         with h5py.File(path, "w") as f:
+            # meta.json's keys first, then this file's own, which no key of meta.json may shadow.
+            for k, v in self.meta.items():
+                f.attrs[k] = v if isinstance(v, (int, float, str, bool)) else json.dumps(v)
             f.attrs["schema_version"] = int(self.meta.get("schema_version", schema.VERSION))
             f.attrs["meta_json"] = json.dumps(self.meta)
-            f.attrs["source"] = self.source
-            for k, v in self.meta.items():
-                if k == "schema_version":
-                    continue
-                f.attrs[k] = v if isinstance(v, (int, float, str, bool)) else json.dumps(v)
+            f.attrs["recording"] = self.source  # where it was read from
             g = f.create_group("ticks")
             for name, col in self._columns.items():
                 if col.dtype.kind in "OU":
@@ -93,47 +98,85 @@ class Run(Mapping):
         return path
 
 
-def _typed(name: str, values: List[str]) -> np.ndarray:
+def _typed(path: str, name: str, values: List[str]) -> np.ndarray:
+    """A column as its schema type. A cell that does not read as that type is a RecordingError
+    naming the file, the line, the column and the cell (an outside test: one bad number turned the
+    whole column into text, and the plot then died on it)."""
+    def bad(i: int, why: str):
+        raise RecordingError(f"{path}: line {i + 2}: {name} = {values[i]!r} {why}")
     if name in schema.STRINGS:
         return np.array(values, dtype=object)
     if name in schema.BOOLEANS:
-        return np.array([v not in ("0", "", "false", "False") for v in values], dtype=bool)
+        for i, v in enumerate(values):
+            if v not in ("0", "1"):
+                bad(i, "is not 0 or 1")
+        return np.array([v == "1" for v in values], dtype=bool)
     if name in schema.INTEGERS:
-        return np.array([int(v) for v in values], dtype=np.int64)
-    try:
-        return np.array([float(v) if v != "" else np.nan for v in values], dtype=float)
-    except ValueError:
-        return np.array(values, dtype=object)  # a column this reader does not know: as text
+        out = np.empty(len(values), dtype=np.int64)
+        for i, v in enumerate(values):
+            try:
+                out[i] = int(v)
+            except (ValueError, OverflowError):
+                bad(i, "is not an integer")
+        return out
+    known = name in _SCHEMA_COLUMNS
+    out = np.empty(len(values), dtype=float)
+    for i, v in enumerate(values):
+        try:
+            out[i] = float(v) if v != "" else np.nan
+        except ValueError:
+            if known:
+                bad(i, "is not a number")
+            return np.array(values, dtype=object)  # a column this reader does not know: as text
+    return out
+
+
+_SCHEMA_COLUMNS = frozenset(schema.CORE + schema.SIMULATION + schema.LIVE)
 
 
 def read_csv(path: str, meta: Optional[dict] = None) -> Run:
     """A state.csv (shoulderd, `shoulderctl stream`) or a shoulder-sim run file, schema 1 or 2."""
-    meta = meta or {}
+    meta = meta if meta is not None else {}
+    if not isinstance(meta, dict):
+        raise RecordingError(f"{path}: its metadata is a JSON {type(meta).__name__}, not an object")
     version = meta.get("schema_version")
-    if version is not None and not (isinstance(version, int) and 1 <= version <= schema.VERSION):
-        raise RecordingError(f"{path}: schema_version {version!r} in its meta.json; this reader knows 1 to "
-                             f"{schema.VERSION} (upgrade hasel_shoulder to read it)")
-    with open(path, newline="") as f:
-        rows = csv.reader(f)
-        header = next(rows, None)
-        if not header:
-            raise RecordingError(f"{path}: empty: no header row")
-        if "reference_x_mm" in header:
-            names = header
-        elif "ref_x_mm" in header:  # schema 1: before issue 15
-            names = [schema.v2_name(h) for h in header]
-        else:
-            raise RecordingError(f"{path}: not a hasel-shoulder recording: its header has neither reference_x_mm "
-                                 f"(schema {schema.VERSION}) nor ref_x_mm (schema 1); it starts {','.join(header[:4])}")
-        data: List[List[str]] = [[] for _ in names]
-        for n, row in enumerate(rows, start=2):
-            if len(row) != len(names):
-                if n > 2 and len(row) < len(names):
-                    break  # a last row cut short (a killed writer): the rows before it stand
-                raise RecordingError(f"{path}: line {n} has {len(row)} fields, the header {len(names)}")
-            for col, v in zip(data, row):
-                col.append(v)
-    return Run({name: _typed(name, col) for name, col in zip(names, data)}, meta, path)
+    if version is not None and not (type(version) is int and 1 <= version <= schema.VERSION):
+        raise RecordingError(f"{path}: schema_version {version!r} in its metadata: this reader knows the "
+                             f"integers 1 to {schema.VERSION} (a newer one: upgrade hasel_shoulder)")
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            lines = list(csv.reader(f))
+    except UnicodeDecodeError as e:
+        raise RecordingError(f"{path}: not a hasel-shoulder recording: not UTF-8 text ({e.reason} at byte "
+                             f"{e.start})") from e
+    except csv.Error as e:
+        raise RecordingError(f"{path}: not CSV: {e}") from e
+    header = lines[0] if lines else None
+    if not header:
+        raise RecordingError(f"{path}: empty: no header row")
+    if "reference_x_mm" in header:
+        names = header
+    elif "ref_x_mm" in header:  # schema 1: before issue 15
+        names = [schema.v2_name(h) for h in header]
+    else:
+        raise RecordingError(f"{path}: not a hasel-shoulder recording: its header has neither reference_x_mm "
+                             f"(schema {schema.VERSION}) nor ref_x_mm (schema 1); it starts {','.join(header[:4])}")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise RecordingError(f"{path}: the header names {', '.join(dup)} twice")
+    rows = lines[1:]
+    # Only the last row may be cut short: a writer killed mid-line (shoulderd flushes whole rows,
+    # docs/SERVICE.md). A short or blank row anywhere else is damage, not an end, and is refused
+    # rather than silently dropping every row after it (an outside test).
+    if rows and len(rows[-1]) < len(names):
+        rows = rows[:-1]
+    data: List[List[str]] = [[] for _ in names]
+    for n, row in enumerate(rows, start=2):
+        if len(row) != len(names):
+            raise RecordingError(f"{path}: line {n} has {len(row)} fields, the header {len(names)}")
+        for col, v in zip(data, row):
+            col.append(v)
+    return Run({name: _typed(path, name, col) for name, col in zip(names, data)}, meta, path)
 
 
 def _meta_beside(csv_path: str) -> dict:
@@ -176,12 +219,17 @@ def load_run(path_or_id: Union[str, os.PathLike], *, shoulder=None, runs_dir: Op
 
 
 def _download(shoulder, run_id: str, frame: bool):
+    """The run's two files into a temporary directory, read, and the directory removed: nothing
+    is left behind, a failed download included (an outside test found copies piling up in /tmp)."""
     import tempfile
-    d = os.path.join(tempfile.mkdtemp(prefix="hasel-run-"), run_id)
-    os.makedirs(d)
-    shoulder.download_run(run_id, os.path.join(d, "state.csv"), "state.csv")
-    shoulder.download_run(run_id, os.path.join(d, "meta.json"), "meta.json")
-    return load_run(d, frame=frame)
+    with tempfile.TemporaryDirectory(prefix="hasel-run-") as tmp:
+        d = os.path.join(tmp, run_id)
+        os.makedirs(d)
+        shoulder.download_run(run_id, os.path.join(d, "state.csv"), "state.csv")
+        shoulder.download_run(run_id, os.path.join(d, "meta.json"), "meta.json")
+        run = read_csv(os.path.join(d, "state.csv"), _meta_beside(os.path.join(d, "state.csv")))
+    run.source = f"run {run_id} from shoulderd at {shoulder.target}"
+    return run.to_pandas() if frame else run
 
 
 def from_states(states: Iterable, meta: Optional[dict] = None) -> Run:

@@ -27,8 +27,8 @@ def _parser(prog: str, export: bool) -> argparse.ArgumentParser:
     if export:
         p.add_argument("out", help="the .h5 file to write")
     else:
-        p.add_argument("-o", "--out", help="image to write (.png, .pdf, .svg; default: RUN-figure.png beside it, "
-                                           "or ./RUN_ID.png)")
+        p.add_argument("-o", "--out", help="image to write (.png, .pdf, .svg; default: ./NAME.png in the current "
+                                           "directory, NAME the run's id or the run file's name)")
     p.add_argument("--runs-dir", help="where run ids are looked up (default $HASEL_RUNS_DIR, else ./runs)")
     p.add_argument("--target", help="shoulderd's HOST:PORT: download the run id from it")
     p.add_argument("--token", default=None, help="bearer token (default $HASEL_SHOULDER_TOKEN)")
@@ -42,18 +42,19 @@ def _load(a):
             with Shoulder(a.target, token=a.token) as sh:
                 return load_run(a.run, shoulder=sh)
         except ShoulderError as e:
-            print(f"{sys.argv[0]}: {a.run} from {a.target}: {e}", file=sys.stderr)
+            print(f"{os.path.basename(sys.argv[0])}: {a.run} from {a.target}: {e}", file=sys.stderr)
             raise SystemExit(3 if e.code == "UNAVAILABLE" else 2)
     return load_run(a.run, runs_dir=a.runs_dir)
 
 
 def _default_figure_path(run_arg: str) -> str:
-    p = run_arg.rstrip("/")
-    if os.path.isdir(p):
-        return os.path.join(p, "figure.png")
-    if os.path.isfile(p):
-        return os.path.splitext(p)[0] + ".png" if not p.endswith("state.csv") else os.path.join(os.path.dirname(p) or ".", "figure.png")
-    return os.path.basename(p) + ".png"
+    """./RUN.png in the current directory: never into the runs directory (shoulderd's, which a
+    lab user may not own) and never over a file beside the recording."""
+    p = os.path.normpath(run_arg)
+    if os.path.basename(p) == "state.csv":
+        p = os.path.dirname(p) or "."
+    name = os.path.splitext(os.path.basename(os.path.abspath(p)))[0]
+    return name + ".png"
 
 
 def plot_main(argv: Optional[List[str]] = None) -> int:

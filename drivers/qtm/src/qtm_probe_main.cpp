@@ -54,13 +54,13 @@ int main(int argc, char** argv) try {
   app.add_option("--host", cfg.host, "QTM's host")->capture_default_str();
   app.add_option("--port", cfg.base_port, "QTM's base port (the client talks to +1, or +2 big-endian)")->capture_default_str();
   app.add_option("--body", cfg.body, "the 6DOF body's name in the QTM project")->capture_default_str();
-  app.add_option("--rate-Hz", cfg.rate_Hz, "StreamFrames Frequency:N")->check(CLI::Range(1.0, 1000.0))->capture_default_str();
+  app.add_option("--rate-Hz", cfg.rate_Hz, "StreamFrames Frequency:N")->check(hasel::finite_in(1.0, 1000.0))->capture_default_str();
   app.add_option("--transport", transport, "tcp | udp")->check(CLI::IsMember({"tcp", "udp"}))->capture_default_str();
   app.add_flag("--big-endian", cfg.big_endian, "use the big-endian port (base+2)");
-  app.add_option("--seconds", seconds, "how long to stream")->check(CLI::Range(0.1, 3600.0))->capture_default_str();
+  app.add_option("--seconds", seconds, "how long to stream")->check(hasel::finite_in(0.1, 3600.0))->capture_default_str();
   app.add_flag("--rest-pose", rest_pose, "the arm hangs at rest: print the mocap.qtm transform for it");
   app.add_option("--l-m-mm", l_m_mm, "manipulator length (rig.l_m_mm): the tip at rest is (0, 0, -L)")
-      ->check(CLI::Range(10.0, 1000.0))->capture_default_str();
+      ->check(hasel::finite_in(10.0, 1000.0))->capture_default_str();
   app.add_flag("--json", json, "one JSON object");
   hasel::add_version_flag(app, "qtm-probe");
   if (const auto rc = hasel::parse_command_line(app, argc, argv, "qtm-probe")) return *rc;  // bad flags exit 2

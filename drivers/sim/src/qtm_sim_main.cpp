@@ -27,19 +27,20 @@ int main(int argc, char** argv) {
   int drop_every = 0;
   bool nan = false, freeze = false, split = false, events = false, error_on_connect = false;
   app.add_option("--port", cfg.base_port, "base port (listens on +1 little-endian, +2 big-endian); 0: free ports");
-  app.add_option("--body", cfg.body_name, "the rigid body's name")->capture_default_str();
+  app.add_option("--body", cfg.body_name, "the rigid body's name")->check(hasel::non_empty())->capture_default_str();
   app.add_option("--motion", motion, "still | circle")->check(CLI::IsMember({"still", "circle"}))->capture_default_str();
-  app.add_option("--radius-mm", radius_mm, "circle radius")->capture_default_str();
-  app.add_option("--period-s", period_s, "circle period")->check(CLI::PositiveNumber)->capture_default_str();
+  app.add_option("--radius-mm", radius_mm, "circle radius, in [0, 1000]")->check(hasel::finite_in(0.0, 1000.0))->capture_default_str();
+  app.add_option("--period-s", period_s, "circle period, in [0.01, 3600]")->check(hasel::finite_in(0.01, 3600.0))->capture_default_str();
   app.add_option("--max-version", cfg.max_version_minor, "highest protocol 1.N spoken (8..28): 1.8 to 1.N are accepted, others refused")->check(CLI::Range(8, 28))->capture_default_str();
-  app.add_option("--rate-Hz", cfg.rate_Hz, "the camera rate")->check(CLI::Range(1.0, 10000.0))->capture_default_str();
+  app.add_option("--rate-Hz", cfg.rate_Hz, "the camera rate")->check(hasel::finite_in(1.0, 10000.0))->capture_default_str();
   app.add_flag("--nan", nan, "send the body as not tracked");
   app.add_flag("--freeze", freeze, "repeat the first frame");
   app.add_option("--drop-every", drop_every, "drop every n-th frame")->check(CLI::NonNegativeNumber);
   app.add_flag("--split-bytes", split, "write every packet one byte at a time");
   app.add_flag("--interleave-events", events, "send Events between replies and frames");
   app.add_flag("--error-on-connect", error_on_connect, "answer a connection with an Error");
-  app.add_option("--close-after-s", close_after_s, "close every connection after this many seconds (0: never)");
+  app.add_option("--close-after-s", close_after_s, "close every connection after this many seconds, in [0, 86400] (0: never)")
+      ->check(hasel::finite_in(0.0, 86400.0));
   hasel::add_version_flag(app, "qtm-sim");
   if (const auto rc = hasel::parse_command_line(app, argc, argv, "qtm-sim")) return *rc;  // bad flags exit 2
 

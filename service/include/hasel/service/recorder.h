@@ -81,7 +81,9 @@ class Recorder {
   };
   void run();
   void write_pending_locked();  // mu_ held: the queue's one consumer at a time
-  void write_row_locked(File& f, const StateSample& s);
+  /// A row of state.csv; `measured`: also into the run's figures (not the end tick's row).
+  void write_row_locked(File& f, const StateSample& s, bool measured);
+  void measure_row_locked(File& f, const StateSample& s);
   void close_locked(File& f, const std::string& status);
   std::string runs_dir_;
   std::unique_ptr<boost::lockfree::spsc_queue<StateSample, boost::lockfree::capacity<65536>>> q_;

@@ -6,7 +6,9 @@
 #pragma once
 
 #include <CLI/CLI.hpp>
+#include <cmath>
 #include <cstdio>
+#include <exception>
 #include <optional>
 #include <string>
 
@@ -16,6 +18,34 @@ namespace hasel {
 
 /// A bad command line or a bad configuration.
 inline constexpr int kExitUsage = 2;
+
+/// A number option's check: a finite number in [lo, hi], or the error names the value and the
+/// range. CLI::Range lets NaN through (every comparison with it is false): an outside test started
+/// qtm-sim with --radius-mm nan and got half-NaN bodies, and qtm-probe printed a -nan transform.
+inline CLI::Validator finite_in(double lo, double hi) {
+  char range[64];
+  std::snprintf(range, sizeof range, "[%g, %g]", lo, hi);
+  const std::string r = range;
+  return CLI::Validator(
+      [lo, hi, r](std::string& s) -> std::string {
+        double v = 0;
+        std::size_t used = 0;
+        try {
+          v = std::stod(s, &used);
+        } catch (const std::exception&) {
+          return "'" + s + "' is not a number";
+        }
+        if (used != s.size()) return "'" + s + "' is not a number";
+        if (!std::isfinite(v) || v < lo || v > hi) return "'" + s + "' must be a finite number in " + r;
+        return "";
+      },
+      "FINITE in " + r);
+}
+
+/// A text option that must not be empty.
+inline CLI::Validator non_empty() {
+  return CLI::Validator([](std::string& s) -> std::string { return s.empty() ? "must not be empty" : ""; }, "TEXT");
+}
 
 /// Adds `--version`, which prints "PROGRAM VERSION" (hasel::version()) and exits 0.
 inline void add_version_flag(CLI::App& app, const std::string& program) {
