@@ -2,11 +2,27 @@
 for a ramp-down to end; a run or a new controller takes the held voltages over only when they are a
 pose it can carry on."""
 import math
+import pathlib
+import tempfile
 
 import pytest
 
 import hasel_shoulder as hs
 from test_workspace import _hold_error_mm
+
+
+def _real_time(args):
+    """shoulderd's flags for a test that must run at time scale 1 but is not about the loop's timing
+    bounds: the most tolerant deadline and watchdog thresholds. The suite shares 2 cores with the
+    other half, the fake-DAQmx rig, pip and matplotlib; a tick starved for 50 ms there (shoulderd
+    gets no SCHED_FIFO in CI) latched `loop_deadline` mid-GoTo, twice in one session's runs, and
+    the test failed on what it does not test. The bounds have their own tests (TimingBudget.*,
+    test_api.py's timing profiles)."""
+    cfg = pathlib.Path(tempfile.mkdtemp(prefix="hasel-arming-")) / "real-time.yaml"
+    cfg.write_text(f"extends: {pathlib.Path(__file__).parents[2] / 'config' / 'sim-rig.yaml'}\n"
+                   "safety: {thresholds: {deadline_misses_to_fault: 100, deadline_misses_in_window: 200, "
+                   "watchdog_stale_s: 1.0}}\n")
+    return ["--config", str(cfg), *args]
 
 
 def _disarm_from_32_deg(sh, ctl, goto_s):
@@ -29,7 +45,7 @@ def test_a_run_sent_right_after_arm_engages_from_rest_instead_of_taking_over_its
     window unless the host stalls, when the test passes without testing (it cannot fail falsely).
     The CI's daqmx test met it too: its self-sensing lemniscate right after a live Calibrate
     tracked 2.49 mm against 0.34."""
-    d = start_daemon(time_scale=1.0, args=["--feedback", feedback])
+    d = start_daemon(time_scale=1.0, args=_real_time(["--feedback", feedback]))
     with hs.Shoulder(d.target) as sh:
         with sh.control("arm-then-run") as ctl:
             ctl.arm()
@@ -67,7 +83,7 @@ def test_an_arm_given_up_on_while_it_waits_for_the_arm_to_hang_still_never_arms(
     so the wait (~1 s of swing) outlasts the 50 ms deadline."""
     import time
     pb = hs._client.pb
-    d = start_daemon(time_scale=1.0, args=["--feedback", "mocap"])
+    d = start_daemon(time_scale=1.0, args=_real_time(["--feedback", "mocap"]))
     with hs.Shoulder(d.target) as sh:
         with sh.control("gives-up") as ctl:
             _disarm_from_32_deg(sh, ctl, 2.0)
@@ -87,7 +103,7 @@ def test_an_arm_sent_during_the_ramp_down_waits_for_it_to_end_and_arms(start_dae
     """Regression (an outside test): an Arm sent while Stopping was refused "not stopping" when the
     arm hung still, and accepted after a wait when it swung: the same request, answered by timing.
     It now waits for the ramp-down to end as for the arm to hang still."""
-    d = start_daemon(time_scale=1.0, args=["--feedback", "mocap"])  # a ramp-down of ~0.3 s of wall time
+    d = start_daemon(time_scale=1.0, args=_real_time(["--feedback", "mocap"]))  # a ramp-down of ~0.3 s of wall time
     with hs.Shoulder(d.target) as sh:
         with sh.control("arm-while-stopping") as ctl:
             ctl.arm()
@@ -108,7 +124,7 @@ def test_a_disarm_sent_while_an_arm_waits_wins(start_daemon):
     later word wins: the waiting Arm is answered ABORTED and the rig stays at 0 V."""
     import threading
     import time
-    d = start_daemon(time_scale=1.0, args=["--feedback", "mocap"])
+    d = start_daemon(time_scale=1.0, args=_real_time(["--feedback", "mocap"]))
     with hs.Shoulder(d.target) as sh:
         with sh.control("disarm-wins") as ctl:
             _disarm_from_32_deg(sh, ctl, 2.0)

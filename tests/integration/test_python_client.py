@@ -39,11 +39,12 @@ def test_record_returns_arrays_with_units_in_their_names(daemon):
         d = sh.record(2.0, rate_hz=50)
         assert isinstance(d, hs.Run) and list(d) == hs.COLUMNS, list(d)  # docs/DATA.md's columns
         n = len(d["t_s"])
-        # 2 s of rig time at 50 Hz is at most 101 samples. A client the machine starves may lose some
+        # 2 s of rig time at 50 Hz is at most 100 samples (the end is exclusive: record(2.0) at 200 Hz
+        # once gave 401, rig time summing to 1.9999999 s on the 400th tick). A client the machine starves may lose some
         # (the fan-out drops for a slow subscriber, by design: a CI run once got 74 of them with two
         # builds beside it), so what is checked is what record() promises: 2 s of rig time, every
         # sample on the 50 Hz grid, in order, the arrays shaped by their units.
-        assert 10 <= n <= 101, n
+        assert 10 <= n <= 100, n
         assert 1.0 < d["t_s"][-1] - d["t_s"][0] < 2.0, (d["t_s"][0], d["t_s"][-1])  # then the next one ended it
         assert d["reference_mm"].shape == (n, 3) and d["commanded_kV"].shape == (n, 4) and d["sensing_V"].shape == (n, 4)
         steps = np.diff(d["sequence"].astype(np.int64))

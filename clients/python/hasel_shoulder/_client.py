@@ -261,7 +261,9 @@ class Shoulder:
         `frame=True` (or `run.to_pandas()`) gives a DataFrame, `run.to_hdf5(path)` a file."""
         rows: List[t.State] = []
         for s in self.stream(rate_hz):
-            if rows and s.t_s - rows[0].t_s >= seconds:
+            # Within a microsecond: rig time is a sum of ticks, and 2 s at 200 Hz came to 1.9999999 s
+            # on the 400th tick, so record(2.0) gave 401 samples (the README's docs test saw it).
+            if rows and s.t_s - rows[0].t_s >= seconds - 1e-6:
                 break
             rows.append(s)
         run = _run.from_states(rows, {"rate_Hz": rate_hz, "seconds": seconds})
