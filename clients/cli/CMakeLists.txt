@@ -16,7 +16,7 @@ if(TARGET CLI11::CLI11)
 endif()
 # gRPC's and the stubs' headers, compiled once for the nine sources, and -O1: a command line waits
 # on the network, never on its own code (CI's 20-minute budget, docs/PERFORMANCE.md "CI").
-target_precompile_headers(shoulderctl PRIVATE <grpcpp/grpcpp.h> <hasel/shoulder/v1/shoulder.grpc.pb.h>)
+target_precompile_headers(shoulderctl PRIVATE <grpcpp/grpcpp.h> <hasel/shoulder/v1/shoulder.grpc.pb.h> <nlohmann/json.hpp>)
 if(CMAKE_BUILD_TYPE STREQUAL "Release")
   target_compile_options(shoulderctl PRIVATE -O1)
 endif()

@@ -131,26 +131,26 @@ struct QtmServer::Impl {
         return;
       }
       writing = true;
-      auto self = shared_from_this();
-      asio::async_write(sock, asio::buffer(wq.front()), [self](boost::system::error_code ec, std::size_t) {
-        if (ec) return self->close();
-        self->wq.pop_front();
-        self->write_next();
+      auto keep = shared_from_this();  // not `self`: Impl's member of that name is the server
+      asio::async_write(sock, asio::buffer(wq.front()), [keep](boost::system::error_code ec, std::size_t) {
+        if (ec) return keep->close();
+        keep->wq.pop_front();
+        keep->write_next();
       });
     }
     void read() {
-      auto self = shared_from_this();
-      sock.async_read_some(asio::buffer(rbuf), [self](boost::system::error_code ec, std::size_t n) {
-        if (ec) return self->close();
-        self->framer.feed(std::span<const std::uint8_t>(self->rbuf.data(), n));
+      auto keep = shared_from_this();
+      sock.async_read_some(asio::buffer(rbuf), [keep](boost::system::error_code ec, std::size_t n) {
+        if (ec) return keep->close();
+        keep->framer.feed(std::span<const std::uint8_t>(keep->rbuf.data(), n));
         std::vector<std::uint8_t> p;
         std::string err;
-        while (!self->closed && self->framer.next(p, err)) self->handle(p);
+        while (!keep->closed && keep->framer.next(p, err)) keep->handle(p);
         if (!err.empty()) {
-          self->send(qtm::make_text(PacketType::kError, "Protocol error: " + err, self->order));
-          return self->close_after_flush();
+          keep->send(qtm::make_text(PacketType::kError, "Protocol error: " + err, keep->order));
+          return keep->close_after_flush();
         }
-        if (!self->closed) self->read();
+        if (!keep->closed) keep->read();
       });
     }
     void reply(std::string_view text) { send(qtm::make_text(PacketType::kCommand, text, order)); }
