@@ -88,6 +88,13 @@ struct QtmPath {
 };
 
 /// The simulated rig under our controller on a slow circle, with the property observer in the path.
+/// The real watchdog's threshold in these scenarios: the mechanism (an independent thread zeroes
+/// a frozen loop) is what they test; the thresholds' values have their own tests (TimingBudget.*).
+/// It was 20 ms, and the 600 healthy ticks before an injection run as fast as the host allows: in
+/// CI's ASan lane, beside the other lane on 2 cores, a 20 ms deschedule of the test's own thread
+/// tripped the watchdog before the fault was injected (issue 15's CI run).
+constexpr auto kTestWatchdogStale = std::chrono::milliseconds(200);
+
 struct Scenario {
   explicit Scenario(rig::Feedback fb, bool watchdog = false, bool qtm = false)
       : cal(calibration()),  // first: it takes a second, and a streaming QTM client would time out meanwhile
@@ -101,7 +108,7 @@ struct Scenario {
         assembly({rig.daq(), qtm_path ? static_cast<drivers::MotionCapture&>(*qtm_path->client) : rig.mocap(), observer,
                   &backend.interlock(), &backend.hv_enable()},
                  {cfg.supervisor, cfg.loop,
-                  watchdog ? std::chrono::nanoseconds(std::chrono::milliseconds(20)) : std::chrono::nanoseconds(0)}),
+                  watchdog ? std::chrono::nanoseconds(kTestWatchdogStale) : std::chrono::nanoseconds(0)}),
         wd(assembly.watchdog()),
         supervisor(assembly.supervisor()),
         loop(assembly.loop()),
@@ -274,8 +281,8 @@ TEST(InterlockOverQtm, AFrozenStreamLatchesMocapLost) {
 }
 
 TEST(Interlock, LoopStallTripsTheIndependentWatchdog) {
-  // A real watchdog thread; the loop thread blocks 100 ms inside read_block.
-  check_interlock("t 0 - loop_stall ms 100", FaultCode::kWatchdog, -1, kSS, /*cause_persists=*/false, /*watchdog=*/true);
+  // A real watchdog thread; the loop thread blocks 1 s inside read_block, 5 times the threshold.
+  check_interlock("t 0 - loop_stall ms 1000", FaultCode::kWatchdog, -1, kSS, /*cause_persists=*/false, /*watchdog=*/true);
 }
 
 TEST(Interlock, FrozenLoopIsZeroedByTheWatchdogWhileStillFrozen) {
