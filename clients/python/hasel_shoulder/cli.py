@@ -57,29 +57,29 @@ def _default_figure_path(run_arg: str) -> str:
     return name + ".png"
 
 
-def plot_main(argv: Optional[List[str]] = None) -> int:
-    a = _parser("hasel-plot", export=False).parse_args(argv)
+def _tool(prog: str, export: bool, argv: Optional[List[str]], act) -> int:
+    """Parses, loads the run and acts on it; a bad argument or recording is exit 2, by name."""
+    a = _parser(prog, export=export).parse_args(argv)
     try:
         run = _load(a)
-        from ._plot import plot_run
-        out = plot_run(run, a.out or _default_figure_path(a.run))
+        done = act(a, run)
     except (RecordingError, OSError, ValueError) as e:
-        print(f"hasel-plot: {e}", file=sys.stderr)
+        print(f"{prog}: {e}", file=sys.stderr)
         return 2
-    print(f"{run.n_ticks} ticks of {run.source} drawn to {out}")
+    print(done)
     return 0
+
+
+def plot_main(argv: Optional[List[str]] = None) -> int:
+    def plot(a, run):
+        from ._plot import plot_run
+        return f"{run.n_ticks} ticks of {run.source} drawn to {plot_run(run, a.out or _default_figure_path(a.run))}"
+    return _tool("hasel-plot", False, argv, plot)
 
 
 def export_main(argv: Optional[List[str]] = None) -> int:
-    a = _parser("hasel-export", export=True).parse_args(argv)
-    try:
-        run = _load(a)
-        out = run.to_hdf5(a.out)
-    except (RecordingError, OSError, ValueError) as e:
-        print(f"hasel-export: {e}", file=sys.stderr)
-        return 2
-    print(f"{run.n_ticks} ticks, {len(run)} columns of {run.source} written to {out}")
-    return 0
+    return _tool("hasel-export", True, argv, lambda a, run: f"{run.n_ticks} ticks, {len(run)} columns of "
+                                                         f"{run.source} written to {run.to_hdf5(a.out)}")
 
 
 def main(argv: Optional[List[str]] = None) -> int:
